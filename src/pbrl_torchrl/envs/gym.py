@@ -1,0 +1,39 @@
+"""Gymnasium environments for a population, through TorchRL's ``GymWrapper``.
+
+One ``SyncVectorEnv`` holds ``n_members * envs_per_member`` copies; member ``i`` owns the
+contiguous block ``[i * k, (i + 1) * k)`` (see :func:`pbrl_torchrl.population.as_member_major`).
+``SyncVectorEnv`` rather than ``GymEnv(num_envs=...)``'s ``AsyncVectorEnv``: on a 2-core machine the
+subprocess round trips cost more than they parallelise (measured in ``benchmarks/``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+from torchrl.envs import (
+    ActionScaling,
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    GymWrapper,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+
+
+def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int | None = None, **make_kwargs) -> EnvBase:
+    """A TorchRL env over ``num_envs`` gymnasium ``env_id`` copies, actions in [-1, 1], float32
+    observations, with ``episode_reward`` and ``step_count`` tracked for fitness and logging."""
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as err:
+        raise ValueError(f"unknown gymnasium env id {env_id!r}: {err}") from None
+    vector = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(env_id, **make_kwargs) for _ in range(num_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    base = GymWrapper(vector, device=device)
+    env = TransformedEnv(base, Compose(DoubleToFloat(), ActionScaling(), RewardSum(), StepCounter()))
+    if seed is not None:
+        env.set_seed(seed)
+    return env

@@ -1,0 +1,58 @@
+"""Actor and critic building blocks shared by the population algorithms."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
+
+ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh}
+
+
+def activation_class(name: str) -> type[nn.Module]:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"unknown activation {name!r}; choose one of {sorted(ACTIVATIONS)}")
+    return ACTIVATIONS[name]
+
+
+class FixedVarianceHead(nn.Module):
+    """Appends a fixed, non-learned Gaussian scale to a mean.
+
+    The variance is a buffer, not a parameter: it is the member's ``actor_variance`` hyperparameter
+    (the paper's "actor variance", a diagonal covariance in its released code), rewritten by PBT.
+    """
+
+    def __init__(self, variance: float) -> None:
+        super().__init__()
+        self.register_buffer("variance", torch.tensor(float(variance)))
+
+    def forward(self, loc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return loc, self.variance.sqrt().expand_as(loc)
+
+
+def gaussian_entropy(variance: torch.Tensor, action_dim: int) -> torch.Tensor:
+    """Entropy of a diagonal Gaussian with equal variance in every dimension."""
+    return action_dim * 0.5 * (1.0 + torch.log(2 * math.pi * variance))
+
+
+def make_mlp(in_features: int, out_features: int, hidden: Sequence[int], activation: str) -> MLP:
+    return MLP(in_features=in_features, out_features=out_features, num_cells=list(hidden), activation_class=activation_class(activation))
+
+
+def make_gaussian_actor(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str, variance: float) -> ProbabilisticActor:
+    """``observation -> (loc, scale) -> action`` with a fixed-variance diagonal Gaussian."""
+    net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), FixedVarianceHead(variance))
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+    )
+
+
+def make_value_critic(obs_dim: int, hidden: Sequence[int], activation: str) -> ValueOperator:
+    return ValueOperator(make_mlp(obs_dim, 1, hidden, activation), in_keys=["observation"])

@@ -1,0 +1,283 @@
+"""PBRL-PPO: a population of PPO agents trained as one vectorized model.
+
+Per member: its own weights, observation statistics, Adam moments and step count, KL-adaptive
+learning rate, and three mutable hyperparameters (KL threshold, entropy coefficient, actor
+variance). The loss is TorchRL's ``ClipPPOLoss`` vmapped over the stacked members; advantages come
+from TorchRL's ``GAE`` on ``[n, envs, time]`` data; minibatches are drawn per member from that
+member's own data only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.modules import IndependentNormal
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
+from pbrl_torchrl.modules.policy import gaussian_entropy, make_gaussian_actor, make_value_critic
+from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
+from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
+from pbrl_torchrl.population.layout import as_member_major
+
+
+def ppo_hyperparameter_space(
+    kl_threshold: tuple[float, float, float] = (0.008, 0.016, 0.016),
+    entropy_coeff: tuple[float, float, float] = (1e-4, 1e-3, 1e-3),
+    actor_variance: tuple[float, float, float] = (0.3, 1.0, 1.0),
+) -> HyperparameterSpace:
+    """The paper's PBRL-PPO space (Table I): (low, high, baseline default) per key."""
+    return HyperparameterSpace(
+        [
+            Hyperparameter("kl_threshold", *kl_threshold, scale="linear", target="schedule"),
+            Hyperparameter("entropy_coeff", *entropy_coeff, scale="linear", target="loss"),
+            Hyperparameter("actor_variance", *actor_variance, scale="linear", target="policy"),
+        ]
+    )
+
+
+@dataclass
+class PPOSettings:
+    """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
+
+    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
+    activation: str = "elu"
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    critic_coeff: float = 1.0
+    loss_critic_type: str = "l2"
+    epochs: int = 4
+    minibatch_size: int = 256  # per member
+    max_grad_norm: float = 1.0
+    initial_lr: float = 5e-4
+    lr_factor: float = 1.5
+    min_lr: float = 1e-6
+    max_lr: float = 1e-2
+    normalize_observations: bool = True
+    normalize_advantage: bool = True
+    reward_scale: float = 1.0
+
+
+class PopulationGaussianPolicy(TensorDictModuleBase):
+    """Collection policy: per-member normalization, vmapped actor mean, fixed-variance sampling.
+
+    Reads ``observation`` shaped ``[n, k, obs]`` or flat ``[n * k, obs]`` (member blocks) and writes
+    ``action``, ``action_log_prob`` and ``loc`` in the same layout. Sampling happens outside
+    ``vmap`` so each member and env gets independent noise.
+    """
+
+    in_keys = ["observation"]
+    out_keys = ["action", "action_log_prob", "loc"]
+
+    def __init__(self, ppo: "PopulationPPO", deterministic: bool = False) -> None:
+        super().__init__()
+        self._ppo = [ppo]  # a list, so the policy does not register the population as a submodule
+        self.deterministic = deterministic
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        ppo = self._ppo[0]
+        obs = tensordict.get("observation")
+        lead = obs.shape[:-1]
+        member_obs = obs.reshape(ppo.num_members, -1, obs.shape[-1])
+        loc, scale = ppo.actor_mean_and_scale(ppo.normalizer.normalize(member_obs))
+        dist = IndependentNormal(loc, scale)
+        action = loc if self.deterministic else dist.sample()
+        log_prob = dist.log_prob(action)
+        tensordict.set("action", action.reshape(*lead, -1))
+        tensordict.set("action_log_prob", log_prob.reshape(lead))
+        tensordict.set("loc", loc.reshape(*lead, -1))
+        return tensordict
+
+
+class PopulationPPO:
+    """``n`` PPO members as one stacked model; implements :class:`~pbrl_torchrl.population.PopulationMembers`.
+
+    Args:
+        num_members: population size ``n``.
+        obs_dim, action_dim: flat observation and action sizes (actions in [-1, 1]).
+        settings: non-mutated PPO settings.
+        hyperparameters: ``TensorDict`` of batch ``[n]`` with the keys of ``space``.
+        space: the mutable hyperparameters (default: :func:`ppo_hyperparameter_space`).
+        seed: seeds weight initialisation (member ``i`` uses ``seed + i``) and minibatch sampling.
+    """
+
+    def __init__(
+        self,
+        num_members: int,
+        obs_dim: int,
+        action_dim: int,
+        settings: PPOSettings,
+        hyperparameters: TensorDict,
+        *,
+        space: HyperparameterSpace | None = None,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.num_members = num_members
+        self.obs_dim = obs_dim
+        self.action_dim = action_dim
+        self.settings = settings
+        self.space = space or ppo_hyperparameter_space()
+        self.space.check(hyperparameters)
+        self.hyperparameters = hyperparameters.clone()
+        self.device = torch.device(device)
+        losses = []
+        for i in range(num_members):
+            torch.manual_seed(seed + i)
+            losses.append(self._make_member_loss(float(hyperparameters["actor_variance"][i])))
+        self.loss = StackedLoss(losses, self._reduce_member_loss).to(self.device)
+        self.params = self.loss.params
+        self._actor_params_key = "actor_network_params"
+        self._variance_key = find_key(self.params, "variance", under="actor_network_params")
+        self._actor_mean_module = self.loss.base.actor_network.module[0]
+        self.gae = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=None, differentiable=False)
+        self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
+        self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
+        self.generator = torch.Generator().manual_seed(seed + 10_007)
+        self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
+        self._vmapped_value = torch.vmap(self._member_value, (0, 0))
+        self.apply_hyperparameters()
+
+    # -- construction ------------------------------------------------------------------------
+    def _make_member_loss(self, variance: float) -> ClipPPOLoss:
+        s = self.settings
+        actor = make_gaussian_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, variance)
+        critic = make_value_critic(self.obs_dim, s.hidden, s.activation)
+        # entropy_bonus=False: TorchRL's entropy path has a data-dependent branch (isfinite check)
+        # that vmap cannot trace; with a fixed-variance Gaussian the entropy is analytic and is
+        # added in _reduce_member_loss from the loss's own entropy_coeff buffer instead.
+        return ClipPPOLoss(
+            actor,
+            critic,
+            clip_epsilon=s.clip_epsilon,
+            entropy_bonus=False,
+            critic_coeff=s.critic_coeff,
+            loss_critic_type=s.loss_critic_type,
+            normalize_advantage=s.normalize_advantage,
+            reduction="none",
+        )
+
+    def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase) -> TensorDictBase:
+        base = self.loss.base
+        variance = base.actor_network.module[0].module[1].variance
+        entropy = gaussian_entropy(variance, self.action_dim)
+        return TensorDict(
+            {
+                "loss_objective": out["loss_objective"].mean(),
+                "loss_critic": out["loss_critic"].mean(),
+                "loss_entropy": -base.entropy_coeff * entropy,
+                "entropy": entropy.detach(),
+                "kl_approx": out["kl_approx"].detach(),
+                "clip_fraction": out["clip_fraction"].detach(),
+            }
+        )
+
+    # -- functional pieces (run inside vmap) ---------------------------------------------------
+    def _member_mean_and_scale(self, params: TensorDictBase, obs: torch.Tensor):
+        with params.to_module(self.loss.base.actor_network):
+            return self._actor_mean_module.module(obs)
+
+    def _member_value(self, params: TensorDictBase, obs: torch.Tensor) -> torch.Tensor:
+        critic = self.loss.base.critic_network
+        with params.to_module(critic):
+            return critic.module(obs)
+
+    def actor_mean_and_scale(self, member_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``member_obs`` is normalized, ``[n, B, obs]``; returns loc and scale ``[n, B, act]``."""
+        return self._vmapped_mean(self.params[self._actor_params_key], member_obs)
+
+    def values(self, member_obs: torch.Tensor) -> torch.Tensor:
+        return self._vmapped_value(self.params["critic_network_params"], member_obs)
+
+    def policy(self, deterministic: bool = False) -> PopulationGaussianPolicy:
+        """A TensorDict module for TorchRL collectors (``Collector(env, ppo.policy())``)."""
+        return PopulationGaussianPolicy(self, deterministic=deterministic)
+
+    # -- PopulationMembers protocol -------------------------------------------------------------
+    def member_state(self) -> Mapping[str, TensorDictBase]:
+        return {"params": self.params, "optimizer": self.optimizer.state, "normalizer": self.normalizer.state}
+
+    def apply_hyperparameters(self) -> None:
+        hp = self.hyperparameters
+        self.params["entropy_coeff"].data.copy_(hp["entropy_coeff"].to(self.params["entropy_coeff"].dtype))
+        variance = self.params.get(self._variance_key)
+        variance.data.copy_(hp["actor_variance"].to(variance.dtype))
+
+    @property
+    def learning_rate(self) -> torch.Tensor:
+        return self.optimizer.lr
+
+    # -- training -----------------------------------------------------------------------------
+    @torch.no_grad()
+    def prepare(self, batch: TensorDictBase) -> TensorDictBase:
+        """Member-major copy of ``batch`` with normalized observations, advantages and value targets.
+
+        Normalization uses the statistics the collection policy used (they are updated after the
+        update), so log-probabilities stay consistent with what the actor saw.
+        """
+        batch = as_member_major(batch, self.num_members)
+        data = batch.select("observation", "action", "action_log_prob", ("next", "observation"), ("next", "reward"), ("next", "done"), ("next", "terminated")).clone()
+        data.set("observation", self.normalizer.normalize(data["observation"]))
+        data.set(("next", "observation"), self.normalizer.normalize(data["next", "observation"]))
+        if self.settings.reward_scale != 1.0:
+            data.set(("next", "reward"), data["next", "reward"] * self.settings.reward_scale)
+        n = self.num_members
+        flat = lambda x: x.reshape(n, -1, x.shape[-1])  # noqa: E731
+        data.set("state_value", self.values(flat(data["observation"])).reshape(*data.batch_size, 1))
+        data.set(("next", "state_value"), self.values(flat(data["next", "observation"])).reshape(*data.batch_size, 1))
+        self.gae(data)
+        return data
+
+    def update(self, batch: TensorDictBase) -> TensorDict:
+        """One PPO iteration (epochs x per-member minibatches) on a collected batch.
+
+        Returns per-member metrics (batch ``[n]``): losses, KL, clip fraction, grad norm, lr.
+        """
+        s = self.settings
+        raw_obs = as_member_major(batch, self.num_members).get("observation")
+        data = self.prepare(batch).reshape(self.num_members, -1)
+        per_member = data.batch_size[1]
+        mb = min(s.minibatch_size, per_member)
+        num_minibatches = max(per_member // mb, 1)
+        members = torch.arange(self.num_members).unsqueeze(1)
+        params = self.optimizer.params
+        sums: dict[str, torch.Tensor] = {}
+        grad_norm_sum = torch.zeros(self.num_members)
+        steps = 0
+        for _ in range(s.epochs):
+            order = torch.argsort(torch.rand(self.num_members, per_member, generator=self.generator), dim=1)
+            for j in range(num_minibatches):
+                idx = order[:, j * mb:(j + 1) * mb]
+                minibatch = data[members, idx]
+                out = self.loss(minibatch)
+                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                self.optimizer.zero_grad()
+                total.sum().backward()  # members share no parameters: each gets its own gradient
+                grad_norm_sum += clip_grad_norm_per_member_(params, s.max_grad_norm).cpu()
+                self.optimizer.step()
+                for key, value in out.items():
+                    sums[key] = sums.get(key, 0) + value.detach()
+                steps += 1
+        metrics = TensorDict({k: v / steps for k, v in sums.items()}, batch_size=[self.num_members])
+        metrics["grad_norm"] = grad_norm_sum / steps
+        new_lr = adapt_learning_rate(
+            self.optimizer.lr,
+            metrics["kl_approx"],
+            self.hyperparameters["kl_threshold"],
+            factor=s.lr_factor,
+            min_lr=s.min_lr,
+            max_lr=s.max_lr,
+        )
+        self.optimizer.lr.copy_(new_lr)
+        metrics["lr"] = self.optimizer.lr.clone()
+        self.normalizer.update(raw_obs)
+        return metrics

@@ -1,0 +1,106 @@
+"""Mutation operators: the "explore" half of exploit-and-explore.
+
+Each operator maps the parents' hyperparameters (a ``TensorDict`` of batch ``[m]``) to mutated
+values for the ``m`` children, using only the generator it is given so a seeded run repeats.
+Values are clamped to the space's bounds afterwards unless ``clamp=False`` (the paper's released
+code let them drift unbounded).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+
+from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
+
+
+class Mutation:
+    """Base class: subclasses implement :meth:`_mutate`; clamping is shared."""
+
+    clamp: bool = True
+
+    def __call__(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
+        space.check(parents)
+        children = self._mutate(parents, space, generator)
+        return space.clamp(children) if self.clamp else children
+
+    def _mutate(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
+        raise NotImplementedError
+
+
+@dataclass
+class PerturbMutation(Mutation):
+    """Multiplies each value by a factor ~ U(low, high), or one of {low, high} with ``discrete=True``
+    (Ray Tune's and the paper's released code's variant)."""
+
+    low: float = 0.8
+    high: float = 1.2
+    discrete: bool = False
+    clamp: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0 < self.low < self.high:
+            raise ValueError(f"perturb factors need 0 < low < high, got low={self.low}, high={self.high}")
+
+    def _mutate(self, parents, space, generator):
+        out = {}
+        m = parents.batch_size[0]
+        for name in space.names:
+            if self.discrete:
+                pick = torch.rand(m, generator=generator, dtype=torch.float64) < 0.5
+                factor = torch.where(pick, torch.tensor(self.low, dtype=torch.float64), torch.tensor(self.high, dtype=torch.float64))
+            else:
+                factor = self.low + torch.rand(m, generator=generator, dtype=torch.float64) * (self.high - self.low)
+            out[name] = parents.get(name) * factor
+        return TensorDict(out, batch_size=parents.batch_size)
+
+
+@dataclass
+class ResampleMutation(Mutation):
+    """Draws fresh values from the prior (uniform, or log-uniform for log-scale keys)."""
+
+    clamp: bool = True
+
+    def _mutate(self, parents, space, generator):
+        return space.sample(parents.batch_size[0], generator)
+
+
+@dataclass
+class DexPBTMutation(Mutation):
+    """DexPBT (Petrenko et al., 2023): with probability ``prob`` a value is multiplied or divided
+    (50/50) by mu ~ U(mu_min, mu_max); otherwise it is kept."""
+
+    prob: float = 0.5
+    mu_min: float = 1.1
+    mu_max: float = 1.5
+    clamp: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.prob <= 1.0:
+            raise ValueError(f"DexPBT prob must be in [0, 1], got {self.prob}")
+        if not 1.0 <= self.mu_min < self.mu_max:
+            raise ValueError(f"DexPBT needs 1 <= mu_min < mu_max, got mu_min={self.mu_min}, mu_max={self.mu_max}")
+
+    def _mutate(self, parents, space, generator):
+        out = {}
+        m = parents.batch_size[0]
+        for name in space.names:
+            mutate = torch.rand(m, generator=generator, dtype=torch.float64) < self.prob
+            multiply = torch.rand(m, generator=generator, dtype=torch.float64) < 0.5
+            mu = self.mu_min + torch.rand(m, generator=generator, dtype=torch.float64) * (self.mu_max - self.mu_min)
+            factor = torch.where(multiply, mu, 1.0 / mu)
+            out[name] = torch.where(mutate, parents.get(name) * factor, parents.get(name))
+        return TensorDict(out, batch_size=parents.batch_size)
+
+
+MUTATIONS = {"perturb": PerturbMutation, "resample": ResampleMutation, "dexpbt": DexPBTMutation}
+
+
+def make_mutation(name: str, **kwargs) -> Mutation:
+    """Builds a mutation operator by config name (``perturb``, ``resample``, ``dexpbt``)."""
+    if name not in MUTATIONS:
+        raise ValueError(f"unknown mutation {name!r}; choose one of {sorted(MUTATIONS)}")
+    return MUTATIONS[name](**kwargs)
+

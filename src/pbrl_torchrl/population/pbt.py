@@ -1,0 +1,197 @@
+"""The PBT outer loop as a TorchRL trainer hook (also callable from a hand-written loop).
+
+``PopulationTrainer.step(batch)`` after every collection: it counts env steps per member, adds
+finished episodes to each member's fitness window, and once ``env_steps > n_start`` evolves every
+time the per-member step count crosses a multiple of ``n_evo`` (Algorithm 1 of the paper, with
+counts per member as in its released code). An evolution ranks members, copies each bottom member
+from a random top member (all per-member state), mutates the copied hyperparameters, writes them
+where they take effect, and records a :class:`~pbrl_torchrl.population.lineage.LineageEvent`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.trainers import TrainerHookBase
+
+from pbrl_torchrl.population.fitness import FitnessTracker
+from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
+from pbrl_torchrl.population.layout import as_member_major
+from pbrl_torchrl.population.lineage import LineageEvent, LineageTable
+from pbrl_torchrl.population.members import PopulationMembers, exploit_
+from pbrl_torchrl.population.mutation import Mutation
+from pbrl_torchrl.population.selection import ExploitPlan, plan_exploit, quantile_size
+
+EventSink = Callable[[int, int, str], None]
+
+
+class PopulationTrainer(TrainerHookBase):
+    """Exploit-and-explore over a :class:`PopulationMembers` population.
+
+    Args:
+        members: the algorithm's population (stacked state + hyperparameters).
+        space: declares the mutable hyperparameters.
+        mutation: the explore operator.
+        n_start: per-member env steps before the first evolution.
+        n_evo: per-member env steps between evolutions.
+        quantile: size of the top and bottom groups (0.25 in the paper).
+        seed: seeds the generator that ranks ties, picks parents and mutates.
+        enabled: ``False`` gives the baseline (n independent seeds, no evolution).
+        on_event: optional ``(iteration, env_steps, text)`` callback, e.g. a Rerun logger.
+    """
+
+    def __init__(
+        self,
+        members: PopulationMembers,
+        space: HyperparameterSpace,
+        mutation: Mutation,
+        *,
+        n_start: int,
+        n_evo: int,
+        quantile: float = 0.25,
+        seed: int = 0,
+        enabled: bool = True,
+        on_event: EventSink | None = None,
+        episode_return_key: tuple[str, ...] = ("next", "episode_reward"),
+        done_key: tuple[str, ...] = ("next", "done"),
+    ) -> None:
+        if n_start < 0:
+            raise ValueError(f"n_start must be >= 0, got {n_start}")
+        if n_evo <= 0:
+            raise ValueError(f"n_evo must be > 0, got {n_evo}")
+        quantile_size(members.num_members, quantile)  # validates the quantile
+        space.check(members.hyperparameters)
+        self.members = members
+        self.space = space
+        self.mutation = mutation
+        self.n_start = int(n_start)
+        self.n_evo = int(n_evo)
+        self.quantile = quantile
+        self.enabled = enabled and members.num_members > 1
+        self.on_event = on_event
+        self.episode_return_key = episode_return_key
+        self.done_key = done_key
+        self.generator = torch.Generator().manual_seed(seed)
+        self.fitness = FitnessTracker(members.num_members)
+        self.lineage = LineageTable()
+        self.env_steps = 0  # per member
+        self.iteration = 0
+        self.num_evolutions = 0
+        self.last_episode_returns = torch.full((members.num_members,), float("nan"), dtype=torch.float64)
+
+    @property
+    def num_members(self) -> int:
+        return self.members.num_members
+
+    # -- observing data ---------------------------------------------------------------------
+    def observe(self, batch: TensorDictBase) -> None:
+        """Counts the batch's env steps per member and records its finished episodes."""
+        batch = as_member_major(batch, self.num_members)
+        self.env_steps += batch[0].numel()
+        self.iteration += 1
+        done = batch.get(self.done_key, None)
+        returns = batch.get(self.episode_return_key, None)
+        if done is None or returns is None:
+            return
+        done = done.reshape(*batch.batch_size, -1).any(-1)
+        returns = returns.reshape(*batch.batch_size, -1).sum(-1)
+        if done.any():
+            member = torch.arange(self.num_members, device=done.device).view(-1, *[1] * (done.ndim - 1)).expand_as(done)
+            self.fitness.observe(member[done], returns[done])
+            # last finished return per member, for logging
+            flat_done = done.reshape(self.num_members, -1)
+            flat_ret = returns.reshape(self.num_members, -1).double().cpu()
+            mean = (flat_ret * flat_done.cpu()).sum(1) / flat_done.cpu().sum(1).clamp_min(1)
+            self.last_episode_returns = torch.where(flat_done.cpu().any(1), mean, torch.tensor(float("nan"), dtype=torch.float64))
+        else:
+            self.last_episode_returns = torch.full((self.num_members,), float("nan"), dtype=torch.float64)
+
+    def mark_failed(self, failed: torch.Tensor) -> None:
+        """Members flagged ``True`` get fitness -inf until the next evolution replaces them."""
+        self.fitness.failed |= failed.cpu().bool()
+
+    # -- evolving ---------------------------------------------------------------------------
+    def due(self, previous_steps: int) -> bool:
+        """True if the last batch crossed a multiple of ``n_evo`` after ``n_start``."""
+        return (
+            self.enabled
+            and self.env_steps > self.n_start
+            and self.env_steps // self.n_evo > previous_steps // self.n_evo
+        )
+
+    def evolve(self) -> ExploitPlan:
+        """Ranks, exploits and explores now (regardless of the schedule)."""
+        fitness = self.fitness.close_window()
+        plan = plan_exploit(fitness, self.quantile, self.generator)
+        if len(plan) == 0:
+            return plan
+        old = self.members.hyperparameters[plan.children].clone()
+        parents_hp = self.members.hyperparameters[plan.parents].clone()
+        new = self.mutation(parents_hp, self.space, self.generator)
+        exploit_(self.members, plan.children, plan.parents, new)
+        self.fitness.inherit(plan.children, plan.parents)
+        self.num_evolutions += 1
+        for j in range(len(plan)):
+            child, parent = int(plan.children[j]), int(plan.parents[j])
+            event = LineageEvent(
+                iteration=self.iteration,
+                env_steps=self.env_steps,
+                child=child,
+                parent=parent,
+                child_fitness=float(fitness[child]),
+                parent_fitness=float(fitness[parent]),
+                old_hyperparameters={k: float(old.get(k)[j]) for k in self.space.names},
+                new_hyperparameters={k: float(new.get(k)[j]) for k in self.space.names},
+            )
+            self.lineage.append(event)
+            if self.on_event is not None:
+                self.on_event(self.iteration, self.env_steps, event.describe())
+        return plan
+
+    def step(self, batch: TensorDictBase) -> ExploitPlan | None:
+        """``observe(batch)`` then evolve if due; returns the plan when an evolution happened."""
+        previous = self.env_steps
+        self.observe(batch)
+        if self.due(previous):
+            return self.evolve()
+        return None
+
+    # -- TorchRL Trainer integration --------------------------------------------------------
+    def register(self, trainer, name: str = "population_trainer") -> None:
+        """Observes every collected batch (``batch_process``) and evolves after the optimisation
+        steps of that batch (``post_steps``), so an exploit never lands mid-update."""
+        self._pending_previous: int | None = None
+
+        def _batch_process(batch: TensorDictBase) -> TensorDictBase:
+            self._pending_previous = self.env_steps
+            self.observe(batch)
+            return batch
+
+        def _post_steps() -> None:
+            if self._pending_previous is not None and self.due(self._pending_previous):
+                self.evolve()
+            self._pending_previous = None
+
+        trainer.register_op("batch_process", _batch_process)
+        trainer.register_op("post_steps", _post_steps)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "env_steps": self.env_steps,
+            "iteration": self.iteration,
+            "num_evolutions": self.num_evolutions,
+            "generator": self.generator.get_state(),
+            "fitness": self.fitness.state_dict(),
+            "lineage": self.lineage.state_dict(),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.env_steps = int(state_dict["env_steps"])
+        self.iteration = int(state_dict["iteration"])
+        self.num_evolutions = int(state_dict["num_evolutions"])
+        self.generator.set_state(state_dict["generator"])
+        self.fitness.load_state_dict(state_dict["fitness"])
+        self.lineage.load_state_dict(state_dict["lineage"])

@@ -1,0 +1,58 @@
+"""Ranking and the exploit plan: which bottom members are replaced by which top members.
+
+Quantile sizes: ``k = floor(n * quantile)``, raised to 1 for ``n >= 2`` so that small populations
+still evolve (n=2: the worse member copies the better one; n=3: 1 top, 1 mid, 1 bottom).
+``n = 1`` never evolves. Ties are broken by a random permutation drawn from the PBT generator, so
+equal fitnesses neither favour low member indices nor make a seeded run irreproducible.
+Non-finite fitness (NaN: no episode ever finished; -inf: a failed member) ranks last.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+def quantile_size(n: int, quantile: float) -> int:
+    """Number of members in the top (and in the bottom) group."""
+    if n < 1:
+        raise ValueError(f"population size must be >= 1, got {n}")
+    if not 0.0 < quantile <= 0.5:
+        raise ValueError(f"quantile must be in (0, 0.5], got {quantile}")
+    if n == 1:
+        return 0
+    return max(1, int(n * quantile))
+
+
+@dataclass(frozen=True)
+class ExploitPlan:
+    """The outcome of one evolution: ``children[j]`` is overwritten by ``parents[j]``."""
+
+    ranking: torch.Tensor  # member indices, best first
+    top: torch.Tensor
+    bottom: torch.Tensor
+    children: torch.Tensor
+    parents: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.children.numel())
+
+
+def rank_members(fitness: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Member indices sorted by fitness, best first, ties broken at random."""
+    score = fitness.double().nan_to_num(nan=float("-inf"), posinf=float("inf"), neginf=float("-inf"))
+    shuffle = torch.randperm(score.numel(), generator=generator)
+    order = torch.sort(score[shuffle], descending=True, stable=True).indices
+    return shuffle[order]
+
+
+def plan_exploit(fitness: torch.Tensor, quantile: float, generator: torch.Generator) -> ExploitPlan:
+    """Partitions into top / mid / bottom and draws a uniformly random top parent per bottom member."""
+    n = fitness.numel()
+    k = quantile_size(n, quantile)
+    ranking = rank_members(fitness, generator)
+    top, bottom = ranking[:k], ranking[n - k:] if k else ranking[:0]
+    picks = torch.randint(0, max(k, 1), (k,), generator=generator)
+    parents = top[picks] if k else top
+    return ExploitPlan(ranking=ranking, top=top, bottom=bottom, children=bottom.clone(), parents=parents)
