@@ -1,0 +1,234 @@
+"""Read the ``.rrd`` files written by :class:`~pbrl_torchrl.logging.RunLogger` back into pandas.
+
+Files are read chunk by chunk with ``rr.chunk.RrdReader(path).stream()``, which
+also works on a file whose writer was killed (no footer: it reads up to the
+last complete message). This needs only ``pyarrow`` (a rerun-sdk dependency);
+``ChunkStore.reader()`` would need the optional ``datafusion`` package.
+
+Several paths are treated as consecutive segments of one run, in the order
+given (``run.rrd``, ``run.1.rrd``, ... after a resume). With
+``overlap="truncate"`` (default), rows of an earlier segment at or after the
+first iteration of a later segment are dropped: a resumed run restarts from a
+checkpoint and re-logs those iterations, so the later segment is the history
+that happened. ``overlap="keep"`` concatenates everything as is.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import rerun as rr
+
+from .rerun_logger import EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT
+
+__all__ = [
+    "read_member_scalars",
+    "read_population_scalars",
+    "read_events",
+    "read_run",
+    "recording_id",
+    "segment_paths",
+    "group_segments",
+]
+
+PathsLike = str | Path | Sequence[str | Path]
+Overlap = Literal["truncate", "keep"]
+
+_MEMBER_COLUMNS = ["iteration", "env_steps", "metric", "member", "value"]
+_POP_COLUMNS = ["iteration", "env_steps", "metric", "value"]
+_EVENT_COLUMNS = ["iteration", "env_steps", "text", "level"]
+_MEMBER_LEAF = re.compile(r"^m(\d+)$")
+
+
+def _as_paths(paths: PathsLike) -> list[Path]:
+    if isinstance(paths, (str, Path)):
+        return [Path(paths)]
+    out = [Path(p) for p in paths]
+    if not out:
+        raise ValueError("no paths given")
+    return out
+
+
+def recording_id(path: str | Path) -> str:
+    """Recording id of the (first) recording in an ``.rrd`` file."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        recs = rr.chunk.RrdReader(str(path)).recordings()
+    if not recs:
+        raise ValueError(f"{path}: no recording in file")
+    return recs[0].recording_id
+
+
+def segment_paths(path: str | Path) -> list[Path]:
+    """``run.rrd`` -> ``[run.rrd, run.1.rrd, run.2.rrd, ...]`` (those that exist, in order)."""
+    path = Path(path)
+    out = [path] if path.exists() else []
+    stem, suffix = path.stem, path.suffix or ".rrd"
+    pat = re.compile(rf"^{re.escape(stem)}\.(\d+){re.escape(suffix)}$")
+    numbered = sorted(
+        (int(m.group(1)), p) for p in path.parent.glob(f"{stem}.*{suffix}") if (m := pat.match(p.name))
+    )
+    return out + [p for _, p in numbered]
+
+
+def _flat(col: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
+    """A list<...> column with one value per row -> (values, row mask of rows that had one)."""
+    if isinstance(col, pa.ChunkedArray):
+        col = col.combine_chunks()
+    lengths = col.value_lengths().fill_null(0).to_numpy(zero_copy_only=False)
+    ok = lengths == 1
+    if not ok.all():
+        col = col.filter(pa.array(ok))
+    return col.flatten(), ok
+
+
+def _read_file(path: Path) -> dict[str, pd.DataFrame]:
+    """One pass over a file's temporal chunks -> member / population / event frames.
+
+    ``collect()`` compacts the many small chunks of a batched writer (one per
+    entity per flush) into a few per entity before they are converted.
+    """
+    mem: dict[str, list] = {k: [] for k in ("iteration", "env_steps", "metric", "member", "value")}
+    pop: dict[str, list] = {k: [] for k in ("iteration", "env_steps", "metric", "value")}
+    ev: dict[str, list] = {k: [] for k in ("iteration", "env_steps", "text", "level")}
+    with warnings.catch_warnings():
+        # a live or killed writer's file has no footer yet: stream() reads up to the last
+        # complete message, which is what we want; do not warn on every read
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = rr.chunk.RrdReader(str(path))
+    store = reader.stream().filter(is_static=False, has_timeline="iteration").collect()
+    for chunk in store.stream():
+        entity = chunk.entity_path
+        if entity.startswith(MEMBERS_ROOT + "/"):
+            kind = "member"
+        elif entity.startswith(POPULATION_ROOT + "/"):
+            kind = "pop"
+        elif entity == EVENTS_PATH:
+            kind = "event"
+        else:
+            continue
+        rb = chunk.to_record_batch()
+        names = rb.schema.names
+        if "env_steps" not in names:
+            continue
+        iters = rb.column("iteration").to_numpy(zero_copy_only=False).astype(np.int64)
+        steps = rb.column("env_steps").to_numpy(zero_copy_only=False).astype(np.int64)
+        if kind in ("member", "pop"):
+            if "Scalars:scalars" not in names:
+                continue
+            vals, ok = _flat(rb.column("Scalars:scalars"))
+            vals = vals.to_numpy(zero_copy_only=False).astype(np.float64)
+            k = len(vals)
+            if kind == "member":
+                metric, _, leaf = entity[len(MEMBERS_ROOT) + 1 :].rpartition("/")
+                m = _MEMBER_LEAF.match(leaf)
+                if not metric or m is None:
+                    continue
+                mem["member"].append(np.full(k, int(m.group(1)), dtype=np.int64))
+                out = mem
+            else:
+                metric = entity[len(POPULATION_ROOT) + 1 :]
+                out = pop
+            out["iteration"].append(iters[ok])
+            out["env_steps"].append(steps[ok])
+            out["metric"].append(np.full(k, metric, dtype=object))
+            out["value"].append(vals)
+        else:
+            if "TextLog:text" not in names:
+                continue
+            text, ok = _flat(rb.column("TextLog:text"))
+            if "TextLog:level" in names:
+                level = [(v[0] if v else "INFO") for v in rb.column("TextLog:level").to_pylist()]
+                level = [lv for lv, keep in zip(level, ok) if keep]
+            else:
+                level = ["INFO"] * len(text)
+            ev["iteration"].append(iters[ok])
+            ev["env_steps"].append(steps[ok])
+            ev["text"].append(np.asarray(text.to_pylist(), dtype=object))
+            ev["level"].append(np.asarray(level, dtype=object))
+
+    def frame(parts: dict[str, list], cols: list[str]) -> pd.DataFrame:
+        if not parts["iteration"]:
+            return _empty(cols)
+        return pd.DataFrame({c: np.concatenate(parts[c]) for c in cols})
+
+    return {
+        "members": frame(mem, _MEMBER_COLUMNS),
+        "population": frame(pop, _POP_COLUMNS),
+        "events": frame(ev, _EVENT_COLUMNS),
+    }
+
+
+def _empty(cols: list[str]) -> pd.DataFrame:
+    dtypes = {
+        "iteration": "int64",
+        "env_steps": "int64",
+        "metric": "object",
+        "member": "int64",
+        "value": "float64",
+        "text": "object",
+        "level": "object",
+    }
+    return pd.DataFrame({c: pd.Series(dtype=dtypes[c]) for c in cols})
+
+
+def _sort(df: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    return df.sort_values(keys, kind="stable").reset_index(drop=True)
+
+
+def read_run(paths: PathsLike, overlap: Overlap = "truncate") -> dict[str, pd.DataFrame]:
+    """Read every table of a run (one pass per file): keys ``members``, ``population``, ``events``."""
+    if overlap not in ("truncate", "keep"):
+        raise ValueError("overlap must be 'truncate' or 'keep'")
+    segs = [_read_file(p) for p in _as_paths(paths)]
+    if overlap == "truncate" and len(segs) > 1:
+        # First iteration of each segment (over all its tables); earlier segments are cut there.
+        starts = []
+        for seg in segs:
+            firsts = [int(df["iteration"].min()) for df in seg.values() if len(df)]
+            starts.append(min(firsts) if firsts else None)
+        for i in range(len(segs)):
+            later = [s for s in starts[i + 1 :] if s is not None]
+            if later:
+                cut = min(later)
+                segs[i] = {k: df[df["iteration"] < cut] for k, df in segs[i].items()}
+    out: dict[str, pd.DataFrame] = {}
+    for key, cols, sort_keys in (
+        ("members", _MEMBER_COLUMNS, ["metric", "member", "iteration"]),
+        ("population", _POP_COLUMNS, ["metric", "iteration"]),
+        ("events", _EVENT_COLUMNS, ["iteration"]),
+    ):
+        parts = [seg[key] for seg in segs if len(seg[key])]
+        df = pd.concat(parts, ignore_index=True) if parts else _empty(cols)
+        out[key] = _sort(df, sort_keys)
+    return out
+
+
+def read_member_scalars(paths: PathsLike, overlap: Overlap = "truncate") -> pd.DataFrame:
+    """Long table of per-member scalars: iteration, env_steps, metric, member (int), value."""
+    return read_run(paths, overlap)["members"]
+
+
+def read_population_scalars(paths: PathsLike, overlap: Overlap = "truncate") -> pd.DataFrame:
+    """Long table of population scalars: iteration, env_steps, metric, value."""
+    return read_run(paths, overlap)["population"]
+
+
+def read_events(paths: PathsLike, overlap: Overlap = "truncate") -> pd.DataFrame:
+    """PBT events in logging order: iteration, env_steps, text, level."""
+    return read_run(paths, overlap)["events"]
+
+
+def group_segments(paths: Iterable[str | Path]) -> dict[str, list[Path]]:
+    """Group paths by recording id (segments of one run share it), keeping the given order."""
+    groups: dict[str, list[Path]] = {}
+    for p in paths:
+        groups.setdefault(recording_id(p), []).append(Path(p))
+    return groups
