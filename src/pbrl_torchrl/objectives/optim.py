@@ -40,8 +40,8 @@ class PopulationAdam:
         if any(p.shape[0] != n for p in self.params):
             raise ValueError("every parameter must have the member dimension first, with the same size")
         self.num_members = n
-        lr = torch.as_tensor(lr, dtype=torch.float32)
-        lr = lr.clone().reshape(n) if lr.numel() == n else torch.full((n,), float(lr))
+        lr = torch.as_tensor(lr, dtype=torch.float64)
+        lr = lr.clone().reshape(n) if lr.numel() == n else torch.full((n,), float(lr), dtype=torch.float64)
         self.betas = betas
         self.eps = eps
         self.state = TensorDict(

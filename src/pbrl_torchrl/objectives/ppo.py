@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
+from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import gaussian_entropy, make_gaussian_actor, make_value_critic
@@ -166,15 +167,13 @@ class PopulationPPO:
             reduction="none",
         )
 
-    def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase) -> TensorDictBase:
-        base = self.loss.base
-        variance = base.actor_network.module[0].module[1].variance
-        entropy = gaussian_entropy(variance, self.action_dim)
+    def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+        entropy = gaussian_entropy(params.get(self._variance_key), self.action_dim)
         return TensorDict(
             {
                 "loss_objective": out["loss_objective"].mean(),
                 "loss_critic": out["loss_critic"].mean(),
-                "loss_entropy": -base.entropy_coeff * entropy,
+                "loss_entropy": -params["entropy_coeff"] * entropy,
                 "entropy": entropy.detach(),
                 "kl_approx": out["kl_approx"].detach(),
                 "clip_fraction": out["clip_fraction"].detach(),
@@ -281,3 +280,21 @@ class PopulationPPO:
         metrics["lr"] = self.optimizer.lr.clone()
         self.normalizer.update(raw_obs)
         return metrics
+
+
+class PopulationPPOStepper(OptimizationStepper):
+    """Runs :meth:`PopulationPPO.update` as the optimisation step of TorchRL's ``Trainer``.
+
+    TorchRL's default stepper sums the losses and clips the gradient norm globally, which would
+    let one member's gradient scale every other member's; this stepper keeps clipping per member.
+    Use it with ``optim_steps_per_batch=1``: one call is a whole PPO iteration (epochs x minibatches).
+    """
+
+    def __init__(self, ppo: PopulationPPO) -> None:
+        self.ppo = ppo
+        self.last_metrics: TensorDict | None = None
+
+    def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        metrics = self.ppo.update(sub_batch)
+        self.last_metrics = metrics
+        return metrics.apply(lambda x: x.float().mean(), batch_size=[])

@@ -24,8 +24,9 @@ class StackedLoss(nn.Module):
     Args:
         losses: identically structured loss modules (one per member; they may differ in their
             initial weights and coefficient buffers).
-        reduce: maps one member's raw loss output TensorDict (with ``reduction="none"``) to the
-            scalars to return; it runs inside ``vmap``.
+        reduce: ``reduce(out, data, params)`` maps one member's raw loss output (with
+            ``reduction="none"``), its data and its parameters to the scalars to return; it runs
+            inside ``vmap`` (read coefficients from ``params``, not from module attributes).
         randomness: ``vmap`` randomness mode ("same" is required by TorchRL's in-place samplers).
     """
 
@@ -50,7 +51,7 @@ class StackedLoss(nn.Module):
     def _member_forward(self, params: TensorDictBase, data: TensorDictBase) -> TensorDictBase:
         with params.to_module(self.base):
             out = self.base(data)
-        return self._reduce(out, data)
+        return self._reduce(out, data, params)
 
     def forward(self, data: TensorDictBase) -> TensorDictBase:
         """``data`` has batch ``[n, ...]``; returns a TensorDict of batch ``[n]``."""
@@ -62,11 +63,18 @@ class StackedLoss(nn.Module):
         """The stacked tensors that require gradients (loss coefficient buffers excluded)."""
         return [p for p in self.params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
 
-    def member_module(self, member: int) -> LossModule:
-        """A standalone loss module holding member ``member``'s current weights and buffers (a copy)."""
-        module = copy.deepcopy(self.base)
-        self.params[member].detach().clone().to_module(module)
-        return module
+    def member_networks(self, member: int) -> dict[str, nn.Module]:
+        """Standalone copies of the loss's networks (``actor_network``, ``critic_network``...)
+        holding member ``member``'s current weights and buffers, e.g. to build a reference loss."""
+        networks = {}
+        member_params = self.params[member].detach().clone()
+        for key in member_params.keys():
+            if isinstance(key, str) and key.endswith("_params") and not key.startswith("target_"):
+                name = key[: -len("_params")]
+                module = copy.deepcopy(getattr(self.base, name))
+                member_params[key].to_module(module)
+                networks[name] = module
+        return networks
 
 
 def find_key(params: TensorDictBase, suffix: str, under: str | None = None) -> tuple[str, ...]:

@@ -1,0 +1,75 @@
+"""Config -> objects: the env, the hyperparameter space, the mutation and the population."""
+
+from __future__ import annotations
+
+import torch
+from torchrl.envs import EnvBase
+
+from pbrl_torchrl.envs import make_env
+from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.population import HyperparameterSpace, Mutation, make_mutation
+from pbrl_torchrl.population.hyperparameters import Hyperparameter
+from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig
+
+
+def build_env(cfg: RunConfig) -> EnvBase:
+    n, k = cfg.population.size, cfg.env.envs_per_member
+    return make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed, **cfg.env.kwargs)
+
+
+def env_dims(env: EnvBase) -> tuple[int, int]:
+    """(observation size, action size) of a flat-vector env."""
+    obs_spec = env.observation_spec.get("observation", None)
+    if obs_spec is None:
+        raise ConfigError(f"env has no 'observation' entry; its observation keys are {list(env.observation_spec.keys())}")
+    return int(obs_spec.shape[-1]), int(env.full_action_spec["action"].shape[-1])
+
+
+def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig) -> HyperparameterSpace:
+    """The algorithm's space with the config's per-key (low, high, default, scale) overrides."""
+    specs = []
+    unknown = set(pop.hyperparameters) - set(space.names)
+    if unknown:
+        raise ConfigError(
+            f"population.hyperparameters: unknown key(s) {sorted(unknown)}; this algorithm mutates {space.names}"
+        )
+    for spec in space:
+        r = pop.hyperparameters.get(spec.name)
+        if r is None:
+            specs.append(spec)
+            continue
+        try:
+            specs.append(Hyperparameter(spec.name, r.low, r.high, r.default, scale=r.scale, target=spec.target))
+        except ValueError as err:
+            raise ConfigError(f"population.hyperparameters.{spec.name}: {err}") from None
+    return HyperparameterSpace(specs)
+
+
+def build_mutation(pop: PopulationConfig) -> Mutation:
+    if pop.mutation == "perturb":
+        return make_mutation("perturb", low=pop.perturb_low, high=pop.perturb_high, discrete=pop.perturb_discrete, clamp=pop.clamp)
+    if pop.mutation == "dexpbt":
+        return make_mutation("dexpbt", prob=pop.dexpbt_prob, mu_min=pop.dexpbt_mu_min, mu_max=pop.dexpbt_mu_max, clamp=pop.clamp)
+    return make_mutation("resample", clamp=pop.clamp)
+
+
+def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, seed: int):
+    """Prior draws for an evolving population (Algorithm 1), the defaults for a baseline."""
+    if pop.init == "sample" and pop.evolve:
+        return space.sample(pop.size, torch.Generator().manual_seed(seed + 7919))
+    return space.defaults(pop.size)
+
+
+def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
+    space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population)
+    p = cfg.ppo
+    settings = PPOSettings(
+        hidden=list(p.hidden), activation=p.activation, gamma=p.gamma, gae_lambda=p.gae_lambda,
+        clip_epsilon=p.clip_epsilon, critic_coeff=p.critic_coeff, loss_critic_type=p.loss_critic_type,
+        epochs=p.epochs, minibatch_size=p.minibatch_size, max_grad_norm=p.max_grad_norm, initial_lr=p.initial_lr,
+        lr_factor=p.lr_factor, min_lr=p.min_lr, max_lr=p.max_lr, normalize_observations=p.normalize_observations,
+        normalize_advantage=p.normalize_advantage, reward_scale=p.reward_scale,
+    )
+    hp = initial_hyperparameters(space, cfg.population, cfg.seed)
+    ppo = PopulationPPO(cfg.population.size, obs_dim, action_dim, settings, hp, space=space, seed=cfg.seed, device=cfg.env.device)
+    return ppo, space

@@ -1,0 +1,272 @@
+"""Typed run configuration: YAML recipes plus ``key.sub=value`` overrides, checked before any work.
+
+Every section is a dataclass; loading walks the dataclasses, so an unknown key fails with the
+closest valid name and a value of the wrong type or out of range fails naming the key and what is
+allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration key or value is invalid; the message names it and what is allowed."""
+
+
+@dataclass
+class EnvConfig:
+    name: str = "gym:Pendulum-v1"
+    envs_per_member: int = 8
+    device: str = "cpu"
+    kwargs: dict = field(default_factory=dict)
+
+
+@dataclass
+class HyperparameterRange:
+    low: float
+    high: float
+    default: float
+    scale: Literal["linear", "log"] = "linear"
+
+
+@dataclass
+class PopulationConfig:
+    size: int = 4
+    evolve: bool = True
+    n_start: int = 10_000_000  # per-member env steps (paper: 1e7; Franka nut pick 2e5)
+    n_evo: int = 2_000_000  # per-member env steps (paper: 2e6; Franka nut pick 1e5)
+    quantile: float = 0.25
+    mutation: Literal["perturb", "resample", "dexpbt"] = "perturb"
+    clamp: bool = True
+    perturb_low: float = 0.8
+    perturb_high: float = 1.2
+    perturb_discrete: bool = False
+    dexpbt_prob: float = 0.5
+    dexpbt_mu_min: float = 1.1
+    dexpbt_mu_max: float = 1.5
+    init: Literal["sample", "default"] = "sample"  # initial hyperparameters: prior draw or defaults
+    hyperparameters: dict[str, HyperparameterRange] = field(default_factory=dict)  # overrides of the space
+
+
+@dataclass
+class PPOConfig:
+    horizon: int = 32
+    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
+    activation: Literal["elu", "relu", "tanh"] = "elu"
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    critic_coeff: float = 1.0
+    loss_critic_type: Literal["l2", "l1", "smooth_l1"] = "l2"
+    epochs: int = 4
+    minibatch_size: int = 256
+    max_grad_norm: float = 1.0
+    initial_lr: float = 5e-4
+    lr_factor: float = 1.5
+    min_lr: float = 1e-6
+    max_lr: float = 1e-2
+    normalize_observations: bool = True
+    normalize_advantage: bool = True
+    reward_scale: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    total_env_steps: int = 100_000  # per member
+    run_dir: str = "runs"
+    log_flush_every: int = 10
+    checkpoint_every: int = 50  # iterations; 0 = only at the end
+    progress: bool = True
+    threads: int = 0  # torch intra-op threads; 0 = leave torch's default
+
+
+@dataclass
+class RunConfig:
+    name: str = "run"
+    seed: int = 0
+    algorithm: Literal["ppo"] = "ppo"
+    env: EnvConfig = field(default_factory=EnvConfig)
+    population: PopulationConfig = field(default_factory=PopulationConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def validate(self) -> "RunConfig":
+        """Range checks that types alone cannot express; raises :class:`ConfigError`."""
+        _positive(self, "env.envs_per_member", self.env.envs_per_member)
+        _positive(self, "population.size", self.population.size)
+        if self.population.n_start < 0:
+            raise ConfigError(f"population.n_start must be >= 0 (per-member env steps), got {self.population.n_start}")
+        _positive(self, "population.n_evo", self.population.n_evo)
+        if not 0 < self.population.quantile <= 0.5:
+            raise ConfigError(f"population.quantile must be in (0, 0.5], got {self.population.quantile}")
+        if not 0 < self.population.perturb_low < self.population.perturb_high:
+            raise ConfigError(
+                f"population.perturb_low/perturb_high need 0 < low < high, got {self.population.perturb_low}, {self.population.perturb_high}"
+            )
+        if not 0 <= self.population.dexpbt_prob <= 1:
+            raise ConfigError(f"population.dexpbt_prob must be in [0, 1], got {self.population.dexpbt_prob}")
+        if not 1 <= self.population.dexpbt_mu_min < self.population.dexpbt_mu_max:
+            raise ConfigError("population.dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max")
+        for key, r in self.population.hyperparameters.items():
+            if not r.low < r.high:
+                raise ConfigError(f"population.hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
+            if r.scale == "log" and r.low <= 0:
+                raise ConfigError(f"population.hyperparameters.{key}: log scale needs low > 0, got {r.low}")
+        p = self.ppo
+        for name in ("horizon", "epochs", "minibatch_size"):
+            _positive(self, f"ppo.{name}", getattr(p, name))
+        if not p.hidden or any(h < 1 for h in p.hidden):
+            raise ConfigError(f"ppo.hidden must be a non-empty list of positive layer widths, got {p.hidden}")
+        frames = self.env.envs_per_member * p.horizon
+        if p.minibatch_size > frames:
+            raise ConfigError(
+                f"ppo.minibatch_size ({p.minibatch_size}) exceeds the frames per member per iteration "
+                f"(env.envs_per_member * ppo.horizon = {frames})"
+            )
+        if frames % p.minibatch_size:
+            raise ConfigError(
+                f"ppo.minibatch_size ({p.minibatch_size}) must divide env.envs_per_member * ppo.horizon ({frames})"
+            )
+        if not 0 < p.gamma <= 1 or not 0 <= p.gae_lambda <= 1:
+            raise ConfigError(f"ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1], got {p.gamma}, {p.gae_lambda}")
+        if not 0 < p.min_lr <= p.initial_lr <= p.max_lr:
+            raise ConfigError(f"ppo learning rates need 0 < min_lr <= initial_lr <= max_lr, got {p.min_lr}, {p.initial_lr}, {p.max_lr}")
+        if p.lr_factor <= 1:
+            raise ConfigError(f"ppo.lr_factor must be > 1, got {p.lr_factor}")
+        for name in ("clip_epsilon", "max_grad_norm", "reward_scale"):
+            _positive(self, f"ppo.{name}", getattr(p, name))
+        _positive(self, "train.total_env_steps", self.train.total_env_steps)
+        if self.train.checkpoint_every < 0:
+            raise ConfigError(f"train.checkpoint_every must be >= 0, got {self.train.checkpoint_every}")
+        _positive(self, "train.log_flush_every", self.train.log_flush_every)
+        return self
+
+
+def _positive(cfg: RunConfig, key: str, value: float) -> None:
+    if not value > 0:
+        raise ConfigError(f"{key} must be > 0, got {value!r}")
+
+
+# -- building dataclasses from plain data --------------------------------------------------------
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if origin in (list, dict):
+        return str(tp).replace("typing.", "")
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a mapping of {tp.__name__} fields, got {value!r}")
+        return _build(tp, value, key)
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{key} must be {_type_name(tp)}; got {value!r}")
+        return value
+    if origin is list:
+        (item,) = get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be a list of {_type_name(item)}, got {value!r}")
+        return [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        args = get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a mapping, got {value!r}")
+        if not args:
+            return dict(value)
+        return {str(k): _coerce(v, args[1], f"{key}.{k}") for k, v in value.items()}
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return int(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def _build(cls: type, data: dict, prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        full = f"{prefix}.{key}" if prefix else str(key)
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f"; did you mean {(prefix + '.' if prefix else '') + close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown config key {full!r}{hint} Valid keys here: {', '.join(names)}")
+        kwargs[key] = _coerce(value, hints[key], full)
+    try:
+        return cls(**kwargs)
+    except TypeError as err:
+        raise ConfigError(f"{prefix or 'config'}: {err}") from None
+
+
+def _set_dotted(data: dict, dotted: str, value: Any) -> None:
+    keys = dotted.split(".")
+    node = data
+    for k in keys[:-1]:
+        node = node.setdefault(k, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {dotted!r}: {k!r} is not a section")
+    node[keys[-1]] = value
+
+
+def parse_overrides(overrides: list[str]) -> list[tuple[str, Any]]:
+    """``["ppo.epochs=8", "env.name=gym:Hopper-v5"]`` -> ``[("ppo.epochs", 8), ...]`` (YAML-typed values)."""
+    parsed = []
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key.sub=value")
+        key, raw = item.split("=", 1)
+        parsed.append((key.strip(), yaml.safe_load(raw) if raw.strip() else ""))
+    return parsed
+
+
+def config_from_dict(data: dict) -> RunConfig:
+    return _build(RunConfig, data).validate()
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
+    """Reads a recipe YAML (or the defaults when ``path`` is None) and applies overrides."""
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.exists():
+            raise ConfigError(f"config file {str(path)!r} does not exist")
+        loaded = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"config file {str(path)!r} must hold a mapping at top level")
+        data = loaded
+    for key, value in parse_overrides(overrides or []):
+        _set_dotted(data, key, value)
+    return config_from_dict(data)
+
+
+def config_to_dict(cfg: RunConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def dump_config(cfg: RunConfig, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
