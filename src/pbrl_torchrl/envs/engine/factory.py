@@ -1,0 +1,34 @@
+"""Turns a Task class into a registry factory, so ``make_env("humanoid", num_envs=..., **kw)`` works."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from collections.abc import Callable
+
+import torch
+
+from pbrl_torchrl.envs.engine.env import MujocoBatchEnv
+from pbrl_torchrl.envs.engine.task import Task
+
+_ENV_ARGS = frozenset(inspect.signature(MujocoBatchEnv.__init__).parameters) - {"self", "task", "num_envs", "device", "seed"}
+
+
+def task_env_factory(task_cls: type[Task]) -> Callable[..., MujocoBatchEnv]:
+    """A factory taking ``num_envs``, ``device``, ``seed``, MujocoBatchEnv's options and the task's fields."""
+
+    def factory(*, num_envs: int, device: str | torch.device = "cpu", seed: int | None = None, **kwargs) -> MujocoBatchEnv:
+        env_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in _ENV_ARGS}
+        if dataclasses.is_dataclass(task_cls):
+            known = {f.name for f in dataclasses.fields(task_cls)}
+            unknown = sorted(set(kwargs) - known)
+            if unknown:
+                raise ValueError(
+                    f"unknown option(s) {unknown} for {task_cls.__name__}; "
+                    f"env options: {sorted(_ENV_ARGS)}, task options: {sorted(known)}"
+                )
+        return MujocoBatchEnv(task_cls(**kwargs), num_envs, device=device, seed=seed, **env_kwargs)
+
+    factory.__name__ = f"make_{task_cls.__name__}"
+    factory.__doc__ = f"Builds a MujocoBatchEnv running {task_cls.__name__}."
+    return factory
