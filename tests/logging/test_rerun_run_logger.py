@@ -21,6 +21,9 @@ import torch
 
 from pbrl_torchrl.logging import (
     RunLogger,
+    compact_rrd,
+    group_segments,
+    next_segment_path,
     read_events,
     read_member_scalars,
     read_population_scalars,
@@ -124,9 +127,13 @@ def test_population_scalars_and_events(tmp_path, writer):
 
 
 def test_segments_concatenate_and_resume_truncates(tmp_path):
-    first, second = tmp_path / "run.rrd", tmp_path / "run.1.rrd"
+    first = tmp_path / "run.rrd"
+    assert next_segment_path(first) == first
     _write_run(first, recording_id="seg")  # iterations 0..11
+    second = next_segment_path(first)
+    assert second == tmp_path / "run.1.rrd"
     _write_run(second, recording_id="seg", iters=range(8, 16), offset=0.5)  # resumed at 8
+    assert next_segment_path(first) == tmp_path / "run.2.rrd"
     assert segment_paths(first) == [first, second]
     assert recording_id(second) == "seg"
 
@@ -143,6 +150,11 @@ def test_segments_concatenate_and_resume_truncates(tmp_path):
     assert ev["text"].tolist()[-1] == "done" and ev["iteration"].tolist()[-1] == 15
     both = read_run([first, second])
     assert both["population"]["iteration"].max() == 15
+
+    other = _write_run(tmp_path / "other.rrd", recording_id="other").path
+    with pytest.raises(ValueError, match="recording id"):
+        read_member_scalars([first, other])
+    assert group_segments([first, other, second]) == {"seg": [first, second], "other": [other]}
 
 
 def _member_chunks(path: Path) -> list:
@@ -240,6 +252,8 @@ def test_file_of_killed_writer_reads_back(tmp_path):
     np.testing.assert_array_equal(got[got["member"] == 1]["value"], -np.arange(7.0))
     assert read_events(path)["text"].tolist() == ["before kill"]
     assert recording_id(path) == "killed"
+    fixed = compact_rrd(path, tmp_path / "fixed.rrd")  # a killed file can be rewritten whole
+    pd.testing.assert_frame_equal(read_member_scalars(fixed), got)
 
 
 def test_disabled_rerun_is_a_quiet_no_op(tmp_path, monkeypatch):
@@ -256,3 +270,38 @@ def test_disabled_rerun_is_a_quiet_no_op(tmp_path, monkeypatch):
     lg.close()
     assert list(lg.metrics_seen) == ["kl"]
     assert not path.exists()
+
+
+def test_close_compact_keeps_data_and_merges_chunks(tmp_path):
+    plain, packed = tmp_path / "plain.rrd", tmp_path / "packed.rrd"
+    for path, compact in ((plain, False), (packed, True)):
+        lg = RunLogger(path, N, recording_id="c", flush_every=2)
+        for it in range(ITERS):
+            lg.log_member_scalars(it, 1000 * it, _member_values(it))
+            lg.log_event(it, 1000 * it, f"e{it}")
+        lg.close(compact=compact)
+    pd.testing.assert_frame_equal(read_member_scalars(packed), read_member_scalars(plain))
+    pd.testing.assert_frame_equal(read_events(packed), read_events(plain))
+    assert recording_id(packed) == "c"
+    assert len(_member_chunks(packed)) == 3 * N  # one per series
+    assert len(_member_chunks(plain)) > 5 * 3 * N  # one per series per flush (6 flushes)
+    assert packed.stat().st_size < plain.stat().st_size
+    assert rr.chunk.RrdReader(str(packed)).blueprints()  # rebuilt blueprint present
+
+
+def _rerun_cli() -> str | None:
+    import shutil
+
+    cand = Path(sys.executable).parent / "rerun"
+    return str(cand) if cand.exists() else shutil.which("rerun")
+
+
+@pytest.mark.skipif(_rerun_cli() is None, reason="rerun CLI not installed")
+def test_rerun_cli_verifies_the_file(tmp_path, writer):
+    # The viewer's own loader: catches chunks the Python readback would accept but Rerun rejects
+    # (e.g. a NaN written as a null float inside a Scalars list).
+    path = tmp_path / "run.rrd"
+    _write_run(path, flush_every=4)
+    res = subprocess.run([_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "verified without error" in res.stdout + res.stderr

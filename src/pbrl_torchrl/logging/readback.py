@@ -187,7 +187,15 @@ def read_run(paths: PathsLike, overlap: Overlap = "truncate") -> dict[str, pd.Da
     """Read every table of a run (one pass per file): keys ``members``, ``population``, ``events``."""
     if overlap not in ("truncate", "keep"):
         raise ValueError("overlap must be 'truncate' or 'keep'")
-    segs = [_read_file(p) for p in _as_paths(paths)]
+    paths = _as_paths(paths)
+    if len(paths) > 1:
+        ids = {str(p): recording_id(p) for p in paths}
+        if len(set(ids.values())) > 1:
+            raise ValueError(
+                f"segments of one run must share a recording id, got {ids}; "
+                "use group_segments() to split several runs"
+            )
+    segs = [_read_file(p) for p in paths]
     if overlap == "truncate" and len(segs) > 1:
         # First iteration of each segment (over all its tables); earlier segments are cut there.
         starts = []

@@ -6,16 +6,28 @@ nothing is sent over the network.
 
 Layout of the recording::
 
-    /members/<metric>/m00 .. m<n-1>   Scalars, one series per member
+    /members/<metric>/m00 .. m<n-1>   Scalars, one series per member (+ static SeriesLines: color, name)
     /population/<metric>              Scalars, population-level
     /events                           TextLog, PBT events (exploit/explore, ...)
 
 Every temporal row carries two sequence timelines, ``iteration`` and
-``env_steps``. Rows are buffered in memory and written column-wise with
-``send_columns`` every ``flush_every`` iterations (and on :meth:`RunLogger.flush`
-/ :meth:`RunLogger.close`), so the per-iteration cost is a few dictionary
-appends. A writer that dies loses at most the unflushed rows; everything
-already flushed reads back with :mod:`pbrl_torchrl.logging.readback`.
+``env_steps``. Rows are buffered in memory and written every ``flush_every``
+iterations (and on :meth:`RunLogger.flush` / :meth:`RunLogger.close`), one
+chunk per entity per flush: population scalars and events with
+``send_columns``; member scalars (n x metrics series) as one Arrow record
+batch turned into one chunk per entity by ``rr.chunk.Chunk.from_record_batch``
+and queued with ``rr.send_chunks`` -- the same chunks ``send_columns`` makes,
+at a fraction of the per-series Python cost (``member_writer="send_columns"``
+keeps the per-series reference path). Between flushes a call costs a dict
+lookup and one stacked tensor copy. A writer that dies loses at most the
+unflushed rows; everything flushed reads back with
+:mod:`pbrl_torchrl.logging.readback`.
+
+Cost (2 shared CPU cores, 16 members x 15 metrics, ``tests/logging/bench_logging_cost.py``):
+about 1 ms per iteration at ``flush_every=10`` (send_columns: about 5 ms), about
+0.3 ms at 50. Each chunk costs ~1.4 kB in the file, so flush_every=10 writes
+~35 kB per iteration for 240 series; :func:`compact_rrd` / ``close(compact=True)``
+merges them afterwards (~5x smaller).
 
 Blueprint: the file is opened with a minimal default blueprint (population
 view + event log). Member metrics are only known once they are logged, so
@@ -25,6 +37,9 @@ for the population scalars, and a ``TextLogView`` of ``/events``) is sent with
 ``send_blueprint(make_active=True, make_default=True)``. When the file is
 opened in the viewer, the last blueprint sent wins (it is both the active and
 the default one), so the layout always covers every metric in the file.
+
+With Rerun disabled (env ``RERUN=off``, as the test suite's conftest sets),
+a RunLogger warns once, writes no file and drops its buffers at each flush.
 """
 
 from __future__ import annotations
@@ -32,8 +47,8 @@ from __future__ import annotations
 import colorsys
 import re
 import sys
-import warnings
 import uuid
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -43,8 +58,17 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-
-__all__ = ["RunLogger", "APPLICATION_ID", "member_name", "MEMBERS_ROOT", "POPULATION_ROOT", "EVENTS_PATH"]
+__all__ = [
+    "RunLogger",
+    "APPLICATION_ID",
+    "member_name",
+    "make_blueprint",
+    "compact_rrd",
+    "next_segment_path",
+    "MEMBERS_ROOT",
+    "POPULATION_ROOT",
+    "EVENTS_PATH",
+]
 
 APPLICATION_ID = "pbrl_torchrl"
 MEMBERS_ROOT = "/members"
@@ -68,7 +92,7 @@ def _scalar_field(entity: str) -> pa.Field:
     """Arrow field carrying the same component descriptor that ``rr.Scalars.columns`` writes."""
     return pa.field(
         f"{entity}:Scalars:scalars",
-        pa.float64(),  # plain values: from_record_batch wraps them as one-element lists
+        pa.list_(pa.float64()),
         metadata={
             "rerun:entity_path": entity,
             "rerun:archetype": "rerun.archetypes.Scalars",
@@ -107,6 +131,79 @@ def _member_colors(n: int) -> list[tuple[int, int, int]]:
         tuple(int(255 * c) for c in colorsys.hsv_to_rgb(i / n, 0.75, 0.9))  # type: ignore[misc]
         for i in range(n)
     ]
+
+
+def make_blueprint(
+    member_metrics: list[str], member_names: list[str], has_population: bool = True
+) -> rrb.Blueprint:
+    """Grid of ``TimeSeriesView`` (one per member metric, all members overlaid; one for
+    ``/population``) above a ``TextLogView`` of ``/events``; time panel on ``env_steps``."""
+    views: list[Any] = [
+        rrb.TimeSeriesView(
+            origin=f"{MEMBERS_ROOT}/{m}",
+            # exact members only: a metric "a" must not swallow a nested metric "a/b"
+            contents=[f"$origin/{mm}" for mm in member_names],
+            name=m,
+        )
+        for m in member_metrics
+    ]
+    if has_population:
+        views.append(rrb.TimeSeriesView(origin=POPULATION_ROOT, name="population"))
+    events = rrb.TextLogView(origin=EVENTS_PATH, name="PBT events")
+    root = rrb.Vertical(rrb.Grid(*views, name="metrics"), events, row_shares=[4, 1]) if views else rrb.Vertical(events)
+    return rrb.Blueprint(root, rrb.TimePanel(timeline="env_steps"), auto_views=False)
+
+
+def next_segment_path(path: str | Path) -> Path:
+    """Where a resumed run writes: ``run.rrd`` if free, else the first free ``run.<k>.rrd`` (k >= 1)."""
+    path = Path(path)
+    if not path.exists():
+        return path
+    suffix = path.suffix or ".rrd"
+    k = 1
+    while (cand := path.with_name(f"{path.stem}.{k}{suffix}")).exists():
+        k += 1
+    return cand
+
+
+def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
+    """Rewrite a RunLogger file with its many small chunks merged (same recording id).
+
+    A batched writer emits one chunk per series per flush (~1.4 kB each); merging
+    shrinks a file ~5x and speeds up reading. The blueprint is rebuilt from the
+    entity paths. ``out=None`` replaces ``path`` atomically. Works on a killed
+    writer's file too (it then gains a footer).
+    """
+    path = Path(path)
+    target = Path(out) if out is not None else path
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = rr.chunk.RrdReader(str(path))
+        recs = reader.recordings()
+    if not recs:
+        raise ValueError(f"{path}: no recording in file")
+    store = reader.stream(store=recs[0]).collect()
+    metrics: dict[str, None] = {}
+    members: dict[str, None] = {}
+    has_pop = False
+    for chunk in store.stream():
+        e = chunk.entity_path
+        if e.startswith(MEMBERS_ROOT + "/"):
+            metric, _, leaf = e[len(MEMBERS_ROOT) + 1 :].rpartition("/")
+            if metric and _MEMBER_RE.match(leaf):
+                metrics.setdefault(metric, None)
+                members.setdefault(leaf, None)
+        has_pop = has_pop or e.startswith(POPULATION_ROOT + "/")
+    tmp = target.with_name(target.name + ".compacting")
+    rec = rr.RecordingStream(application_id=recs[0].application_id, recording_id=recs[0].recording_id)
+    if not rr.is_enabled(recording=rec):
+        raise RuntimeError("Rerun is disabled (RERUN env var): cannot rewrite the file")
+    rec.save(str(tmp), default_blueprint=make_blueprint(list(metrics), sorted(members), has_pop))
+    rr.send_chunks(store, recording=rec)
+    rec.flush()
+    rec.disconnect()
+    tmp.replace(target)
+    return target
 
 
 class RunLogger:
@@ -169,7 +266,7 @@ class RunLogger:
 
         self._rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=self.recording_id)
         #: False when Rerun is disabled (env ``RERUN=off``): calls validate and track
-        #: ``metrics_seen`` but nothing is buffered or written and no file is created.
+        #: ``metrics_seen``, buffers are dropped at each flush, no file is created.
         self.enabled = bool(rr.is_enabled(recording=self._rec))
         if self.enabled:
             self._rec.save(str(self.path), default_blueprint=self._make_blueprint([], True))
@@ -341,8 +438,9 @@ class RunLogger:
         ``rerun:entity_path``) in one native call and ``send_chunks`` queues them in
         another; this is ~5-8x cheaper than one ``send_columns`` per entity. A NaN
         becomes a null cell: the row has no ``Scalars`` value for that member (nothing
-        logged there, the viewer draws no point, readback skips it); a series with
-        no value at all in the flush gets no chunk.
+        logged there, as with a component not logged at a row; the viewer draws no
+        point, readback skips it); a series with no value at all in the flush gets
+        no chunk.
         """
         its, ess, names, mat = self._member_matrix(rows)
         R, K, n = mat.shape
@@ -351,7 +449,17 @@ class RunLogger:
         present = np.flatnonzero(~nan.all(axis=1))
         if present.size == 0:
             return
-        values = pa.array(flat.ravel(), mask=nan.ravel() if nan.any() else None, type=pa.float64())
+        # One list<double> array for every cell: a NaN cell is a null, empty list (the Scalars
+        # component is absent at that row), never a list holding a null float -- Rerun's
+        # Float64 is non-nullable and `rerun rrd verify` rejects [null].
+        ok = ~nan.ravel()
+        offsets = np.zeros(K * n * R + 1, dtype=np.int32)
+        np.cumsum(ok, out=offsets[1:])
+        cells = pa.ListArray.from_arrays(
+            pa.array(offsets, type=pa.int32()),
+            pa.array(flat.ravel()[ok], type=pa.float64()),
+            mask=pa.array(~ok) if not ok.all() else None,
+        )
         fields = [_INDEX_FIELDS["iteration"], _INDEX_FIELDS["env_steps"]]
         arrays = [pa.array(its, type=pa.int64()), pa.array(ess, type=pa.int64())]
         new_entities = []
@@ -363,7 +471,7 @@ class RunLogger:
                 field = self._fields[entity] = _scalar_field(entity)
                 new_entities.append((entity, m))
             fields.append(field)
-            arrays.append(values.slice(int(c) * R, R))
+            arrays.append(cells.slice(int(c) * R, R))
         self._style_new_entities(new_entities)
         batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
         rr.send_chunks(rr.chunk.Chunk.from_record_batch(batch), recording=self._rec)
@@ -415,25 +523,7 @@ class RunLogger:
     # ------------------------------------------------------------------ blueprint
 
     def _make_blueprint(self, member_metrics: list[str], has_population: bool) -> rrb.Blueprint:
-        views: list[Any] = [
-            rrb.TimeSeriesView(
-                origin=f"{MEMBERS_ROOT}/{m}",
-                # exact members only: a metric "a" must not swallow a nested metric "a/b"
-                contents=[f"$origin/{mm}" for mm in self.member_names],
-                name=m,
-            )
-            for m in member_metrics
-        ]
-        if has_population:
-            views.append(rrb.TimeSeriesView(origin=POPULATION_ROOT, name="population"))
-        events = rrb.TextLogView(origin=EVENTS_PATH, name="PBT events")
-        grid = rrb.Grid(*views, name="metrics") if views else None
-        root = rrb.Vertical(grid, events, row_shares=[4, 1]) if grid is not None else rrb.Vertical(events)
-        return rrb.Blueprint(
-            root,
-            rrb.TimePanel(timeline="env_steps"),
-            auto_views=False,
-        )
+        return make_blueprint(member_metrics, self.member_names, has_population)
 
     def _maybe_send_blueprint(self) -> None:
         key = (tuple(self.metrics_seen), bool(self.population_metrics_seen))
@@ -456,8 +546,12 @@ class RunLogger:
     def closed(self) -> bool:
         return self._closed
 
-    def close(self) -> None:
-        """Flush everything, send the final blueprint and finalize the file (idempotent)."""
+    def close(self, compact: bool = False) -> None:
+        """Flush everything, send the final blueprint and finalize the file (idempotent).
+
+        ``compact=True`` then rewrites the file with merged chunks (:func:`compact_rrd`):
+        ~5x smaller, costs about 1.5 ms per logged iteration of 16 x 15 series.
+        """
         if self._closed:
             return
         self._write()
@@ -465,6 +559,8 @@ class RunLogger:
             self._rec.flush()
             self._rec.disconnect()  # closes the file sink: writes the RRD footer
         self._closed = True
+        if compact and self.enabled:
+            compact_rrd(self.path)
 
     def __enter__(self) -> RunLogger:
         return self
