@@ -1,10 +1,8 @@
-import os
 import warnings
 
 import pytest
 import torch
 
-os.environ.setdefault("RERUN", "off")
 warnings.filterwarnings("ignore", category=FutureWarning)
 warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
 

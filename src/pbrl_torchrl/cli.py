@@ -11,8 +11,11 @@ def _train(args: argparse.Namespace) -> int:
     from pbrl_torchrl.recipes.config import ConfigError, load_config
     from pbrl_torchrl.recipes.train import train
 
+    config, overrides = args.config, list(args.overrides)
+    if config is not None and "=" in config and not Path(config).exists():
+        config, overrides = None, [config, *overrides]  # `pbrl train key=value ...` uses the defaults
     try:
-        cfg = load_config(args.config, args.overrides)
+        cfg = load_config(config, overrides)
     except ConfigError as err:
         print(f"pbrl train: config error: {err}", file=sys.stderr)
         return 2
@@ -26,25 +29,24 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.logging import segment_paths
     from pbrl_torchrl.plotting import plot_run, plot_runs
 
     runs = [Path(r) for r in args.runs]
-    for run in runs:
-        if not (run / "run.rrd").exists() and not run.suffix == ".rrd":
-            print(f"pbrl plot: {run} has no run.rrd", file=sys.stderr)
-            return 2
-    out = Path(args.out) if args.out else (runs[0] if runs[0].is_dir() else runs[0].parent) / "plots"
+    missing = [str(r) for r in runs if not (r / "run.rrd").is_file()]
+    if missing:
+        print(f"pbrl plot: no run.rrd in {', '.join(missing)} (pass run directories, e.g. runs/<name>)", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else runs[0] / "plots"
     out.mkdir(parents=True, exist_ok=True)
-    written = []
+    written: list[Path] = []
+    curves: dict[str, list[Path]] = {}
     for run in runs:
-        written += list(plot_run(run, out / run.name) or [])
-    labels = {}
-    for run in runs:
-        label = args.label_by_dir and run.name or _label(run)
-        labels.setdefault(label, []).extend(sorted(run.glob("run*.rrd")) if run.is_dir() else [run])
-    comparison = out / f"{args.metric}.png"
-    plot_runs(labels, metric=args.metric, out=comparison)
-    written.append(comparison)
+        segments = segment_paths(run / "run.rrd")
+        written += plot_run(segments, out / run.name)
+        label = run.name if args.label_by_dir else _label(run)
+        curves.setdefault(label, []).extend(segments)
+    written.append(plot_runs(curves, metric=args.metric, out=out / f"{args.metric.replace('/', '__')}.png"))
     for path in written:
         print(path)
     return 0

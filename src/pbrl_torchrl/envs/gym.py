@@ -24,10 +24,6 @@ from torchrl.envs import (
 def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int | None = None, **make_kwargs) -> EnvBase:
     """A TorchRL env over ``num_envs`` gymnasium ``env_id`` copies, actions in [-1, 1], float32
     observations, with ``episode_reward`` and ``step_count`` tracked for fitness and logging."""
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as err:
-        raise ValueError(f"unknown gymnasium env id {env_id!r}: {err}") from None
     vector = gym.vector.SyncVectorEnv(
         [lambda: gym.make(env_id, **make_kwargs) for _ in range(num_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,

@@ -38,20 +38,33 @@ def registered_envs() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def check_env_name(name: str) -> None:
+    """Raises ``ValueError`` naming the valid choices if ``name`` is not a buildable env."""
+    if name.startswith("gym:"):
+        import gymnasium as gym
+
+        try:
+            gym.spec(name[len("gym:"):])
+        except gym.error.Error as err:
+            raise ValueError(f"unknown gymnasium env id {name[len('gym:'):]!r}: {err}") from None
+        return
+    _import_builtin_tasks()
+    if name.lower() not in _REGISTRY:
+        raise ValueError(
+            f"unknown env {name!r}; registered: {sorted(_REGISTRY)} or 'gym:<gymnasium id>' (e.g. 'gym:Pendulum-v1')"
+        )
+
+
 def make_env(name: str, *, num_envs: int, device: str = "cpu", seed: int | None = None, **kwargs) -> EnvBase:
     """Builds the env called ``name`` with a flat batch of ``num_envs`` environments."""
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    check_env_name(name)
     if name.startswith("gym:"):
         from pbrl_torchrl.envs.gym import make_gym_env
 
         return make_gym_env(name[len("gym:"):], num_envs=num_envs, device=device, seed=seed, **kwargs)
-    _import_builtin_tasks()
-    factory = _REGISTRY.get(name.lower())
-    if factory is None:
-        raise ValueError(
-            f"unknown env {name!r}; registered: {sorted(_REGISTRY)} or 'gym:<gymnasium id>' (e.g. 'gym:Pendulum-v1')"
-        )
+    factory = _REGISTRY[name.lower()]
     return factory(num_envs=num_envs, device=device, seed=seed, **kwargs)
 
 

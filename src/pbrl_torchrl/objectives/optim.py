@@ -61,29 +61,43 @@ class PopulationAdam:
 
     @torch.no_grad()
     def step(self, active: torch.Tensor | None = None) -> None:
-        """One Adam step for every member with ``active[i]`` (default: all)."""
+        """One Adam step for every member with ``active[i]`` (default: all).
+
+        Inactive members (e.g. a member whose loss went non-finite) keep their parameters,
+        moments and step count bit-identical.
+        """
         beta1, beta2 = self.betas
-        n = self.num_members
-        active = torch.ones(n, dtype=torch.bool) if active is None else active.bool().cpu()
+        live = [i for i, p in enumerate(self.params) if p.grad is not None]
+        if not live:
+            return
+        all_active = active is None or bool(active.all())
+        if not all_active:
+            saved = self.state.clone()
+            saved_params = [self.params[i].data.clone() for i in live]
         step = self.state["step"]
-        step.add_(active.to(step.dtype))
-        bias1 = 1 - beta1 ** step
-        bias2_sqrt = (1 - beta2 ** step).sqrt()
+        step.add_(1)
+        bias1 = 1 - beta1**step
+        bias2_sqrt = (1 - beta2**step).sqrt()
         step_size = self.lr.double() / bias1
-        for i, p in enumerate(self.params):
-            if p.grad is None:
-                continue
-            grad = p.grad
-            m = self.state["exp_avg", str(i)]
-            v = self.state["exp_avg_sq", str(i)]
-            act = _member_view(active, p).to(p.device)
-            new_m = torch.lerp(m, grad, 1 - beta1)
-            new_v = v * beta2 + grad * grad * (1 - beta2)
-            denom = new_v.sqrt() / _member_view(bias2_sqrt, p).to(p.device, p.dtype) + self.eps
-            new_p = p.data - _member_view(step_size, p).to(p.device, p.dtype) * (new_m / denom)
-            m.copy_(torch.where(act, new_m, m))
-            v.copy_(torch.where(act, new_v, v))
-            p.data.copy_(torch.where(act, new_p, p.data))
+        params = [self.params[i].data for i in live]
+        grads = [self.params[i].grad for i in live]
+        exp_avgs = [self.state["exp_avg", str(i)] for i in live]
+        exp_avg_sqs = [self.state["exp_avg_sq", str(i)] for i in live]
+        # the same arithmetic as torch.optim.Adam's single-tensor path, with per-member scalars
+        torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+        torch._foreach_mul_(exp_avg_sqs, beta2)
+        torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
+        denom = torch._foreach_sqrt(exp_avg_sqs)
+        torch._foreach_div_(denom, [_member_view(bias2_sqrt, p).to(p.device, p.dtype) for p in params])
+        torch._foreach_add_(denom, self.eps)
+        update = torch._foreach_div(exp_avgs, denom)
+        torch._foreach_mul_(update, [_member_view(step_size, p).to(p.device, p.dtype) for p in params])
+        torch._foreach_sub_(params, update)
+        if not all_active:
+            keep = ~active.bool().cpu()
+            self.state[keep] = saved[keep]
+            for p, old in zip(params, saved_params):
+                p[keep.to(p.device)] = old[keep.to(p.device)]
 
 
 @torch.no_grad()

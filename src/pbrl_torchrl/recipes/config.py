@@ -100,6 +100,12 @@ class RunConfig:
 
     def validate(self) -> "RunConfig":
         """Range checks that types alone cannot express; raises :class:`ConfigError`."""
+        from pbrl_torchrl.envs.registry import check_env_name
+
+        try:
+            check_env_name(self.env.name)
+        except ValueError as err:
+            raise ConfigError(f"env.name: {err}") from None
         _positive(self, "env.envs_per_member", self.env.envs_per_member)
         _positive(self, "population.size", self.population.size)
         if self.population.n_start < 0:
