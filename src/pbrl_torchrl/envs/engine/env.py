@@ -93,7 +93,8 @@ class MujocoBatchEnv(EnvBase):
         self.unstable_per_env = torch.zeros(num_envs, dtype=torch.long, device=pdev)
         self.physics.reset(None)
         self.physics.forward(None)
-        self._make_specs(int(task.observation(self.physics.views).shape[-1]))
+        self._last_obs = task.observation(self.physics.views).to(torch.float32)  # (B, obs_dim), as last output
+        self._make_specs(int(self._last_obs.shape[-1]))
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
@@ -172,7 +173,7 @@ class MujocoBatchEnv(EnvBase):
         env_ids = self._ids_to_reset(tensordict)
         if env_ids is None or env_ids.numel():
             self._reset_envs(env_ids)
-        return self._reset_output()
+        return self._reset_output(env_ids)
 
     # -- public extras -----------------------------------------------------------------------
     @property
@@ -196,7 +197,7 @@ class MujocoBatchEnv(EnvBase):
         qvel = torch.as_tensor(qvel, dtype=torch.float64, device=pdev).reshape(n, m.nv)
         self._write_state(ids, qpos, qvel)
         self.physics.forward(ids)
-        return self._reset_output()
+        return self._reset_output(ids)
 
     # -- internals ---------------------------------------------------------------------------
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
@@ -269,8 +270,9 @@ class MujocoBatchEnv(EnvBase):
 
         if set(terms) != set(self.task.reward_terms):
             raise RuntimeError(f"task returned reward terms {sorted(terms)}, declared {sorted(self.task.reward_terms)}")
+        self._last_obs = obs.to(torch.float32)
         data = {
-            "observation": obs.to(torch.float32).reshape(*bs, -1),
+            "observation": self._last_obs.reshape(*bs, -1),
             "reward_terms": {k: col(v.to(torch.float32)) for k, v in terms.items()},
             "terminated": col(terminated),
             "truncated": col(truncated),
@@ -284,8 +286,14 @@ class MujocoBatchEnv(EnvBase):
             out = out.consolidate().to(self.device, non_blocking=True)  # one transfer for every leaf
         return out
 
-    def _reset_output(self) -> TensorDictBase:
-        obs = self.task.observation(self.physics.views)
+    def _reset_output(self, env_ids: torch.Tensor | None) -> TensorDictBase:
+        """Reset-style output; the observation is recomputed only for ``env_ids`` (all if None)."""
+        if env_ids is None:
+            obs = self.task.observation(self.physics.views)
+        else:  # the others still hold their last output's observation
+            obs = self._last_obs.clone()
+            views = {k: v[env_ids] for k, v in self.physics.views.items()}
+            obs[env_ids] = self.task.observation(views).to(obs.dtype)
         b, pdev = self.num_envs, self.physics.device
         no = torch.zeros(b, dtype=torch.bool, device=pdev)
         zero = torch.zeros(b, dtype=torch.float64, device=pdev)

@@ -17,15 +17,9 @@ STATE_FIELDS = ("qpos", "qvel", "ctrl")
 # Outputs that only a step computes (via the rnePost plugin); they read zero after reset/forward,
 # as in gymnasium, where mj_resetData zeroes them and mj_forward leaves them alone.
 POST_STEP_FIELDS = frozenset({"cfrc_ext"})
-# MuJoCo warnings that mean a simulation's state can no longer be trusted.
-UNSTABLE_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_CONTACTFULL,
-    mujoco.mjtWarning.mjWARN_CNSTRFULL,
-    mujoco.mjtWarning.mjWARN_BADQPOS,
-    mujoco.mjtWarning.mjWARN_BADQVEL,
-    mujoco.mjtWarning.mjWARN_BADQACC,
-    mujoco.mjtWarning.mjWARN_BADCTRL,
-)
+# MuJoCo warnings that mean a simulation's state can no longer be trusted: every warning but
+# mjWARN_INERTIA (a compile-time one), i.e. CONTACTFULL, CNSTRFULL, BADQPOS, BADQVEL, BADQACC, BADCTRL.
+UNSTABLE_WARNINGS = slice(int(mujoco.mjtWarning.mjWARN_INERTIA) + 1, int(mujoco.mjtWarning.mjNWARNING))
 
 
 def default_nthread() -> int:
@@ -89,12 +83,11 @@ class MjBatchBackend:
                 views[name] = bound
         self.views = views
         self._warning = _view(self.batch.warning)  # (B, mjNWARNING, 2): (last info, count)
-        self._warning_ids = torch.tensor([int(w) for w in UNSTABLE_WARNINGS])
         self._seen = self._warning_counts()
         self._model_fields: dict[str, torch.Tensor] = {}
 
     def _warning_counts(self) -> torch.Tensor:
-        return self._warning[:, self._warning_ids, 1].clone()
+        return self._warning[:, UNSTABLE_WARNINGS, 1].clone()
 
     def step(self, nstep: int) -> torch.Tensor:
         failed = None

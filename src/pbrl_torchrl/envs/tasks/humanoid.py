@@ -49,7 +49,7 @@ class HumanoidTask(Task):
 
     def _mass_center_xy(self, s: State) -> torch.Tensor:
         # gymnasium: (body_mass . xipos) / sum(body_mass), from data "before"/"after" the step
-        return (torch.einsum("b,nbj->nj", self._mass, s["xipos"]) / self._mass_total)[:, :2]
+        return (torch.matmul(self._mass, s["xipos"]) / self._mass_total)[:, :2]
 
     def _healthy(self, s: State) -> torch.Tensor:
         z, (lo, hi) = s["qpos"][:, 2], self.healthy_z_range
