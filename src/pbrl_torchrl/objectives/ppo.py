@@ -20,6 +20,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.trainers import OptimizationStepper
 
+from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import gaussian_entropy, make_gaussian_actor, make_value_critic
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
@@ -214,6 +215,24 @@ class PopulationPPO:
     @property
     def learning_rate(self) -> torch.Tensor:
         return self.optimizer.lr
+
+    def state_dict(self) -> dict:
+        """Plain-tensor state (``weights_only``-loadable): everything needed to continue training."""
+        return {
+            "params": to_plain(self.params),
+            "optimizer": to_plain(self.optimizer.state),
+            "normalizer": to_plain(self.normalizer.state),
+            "hyperparameters": to_plain(self.hyperparameters),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        load_plain_into_(self.params, state["params"])
+        load_plain_into_(self.optimizer.state, state["optimizer"])
+        load_plain_into_(self.normalizer.state, state["normalizer"])
+        load_plain_into_(self.hyperparameters, state["hyperparameters"])
+        self.generator.set_state(state["generator"])
+        self.apply_hyperparameters()
 
     # -- training -----------------------------------------------------------------------------
     @torch.no_grad()

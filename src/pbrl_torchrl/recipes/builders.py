@@ -60,6 +60,10 @@ def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, s
     return space.defaults(pop.size)
 
 
+def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
+    return build_ppo(cfg, *env_dims(env))[0]
+
+
 def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
     space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population)
     p = cfg.ppo

@@ -16,6 +16,8 @@ from typing import Any, Literal, get_args, get_origin
 
 import yaml
 
+from pbrl_torchrl.recipes.offpolicy_config import DDPGConfig, SACConfig
+
 
 class ConfigError(ValueError):
     """A configuration key or value is invalid; the message names it and what is allowed."""
@@ -92,10 +94,12 @@ class TrainConfig:
 class RunConfig:
     name: str = "run"
     seed: int = 0
-    algorithm: Literal["ppo"] = "ppo"
+    algorithm: Literal["ppo", "sac", "ddpg"] = "ppo"
     env: EnvConfig = field(default_factory=EnvConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
     def validate(self) -> "RunConfig":
@@ -126,6 +130,36 @@ class RunConfig:
                 raise ConfigError(f"population.hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
             if r.scale == "log" and r.low <= 0:
                 raise ConfigError(f"population.hyperparameters.{key}: log scale needs low > 0, got {r.low}")
+        if self.algorithm == "ppo":
+            self._validate_ppo()
+        else:
+            self._validate_offpolicy(self.algorithm, getattr(self, self.algorithm))
+        _positive(self, "train.total_env_steps", self.train.total_env_steps)
+        if self.train.checkpoint_every < 0:
+            raise ConfigError(f"train.checkpoint_every must be >= 0, got {self.train.checkpoint_every}")
+        _positive(self, "train.log_flush_every", self.train.log_flush_every)
+        return self
+
+    @property
+    def horizon(self) -> int:
+        """Env steps per member env per iteration, for the configured algorithm."""
+        return getattr(self, self.algorithm).horizon
+
+    def _validate_offpolicy(self, name: str, c: SACConfig | DDPGConfig) -> None:
+        for key in ("horizon", "batch_size", "buffer_size", "epochs", "n_step"):
+            _positive(self, f"{name}.{key}", getattr(c, key))
+        if not c.hidden or any(h < 1 for h in c.hidden):
+            raise ConfigError(f"{name}.hidden must be a non-empty list of positive layer widths, got {c.hidden}")
+        if not 0 < c.tau <= 1:
+            raise ConfigError(f"{name}.tau must be in (0, 1], got {c.tau}")
+        if not 0 < c.gamma <= 1:
+            raise ConfigError(f"{name}.gamma must be in (0, 1], got {c.gamma}")
+        if c.warmup_steps < 0 or c.max_grad_norm < 0:
+            raise ConfigError(f"{name}.warmup_steps and {name}.max_grad_norm must be >= 0")
+        if c.activation not in ("elu", "relu", "tanh"):
+            raise ConfigError(f"{name}.activation must be one of 'elu', 'relu', 'tanh'; got {c.activation!r}")
+
+    def _validate_ppo(self) -> None:
         p = self.ppo
         for name in ("horizon", "epochs", "minibatch_size"):
             _positive(self, f"ppo.{name}", getattr(p, name))
@@ -149,11 +183,6 @@ class RunConfig:
             raise ConfigError(f"ppo.lr_factor must be > 1, got {p.lr_factor}")
         for name in ("clip_epsilon", "max_grad_norm", "reward_scale"):
             _positive(self, f"ppo.{name}", getattr(p, name))
-        _positive(self, "train.total_env_steps", self.train.total_env_steps)
-        if self.train.checkpoint_every < 0:
-            raise ConfigError(f"train.checkpoint_every must be >= 0, got {self.train.checkpoint_every}")
-        _positive(self, "train.log_flush_every", self.train.log_flush_every)
-        return self
 
 
 def _positive(cfg: RunConfig, key: str, value: float) -> None:

@@ -18,8 +18,9 @@ from torchrl.collectors import Collector
 from pbrl_torchrl.checkpoint import save_atomic, to_plain
 from pbrl_torchrl.logging import RunLogger
 from pbrl_torchrl.population import PopulationTrainer, as_member_major
-from pbrl_torchrl.recipes.builders import build_env, build_mutation, build_ppo, env_dims
-from pbrl_torchrl.recipes.config import RunConfig, dump_config
+from pbrl_torchrl.recipes.algorithms import build_algorithm
+from pbrl_torchrl.recipes.builders import build_env, build_mutation
+from pbrl_torchrl.recipes.config import RunConfig, config_to_dict, dump_config
 
 
 @dataclass
@@ -63,7 +64,8 @@ def _episode_stats(batch, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     data = as_member_major(batch, n)
     done = data.get(("next", "done")).reshape(n, -1)
     ret = data.get(("next", "episode_reward")).reshape(n, -1)
-    length = data.get(("next", "step_count")).reshape(n, -1).to(ret.dtype)
+    length = data.get(("next", "step_count"), None)
+    length = torch.full_like(ret, float("nan")) if length is None else length.reshape(n, -1).to(ret.dtype)
     count = done.sum(1)
     nan = torch.tensor(float("nan"))
     mean_ret = torch.where(count > 0, (ret * done).sum(1) / count.clamp_min(1), nan)
@@ -77,22 +79,23 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
     torch.manual_seed(cfg.seed)
-    n, k, horizon = cfg.population.size, cfg.env.envs_per_member, cfg.ppo.horizon
+    n, k, horizon = cfg.population.size, cfg.env.envs_per_member, cfg.horizon
 
     env = build_env(cfg)
-    ppo, space = build_ppo(cfg, *env_dims(env))
+    algo = build_algorithm(cfg, env)
+    space = algo.space
     run_dir = run_dir or unique_run_dir(cfg.train.run_dir, cfg.name)
     dump_config(cfg, run_dir / "config.yaml")
     logger = RunLogger(run_dir / "run.rrd", num_members=n, flush_every=cfg.train.log_flush_every)
     pbt = PopulationTrainer(
-        ppo, space, build_mutation(cfg.population),
+        algo, space, build_mutation(cfg.population),
         n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
         seed=cfg.seed, enabled=cfg.population.evolve, on_event=logger.log_event,
     )
     frames_per_batch = n * k * horizon
     iterations = math.ceil(cfg.train.total_env_steps / (k * horizon))
     collector = Collector(
-        env, ppo.policy(), frames_per_batch=frames_per_batch, total_frames=frames_per_batch * iterations,
+        env, algo.policy(), frames_per_batch=frames_per_batch, total_frames=frames_per_batch * iterations,
         auto_register_policy_transforms=False,
     )
 
@@ -107,7 +110,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
         now = time.perf_counter()
         timings["collect"] += now - last
 
-        metrics = ppo.update(batch)
+        metrics = algo.update(batch)
         t_update = time.perf_counter()
         timings["update"] += t_update - now
 
@@ -121,7 +124,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
             "episode_length": episode_length,
             "fitness": pbt.fitness.fitness(),
             **{key: metrics[key] for key in metrics.keys()},
-            **{f"hp/{key}": ppo.hyperparameters[key] for key in space.names},
+            **{f"hp/{key}": algo.hyperparameters[key] for key in space.names},
         }
         logger.log_member_scalars(pbt.iteration, pbt.env_steps, member_metrics)
         elapsed = time.perf_counter() - start
@@ -137,7 +140,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
             },
         )
         if cfg.train.checkpoint_every and pbt.iteration % cfg.train.checkpoint_every == 0:
-            save_atomic(run_state(ppo, pbt, cfg), run_dir / "checkpoint.pt")
+            save_atomic(run_state(algo, pbt, cfg), run_dir / "checkpoint.pt")
         if progress is not None:
             progress.update(k * horizon)
             progress.set_postfix(
@@ -154,7 +157,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
     logger.close()
 
     wall = time.perf_counter() - start
-    save_atomic(run_state(ppo, pbt, cfg), run_dir / "checkpoint.pt")
+    save_atomic(run_state(algo, pbt, cfg), run_dir / "checkpoint.pt")
     pbt.lineage.write_jsonl(run_dir / "lineage.jsonl")
     fitness = pbt.fitness.fitness()
     best = int(torch.nan_to_num(fitness, nan=float("-inf")).argmax())
@@ -164,7 +167,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
         iterations=pbt.iteration,
         fitness=[float(f) for f in fitness],
         best_member=best,
-        best_hyperparameters={key: float(ppo.hyperparameters[key][best]) for key in space.names},
+        best_hyperparameters={key: float(algo.hyperparameters[key][best]) for key in space.names},
         evolutions=pbt.num_evolutions,
         wall_time_s=wall,
         env_steps_per_s=n * pbt.env_steps / wall,
@@ -174,14 +177,11 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
     return summary
 
 
-def run_state(ppo, pbt: PopulationTrainer, cfg: RunConfig) -> dict:
+def run_state(algo, pbt: PopulationTrainer, cfg: RunConfig) -> dict:
     """Everything needed to inspect or reload the population (plain tensors, ``weights_only``-safe)."""
     return {
-        "format": "pbrl_torchrl.ppo.v1",
-        "config": json.loads(json.dumps(cfg.__dict__, default=lambda o: o.__dict__)),
-        "params": to_plain(ppo.params),
-        "optimizer": to_plain(ppo.optimizer.state),
-        "normalizer": to_plain(ppo.normalizer.state),
-        "hyperparameters": to_plain(ppo.hyperparameters),
+        "format": f"pbrl_torchrl.{cfg.algorithm}.v1",
+        "config": config_to_dict(cfg),
+        "algorithm": algo.state_dict(),
         "pbt": to_plain(pbt.state_dict()),
     }
