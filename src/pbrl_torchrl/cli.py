@@ -28,6 +28,25 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _protocol(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.recipes.config import ConfigError
+    from pbrl_torchrl.recipes.protocol import load_protocol
+    from pbrl_torchrl.recipes.train import train
+
+    try:
+        runs = load_protocol(args.protocol).configs(args.overrides)
+    except ConfigError as err:
+        print(f"pbrl protocol: config error: {err}", file=sys.stderr)
+        return 2
+    dirs = []
+    for i, (variant, cfg) in enumerate(runs):
+        print(f"[{i + 1}/{len(runs)}] {variant}: {cfg.name} (population {cfg.population.size}, evolve={cfg.population.evolve})")
+        summary = train(cfg)
+        print(summary.describe())
+        dirs.append(str(summary.run_dir))
+    return _plot(argparse.Namespace(runs=dirs, metric=args.metric, out=args.out, label_by_dir=False))
+
+
 def _plot(args: argparse.Namespace) -> int:
     from pbrl_torchrl.logging import segment_paths
     from pbrl_torchrl.plotting import plot_run, plot_runs
@@ -80,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: <first run>/plots)")
     p.add_argument("--label-by-dir", action="store_true", help="label curves by run folder instead of config")
     p.set_defaults(func=_plot)
+    r = sub.add_parser("protocol", help="run a protocol YAML (variants x seeds, e.g. the paper's |P| sweep) and plot it")
+    r.add_argument("protocol", help="protocol YAML (configs/protocols/...)")
+    r.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
+    r.add_argument("--metric", default="episode_return")
+    r.add_argument("--out", default=None)
+    r.set_defaults(func=_protocol)
     return parser
 
 

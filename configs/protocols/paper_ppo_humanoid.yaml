@@ -1,0 +1,10 @@
+# The paper's protocol for PBRL-PPO on Humanoid: |P| in {1, 4, 8, 16} with S = (8, 2, 1, 1) runs.
+# |P| = 1 x 8 runs is the baseline: 8 independent seeds, trained as one vectorized population.
+#   pbrl protocol configs/protocols/paper_ppo_humanoid.yaml
+base: ../ppo/humanoid.yaml
+overrides: []
+variants:
+  - {name: ppo_baseline, runs: 1, overrides: [population.size=8, population.evolve=false]}
+  - {name: pbrl_p4, runs: 2, overrides: [population.size=4]}
+  - {name: pbrl_p8, runs: 1, overrides: [population.size=8]}
+  - {name: pbrl_p16, runs: 1, overrides: [population.size=16]}
