@@ -13,6 +13,8 @@ Rows:
   gym-syncvec     gymnasium.vector.SyncVectorEnv of B gymnasium.make("<Task>-v5"), numpy loop
   raw-batch       mujoco.batch.Batch on gymnasium's XML: write ctrl, step(nstep=5), reset fallen (the limit)
   raw-rollout     mujoco.rollout.Rollout, one 5-substep rollout call per env step (state in, state out)
+"env-steps per CPU-s" divides by the CPU time the run used (all its threads and child processes):
+on a shared machine it is the steadier comparison, since other users' load changes wall-clock rates.
 Peak RSS is the worker's own peak plus its child processes' peaks (children share pages, so the
 sum over-counts GymEnv's memory).
 """
@@ -35,19 +37,34 @@ IMPLS = ("engine", "torchrl-gymenv", "gym-syncvec", "raw-batch", "raw-rollout")
 
 
 # ----------------------------------------------------------------------------- workers
-def _timed(step, seconds: float, warmup: int) -> tuple[int, float]:
+def _children_cpu_s() -> float:
+    """user+sys CPU seconds of this process's live children (GymEnv's workers), from /proc."""
+    me, tick, total = os.getpid(), os.sysconf("SC_CLK_TCK"), 0.0
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            if int(fields[1]) == me:
+                total += (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, ValueError, IndexError):
+            continue
+    return total
+
+
+def _timed(step, seconds: float, warmup: int) -> tuple[int, float, float]:
+    """Runs ``step`` for ``seconds``; returns (steps, wall seconds, CPU seconds incl. threads and children)."""
     for _ in range(warmup):
         step()
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0, k0 = 0, time.perf_counter(), time.process_time(), _children_cpu_s()
     while True:
         step()
         n += 1
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
-            return n, elapsed
+            return n, elapsed, time.process_time() - c0 + _children_cpu_s() - k0
 
 
-def _run_engine(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float]:
+def _run_engine(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float, float]:
     import torch
 
     from pbrl_torchrl.envs import make_env
@@ -64,7 +81,7 @@ def _run_engine(task: str, b: int, seconds: float, warmup: int, nthread: int | N
     return _timed(step, seconds, warmup)
 
 
-def _run_gymenv(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float]:
+def _run_gymenv(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float, float]:
     from torchrl.envs import GymEnv
 
     env = GymEnv(GYM_IDS[task], num_envs=b)
@@ -81,7 +98,7 @@ def _run_gymenv(task: str, b: int, seconds: float, warmup: int, nthread: int | N
         env.close()
 
 
-def _run_syncvec(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float]:
+def _run_syncvec(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float, float]:
     import gymnasium
     import numpy as np
 
@@ -108,7 +125,7 @@ def _nthread(nthread: int | None, b: int) -> int:
     return min(nthread or len(os.sched_getaffinity(0)), b)
 
 
-def _run_raw_batch(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float]:
+def _run_raw_batch(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float, float]:
     import mujoco.batch
     import numpy as np
 
@@ -131,7 +148,7 @@ def _run_raw_batch(task: str, b: int, seconds: float, warmup: int, nthread: int 
     return _timed(step, seconds, warmup)
 
 
-def _run_raw_rollout(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float]:
+def _run_raw_rollout(task: str, b: int, seconds: float, warmup: int, nthread: int | None) -> tuple[int, float, float]:
     import mujoco
     import mujoco.rollout
     import numpy as np
@@ -214,13 +231,14 @@ def worker(impl: str, task: str, b: int, seconds: float, warmup: int, nthread: i
             return original_close(self, *a, **k)
 
         torchrl.envs.GymEnv.close = close
-    steps, elapsed = runner(task, b, seconds, warmup, nthread)
+    steps, elapsed, cpu = runner(task, b, seconds, warmup, nthread)
     self_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "impl": impl,
         "task": task,
         "B": b,
         "env_steps_per_s": steps * b / elapsed,
+        "env_steps_per_cpu_s": steps * b / cpu,
         "steps": steps,
         "seconds": elapsed,
         "wall_s": time.perf_counter() - t0,
@@ -243,19 +261,23 @@ def _run_one(args, impl: str, task: str, b: int) -> dict:
 
 
 def _table(rows: list[dict]) -> str:
-    out = ["| task | B | implementation | env-steps/s | % of raw-batch | x TorchRL GymEnv | peak RSS (MiB) |",
-           "|---|---:|---|---:|---:|---:|---:|"]
+    out = ["| task | B | implementation | env-steps/s | % of raw-batch | x TorchRL GymEnv | env-steps per CPU-s "
+           "| % of raw-batch (CPU) | peak RSS (MiB) |",
+           "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     by_key = {(r["task"], r["B"], r["impl"]): r for r in rows}
     for r in rows:
         raw = by_key.get((r["task"], r["B"], "raw-batch"), {})
         gym = by_key.get((r["task"], r["B"], "torchrl-gymenv"), {})
         if "error" in r or "skipped" in r:
-            out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {r.get('skipped') or 'error: ' + r['error']} | | | |")
+            out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {r.get('skipped') or 'error: ' + r['error']} | | | | | |")
             continue
         sps = r["env_steps_per_s"]
         pct = f"{100 * sps / raw['env_steps_per_s']:.0f}%" if "env_steps_per_s" in raw else ""
         vs = f"{sps / gym['env_steps_per_s']:.1f}x" if "env_steps_per_s" in gym else ""
-        out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {sps:,.0f} | {pct} | {vs} | {r['peak_rss_mib']:,.0f} |")
+        cps = r["env_steps_per_cpu_s"]
+        cpct = f"{100 * cps / raw['env_steps_per_cpu_s']:.0f}%" if "env_steps_per_cpu_s" in raw else ""
+        out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {sps:,.0f} | {pct} | {vs} | {cps:,.0f} | {cpct} "
+                   f"| {r['peak_rss_mib']:,.0f} |")
     return "\n".join(out)
 
 
@@ -266,7 +288,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--impls", nargs="+", default=list(IMPLS), choices=IMPLS)
     p.add_argument("--seconds", type=float, default=3.0, help="timed duration of each run")
     p.add_argument("--warmup", type=int, default=5, help="untimed steps first")
-    p.add_argument("--repeats", type=int, default=1, help="runs per row; the fastest is kept (shared CPUs)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="runs per row (GymEnv: one), interleaved; the fastest is kept (shared CPUs)")
     p.add_argument("--nthread", type=int, default=None, help="simulation threads (default: all usable CPUs)")
     p.add_argument("--torch-threads", type=int, default=1,
                    help="torch intra-op threads in torch-using rows (0: torch's default); small batched ops "
@@ -281,19 +304,27 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(worker(impl, task, int(b), args.seconds, args.warmup, args.nthread, args.torch_threads)), flush=True)
         return
 
+    keys = [(task, b, impl) for task in args.tasks for b in args.sizes for impl in args.impls]
+    runs: dict[tuple, list[dict]] = {k: [] for k in keys}
+    # repeats interleave, so a burst of load hits one run, not one row; GymEnv (B processes, slow to
+    # start and to leave) runs once, after everything else, so its load does not spill into other rows
+    plan = [(rep, k) for rep in range(args.repeats) for k in keys if k[2] != "torchrl-gymenv"]
+    plan += [(0, k) for k in keys if k[2] == "torchrl-gymenv" and k[1] <= args.gymenv_max_b]
+    for rep, (task, b, impl) in plan:
+        run = _run_one(args, impl, task, b)
+        runs[(task, b, impl)].append(run)
+        shown = f"{run['env_steps_per_s']:,.0f} env-steps/s" if "env_steps_per_s" in run else run.get("error")
+        print(f"# rep {rep} {task} B={b} {impl}: {shown}", file=sys.stderr, flush=True)
     rows = []
-    for task in args.tasks:
-        for b in args.sizes:
-            for impl in args.impls:
-                if impl == "torchrl-gymenv" and b > args.gymenv_max_b:
-                    rows.append({"impl": impl, "task": task, "B": b, "skipped": f"skipped (B > --gymenv-max-b {args.gymenv_max_b})"})
-                    continue
-                runs = [_run_one(args, impl, task, b) for _ in range(args.repeats)]
-                ok = [r for r in runs if "env_steps_per_s" in r]
-                row = max(ok, key=lambda r: r["env_steps_per_s"]) if ok else runs[-1]
-                rows.append(row)
-                shown = f"{row['env_steps_per_s']:,.0f} env-steps/s" if ok else row.get("error")
-                print(f"# {task} B={b} {impl}: {shown}", file=sys.stderr, flush=True)
+    for task, b, impl in keys:
+        done = runs[(task, b, impl)]
+        ok = [r for r in done if "env_steps_per_s" in r]
+        if ok:
+            rows.append(max(ok, key=lambda r: r["env_steps_per_s"]))
+        elif done:
+            rows.append(done[-1])
+        else:
+            rows.append({"impl": impl, "task": task, "B": b, "skipped": f"skipped (B > --gymenv-max-b {args.gymenv_max_b})"})
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(f"\nbench_engine.py, {stamp}, {len(os.sched_getaffinity(0))} usable CPUs, "
           f"{args.seconds:g} s per run, best of {args.repeats}, torch threads {args.torch_threads or 'default'}, "

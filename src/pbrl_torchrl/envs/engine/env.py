@@ -270,9 +270,10 @@ class MujocoBatchEnv(EnvBase):
 
         if set(terms) != set(self.task.reward_terms):
             raise RuntimeError(f"task returned reward terms {sorted(terms)}, declared {sorted(self.task.reward_terms)}")
-        self._last_obs = obs.to(torch.float32)
+        obs = obs.to(torch.float32)
+        self._last_obs = obs.clone()  # not aliased with the output, which callers may edit in place
         data = {
-            "observation": self._last_obs.reshape(*bs, -1),
+            "observation": obs.reshape(*bs, -1),
             "reward_terms": {k: col(v.to(torch.float32)) for k, v in terms.items()},
             "terminated": col(terminated),
             "truncated": col(truncated),
