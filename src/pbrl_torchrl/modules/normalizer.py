@@ -39,9 +39,16 @@ class PopulationObservationNorm:
         return ((obs - mean) / std).clamp(-self.clip, self.clip)
 
     @torch.no_grad()
-    def update(self, obs: torch.Tensor) -> None:
-        """Merges the statistics of ``obs`` (``[n, ..., obs_dim]``) into each member's running stats."""
+    def update(self, obs: torch.Tensor, members: torch.Tensor | None = None) -> None:
+        """Merges the statistics of ``obs`` (``[n, ..., obs_dim]``) into each member's running stats;
+        with a bool mask ``members``, only those members' statistics change."""
         if not self.enabled:
+            return
+        if members is not None and not members.all():
+            before = self.state.clone()
+            self.update(torch.where(members.view(-1, *[1] * (obs.ndim - 1)).to(obs.device), obs, 0.0))
+            keep = ~members.cpu()
+            self.state[keep] = before[keep]
             return
         x = obs.reshape(self.num_members, -1, self.obs_dim).double().cpu()
         batch_count = x.shape[1]

@@ -101,6 +101,25 @@ class PopulationAdam:
 
 
 @torch.no_grad()
+def finite_per_member(tensors: Sequence[torch.Tensor | None]) -> torch.Tensor:
+    """``[n]`` bool: member ``i`` has only finite values in every ``tensors[j][i]`` (None is skipped)."""
+    present = [t for t in tensors if t is not None]
+    n = present[0].shape[0]
+    ok = torch.ones(n, dtype=torch.bool, device=present[0].device)
+    for t in present:
+        ok &= torch.isfinite(t.reshape(n, -1)).all(1)
+    return ok
+
+
+@torch.no_grad()
+def zero_members_(tensors: Sequence[torch.Tensor | None], members: torch.Tensor) -> None:
+    """Sets rows ``members`` (bool mask ``[n]``) of every tensor to zero, in place."""
+    for t in tensors:
+        if t is not None and members.any():
+            t[members.to(t.device)] = 0
+
+
+@torch.no_grad()
 def clip_grad_norm_per_member_(params: Sequence[torch.Tensor], max_norm: float) -> torch.Tensor:
     """Clips each member's gradient to total norm ``max_norm`` independently; returns the norms.
 

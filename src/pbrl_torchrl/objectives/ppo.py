@@ -24,7 +24,7 @@ from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import gaussian_entropy, make_gaussian_actor, make_value_critic
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member, zero_members_
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
@@ -145,6 +145,9 @@ class PopulationPPO:
         self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
         self.generator = torch.Generator().manual_seed(seed + 10_007)
+        # A member whose loss, gradients or parameters go non-finite stops updating and is
+        # flagged here; PBT gives it fitness -inf and the next evolution replaces it.
+        self.faults = TensorDict({"failed": torch.zeros(num_members, dtype=torch.bool)}, batch_size=[num_members])
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         self.apply_hyperparameters()
@@ -204,7 +207,17 @@ class PopulationPPO:
 
     # -- PopulationMembers protocol -------------------------------------------------------------
     def member_state(self) -> Mapping[str, TensorDictBase]:
-        return {"params": self.params, "optimizer": self.optimizer.state, "normalizer": self.normalizer.state}
+        return {
+            "params": self.params,
+            "optimizer": self.optimizer.state,
+            "normalizer": self.normalizer.state,
+            "faults": self.faults,
+        }
+
+    @property
+    def failed(self) -> torch.Tensor:
+        """``[n]`` bool: members whose update was stopped by a non-finite loss, gradient or parameter."""
+        return self.faults["failed"]
 
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
@@ -222,6 +235,7 @@ class PopulationPPO:
             "params": to_plain(self.params),
             "optimizer": to_plain(self.optimizer.state),
             "normalizer": to_plain(self.normalizer.state),
+            "faults": to_plain(self.faults),
             "hyperparameters": to_plain(self.hyperparameters),
             "generator": self.generator.get_state(),
         }
@@ -230,6 +244,7 @@ class PopulationPPO:
         load_plain_into_(self.params, state["params"])
         load_plain_into_(self.optimizer.state, state["optimizer"])
         load_plain_into_(self.normalizer.state, state["normalizer"])
+        load_plain_into_(self.faults, state["faults"])
         load_plain_into_(self.hyperparameters, state["hyperparameters"])
         self.generator.set_state(state["generator"])
         self.apply_hyperparameters()
@@ -259,6 +274,8 @@ class PopulationPPO:
         """One PPO iteration (epochs x per-member minibatches) on a collected batch.
 
         Returns per-member metrics (batch ``[n]``): losses, KL, clip fraction, grad norm, lr.
+        A member whose loss or gradients are non-finite on a step is not updated on that step
+        (nor afterwards) and is flagged in :attr:`failed`; the other members are unaffected.
         """
         s = self.settings
         raw_obs = as_member_major(batch, self.num_members).get("observation")
@@ -280,8 +297,12 @@ class PopulationPPO:
                 total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 self.optimizer.zero_grad()
                 total.sum().backward()  # members share no parameters: each gets its own gradient
+                grads = [p.grad for p in params]
+                active = ~self.failed & torch.isfinite(total.detach()).cpu() & finite_per_member(grads).cpu()
+                zero_members_(grads, ~active)  # a bad member's gradient stays its own, and is dropped
                 grad_norm_sum += clip_grad_norm_per_member_(params, s.max_grad_norm).cpu()
-                self.optimizer.step()
+                self.optimizer.step(active=active)
+                self.failed.copy_(~active | ~finite_per_member(params).cpu())
                 for key, value in out.items():
                     sums[key] = sums.get(key, 0) + value.detach()
                 steps += 1
@@ -295,9 +316,10 @@ class PopulationPPO:
             min_lr=s.min_lr,
             max_lr=s.max_lr,
         )
-        self.optimizer.lr.copy_(new_lr)
+        self.optimizer.lr.copy_(torch.where(self.failed, self.optimizer.lr, new_lr))
         metrics["lr"] = self.optimizer.lr.clone()
-        self.normalizer.update(raw_obs)
+        metrics["failed"] = self.failed.clone().float()
+        self.normalizer.update(raw_obs, members=~self.failed & finite_per_member([raw_obs]).cpu())
         return metrics
 
 

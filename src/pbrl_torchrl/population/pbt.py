@@ -91,6 +91,9 @@ class PopulationTrainer(TrainerHookBase):
         batch = as_member_major(batch, self.num_members)
         self.env_steps += batch[0].numel()
         self.iteration += 1
+        failed = getattr(self.members, "failed", None)
+        if failed is not None:
+            self.mark_failed(failed)
         done = batch.get(self.done_key, None)
         returns = batch.get(self.episode_return_key, None)
         if done is None or returns is None:

@@ -23,6 +23,10 @@ from pbrl_torchrl.recipes.builders import build_env, build_mutation
 from pbrl_torchrl.recipes.config import RunConfig, config_to_dict, dump_config
 
 
+class PopulationFailedError(RuntimeError):
+    """Every member of the population failed; training cannot continue."""
+
+
 @dataclass
 class RunSummary:
     run_dir: Path
@@ -110,8 +114,21 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
         now = time.perf_counter()
         timings["collect"] += now - last
 
+        failed_before = algo.failed.clone() if hasattr(algo, "failed") else None
         metrics = algo.update(batch)
         t_update = time.perf_counter()
+        if failed_before is not None:
+            for member in torch.nonzero(algo.failed & ~failed_before).flatten().tolist():
+                logger.log_event(pbt.iteration + 1, pbt.env_steps, f"member {member} failed: non-finite loss, gradient "
+                                 "or parameters; its updates stop and the next evolution replaces it", level="WARN")
+            if bool(algo.failed.all()):
+                collector.shutdown()
+                logger.close()
+                raise PopulationFailedError(
+                    f"every member of the population failed (non-finite loss, gradient or parameters) by iteration "
+                    f"{pbt.iteration + 1}; nothing was saved after the failure, the last good checkpoint is "
+                    f"{run_dir / 'checkpoint.pt'}"
+                )
         timings["update"] += t_update - now
 
         pbt.step(batch)
