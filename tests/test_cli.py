@@ -23,7 +23,7 @@ def test_train_then_plot(tmp_path, capsys):
     out = capsys.readouterr().out
     run = tmp_path / "cli"
     assert "best member" in out and str(run) in out
-    for name in ("run.rrd", "checkpoint.pt", "lineage.jsonl", "config.yaml", "summary.json"):
+    for name in ("run.rrd", "checkpoints/manifest.json", "lineage.jsonl", "config.yaml", "summary.json"):
         assert (run / name).is_file(), name
     summary = json.loads((run / "summary.json").read_text())
     assert summary["env_steps_per_member"] == 4096 and summary["evolutions"] == 3

@@ -7,8 +7,12 @@ survives a power loss. Loading uses ``torch.load(weights_only=True)``: a checkpo
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import tempfile
+import time as _time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,14 +47,15 @@ def load_plain_into_(target: TensorDictBase, plain: dict) -> None:
             live.data.copy_(value)
 
 
-def save_atomic(obj: Any, path: str | Path) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically; returns the path."""
+def _write_atomic(path: Path, write) -> Path:
+    """Runs ``write(file)`` on a temporary file beside ``path``, fsyncs it, renames it over
+    ``path`` and fsyncs the directory."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -65,9 +70,124 @@ def save_atomic(obj: Any, path: str | Path) -> Path:
     return path
 
 
+def save_atomic(obj: Any, path: str | Path) -> Path:
+    """``torch.save(obj)`` to ``path`` atomically; returns the path."""
+    return _write_atomic(Path(path), lambda f: torch.save(obj, f))
+
+
 def load_checkpoint(path: str | Path) -> Any:
     """Loads a checkpoint safely (``weights_only=True``); a missing file names the path."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
     return torch.load(path, map_location="cpu", weights_only=True)
+
+
+# -- rotating checkpoints with a manifest -------------------------------------------------------
+MANIFEST_FORMAT = "pbrl_torchrl.checkpoints.v1"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, corrupt, or does not match the run that tries to load it."""
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    _write_atomic(Path(path), lambda f: f.write(text.encode()))
+
+
+@dataclass
+class CheckpointManager:
+    """Numbered checkpoints in ``directory`` listed by ``manifest.json`` with their SHA-256.
+
+    A checkpoint counts only once the manifest that names it is durable, and the manifest is
+    replaced atomically after the checkpoint file is, so a crash at any point leaves the previous
+    manifest and every checkpoint it names intact. Old checkpoints are deleted only after a newer
+    manifest no longer names them; the newest ``keep_last`` are kept.
+    """
+
+    directory: Path
+    keep_last: int = 3
+
+    def __post_init__(self) -> None:
+        self.directory = Path(self.directory)
+        if self.keep_last < 1:
+            raise ValueError(f"keep_last must be >= 1, got {self.keep_last}")
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.directory / "manifest.json"
+
+    def entries(self) -> list[dict]:
+        """Manifest entries, oldest first (empty if nothing was ever saved)."""
+        if not self.manifest_path.exists():
+            return []
+        try:
+            manifest = json.loads(self.manifest_path.read_text())
+        except json.JSONDecodeError as err:
+            raise CheckpointError(f"checkpoint manifest {self.manifest_path} is corrupt: {err}") from None
+        if manifest.get("format") != MANIFEST_FORMAT:
+            raise CheckpointError(f"{self.manifest_path}: unknown manifest format {manifest.get('format')!r}")
+        return list(manifest["entries"])
+
+    def _write_manifest(self, entries: list[dict]) -> None:
+        write_text_atomic(self.manifest_path, json.dumps({"format": MANIFEST_FORMAT, "entries": entries}, indent=1))
+
+    def save(self, state: Any, *, iteration: int, env_steps: int) -> Path:
+        """Writes ``state`` as checkpoint ``iteration``, lists it, then prunes the oldest."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        path = save_atomic(state, self.directory / f"ckpt-{iteration:09d}.pt")
+        entry = {
+            "file": path.name, "iteration": int(iteration), "env_steps": int(env_steps),
+            "sha256": sha256_file(path), "bytes": path.stat().st_size, "written_at": _time.time(),
+        }
+        entries = [e for e in self.entries() if e["file"] != path.name] + [entry]
+        keep, drop = entries[-self.keep_last:], entries[: -self.keep_last]
+        self._write_manifest(keep)
+        for old in drop:  # no longer named by the durable manifest: safe to delete
+            (self.directory / old["file"]).unlink(missing_ok=True)
+        return path
+
+    def remove_partial_files(self) -> list[Path]:
+        """Deletes temporary files left by a write that was killed (never named by the manifest)."""
+        removed = []
+        if self.directory.exists():
+            for tmp in self.directory.glob(".*.tmp"):
+                tmp.unlink(missing_ok=True)
+                removed.append(tmp)
+        return removed
+
+    def load(self, entry: dict) -> Any:
+        """Loads one manifest entry after checking its size and SHA-256."""
+        path = self.directory / entry["file"]
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint {path} named by the manifest is missing")
+        size = path.stat().st_size
+        if size != entry["bytes"]:
+            raise CheckpointError(f"checkpoint {path} is truncated or altered: {size} bytes, the manifest says {entry['bytes']}")
+        if sha256_file(path) != entry["sha256"]:
+            raise CheckpointError(f"checkpoint {path} fails its SHA-256 check (corrupt or tampered)")
+        try:
+            return torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:  # weights_only refuses anything that could run code
+            raise CheckpointError(f"checkpoint {path} cannot be loaded safely: {err}") from None
+
+    def load_latest(self) -> tuple[dict, Any]:
+        """The newest listed checkpoint (entry, state); raises naming the problem if there is none
+        or if it fails verification (older verified ones are named in the message)."""
+        entries = self.entries()
+        if not entries:
+            raise CheckpointError(f"no checkpoint in {self.directory} (missing or empty {self.manifest_path.name})")
+        try:
+            return entries[-1], self.load(entries[-1])
+        except CheckpointError as err:
+            older = [e["file"] for e in entries[:-1]]
+            hint = f"; older checkpoints listed: {older}" if older else ""
+            raise CheckpointError(f"{err}{hint}") from None

@@ -8,8 +8,19 @@ from pathlib import Path
 
 
 def _train(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.checkpoint import CheckpointError
     from pbrl_torchrl.recipes.config import ConfigError, load_config
-    from pbrl_torchrl.recipes.train import train
+    from pbrl_torchrl.recipes.train import resume, train
+
+    if args.resume is not None:
+        overrides = [a for a in [args.config, *args.overrides] if a is not None]
+        try:
+            summary = resume(args.resume, overrides)
+        except (ConfigError, CheckpointError) as err:
+            print(f"pbrl train --resume: {err}", file=sys.stderr)
+            return 2
+        print(summary.describe())
+        return 0
 
     config, overrides = args.config, list(args.overrides)
     if config is not None and "=" in config and not Path(config).exists():
@@ -92,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a population from a recipe YAML")
     t.add_argument("config", nargs="?", default=None, help="recipe YAML (configs/...); defaults if omitted")
     t.add_argument("overrides", nargs="*", help="key.sub=value overrides, e.g. population.size=8")
+    t.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue RUN_DIR from its newest verified checkpoint (only train.* keys may be overridden)")
     t.set_defaults(func=_train)
     p = sub.add_parser("plot", help="write PNG learning curves from run directories")
     p.add_argument("runs", nargs="+", help="run directories (runs/<name>)")

@@ -8,6 +8,8 @@ subprocess round trips cost more than they parallelise (measured in ``benchmarks
 
 from __future__ import annotations
 
+import logging
+
 import gymnasium as gym
 from torchrl.envs import (
     ActionScaling,
@@ -28,7 +30,14 @@ def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int |
         [lambda: gym.make(env_id, **make_kwargs) for _ in range(num_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
-    base = GymWrapper(vector, device=device)
+    # GymWrapper announces its automatic info-spec probe at INFO level on every construction.
+    torchrl_logger = logging.getLogger("torchrl")
+    previous = torchrl_logger.level
+    torchrl_logger.setLevel(logging.WARNING)
+    try:
+        base = GymWrapper(vector, device=device)
+    finally:
+        torchrl_logger.setLevel(previous)
     env = TransformedEnv(base, Compose(DoubleToFloat(), ActionScaling(), RewardSum(), StepCounter()))
     if seed is not None:
         env.set_seed(seed)

@@ -86,6 +86,7 @@ class TrainConfig:
     run_dir: str = "runs"
     log_flush_every: int = 10
     checkpoint_every: int = 50  # iterations; 0 = only at the end
+    keep_checkpoints: int = 3  # newest checkpoints kept in <run>/checkpoints
     progress: bool = True
     threads: int = 0  # torch intra-op threads; 0 = leave torch's default
 
@@ -138,6 +139,7 @@ class RunConfig:
         if self.train.checkpoint_every < 0:
             raise ConfigError(f"train.checkpoint_every must be >= 0, got {self.train.checkpoint_every}")
         _positive(self, "train.log_flush_every", self.train.log_flush_every)
+        _positive(self, "train.keep_checkpoints", self.train.keep_checkpoints)
         return self
 
     @property

@@ -1,0 +1,144 @@
+"""PBRL-DDPG: a population of deterministic actor-critic agents with mixed exploration.
+
+Per member: a deterministic tanh actor, its critic(s) and target copies, actor and critic Adam
+optimizers with per-member learning rates, observation statistics and its own replay slice. The
+mutable hyperparameters are the two learning rates and the mixed-exploration bounds
+``sigma_min``/``sigma_max`` (read by :class:`~pbrl_torchrl.modules.exploration.MixedGaussianNoise`
+at every env step).
+
+Critic (``double_q``):
+- ``True`` (default; the paper: "double Q-learning"): TorchRL's ``TD3Loss`` with two critics and
+  the min over the target critics. Target policy smoothing (TD3) is the ``target_policy_smoothing``
+  option (``policy_noise``, ``noise_clip``); off, the target action is the target actor's, so the
+  loss is DDPG with clipped double Q. TorchRL's TD3 actor loss uses the first critic.
+- ``False``: TorchRL's ``DDPGLoss`` (one critic, ``delay_actor=True`` so it vmaps).
+Both are vmapped over the stacked members by :class:`~pbrl_torchrl.objectives.stacked.StackedLoss`;
+the smoothing noise inside ``vmap(randomness="same")`` is one draw shared by the members (see
+:mod:`pbrl_torchrl.objectives.sac`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import Actor
+from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
+
+from pbrl_torchrl.modules.exploration import MixedGaussianNoise
+from pbrl_torchrl.modules.policy import make_mlp
+from pbrl_torchrl.objectives.optim import PopulationAdam
+from pbrl_torchrl.objectives.sac import OffPolicyPopulation, OffPolicySettings, make_q_critic
+from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
+
+
+@dataclass
+class DDPGSettings(OffPolicySettings):
+    double_q: bool = True
+    target_policy_smoothing: bool = False  # TD3-style noise on the target action (needs double_q)
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+
+
+def ddpg_hyperparameter_space(
+    actor_lr: tuple[float, float, float] = (1e-4, 1e-3, 1e-4),
+    critic_lr: tuple[float, float, float] = (1e-4, 1e-3, 1e-4),
+    sigma_min: tuple[float, float, float] = (0.01, 0.1, 0.01),
+    sigma_max: tuple[float, float, float] = (0.5, 1.0, 1.0),
+) -> HyperparameterSpace:
+    """The paper's PBRL-DDPG space (Table II): (low, high, baseline default) per key."""
+    return HyperparameterSpace(
+        [
+            Hyperparameter("actor_lr", *actor_lr, scale="linear", target="optimizer"),
+            Hyperparameter("critic_lr", *critic_lr, scale="linear", target="optimizer"),
+            Hyperparameter("sigma_min", *sigma_min, scale="linear", target="exploration"),
+            Hyperparameter("sigma_max", *sigma_max, scale="linear", target="exploration"),
+        ]
+    )
+
+
+def make_deterministic_actor(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str) -> Actor:
+    """``observation -> tanh(MLP) = action`` in ``[-1, 1]`` (TorchRL's ``Actor``)."""
+    net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), nn.Tanh())
+    return Actor(net, in_keys=["observation"], out_keys=["action"], spec=Bounded(-1.0, 1.0, shape=(action_dim,)))
+
+
+def make_ddpg_loss(actor: Actor, critic, settings: DDPGSettings, reduction: str = "none"):
+    """The TorchRL loss the population vmaps (also the oracle tests' reference)."""
+    if settings.double_q:
+        loss = TD3Loss(
+            actor, critic, bounds=(-1.0, 1.0), num_qvalue_nets=2,
+            policy_noise=settings.policy_noise if settings.target_policy_smoothing else 0.0,
+            noise_clip=settings.noise_clip, loss_function=settings.loss_function,
+            delay_actor=True, delay_qvalue=True, reduction=reduction,
+        )
+    else:
+        if settings.target_policy_smoothing:
+            raise ValueError("target_policy_smoothing needs double_q=True (TorchRL's DDPGLoss has no smoothing)")
+        loss = DDPGLoss(actor, critic, loss_function=settings.loss_function, delay_actor=True, delay_value=True, reduction=reduction)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=settings.gamma)
+    return loss
+
+
+class PopulationDDPG(OffPolicyPopulation):
+    """``n`` DDPG members as one stacked model (actor lr, critic lr, sigma_min, sigma_max mutable).
+
+    Arguments as :class:`~pbrl_torchrl.objectives.sac.PopulationSAC`, with :class:`DDPGSettings`
+    and :func:`ddpg_hyperparameter_space`.
+    """
+
+    loss_terms = ("loss_actor", "loss_qvalue")
+    metric_names = ("loss_actor", "loss_qvalue", "q_value", "target_value", "grad_norm_actor", "grad_norm_critic")
+
+    def __init__(self, num_members: int, obs_dim: int, action_dim: int, envs_per_member: int, settings: DDPGSettings,
+                 hyperparameters: TensorDict, *, space: HyperparameterSpace | None = None, seed: int = 0,
+                 device: str | torch.device = "cpu") -> None:
+        self.critic_key = "qvalue_network_params" if settings.double_q else "value_network_params"
+        super().__init__(num_members, obs_dim, action_dim, envs_per_member, settings, hyperparameters,
+                         space=space or ddpg_hyperparameter_space(), seed=seed, device=device)
+        if settings.max_grad_norm <= 0:
+            self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
+        self.noise = MixedGaussianNoise(self, num_members, generator=self.generator)
+
+    def _make_member_loss(self, member: int):
+        s = self.settings
+        actor = make_deterministic_actor(self.obs_dim, self.action_dim, s.hidden, s.activation)
+        critic = make_q_critic(self.obs_dim, self.action_dim, s.hidden, s.activation)
+        return make_ddpg_loss(actor, critic, s)
+
+    def _make_optimizers(self) -> dict[str, PopulationAdam]:
+        return {
+            "actor": PopulationAdam(self._parameters_under("actor_network_params"), lr=self.hyperparameters["actor_lr"]),
+            "critic": PopulationAdam(self._parameters_under(self.critic_key), lr=self.hyperparameters["critic_lr"]),
+        }
+
+    @property
+    def _actor_net(self) -> nn.Module:
+        return self.loss.base.actor_network.module  # Sequential(MLP, Tanh)
+
+    def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+        critic_loss = out["loss_qvalue"] if "loss_qvalue" in out.keys() else out["loss_value"]
+        return TensorDict(
+            {
+                "loss_actor": out["loss_actor"].mean(),
+                "loss_qvalue": critic_loss.mean(),
+                "q_value": out["pred_value"].mean(),
+                "target_value": out["target_value"].mean(),
+            }
+        )
+
+    def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        action = self._vmapped_actor(self.params["actor_network_params"], member_obs)
+        return action if deterministic else self.noise.add_noise(action)
+
+    def noise_sigmas(self) -> torch.Tensor:
+        """Current per-env noise scales ``[n, k]``."""
+        return self.noise.sigmas(self.envs_per_member)
+
+    def _extra_metrics(self) -> dict[str, torch.Tensor]:
+        hp = self.hyperparameters
+        return {"sigma_min": hp["sigma_min"], "sigma_max": hp["sigma_max"]}
