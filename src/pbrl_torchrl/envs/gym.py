@@ -9,6 +9,7 @@ subprocess round trips cost more than they parallelise (measured in ``benchmarks
 from __future__ import annotations
 
 import logging
+import warnings
 
 import gymnasium as gym
 from torchrl.envs import (
@@ -38,7 +39,9 @@ def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int |
         base = GymWrapper(vector, device=device)
     finally:
         torchrl_logger.setLevel(previous)
-    env = TransformedEnv(base, Compose(DoubleToFloat(), ActionScaling(), RewardSum(), StepCounter()))
+    with warnings.catch_warnings():  # torchrl notes that it unwraps nested TransformedEnvs; nothing is nested here
+        warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
+        env = TransformedEnv(base, Compose(DoubleToFloat(), ActionScaling(), RewardSum(), StepCounter()))
     if seed is not None:
         env.set_seed(seed)
     return env

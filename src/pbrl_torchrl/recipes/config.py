@@ -84,7 +84,7 @@ class PPOConfig:
 class TrainConfig:
     total_env_steps: int = 100_000  # per member
     run_dir: str = "runs"
-    log_flush_every: int = 10
+    log_flush_every: int = 25  # iterations buffered per Rerun write (fewer, larger chunks)
     checkpoint_every: int = 50  # iterations; 0 = only at the end
     keep_checkpoints: int = 3  # newest checkpoints kept in <run>/checkpoints
     progress: bool = True

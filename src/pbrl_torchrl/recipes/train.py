@@ -228,7 +228,7 @@ class _Run:
         if progress is not None:
             progress.close()
         self.save_checkpoint()
-        logger.close()
+        logger.close(compact=True)  # merges the run's small chunks: several times smaller on disk
         pbt.lineage.write_jsonl(self.run_dir / "lineage.jsonl")
         return self._summary()
 

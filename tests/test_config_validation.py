@@ -1,0 +1,78 @@
+"""Every bad config value fails before any work, naming the key and what is allowed."""
+
+import pytest
+
+from pbrl_torchrl.recipes.config import ConfigError, load_config
+
+BAD = [
+    (["population.sise=4"], "unknown config key 'population.sise'; did you mean 'population.size'?"),
+    (["ppo.epoch=3"], "did you mean 'ppo.epochs'?"),
+    (["trian.total_env_steps=10"], "unknown config key 'trian'; did you mean 'train'?"),
+    (["population.size=0"], "population.size must be > 0"),
+    (["population.size=2.5"], "population.size must be an integer, got 2.5"),
+    (["population.size=four"], "population.size must be an integer, got 'four'"),
+    (["population.quantile=0.6"], "population.quantile must be in (0, 0.5], got 0.6"),
+    (["population.quantile=0"], "population.quantile must be in (0, 0.5], got 0.0"),
+    (["population.n_evo=0"], "population.n_evo must be > 0"),
+    (["population.n_start=-1"], "population.n_start must be >= 0"),
+    (["population.mutation=gauss"], "population.mutation must be one of 'perturb', 'resample', 'dexpbt'; got 'gauss'"),
+    (["population.init=random"], "population.init must be one of 'sample', 'default'; got 'random'"),
+    (["population.evolve=maybe"], "population.evolve must be true or false, got 'maybe'"),
+    (["population.perturb_low=1.3"], "population.perturb_low/perturb_high need 0 < low < high"),
+    (["population.dexpbt_prob=1.5"], "population.dexpbt_prob must be in [0, 1], got 1.5"),
+    (["population.dexpbt_mu_min=0.9"], "population.dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max"),
+    (["population.hyperparameters={kl_threshold: {low: 0.02, high: 0.01, default: 0.01}}"], "population.hyperparameters.kl_threshold: low (0.02) must be < high (0.01)"),
+    (["population.hyperparameters={entropy_coeff: {low: 0, high: 0.01, default: 0.001, scale: log}}"], "log scale needs low > 0"),
+    (["population.hyperparameters={entropy_coeff: {low: 0.1, high: 0.2, default: 0.1, scale: exp}}"], "scale must be one of 'linear', 'log'; got 'exp'"),
+    (["population.hyperparameters={entropy_coeff: {low: 0.1}}"], "population.hyperparameters.entropy_coeff: "),
+    (["env.envs_per_member=0"], "env.envs_per_member must be > 0"),
+    (["env.name=humanoids"], "env.name: unknown env 'humanoids'; registered: ["),
+    (["env.name=gym:NoSuchEnv-v9"], "env.name: unknown gymnasium env id 'NoSuchEnv-v9'"),
+    (["ppo.horizon=0"], "ppo.horizon must be > 0"),
+    (["ppo.minibatch_size=100"], "ppo.minibatch_size (100) must divide env.envs_per_member * ppo.horizon"),
+    (["ppo.minibatch_size=4096"], "exceeds the frames per member per iteration"),
+    (["ppo.hidden=[]"], "ppo.hidden must be a non-empty list of positive layer widths"),
+    (["ppo.hidden=64"], "ppo.hidden must be a list of int, got 64"),
+    (["ppo.activation=gelu"], "ppo.activation must be one of 'elu', 'relu', 'tanh'; got 'gelu'"),
+    (["ppo.gamma=1.5"], "ppo.gamma must be in (0, 1]"),
+    (["ppo.initial_lr=0.1"], "ppo learning rates need 0 < min_lr <= initial_lr <= max_lr"),
+    (["ppo.lr_factor=1.0"], "ppo.lr_factor must be > 1"),
+    (["ppo.clip_epsilon=-0.2"], "ppo.clip_epsilon must be > 0"),
+    (["ppo.loss_critic_type=huber"], "ppo.loss_critic_type must be one of 'l2', 'l1', 'smooth_l1'; got 'huber'"),
+    (["algorithm=trpo"], "algorithm must be one of 'ppo', 'sac', 'ddpg'; got 'trpo'"),
+    (["algorithm=sac", "sac.tau=0"], "sac.tau must be in (0, 1], got 0.0"),
+    (["algorithm=ddpg", "ddpg.batch_size=0"], "ddpg.batch_size must be > 0"),
+    (["algorithm=sac", "sac.n_step=0"], "sac.n_step must be > 0"),
+    (["train.total_env_steps=0"], "train.total_env_steps must be > 0"),
+    (["train.keep_checkpoints=0"], "train.keep_checkpoints must be > 0"),
+    (["train.checkpoint_every=-5"], "train.checkpoint_every must be >= 0"),
+    (["seed=1.5"], "seed must be an integer, got 1.5"),
+    (["env=gym:Pendulum-v1"], "env must be a mapping of EnvConfig fields"),
+    (["ppo.epochs"], "override 'ppo.epochs' must look like key.sub=value"),
+]
+
+
+@pytest.mark.parametrize("overrides,message", BAD, ids=[" ".join(o) for o, _ in BAD])
+def test_bad_config_is_rejected_with_a_clear_message(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        load_config(None, overrides)
+    assert message in str(err.value)
+
+
+def test_there_are_at_least_twenty_cases():
+    assert len(BAD) >= 20
+
+
+def test_missing_config_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="config file '.*nope.yaml' does not exist"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_every_shipped_recipe_validates():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    recipes = [p for p in root.rglob("*.yaml") if "protocols" not in p.parts]
+    assert recipes
+    for path in recipes:
+        load_config(path)
