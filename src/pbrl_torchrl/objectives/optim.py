@@ -90,9 +90,9 @@ class PopulationAdam:
         denom = torch._foreach_sqrt(exp_avg_sqs)
         torch._foreach_div_(denom, [_member_view(bias2_sqrt, p).to(p.device, p.dtype) for p in params])
         torch._foreach_add_(denom, self.eps)
-        update = torch._foreach_div(exp_avgs, denom)
-        torch._foreach_mul_(update, [_member_view(step_size, p).to(p.device, p.dtype) for p in params])
-        torch._foreach_sub_(params, update)
+        # p -= step_size * m / denom, with the per-member step size folded into the denominator
+        torch._foreach_div_(denom, [_member_view(step_size, p).to(p.device, p.dtype) for p in params])
+        torch._foreach_addcdiv_(params, exp_avgs, denom, value=-1.0)
         if not all_active:
             keep = ~active.bool().cpu()
             self.state[keep] = saved[keep]
