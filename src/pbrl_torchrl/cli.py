@@ -60,7 +60,7 @@ def _protocol(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from pbrl_torchrl.logging import segment_paths
-    from pbrl_torchrl.plotting import plot_run, plot_runs
+    from pbrl_torchrl.plotting import plot_run, plot_tasks
 
     runs = [Path(r) for r in args.runs]
     missing = [str(r) for r in runs if not (r / "run.rrd").is_file()]
@@ -70,16 +70,23 @@ def _plot(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else runs[0] / "plots"
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    curves: dict[str, list[Path]] = {}
+    tasks: dict[str, dict[str, list[Path]]] = {}  # task -> label -> segments: one panel per task
     for run in runs:
         segments = segment_paths(run / "run.rrd")
         written += plot_run(segments, out / run.name)
         label = run.name if args.label_by_dir else _label(run)
-        curves.setdefault(label, []).extend(segments)
-    written.append(plot_runs(curves, metric=args.metric, out=out / f"{args.metric.replace('/', '__')}.png"))
+        tasks.setdefault(_task(run), {}).setdefault(label, []).extend(segments)
+    written.append(plot_tasks(tasks, metric=args.metric, out=out / f"{args.metric.replace('/', '__')}.png"))
     for path in written:
         print(path)
     return 0
+
+
+def _task(run: Path) -> str:
+    import yaml
+
+    cfg_path = run / "config.yaml"
+    return yaml.safe_load(cfg_path.read_text()).get("env", {}).get("name", "?") if cfg_path.exists() else "?"
 
 
 def _label(run: Path) -> str:

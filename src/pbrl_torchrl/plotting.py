@@ -56,11 +56,15 @@ _COLORS = matplotlib.colormaps["tab10"].colors
 _X_LABELS = {"env_steps": "environment steps per member", "iteration": "iteration"}
 
 
-def _figure():
-    """A Figure on an Agg canvas: no pyplot, no global backend switch, nothing to close."""
-    fig = Figure(figsize=(6.4, 4.2))
+def _figure(panels: int | None = None):
+    """A Figure on an Agg canvas: no pyplot, no global backend switch, nothing to close.
+    With ``panels``, a row of that many axes (returned as a list)."""
+    fig = Figure(figsize=(6.4 * (panels or 1), 4.2))
     FigureCanvasAgg(fig)
-    return fig, fig.subplots()
+    if panels is None:
+        return fig, fig.subplots()
+    axes = fig.subplots(1, panels, squeeze=False)[0]
+    return fig, list(axes)
 
 
 def _label_x(x: str) -> str:
@@ -106,6 +110,42 @@ def aligned_member_curves(
     return grid, np.stack([_ffill_on_grid(xs, ys, grid) for xs, ys in series])
 
 
+def _draw_runs(ax, runs: Mapping[str, Sequence[Path | str]], metric: str, x: str, band: Band, grid_points: int) -> int:
+    """Draws one mean curve with a shaded band per label on ``ax``; returns how many were drawn."""
+    plotted = 0
+    for i, (label, paths) in enumerate(runs.items()):
+        series: list[tuple[np.ndarray, np.ndarray]] = []
+        groups = group_segments(_paths(paths))
+        for segs in groups.values():
+            df = read_member_scalars(segs)
+            df = df[df["metric"] == metric]
+            series += _series(df, x)
+        grid, curves = aligned_member_curves(series, grid_points)
+        if curves.size == 0:
+            continue
+        with warnings.catch_warnings():  # grid points where no series is defined stay NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(curves, axis=0)
+            if band == "minmax":
+                lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
+            else:
+                sd = np.nanstd(curves, axis=0)
+                lo, hi = mean - sd, mean + sd
+        color = _COLORS[i % len(_COLORS)]
+        n_runs = len(groups)
+        extra = f"{len(series)} series" + (f", {n_runs} runs" if n_runs > 1 else "")
+        ax.plot(grid, mean, color=color, label=f"{label} ({extra})")
+        ax.fill_between(grid, lo, hi, color=color, alpha=0.2, linewidth=0)
+        plotted += 1
+    ax.set_xlabel(_label_x(x))
+    ax.set_ylabel(metric.replace("_", " "))
+    if plotted:
+        ax.legend(loc="best")
+    else:
+        ax.text(0.5, 0.5, f"no data for {metric!r}", ha="center", va="center", transform=ax.transAxes)
+    return plotted
+
+
 def plot_runs(
     runs: Mapping[str, Sequence[Path | str]],
     metric: str = "episode_return",
@@ -121,45 +161,29 @@ def plot_runs(
     ``.rrd`` paths; paths with the same recording id are segments of one run. ``band`` is
     ``"minmax"`` (min to max over the series) or ``"std"`` (mean ± 1 std). Returns ``out``.
     """
+    return plot_tasks({title or "": runs}, metric=metric, out=out, x=x, band=band, grid_points=grid_points)
+
+
+def plot_tasks(
+    tasks: Mapping[str, Mapping[str, Sequence[Path | str]]],
+    metric: str = "episode_return",
+    out: Path | str = "learning_curves.png",
+    x: str = "env_steps",
+    band: Band = "minmax",
+    grid_points: int = 200,
+) -> Path:
+    """The paper's figure layout: one panel per task (``tasks[task] = runs`` as in :func:`plot_runs`)."""
     if band not in ("minmax", "std"):
         raise ValueError("band must be 'minmax' or 'std'")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     band_text = "min-max" if band == "minmax" else "±1 std"
     with matplotlib.rc_context(PAPER_STYLE):
-        fig, ax = _figure()
-        plotted = 0
-        for i, (label, paths) in enumerate(runs.items()):
-            series: list[tuple[np.ndarray, np.ndarray]] = []
-            groups = group_segments(_paths(paths))
-            for segs in groups.values():
-                df = read_member_scalars(segs)
-                df = df[df["metric"] == metric]
-                series += _series(df, x)
-            grid, curves = aligned_member_curves(series, grid_points)
-            if curves.size == 0:
-                continue
-            with warnings.catch_warnings():  # grid points where no series is defined stay NaN
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(curves, axis=0)
-                if band == "minmax":
-                    lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
-                else:
-                    sd = np.nanstd(curves, axis=0)
-                    lo, hi = mean - sd, mean + sd
-            color = _COLORS[i % len(_COLORS)]
-            n_runs = len(groups)
-            extra = f"{len(series)} series" + (f", {n_runs} runs" if n_runs > 1 else "")
-            ax.plot(grid, mean, color=color, label=f"{label} ({extra})")
-            ax.fill_between(grid, lo, hi, color=color, alpha=0.2, linewidth=0)
-            plotted += 1
-        ax.set_xlabel(_label_x(x))
-        ax.set_ylabel(metric.replace("_", " "))
-        ax.set_title(title or f"{metric.replace('_', ' ')}: mean, shaded {band_text}")
-        if plotted:
-            ax.legend(loc="best")
-        else:
-            ax.text(0.5, 0.5, f"no data for {metric!r}", ha="center", va="center", transform=ax.transAxes)
+        fig, axes = _figure(len(tasks))
+        for ax, (task, runs) in zip(axes, tasks.items()):
+            _draw_runs(ax, runs, metric, x, band, grid_points)
+            head = f"{task}: " if task else ""
+            ax.set_title(f"{head}{metric.replace('_', ' ')}: mean, shaded {band_text}")
         fig.tight_layout()
         fig.savefig(out)
     return out
