@@ -15,6 +15,9 @@ Rows:
   raw-rollout     mujoco.rollout.Rollout, one 5-substep rollout call per env step (state in, state out)
 "env-steps per CPU-s" divides by the CPU time the run used (all its threads and child processes):
 on a shared machine it is the steadier comparison, since other users' load changes wall-clock rates.
+"wall time in MuJoCo calls" (engine and raw-batch rows) is measured inside the run itself: for the
+engine it is the share of each step that physics takes, i.e. the engine's rate as a fraction of a
+physics-only loop under the same conditions.
 Peak RSS is the worker's own peak plus its child processes' peaks (children share pages, so the
 sum over-counts GymEnv's memory).
 """
@@ -51,11 +54,32 @@ def _children_cpu_s() -> float:
     return total
 
 
+_IN_MUJOCO = [0.0]  # wall seconds spent inside mujoco.batch.Batch calls (see _instrument_batch)
+
+
+def _instrument_batch() -> None:
+    """Times Batch.step/reset/forward, so a run reports the share of its wall time spent in physics."""
+    import mujoco.batch
+
+    for name in ("step", "reset", "forward"):
+        original = getattr(mujoco.batch.Batch, name)
+
+        def timed(self, *args, _original=original, **kwargs):
+            t = time.perf_counter()
+            try:
+                return _original(self, *args, **kwargs)
+            finally:
+                _IN_MUJOCO[0] += time.perf_counter() - t
+
+        setattr(mujoco.batch.Batch, name, timed)
+
+
 def _timed(step, seconds: float, warmup: int) -> tuple[int, float, float]:
     """Runs ``step`` for ``seconds``; returns (steps, wall seconds, CPU seconds incl. threads and children)."""
     for _ in range(warmup):
         step()
     n, t0, c0, k0 = 0, time.perf_counter(), time.process_time(), _children_cpu_s()
+    _IN_MUJOCO[0] = 0.0
     while True:
         step()
         n += 1
@@ -220,6 +244,8 @@ def worker(impl: str, task: str, b: int, seconds: float, warmup: int, nthread: i
         torch.set_num_threads(torch_threads)
     child_rss: list[int] = []
     runner = RUNNERS[impl]
+    if impl in ("engine", "raw-batch"):
+        _instrument_batch()
     # children's peak is read while they are still alive (inside the runner, just before close)
     if impl == "torchrl-gymenv":
         import torchrl.envs
@@ -239,6 +265,7 @@ def worker(impl: str, task: str, b: int, seconds: float, warmup: int, nthread: i
         "B": b,
         "env_steps_per_s": steps * b / elapsed,
         "env_steps_per_cpu_s": steps * b / cpu,
+        "in_mujoco": _IN_MUJOCO[0] / elapsed if impl in ("engine", "raw-batch") else None,
         "steps": steps,
         "seconds": elapsed,
         "wall_s": time.perf_counter() - t0,
@@ -262,22 +289,23 @@ def _run_one(args, impl: str, task: str, b: int) -> dict:
 
 def _table(rows: list[dict]) -> str:
     out = ["| task | B | implementation | env-steps/s | % of raw-batch | x TorchRL GymEnv | env-steps per CPU-s "
-           "| % of raw-batch (CPU) | peak RSS (MiB) |",
-           "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
+           "| % of raw-batch (CPU) | wall time in MuJoCo calls | peak RSS (MiB) |",
+           "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     by_key = {(r["task"], r["B"], r["impl"]): r for r in rows}
     for r in rows:
         raw = by_key.get((r["task"], r["B"], "raw-batch"), {})
         gym = by_key.get((r["task"], r["B"], "torchrl-gymenv"), {})
         if "error" in r or "skipped" in r:
-            out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {r.get('skipped') or 'error: ' + r['error']} | | | | | |")
+            out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {r.get('skipped') or 'error: ' + r['error']} | | | | | | |")
             continue
         sps = r["env_steps_per_s"]
         pct = f"{100 * sps / raw['env_steps_per_s']:.0f}%" if "env_steps_per_s" in raw else ""
         vs = f"{sps / gym['env_steps_per_s']:.1f}x" if "env_steps_per_s" in gym else ""
         cps = r["env_steps_per_cpu_s"]
         cpct = f"{100 * cps / raw['env_steps_per_cpu_s']:.0f}%" if "env_steps_per_cpu_s" in raw else ""
+        share = f"{100 * r['in_mujoco']:.0f}%" if r.get("in_mujoco") is not None else ""
         out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {sps:,.0f} | {pct} | {vs} | {cps:,.0f} | {cpct} "
-                   f"| {r['peak_rss_mib']:,.0f} |")
+                   f"| {share} | {r['peak_rss_mib']:,.0f} |")
     return "\n".join(out)
 
 
