@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from torchrl.envs import EnvBase
+from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
@@ -13,8 +13,18 @@ from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig
 
 
 def build_env(cfg: RunConfig) -> EnvBase:
+    """The population's ``n * k`` envs with actions in [-1, 1] and episode return/length tracking."""
     n, k = cfg.population.size, cfg.env.envs_per_member
-    return make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed, **cfg.env.kwargs)
+    kwargs = dict(cfg.env.kwargs)
+    if not cfg.env.name.startswith("gym:"):
+        kwargs.setdefault("action_mode", "unit")  # batched-engine tasks: policy acts in [-1, 1]
+    try:
+        env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed, **kwargs)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"env: {err}") from None
+    if "episode_reward" not in env.observation_spec.keys():
+        env = TransformedEnv(env, Compose(RewardSum(), StepCounter()))
+    return env
 
 
 def env_dims(env: EnvBase) -> tuple[int, int]:
