@@ -23,7 +23,7 @@ ddpg:
   batch_size: 256
   buffer_size: 100000
   epochs: 2
-  gamma: 0.99
+  gamma: 0.98         # Pendulum: a shorter credit horizon learns faster (rl-zoo uses 0.98 for TD3); the paper uses 0.99
   n_step: 3
   tau: 0.05
   warmup_steps: 64

@@ -23,7 +23,7 @@ sac:
   batch_size: 256
   buffer_size: 100000
   epochs: 2          # gradient steps per env step (8 transitions per member)
-  gamma: 0.99
+  gamma: 0.98         # Pendulum: a shorter credit horizon learns faster (rl-zoo uses 0.98 for TD3); the paper uses 0.99
   n_step: 3
   tau: 0.05
   warmup_steps: 64   # per-env steps of uniform random actions (512 transitions per member)

@@ -1,0 +1,145 @@
+"""Gradient updates per second: the vmapped population vs a loop of n separate TorchRL losses.
+
+One "update" is one full off-policy gradient step of the whole population: loss, backward, the
+actor/critic(/alpha) Adam steps and the soft target update (PBRL-SAC: ``PopulationSAC.gradient_step``;
+PBRL-DDPG: ``PopulationDDPG.gradient_step``). The baseline runs the same step as ``n`` independent
+TorchRL agents: ``n`` ``SACLoss``/``TD3Loss`` modules, each with its own ``torch.optim.Adam``s
+(``foreach=True``) and ``SoftUpdate``, stepped one after the other. Both get identical prepared
+batches (``[n, batch]`` n-step transitions), so the table measures the update only.
+
+    .venv/bin/python benchmarks/bench_offpolicy_update.py --algo sac --members 1 4 8 16
+    .venv/bin/python benchmarks/bench_offpolicy_update.py --algo ddpg --preset paper --members 1 4 --steps 3
+
+Presets: ``cpu`` (obs 17, act 6, MLP [256, 256], batch 256: a CPU-sized locomotion task) and
+``paper`` (Humanoid obs 348 / act 17, MLP [512, 256, 128], batch 4096: Table II).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+import warnings
+
+import torch
+from tensordict import TensorDict
+from torchrl.objectives import SoftUpdate
+
+warnings.filterwarnings("ignore")
+
+PRESETS = {
+    "cpu": dict(obs=17, act=6, hidden=[256, 256], batch=256),
+    "paper": dict(obs=348, act=17, hidden=[512, 256, 128], batch=4096),
+}
+
+
+def make_batch(n: int, batch: int, obs: int, act: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    term = torch.rand(n, batch, 1, generator=g) < 0.05
+    return TensorDict(
+        {
+            "observation": torch.randn(n, batch, obs, generator=g),
+            "action": torch.rand(n, batch, act, generator=g) * 2 - 1,
+            "steps_to_next_obs": torch.full((n, batch, 1), 3, dtype=torch.int64),
+            "next": {
+                "observation": torch.randn(n, batch, obs, generator=g),
+                "reward": torch.randn(n, batch, 1, generator=g),
+                "done": term,
+                "terminated": term,
+                "truncated": torch.zeros(n, batch, 1, dtype=torch.bool),
+            },
+        },
+        [n, batch],
+    )
+
+
+def build(algo: str, n: int, p: dict):
+    if algo == "sac":
+        from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
+
+        space = sac_hyperparameter_space()
+        settings = SACSettings(hidden=p["hidden"], batch_size=p["batch"], buffer_size=1000)
+        return PopulationSAC(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
+    from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
+
+    space = ddpg_hyperparameter_space()
+    settings = DDPGSettings(hidden=p["hidden"], batch_size=p["batch"], buffer_size=1000)
+    return PopulationDDPG(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
+
+
+def build_loop(algo: str, n: int, p: dict):
+    """n independent TorchRL agents (loss + Adams + SoftUpdate), as without vectorization."""
+    from pbrl_torchrl.objectives.ddpg import DDPGSettings, make_ddpg_loss, make_deterministic_actor
+    from pbrl_torchrl.objectives.sac import SACSettings, make_q_critic, make_sac_loss, make_tanh_normal_actor
+
+    agents = []
+    for i in range(n):
+        torch.manual_seed(i)
+        critic = make_q_critic(p["obs"], p["act"], p["hidden"], "elu")
+        if algo == "sac":
+            s = SACSettings(hidden=p["hidden"])
+            loss = make_sac_loss(make_tanh_normal_actor(p["obs"], p["act"], p["hidden"], "elu"), critic, -float(p["act"]), s, reduction="mean")
+            groups = [loss.actor_network_params, loss.qvalue_network_params]
+            opts = [torch.optim.Adam(list(g.values(True, True)), lr=1e-4, foreach=True) for g in groups]
+            opts.append(torch.optim.Adam([loss.log_alpha], lr=s.alpha_lr))
+            terms = ("loss_actor", "loss_qvalue", "loss_alpha")
+        else:
+            s = DDPGSettings(hidden=p["hidden"])
+            loss = make_ddpg_loss(make_deterministic_actor(p["obs"], p["act"], p["hidden"], "elu"), critic, s, reduction="mean")
+            groups = [loss.actor_network_params, loss.qvalue_network_params]
+            opts = [torch.optim.Adam(list(g.values(True, True)), lr=1e-4, foreach=True) for g in groups]
+            terms = ("loss_actor", "loss_qvalue")
+        agents.append((loss, opts, SoftUpdate(loss, tau=s.tau), terms))
+    return agents
+
+
+def loop_step(agents, batch) -> None:
+    for i, (loss, opts, updater, terms) in enumerate(agents):
+        out = loss(batch[i])
+        for opt in opts:
+            opt.zero_grad()
+        sum(out[t] for t in terms).backward()
+        for opt in opts:
+            opt.step()
+        updater.step()
+
+
+def timed(fn, steps: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    start = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=["sac", "ddpg"], default="sac")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    parser.add_argument("--members", type=int, nargs="+", default=[1, 4, 8, 16])
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    p = PRESETS[args.preset]
+    print(f"# {args.algo.upper()} gradient updates/s, preset {args.preset} {p}, torch {torch.__version__}, "
+          f"{args.threads} threads, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
+          f"{time.strftime('%Y-%m-%d %H:%M')}")
+    print("| members | vectorized (updates/s) | loop of n TorchRL losses (updates/s) | speedup | member-updates/s (vectorized) |")
+    print("|---:|---:|---:|---:|---:|")
+    for n in args.members:
+        batch = make_batch(n, p["batch"], p["obs"], p["act"])
+        algo = build(args.algo, n, p)
+        vec = timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup)
+        del algo
+        agents = build_loop(args.algo, n, p)
+        loop = timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup)
+        del agents
+        print(f"| {n} | {vec:.1f} | {loop:.1f} | {vec / loop:.2f}x | {n * vec:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
