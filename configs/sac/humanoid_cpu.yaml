@@ -1,0 +1,31 @@
+# PBRL-SAC on Humanoid, CPU-sized (2 cores): the paper's recipe (configs/sac/humanoid.yaml) with
+# 64 envs per member, smaller networks and batch, a 2e5 buffer, and N_start/N_evo scaled down.
+# Measured ~100 env steps/s for the whole population on 2 busy cores: a smoke-scale run, not a
+# paper reproduction.
+name: humanoid_cpu_pbrl_sac
+seed: 0
+algorithm: sac
+env:
+  name: humanoid
+  envs_per_member: 64
+population:
+  size: 4
+  evolve: true
+  n_start: 1000000
+  n_evo: 200000
+  mutation: perturb
+sac:
+  horizon: 1
+  hidden: [256, 128, 64]
+  activation: elu
+  batch_size: 1024
+  buffer_size: 200000
+  epochs: 2
+  gamma: 0.99
+  n_step: 3
+  tau: 0.05
+  warmup_steps: 32
+train:
+  total_env_steps: 5000000
+  checkpoint_every: 2000
+  threads: 2
