@@ -90,6 +90,8 @@ class MujocoBatchEnv(EnvBase):
         self._init_action_map()
         self._generator = torch.Generator(device=pdev)
         self._step_count = torch.zeros(num_envs, dtype=torch.long, device=pdev)
+        self._episode_return = torch.zeros(num_envs, dtype=torch.float64, device=pdev)
+        self._resume_pending = False
         self.unstable_per_env = torch.zeros(num_envs, dtype=torch.long, device=pdev)
         self.physics.reset(None)
         self.physics.forward(None)
@@ -135,6 +137,10 @@ class MujocoBatchEnv(EnvBase):
             observation=Unbounded(shape=(*bs, obs_dim), dtype=torch.float32, device=dev),
             reward_terms=Composite({k: scalar() for k in self.task.reward_terms}, shape=bs, device=dev),
             info=Composite(unstable=flag(), shape=bs, device=dev),
+            # running return and length of the current episode (as RewardSum / StepCounter give),
+            # kept by the env so that a checkpoint of the env holds them
+            episode_reward=scalar(),
+            step_count=Unbounded(shape=(*bs, 1), dtype=torch.int64, device=dev),
             shape=bs,
             device=dev,
         )
@@ -166,11 +172,15 @@ class MujocoBatchEnv(EnvBase):
         if bool(unstable.any()):
             obs, reward, terms, terminated = self._quarantine(unstable, obs, reward, terms, terminated)
         self._step_count += 1
+        self._episode_return += reward
         truncated = (self._step_count >= self.max_episode_steps) | unstable
         return self._output(obs, reward, terms, terminated, truncated, unstable)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         env_ids = self._ids_to_reset(tensordict)
+        if self._resume_pending and env_ids is None:  # first full reset after load_env_state
+            self._resume_pending = False
+            return self._resume_output()
         if env_ids is None or env_ids.numel():
             self._reset_envs(env_ids)
         return self._reset_output(env_ids)
@@ -198,6 +208,48 @@ class MujocoBatchEnv(EnvBase):
         self._write_state(ids, qpos, qvel)
         self.physics.forward(ids)
         return self._reset_output(ids)
+
+    def env_state(self) -> dict:
+        """Everything the next steps depend on, as plain tensors (for run checkpoints): the physics
+        integration state, episode counters and returns, the last observation, the reset-noise
+        generator, and the task's own state if it has any (``task.state_dict()``)."""
+        task_state = self.task.state_dict() if hasattr(self.task, "state_dict") else None
+        return {
+            "physics": self.physics.get_state(),
+            "step_count": self._step_count.clone(),
+            "episode_return": self._episode_return.clone(),
+            "last_obs": self._last_obs.clone(),
+            "generator": self._generator.get_state(),
+            "unstable_per_env": self.unstable_per_env.clone(),
+            "task": task_state,
+        }
+
+    def load_env_state(self, state: dict) -> None:
+        """Restores :meth:`env_state`; the next full ``reset()`` (e.g. a new collector's first one)
+        then continues the saved episodes instead of starting new ones.
+
+        Derived quantities (body positions, ...) are recomputed from the restored state with
+        ``mj_forward``; a task whose step reads derived quantities left over from the previous
+        step (Humanoid's and Ant's forward-progress terms) sees them recomputed on the first step
+        after the load, so that one step can differ from an uninterrupted run at rounding level.
+        """
+        if state["last_obs"].shape != self._last_obs.shape:
+            raise ValueError(f"env state is for {tuple(state['last_obs'].shape)} observations, this env has {tuple(self._last_obs.shape)}")
+        self.physics.set_state(state["physics"])
+        self._step_count.copy_(state["step_count"])
+        self._episode_return.copy_(state["episode_return"])
+        self._last_obs = state["last_obs"].clone()
+        self._generator.set_state(state["generator"])
+        self.unstable_per_env.copy_(state["unstable_per_env"])
+        if state.get("task") is not None:
+            self.task.load_state_dict(state["task"])
+        self._resume_pending = True
+
+    def _resume_output(self) -> TensorDictBase:
+        b, pdev = self.num_envs, self.physics.device
+        no = torch.zeros(b, dtype=torch.bool, device=pdev)
+        zero = torch.zeros(b, dtype=torch.float64, device=pdev)
+        return self._output(self._last_obs.clone(), None, {k: zero for k in self.task.reward_terms}, no, no, no)
 
     # -- internals ---------------------------------------------------------------------------
     def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
@@ -249,8 +301,10 @@ class MujocoBatchEnv(EnvBase):
         self.physics.forward(env_ids)
         if env_ids is None:
             self._step_count.zero_()
+            self._episode_return.zero_()
         else:
             self._step_count[env_ids] = 0
+            self._episode_return[env_ids] = 0.0
 
     def _write_state(self, env_ids: torch.Tensor | None, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         views = self.physics.views
@@ -279,6 +333,8 @@ class MujocoBatchEnv(EnvBase):
             "truncated": col(truncated),
             "done": col(terminated | truncated),
             "info": {"unstable": col(unstable)},
+            "episode_reward": col(self._episode_return.to(torch.float32)),
+            "step_count": col(self._step_count),
         }
         if reward is not None:  # None for reset outputs, which carry no reward
             data["reward"] = col(reward.to(torch.float32))

@@ -122,6 +122,20 @@ class MjBatchBackend:
                 exposed[env_ids] = 0.0
         self._seen = self._warning_counts()
 
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Copies of every integration-state row field (time, qpos, qvel, act, warm start, ctrl,
+        applied forces, mocap, userdata, plugin state, ...): what the next step depends on."""
+        return {name: _view(self.batch.bind(name)).clone() for name in mujoco.batch._STATE_FIELDS}
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Writes :meth:`get_state` back into the rows, then recomputes the bound outputs."""
+        for name, value in state.items():
+            row = _view(self.batch.bind(name))
+            if row.shape != value.shape:
+                raise ValueError(f"physics state {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(row.shape)}")
+            row.copy_(value)
+        self.forward(None)
+
     def model_field(self, name: str) -> torch.Tensor:
         if name not in self._model_fields:
             self._model_fields[name] = _view(self.batch.expand(name))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import warnings
+
 import mujoco
 
 from pbrl_torchrl.envs.engine import rne_post
@@ -26,4 +28,6 @@ def build_model(task: Task) -> mujoco.MjModel:
     task.edit_spec(spec)
     if "cfrc_ext" in task.data_fields:
         rne_post.add_to_spec(spec)
-    return spec.compile()
+    with warnings.catch_warnings():  # gymnasium's XML files use <compiler settotalmass>, deprecated in MuJoCo 4
+        warnings.filterwarnings("ignore", message="compiler attribute 'settotalmass' is deprecated")
+        return spec.compile()

@@ -1,0 +1,51 @@
+"""On CPU, a run interrupted and resumed is bit-identical to an uninterrupted run with the same seed
+(batched-engine env, whose state is part of the checkpoint)."""
+
+import json
+from pathlib import Path
+
+import torch
+
+from pbrl_torchrl.checkpoint import CheckpointManager
+from pbrl_torchrl.recipes.config import load_config
+from pbrl_torchrl.recipes.train import resume, train
+
+OVERRIDES = [
+    "env.name=halfcheetah", "env.envs_per_member=4", "env.kwargs={max_episode_steps: 24}", "population.size=4",
+    "population.n_start=64", "population.n_evo=32", "ppo.horizon=16", "ppo.minibatch_size=32", "ppo.hidden=[16,16]",
+    "ppo.epochs=2", "train.progress=false", "train.checkpoint_every=1", "train.keep_checkpoints=20", "seed=3",
+]
+
+
+def final_state(run_dir: Path):
+    return CheckpointManager(run_dir / "checkpoints").load_latest()[1]
+
+
+def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
+    full = train(load_config(None, OVERRIDES + ["train.total_env_steps=640", f"train.run_dir={tmp_path}", "name=full"]))
+    part = train(load_config(None, OVERRIDES + ["train.total_env_steps=256", f"train.run_dir={tmp_path}", "name=part"]))
+    assert part.iterations == 4
+    resumed = resume(part.run_dir, ["train.total_env_steps=640"])
+    assert resumed.iterations == full.iterations == 10
+    assert full.evolutions >= 3 and resumed.evolutions == full.evolutions
+    a, b = final_state(full.run_dir), final_state(part.run_dir)
+
+    def leaves(tree, prefix=()):
+        if isinstance(tree, dict):
+            for k, v in tree.items():
+                yield from leaves(v, prefix + (k,))
+        elif isinstance(tree, torch.Tensor):
+            yield prefix, tree
+
+    compared = 0
+    for key, value in leaves(a["algorithm"]):
+        other = b["algorithm"]
+        for part_key in key:
+            other = other[part_key]
+        assert torch.equal(value, other), f"algorithm state {key} differs after resume"
+        compared += 1
+    assert compared > 20
+    assert torch.equal(a["pbt"]["fitness"]["last_fitness"], b["pbt"]["fitness"]["last_fitness"])
+    assert torch.isfinite(a["pbt"]["fitness"]["last_fitness"]).all()  # episodes of 24 steps finished
+    assert json.dumps(a["pbt"]["lineage"]) == json.dumps(b["pbt"]["lineage"])  # NaN-safe comparison
+    assert torch.equal(a["env"]["physics"]["qpos"], b["env"]["physics"]["qpos"])
