@@ -10,8 +10,15 @@ batches (``[n, batch]`` n-step transitions), so the table measures the update on
     .venv/bin/python benchmarks/bench_offpolicy_update.py --algo sac --members 1 4 8 16
     .venv/bin/python benchmarks/bench_offpolicy_update.py --algo ddpg --preset paper --members 1 4 --steps 3
 
-Presets: ``cpu`` (obs 17, act 6, MLP [256, 256], batch 256: a CPU-sized locomotion task) and
-``paper`` (Humanoid obs 348 / act 17, MLP [512, 256, 128], batch 4096: Table II).
+Presets: ``pendulum`` (obs 3, act 1, ReLU MLP [64, 64], batch 256: configs/*/pendulum.yaml),
+``cpu`` (obs 17, act 6, ELU MLP [256, 256], batch 256: a CPU-sized locomotion task) and ``paper``
+(Humanoid obs 348 / act 17, ELU MLP [512, 256, 128], batch 4096: Table II). Each row is the median
+of ``--rounds`` interleaved (vectorized, loop) measurements, so a burst of load from another
+process hits both columns alike.
+
+On a CPU the vectorized step does the same FLOPs as the loop (batched matmuls instead of n
+matmuls); it wins by removing n - 1 copies of the per-step Python/TorchRL/dispatch overhead, so
+the speedup is largest for small networks and batches and shrinks as compute dominates.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
 import time
 import warnings
 
@@ -29,8 +37,9 @@ from torchrl.objectives import SoftUpdate
 warnings.filterwarnings("ignore")
 
 PRESETS = {
-    "cpu": dict(obs=17, act=6, hidden=[256, 256], batch=256),
-    "paper": dict(obs=348, act=17, hidden=[512, 256, 128], batch=4096),
+    "pendulum": dict(obs=3, act=1, hidden=[64, 64], batch=256, activation="relu"),
+    "cpu": dict(obs=17, act=6, hidden=[256, 256], batch=256, activation="elu"),
+    "paper": dict(obs=348, act=17, hidden=[512, 256, 128], batch=4096, activation="elu"),
 }
 
 
@@ -59,12 +68,12 @@ def build(algo: str, n: int, p: dict):
         from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
 
         space = sac_hyperparameter_space()
-        settings = SACSettings(hidden=p["hidden"], batch_size=p["batch"], buffer_size=1000)
+        settings = SACSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000)
         return PopulationSAC(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 
     space = ddpg_hyperparameter_space()
-    settings = DDPGSettings(hidden=p["hidden"], batch_size=p["batch"], buffer_size=1000)
+    settings = DDPGSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000)
     return PopulationDDPG(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
 
 
@@ -76,17 +85,17 @@ def build_loop(algo: str, n: int, p: dict):
     agents = []
     for i in range(n):
         torch.manual_seed(i)
-        critic = make_q_critic(p["obs"], p["act"], p["hidden"], "elu")
+        critic = make_q_critic(p["obs"], p["act"], p["hidden"], p["activation"])
         if algo == "sac":
             s = SACSettings(hidden=p["hidden"])
-            loss = make_sac_loss(make_tanh_normal_actor(p["obs"], p["act"], p["hidden"], "elu"), critic, -float(p["act"]), s, reduction="mean")
+            loss = make_sac_loss(make_tanh_normal_actor(p["obs"], p["act"], p["hidden"], p["activation"]), critic, -float(p["act"]), s, reduction="mean")
             groups = [loss.actor_network_params, loss.qvalue_network_params]
             opts = [torch.optim.Adam(list(g.values(True, True)), lr=1e-4, foreach=True) for g in groups]
             opts.append(torch.optim.Adam([loss.log_alpha], lr=s.alpha_lr))
             terms = ("loss_actor", "loss_qvalue", "loss_alpha")
         else:
             s = DDPGSettings(hidden=p["hidden"])
-            loss = make_ddpg_loss(make_deterministic_actor(p["obs"], p["act"], p["hidden"], "elu"), critic, s, reduction="mean")
+            loss = make_ddpg_loss(make_deterministic_actor(p["obs"], p["act"], p["hidden"], p["activation"]), critic, s, reduction="mean")
             groups = [loss.actor_network_params, loss.qvalue_network_params]
             opts = [torch.optim.Adam(list(g.values(True, True)), lr=1e-4, foreach=True) for g in groups]
             terms = ("loss_actor", "loss_qvalue")
@@ -117,11 +126,12 @@ def timed(fn, steps: int, warmup: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=["sac", "ddpg"], default="sac")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="pendulum")
     parser.add_argument("--members", type=int, nargs="+", default=[1, 4, 8, 16])
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     p = PRESETS[args.preset]
@@ -133,11 +143,13 @@ def main() -> None:
     for n in args.members:
         batch = make_batch(n, p["batch"], p["obs"], p["act"])
         algo = build(args.algo, n, p)
-        vec = timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup)
-        del algo
         agents = build_loop(args.algo, n, p)
-        loop = timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup)
-        del agents
+        vecs, loops = [], []
+        for _ in range(args.rounds):
+            vecs.append(timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup))
+            loops.append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
+        vec, loop = statistics.median(vecs), statistics.median(loops)
+        del algo, agents
         print(f"| {n} | {vec:.1f} | {loop:.1f} | {vec / loop:.2f}x | {n * vec:.0f} |", flush=True)
 
 
