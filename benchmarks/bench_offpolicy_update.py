@@ -150,7 +150,7 @@ def main() -> None:
             loops.append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
         vec, loop = statistics.median(vecs), statistics.median(loops)
         del algo, agents
-        print(f"| {n} | {vec:.1f} | {loop:.1f} | {vec / loop:.2f}x | {n * vec:.0f} |", flush=True)
+        print(f"| {n} | {vec:.1f} | {loop:.1f} | {vec / loop:.2f}x | {n * vec:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ ddpg:
   n_step: 3
   tau: 0.05
   warmup_steps: 32
+  final_obs_fraction: 0.005   # side ring for truncated final obs: Humanoid truncates at 1000 steps (0.1%)
   double_q: true
 train:
   total_env_steps: 5000000

@@ -31,6 +31,7 @@ sac:
   initial_alpha: 1.0
   alpha_lr: 0.005
   warmup_steps: 32
+  final_obs_fraction: 0.005   # side ring for truncated final obs: Humanoid truncates at 1000 steps (0.1%)
 train:
   total_env_steps: 100000000   # per member
   checkpoint_every: 2000       # iterations (each is one env step of every env)

@@ -25,6 +25,7 @@ sac:
   n_step: 3
   tau: 0.05
   warmup_steps: 32
+  final_obs_fraction: 0.005   # side ring for truncated final obs: Humanoid truncates at 1000 steps (0.1%)
 train:
   total_env_steps: 5000000
   checkpoint_every: 2000

@@ -245,3 +245,25 @@ def test_storage_layout_and_bytes_per_transition():
     assert rb.bytes_per_transition() == pytest.approx(main + side)
     assert main < 0.52 * (2 * 348 * 4 + 17 * 4 + 4 + 4)
     assert math.isclose(rb.final_capacity, 0.02 * 8000)
+
+
+def test_truncation_without_a_usable_final_observation_is_stored_as_terminal():
+    n, k, obs_dim = 2, 2, 3
+    rb = PopulationReplayBuffer(n, k, obs_dim, 1, capacity=20 * k, n_step=1, gamma=GAMMA)
+    for t in range(6):
+        obs = torch.full((n * k, 1, obs_dim), float(t))
+        nxt_obs = obs + 1
+        done = torch.zeros(n * k, 1, 1, dtype=torch.bool)
+        unstable = torch.zeros(n * k, 1, 1, dtype=torch.bool)
+        if t == 2:
+            done[:] = True
+            nxt_obs[0] = float("nan")  # member 0, env 0: non-finite final observation
+            unstable[3] = True  # member 1, env 1: engine reset after an unstable simulation
+        rb.extend(TensorDict({"observation": obs, "action": torch.zeros(n * k, 1, 1), "next": {
+            "observation": nxt_obs, "reward": torch.ones(n * k, 1, 1), "done": done,
+            "terminated": torch.zeros(n * k, 1, 1, dtype=torch.bool), "info": {"unstable": unstable}}}, [n * k, 1]))
+    stored = rb.storage._storage
+    assert stored["terminated"][2, :, :, 0].tolist() == [[True, False], [False, True]]
+    assert stored["truncated"][2, :, :, 0].tolist() == [[False, True], [True, False]]
+    sample = rb.sample(400, generator=torch.Generator().manual_seed(0))
+    assert torch.isfinite(sample["next", "observation"]).all()

@@ -17,7 +17,9 @@ the true final observations of truncated steps go to a small per-member side rin
 (``final_observation``, sized by ``final_obs_fraction``; time limits make truncations rare). Each
 side entry is keyed by the global step id and env of its transition, so a lookup can never return
 another transition's observation; an entry overwritten before its transition left the main ring
-is counted in ``lost_final_obs`` and that transition is treated as terminal.
+is counted in ``lost_final_obs`` and that transition is treated as terminal. A truncation without a
+usable successor (non-finite final observation, or ``("next", "info", "unstable")`` from the
+batched engine, which resets an unstable simulation in place) is stored as a termination.
 
 Sampling
 --------
@@ -162,6 +164,16 @@ class PopulationReplayBuffer:
         terminated = nxt.get("terminated").reshape(n, k, horizon, 1).bool()
         done = nxt.get("done").reshape(n, k, horizon, 1).bool()
         truncated = done & ~terminated
+        if truncated.any():
+            # An episode cut short without a usable successor state is stored as terminal (no
+            # bootstrap): a non-finite final observation, or an engine reset after an unstable
+            # simulation (its "final" observation is the reset state, not a successor).
+            final_ok = torch.isfinite(nxt.get("observation")).all(-1, keepdim=True)
+            unstable = nxt.get(("info", "unstable"), None)
+            if unstable is not None:
+                final_ok = final_ok & ~unstable.reshape(n, k, horizon, 1).bool()
+            terminated = terminated | (truncated & ~final_ok)
+            truncated = truncated & final_ok
         step = TensorDict(
             {
                 "observation": obs,
