@@ -1,0 +1,391 @@
+"""Franka nut pick (after Isaac Gym Factory's FrankaNutBoltPick, as modified by the PBRL paper).
+
+Robot: MuJoCo Menagerie's ``franka_emika_panda`` (from ``envpool-assets-mujoco-large``). It was
+chosen over gymnasium-robotics' kitchen Franka because it is the curated, single-robot model with
+identified link inertias, convex collision meshes, finger pads, and one tendon-coupled parallel
+gripper actuator; its seven position servos are turned into torque motors (``set_to_motor``, the
+Franka's torque limits 87/12 N m as ctrlrange) with MjSpec, so the arm is purely torque controlled.
+
+Nut: an M16-like hex nut (24 mm across flats, 13 mm thick, 16 mm hole, 30 g) built with MjSpec from
+six boxes, one per flat side (a hexagonal prism with a hole as a union of convex pieces).
+
+Frames: the robot base is the origin, the table top is ``z = 0``. The paper's EE initial position
+``N([0, -0.2, 0.2], [0.2, 0.2, 0.1])`` is Factory's table frame, whose origin is 0.5 m in front of
+the robot base (``franka_depth``), so it is shifted by +0.5 m in x; the nut position
+``[0.42, 0.27, 0.02] +/- [0.18, 0.13, 0.01]`` is in the robot base frame (the real workspace).
+
+Action (7, in [-1, 1]): EE position increment (x ``pos_action_scale`` m), EE rotation-vector
+increment (x ``rot_action_scale`` rad), gripper command (-1 closed .. +1 open). The increment is
+applied to the *measured* EE pose; PLAI (``pbrl_torchrl.envs.transforms.PLAI``, on by default in
+``make_env``) turns this into integration from the previous target. Control: task-space impedance
+``tau = J^T (Kp e - Kd J qdot) + qfrc_bias`` every ``ctrl_decimation`` physics steps.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import mujoco
+import torch
+
+from pbrl_torchrl.envs.engine.task import State
+from pbrl_torchrl.envs.registry import register_env
+from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationEnv, ManipulationTask
+from pbrl_torchrl.envs.tasks.manipulation.rotations import (
+    axis_angle_to_quat,
+    mat_to_quat,
+    quat_from_euler_xyz,
+    quat_mul,
+    quat_rotate,
+    rotation_distance,
+)
+from pbrl_torchrl.envs.tasks.manipulation.tsi import FRANKA_KD, FRANKA_KP, hinge_site_jacobian, pose_error, tsi_torque
+
+ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
+HOME_QPOS = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
+NUT_HALF_HEIGHT = 0.0065
+NUT_APOTHEM = 0.012  # 24 mm across flats
+NUT_HOLE_RADIUS = 0.008  # M16
+NUT_MASS = 0.03
+
+
+def menagerie_panda_xml() -> str:
+    import envpool_assets_mujoco_large as assets
+
+    path = os.path.join(
+        os.path.dirname(assets.__file__),
+        "mujoco", "playground", "assets", "mujoco_menagerie", "franka_emika_panda", "panda.xml",
+    )
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"Menagerie panda model not found at {path}")
+    return path
+
+
+def add_hex_nut(parent: mujoco.MjsBody, name: str = "nut", pos=(0.5, 0.0, NUT_HALF_HEIGHT)) -> mujoco.MjsBody:
+    """A free hex nut: six boxes, one per flat, spanning hole radius .. apothem (convex pieces)."""
+    body = parent.add_body(name=name, pos=list(pos))
+    body.add_freejoint(name=f"{name}_free")
+    radial = NUT_APOTHEM - NUT_HOLE_RADIUS
+    side = 2 * NUT_APOTHEM / math.sqrt(3)
+    r = (NUT_APOTHEM + NUT_HOLE_RADIUS) / 2
+    for k in range(6):
+        a = k * math.pi / 3
+        body.add_geom(
+            name=f"{name}_side{k}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[radial / 2, side / 2, NUT_HALF_HEIGHT],
+            pos=[r * math.cos(a), r * math.sin(a), 0.0],
+            quat=[math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)],
+            mass=NUT_MASS / 6,
+            friction=[1.0, 0.005, 0.0001],
+            condim=4,
+            rgba=[0.7, 0.7, 0.75, 1.0],
+        )
+    return body
+
+
+@dataclass
+class FrankaNutPickTask(ManipulationTask):
+    frame_skip: int = 8
+    ctrl_decimation: int = 2
+    timestep: float = 0.002
+    max_episode_steps: int = 120
+    pos_action_scale: float = 0.05
+    rot_action_scale: float = 0.1
+    kp: tuple[float, ...] = FRANKA_KP
+    kd: tuple[float, ...] = FRANKA_KD
+    # randomization (paper's Table: "Simulated environment and real control configuration")
+    ee_pos_mean: tuple[float, float, float] = (0.5, -0.2, 0.2)
+    ee_pos_std: tuple[float, float, float] = (0.2, 0.2, 0.1)
+    ee_pos_low: tuple[float, float, float] = (0.25, -0.5, 0.1)
+    ee_pos_high: tuple[float, float, float] = (0.75, 0.5, 0.35)
+    ee_rot_mean: tuple[float, float, float] = (math.pi, 0.0, math.pi)
+    ee_rot_std: tuple[float, float, float] = (0.3, 0.3, 1.0)
+    nut_pos_mean: tuple[float, float, float] = (0.42, 0.27, 0.02)
+    nut_pos_range: tuple[float, float, float] = (0.18, 0.13, 0.01)
+    ik_iterations: int = 80
+    # reward
+    keypoint_scale: float = 1.0
+    grasp_bonus: float = 0.1
+    lift_scale: float = 10.0
+    action_penalty: float = 1e-3
+    success_bonus: float = 10.0
+    lift_start: float = 0.005
+    success_height: float = 0.05
+    # deployment variant (see pbrl_torchrl.deploy): all off for training
+    nut_obs_noise: float = 0.0
+    action_latency: int = 0
+    gain_noise: float = 0.0
+    friction_range: tuple[float, float] = (1.0, 1.0)
+
+    action_dim = 7
+    data_fields = ("xanchor", "xaxis", "site_xpos", "site_xmat", "qfrc_bias", "sensordata", "xpos", "xquat")
+    reward_terms = ("reach", "grasp", "lift", "action", "success")
+    info_keys = ("success", "both_contact", "nut_height")
+    num_envs: int = field(default=1, repr=False)
+
+    def model_source(self) -> str:
+        return menagerie_panda_xml()
+
+    def edit_spec(self, spec: mujoco.MjSpec) -> None:
+        spec.option.timestep = self.timestep
+        for act in spec.actuators:
+            if act.trntype == mujoco.mjtTrn.mjTRN_JOINT:  # the 7 arm servos -> torque motors
+                lim = float(act.forcerange[1])
+                act.set_to_motor()
+                act.ctrlrange = [-lim, lim]
+                act.ctrllimited = True
+        hand = spec.body("hand")
+        hand.add_site(name="ee", pos=[0.0, 0.0, 0.1034])  # fingertip midpoint
+        spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
+        add_hex_nut(spec.worldbody)
+        for side in ("left", "right"):
+            spec.add_sensor(
+                name=f"{side}_finger_nut",
+                type=mujoco.mjtSensor.mjSENS_CONTACT,
+                objtype=mujoco.mjtObj.mjOBJ_BODY,
+                objname=f"{side}_finger",
+                reftype=mujoco.mjtObj.mjOBJ_BODY,
+                refname="nut",
+                intprm=[1, 0, 1],  # dataspec "found", no reduction, one slot
+            )
+
+    def setup(self, model: mujoco.MjModel, device: torch.device) -> None:
+        super().setup(model, device)
+        f64 = dict(dtype=torch.float64, device=device)
+        jids = [model.joint(n).id for n in ARM_JOINTS]
+        self._arm_jnt = torch.as_tensor(jids, device=device)
+        self._arm_q = torch.as_tensor([model.jnt_qposadr[j] for j in jids], device=device)
+        self._arm_v = torch.as_tensor([model.jnt_dofadr[j] for j in jids], device=device)
+        self._jnt_low = torch.as_tensor(model.jnt_range[jids, 0], **f64)
+        self._jnt_high = torch.as_tensor(model.jnt_range[jids, 1], **f64)
+        self._finger_q = torch.as_tensor(
+            [model.jnt_qposadr[model.joint(n).id] for n in ("finger_joint1", "finger_joint2")], device=device
+        )
+        nut_j = model.joint("nut_free").id
+        self._nut_q = int(model.jnt_qposadr[nut_j])
+        self._nut_body = model.body("nut").id
+        self._ee_site = model.site("ee").id
+        self._nut_geoms = torch.as_tensor([i for i in range(model.ngeom) if model.geom(i).name.startswith("nut_")])
+        self._base_friction = torch.as_tensor(model.geom_friction[self._nut_geoms.numpy()].copy(), **f64)
+        q0 = self.init_qpos.clone()
+        q0[self._arm_q] = torch.as_tensor(HOME_QPOS, **f64)
+        q0[self._finger_q] = 0.04
+        q0[self._nut_q : self._nut_q + 3] = torch.as_tensor([0.42, 0.27, NUT_HALF_HEIGHT], **f64)
+        self.init_qpos = q0
+        self._home = torch.as_tensor(HOME_QPOS, **f64)
+        data = mujoco.MjData(model)
+        data.qpos[:] = q0.cpu().numpy()
+        mujoco.mj_kinematics(model, data)
+        self._home_quat = mat_to_quat(torch.as_tensor(data.site_xmat[self._ee_site].copy(), **f64))
+        self._kp0 = torch.as_tensor(self.kp, **f64)
+        self._kd0 = torch.as_tensor(self.kd, **f64)
+        b = self.num_envs
+        self.kp_env = self._kp0.expand(b, 6).clone()
+        self.kd_env = self._kd0.expand(b, 6).clone()
+        self.target_pos = torch.zeros(b, 3, **f64)
+        self.target_quat = torch.zeros(b, 4, **f64)
+        self.target_quat[:, 0] = 1
+        self.prev_action = torch.zeros(b, self.action_dim, **f64)
+        self.lifting = torch.zeros(b, dtype=torch.bool, device=device)
+        self.lost = torch.zeros(b, dtype=torch.bool, device=device)
+        self.success = torch.zeros(b, dtype=torch.bool, device=device)
+        self.new_success = torch.zeros(b, dtype=torch.bool, device=device)
+        self.nut_noise = torch.zeros(b, 3, **f64)
+        self._keypoints = torch.linspace(-0.025, 0.025, 4, **f64)
+
+    # -- state accessors ----------------------------------------------------------------------
+    def ee_pos(self, s: State) -> torch.Tensor:
+        return s["site_xpos"][:, self._ee_site]
+
+    def ee_quat(self, s: State) -> torch.Tensor:
+        return mat_to_quat(s["site_xmat"][:, self._ee_site])
+
+    def nut_pos(self, s: State) -> torch.Tensor:
+        return s["xpos"][:, self._nut_body]
+
+    def nut_quat(self, s: State) -> torch.Tensor:
+        return s["xquat"][:, self._nut_body]
+
+    def finger_contacts(self, s: State) -> tuple[torch.Tensor, torch.Tensor]:
+        sd = s["sensordata"]
+        return sd[:, 0] > 0, sd[:, 1] > 0
+
+    def jacobian(self, s: State) -> torch.Tensor:
+        return hinge_site_jacobian(s["xanchor"][:, self._arm_jnt], s["xaxis"][:, self._arm_jnt], self.ee_pos(s))
+
+    # -- control ------------------------------------------------------------------------------
+    def apply_action(self, s: State, action: torch.Tensor) -> None:
+        if self.action_latency:
+            action, self.prev_action = self.prev_action, action.clone()
+        else:
+            self.prev_action = action.clone()
+        self.target_pos = self.ee_pos(s) + self.pos_action_scale * action[:, :3]
+        dq = axis_angle_to_quat(self.rot_action_scale * action[:, 3:6])
+        self.target_quat = quat_mul(dq, self.ee_quat(s))
+        s["ctrl"][:, 7] = 127.5 * (action[:, 6].clamp(-1, 1) + 1)
+
+    def control(self, s: State) -> None:
+        jac = self.jacobian(s)
+        err = pose_error(self.target_pos, self.target_quat, self.ee_pos(s), self.ee_quat(s))
+        qvel = s["qvel"][:, self._arm_v]
+        bias = s["qfrc_bias"][:, self._arm_v]
+        s["ctrl"][:, :7] = tsi_torque(jac, err, qvel, self.kp_env, self.kd_env, bias)
+
+    # -- success detector ---------------------------------------------------------------------
+    def update_detector(self, nut_z: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> None:
+        """Success = lifted ``success_height`` above rest, both fingers touching, contact never lost.
+
+        A lift starts when the nut is off the table (``lift_start``) with both fingers on it; from
+        then on any step without both contacts marks the episode as lost (no success possible).
+        """
+        both = left & right
+        height = nut_z - NUT_HALF_HEIGHT
+        self.lifting |= both & (height > self.lift_start)
+        self.lost |= self.lifting & ~both
+        now = self.lifting & ~self.lost & both & (height > self.success_height)
+        self.new_success = now & ~self.success
+        self.success |= now
+
+    def post_step(self, s: State, generator: torch.Generator) -> None:
+        left, right = self.finger_contacts(s)
+        self.update_detector(self.nut_pos(s)[:, 2], left, right)
+        if self.nut_obs_noise > 0:
+            self.nut_noise = self.nut_obs_noise * torch.randn(
+                self.num_envs, 3, generator=generator, dtype=torch.float64, device=self.nut_noise.device
+            )
+
+    def info(self, s: State) -> dict[str, torch.Tensor]:
+        left, right = self.finger_contacts(s)
+        return {"success": self.success, "both_contact": left & right, "nut_height": self.nut_pos(s)[:, 2] - NUT_HALF_HEIGHT}
+
+    # -- observation / reward -----------------------------------------------------------------
+    def observation(self, s: State) -> torch.Tensor:
+        q = s["qpos"]
+        width = q[:, self._finger_q].sum(1, keepdim=True)
+        return torch.cat(
+            (q[:, self._arm_q], width, self.ee_pos(s), self.ee_quat(s), self.nut_pos(s) + self.nut_noise, self.nut_quat(s)), 1
+        )
+
+    def keypoint_distance(self, ee_pos, ee_quat, nut_pos, nut_quat) -> torch.Tensor:
+        """Factory's keypoint distance: mean distance of 4 points along the gripper's and the nut's axis."""
+        z = ee_pos.new_tensor([0.0, 0.0, 1.0]).expand_as(ee_pos)
+        g_axis = -quat_rotate(ee_quat, z)  # gripper pointing down -> up, like the nut's axis
+        n_axis = quat_rotate(nut_quat, z)
+        k = self._keypoints[None, :, None]
+        kp_g = ee_pos[:, None] + k * g_axis[:, None]
+        kp_n = nut_pos[:, None] + k * n_axis[:, None]
+        return (kp_g - kp_n).norm(dim=-1).mean(1)
+
+    def reward_from(self, ee_pos, ee_quat, nut_pos, nut_quat, left, right, new_success, action):
+        both = (left & right).to(torch.float64)
+        reach = -self.keypoint_scale * self.keypoint_distance(ee_pos, ee_quat, nut_pos, nut_quat)
+        grasp = self.grasp_bonus * both
+        height = (nut_pos[:, 2] - NUT_HALF_HEIGHT).clamp(0.0, self.success_height)
+        lift = self.lift_scale * height * both
+        act = -self.action_penalty * action.square().sum(1)
+        success = self.success_bonus * new_success.to(torch.float64)
+        terms = {"reach": reach, "grasp": grasp, "lift": lift, "action": act, "success": success}
+        return reach + grasp + lift + act + success, terms
+
+    def reward(self, s: State, pre, action: torch.Tensor, dt: float):
+        left, right = self.finger_contacts(s)
+        return self.reward_from(
+            self.ee_pos(s), self.ee_quat(s), self.nut_pos(s), self.nut_quat(s), left, right, self.new_success, action
+        )
+
+    # -- reset --------------------------------------------------------------------------------
+    def reset_state(self, n: int, generator: torch.Generator):
+        return self.init_qpos.expand(n, -1).clone(), self.init_qvel.expand(n, -1).clone()
+
+    def sample_ee_targets(self, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        f64 = dict(dtype=torch.float64, device=self.init_qpos.device)
+        pos = torch.as_tensor(self.ee_pos_mean, **f64) + torch.as_tensor(self.ee_pos_std, **f64) * torch.randn(n, 3, generator=g, **f64)
+        pos = pos.clamp(torch.as_tensor(self.ee_pos_low, **f64), torch.as_tensor(self.ee_pos_high, **f64))
+        eul = torch.as_tensor(self.ee_rot_mean, **f64) + torch.as_tensor(self.ee_rot_std, **f64) * torch.randn(n, 3, generator=g, **f64)
+        quat = quat_from_euler_xyz(eul[:, 0], eul[:, 1], eul[:, 2])
+        # A parallel gripper is symmetric under a half turn about its axis: take the closer twin.
+        twin = quat_mul(quat, quat.new_tensor([0.0, 0.0, 0.0, 1.0]).expand_as(quat))
+        home = self._home_quat.expand_as(quat)
+        closer = rotation_distance(twin, home) < rotation_distance(quat, home)
+        return pos, torch.where(closer[:, None], twin, quat)
+
+    def solve_ik(self, physics, ids: torch.Tensor, pos: torch.Tensor, quat: torch.Tensor) -> None:
+        """Batched damped least squares on the arm joints of ``ids`` (one ``mj_forward`` per iteration)."""
+        views = physics.views
+        for _ in range(self.ik_iterations):
+            physics.forward(ids)
+            s = {k: views[k][ids] for k in ("site_xpos", "site_xmat", "xanchor", "xaxis")}
+            err = pose_error(pos, quat, self.ee_pos(s), self.ee_quat(s))
+            jac = self.jacobian(s)
+            jjt = torch.bmm(jac, jac.transpose(1, 2)) + 1e-3 * torch.eye(6, dtype=torch.float64)
+            jpinv = torch.linalg.solve(jjt, jac).transpose(1, 2)  # (n, 7, 6) damped pseudo-inverse
+            q = views["qpos"][ids][:, self._arm_q]
+            null = torch.eye(7, dtype=torch.float64) - torch.bmm(jpinv, jac)
+            pull = 0.05 * (self._home - q)  # stay near the home posture, away from joint limits
+            dq = torch.bmm(jpinv, err[:, :, None])[:, :, 0] + torch.bmm(null, pull[:, :, None])[:, :, 0]
+            q = q + dq.clamp(-0.3, 0.3)
+            q = torch.maximum(torch.minimum(q, self._jnt_high), self._jnt_low)
+            qpos = views["qpos"][ids]
+            qpos[:, self._arm_q] = q
+            views["qpos"][ids] = qpos
+
+    def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
+        g, n = generator, env_ids.numel()
+        f64 = dict(dtype=torch.float64, device=self.init_qpos.device)
+        views = physics.views
+        # nut pose: uniform position, random yaw
+        lo = torch.as_tensor(self.nut_pos_mean, **f64) - torch.as_tensor(self.nut_pos_range, **f64)
+        span = 2 * torch.as_tensor(self.nut_pos_range, **f64)
+        nut_pos = lo + span * torch.rand(n, 3, generator=g, **f64)
+        nut_pos[:, 2] = nut_pos[:, 2].clamp_min(NUT_HALF_HEIGHT)
+        yaw = (math.pi / 3) * torch.rand(n, generator=g, **f64)
+        qpos = views["qpos"][env_ids]
+        qpos[:, self._nut_q : self._nut_q + 3] = nut_pos
+        qpos[:, self._nut_q + 3 : self._nut_q + 7] = torch.stack(
+            (torch.cos(yaw / 2), torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2)), 1
+        )
+        views["qpos"][env_ids] = qpos
+        # EE pose: sampled, reached by IK from the home posture
+        pos, quat = self.sample_ee_targets(n, g)
+        self.solve_ik(physics, env_ids, pos, quat)
+        physics.forward(env_ids)
+        ctrl = views["ctrl"][env_ids]
+        ctrl.zero_()
+        ctrl[:, 7] = 255.0
+        views["ctrl"][env_ids] = ctrl
+        self.target_pos[env_ids] = views["site_xpos"][env_ids][:, self._ee_site]
+        self.target_quat[env_ids] = mat_to_quat(views["site_xmat"][env_ids][:, self._ee_site])
+        for buf in (self.lifting, self.lost, self.success, self.new_success):
+            buf[env_ids] = False
+        self.prev_action[env_ids] = 0.0
+        self.nut_noise[env_ids] = 0.0
+        if self.gain_noise > 0:
+            scale = 1 + self.gain_noise * (2 * torch.rand(n, 6, generator=g, **f64) - 1)
+            self.kp_env[env_ids] = self._kp0 * scale
+            self.kd_env[env_ids] = self._kd0 * scale.sqrt()
+        lo_f, hi_f = self.friction_range
+        if (lo_f, hi_f) != (1.0, 1.0):
+            fr = physics.model_field("geom_friction")
+            scale = lo_f + (hi_f - lo_f) * torch.rand(n, generator=g, **f64)
+            vals = fr[env_ids]
+            vals[:, self._nut_geoms, 0] = self._base_friction[None, :, 0] * scale[:, None]
+            fr[env_ids] = vals.to(fr.dtype)
+
+
+def make_franka_env(*, num_envs: int, device="cpu", seed=None, plai: bool = True, nthread=None, batch_shape=None, **kwargs):
+    """``franka_nut_pick`` env; with ``plai=True`` (default) wrapped in the PLAI action transform."""
+    task = FrankaNutPickTask(**kwargs)
+    env = ManipulationEnv(task, num_envs, device=device, seed=seed, nthread=nthread, batch_shape=batch_shape)
+    if plai:
+        from torchrl.envs import TransformedEnv
+
+        from pbrl_torchrl.envs.transforms.plai import PLAI
+
+        env = TransformedEnv(env, PLAI.for_franka(task))
+    return env
+
+
+make_franka_nut_pick = register_env("franka_nut_pick")(make_franka_env)

@@ -1,0 +1,197 @@
+"""Shadow Hand in-hand cube reorientation (after Isaac Gym's ShadowHand task, full-state variant).
+
+Model: gymnasium-robotics' ``hand/manipulate_block.xml`` (24 joints, 20 position actuators, a
+5 cm cube), used as a file only; the visual target body (a free joint that would fall under
+gravity) is deleted with MjSpec, the goal orientation lives in a tensor.
+
+Control (Isaac's ``useRelativeControl=False``): actions in [-1, 1] are scaled onto the actuators'
+ranges and smoothed, ``target = a_ma * scaled + (1 - a_ma) * previous target``
+(``act_moving_average``, Isaac's ``actionsMovingAverage``, 1.0 in its ShadowHand.yaml).
+
+Reward (Isaac's ``compute_hand_reward``), named terms:
+``dist = -10 * |cube - palm goal position|``, ``rot = 1 / (|rot_dist| + 0.1)``,
+``action = -0.0002 * |a|^2``, ``success = +250`` when ``rot_dist < 0.1`` rad (a new random goal is
+drawn), ``fall = -50`` when the cube is more than 0.24 m from the goal position (episode ends).
+``("info", "consecutive_successes")``: goals reached so far in the episode (the progress measure);
+``("info", "success")``: a goal was reached this step.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import mujoco
+import torch
+
+from pbrl_torchrl.envs.engine.task import State
+from pbrl_torchrl.envs.registry import register_env
+from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationEnv, ManipulationTask
+from pbrl_torchrl.envs.tasks.manipulation.rotations import quat_conj, quat_mul, rotation_distance
+
+FINGERTIPS = ("ff", "mf", "rf", "lf", "th")
+
+
+def hand_block_xml() -> str:
+    import gymnasium_robotics
+
+    path = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets", "hand", "manipulate_block.xml")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"gymnasium-robotics hand model not found at {path}")
+    return path
+
+
+def random_quat(n: int, generator: torch.Generator, device=None) -> torch.Tensor:
+    """Uniformly random unit quaternions (normalised 4-d Gaussians)."""
+    q = torch.randn(n, 4, generator=generator, dtype=torch.float64, device=device)
+    q = q / q.norm(dim=1, keepdim=True)
+    return torch.where(q[:, :1] < 0, -q, q)
+
+
+@dataclass
+class ShadowHandTask(ManipulationTask):
+    frame_skip: int = 8  # 0.002 s x 8 = 1/62.5 s, close to Isaac's dt 1/60
+    max_episode_steps: int = 600
+    act_moving_average: float = 1.0
+    dist_reward_scale: float = -10.0
+    rot_reward_scale: float = 1.0
+    rot_eps: float = 0.1
+    action_penalty_scale: float = -0.0002
+    success_tolerance: float = 0.1
+    reach_goal_bonus: float = 250.0
+    fall_dist: float = 0.24
+    fall_penalty: float = -50.0
+    reset_position_noise: float = 0.01
+    reset_dof_pos_noise: float = 0.2
+    vel_obs_scale: float = 0.2
+
+    action_dim = 20
+    data_fields = ("site_xpos",)
+    reward_terms = ("dist", "rot", "action", "success", "fall")
+    info_keys = ("consecutive_successes", "success")
+    num_envs: int = field(default=1, repr=False)
+
+    def model_source(self) -> str:
+        return hand_block_xml()
+
+    def edit_spec(self, spec: mujoco.MjSpec) -> None:
+        spec.delete(spec.body("target"))
+
+    def setup(self, model: mujoco.MjModel, device: torch.device) -> None:
+        super().setup(model, device)
+        f64 = dict(dtype=torch.float64, device=device)
+        obj = model.joint("object:joint").id
+        self._obj_q, self._obj_v = int(model.jnt_qposadr[obj]), int(model.jnt_dofadr[obj])
+        self._nh = self._obj_q  # hand joints come first
+        rng = torch.as_tensor(model.jnt_range[: self._nh].copy(), **f64)
+        self._jlo, self._jhi = rng[:, 0], rng[:, 1]
+        lo, hi = (torch.as_tensor(c.copy(), **f64) for c in model.actuator_ctrlrange.T)
+        self._clo, self._chi = lo, hi
+        self._tips = torch.as_tensor([model.site(f"robot0:S_{t}tip").id for t in FINGERTIPS], device=device)
+        self.goal_pos = self.init_qpos[self._obj_q : self._obj_q + 3].clone()
+        b = self.num_envs
+        self.prev_targets = ((lo + hi) / 2).expand(b, -1).clone()
+        self.prev_action = torch.zeros(b, self.action_dim, **f64)
+        self.goal_quat = torch.zeros(b, 4, **f64)
+        self.goal_quat[:, 0] = 1
+        self.successes = torch.zeros(b, **f64)
+        self.hit = torch.zeros(b, dtype=torch.bool, device=device)
+        self.rot_dist = torch.zeros(b, **f64)
+        self.goal_dist = torch.zeros(b, **f64)
+
+    # -- control ------------------------------------------------------------------------------
+    def apply_action(self, s: State, action: torch.Tensor) -> None:
+        scaled = (self._clo + self._chi) / 2 + (self._chi - self._clo) / 2 * action
+        a = self.act_moving_average
+        targets = (a * scaled + (1 - a) * self.prev_targets).clamp(self._clo, self._chi)
+        self.prev_targets = targets
+        self.prev_action = action.clone()
+        s["ctrl"].copy_(targets)
+
+    def obj_pos(self, s):
+        return s["qpos"][:, self._obj_q : self._obj_q + 3]
+
+    def obj_quat(self, s):
+        return s["qpos"][:, self._obj_q + 3 : self._obj_q + 7]
+
+    def post_step(self, s: State, generator: torch.Generator) -> None:
+        self.goal_dist = (self.obj_pos(s) - self.goal_pos).norm(dim=1)
+        self.rot_dist = rotation_distance(self.obj_quat(s), self.goal_quat)
+        self.hit = self.rot_dist.abs() < self.success_tolerance
+        self.successes = self.successes + self.hit.to(torch.float64)
+        # new random goal for the envs that reached theirs (drawn for all, kept where hit: fixed stream use)
+        fresh = random_quat(self.num_envs, generator, self.goal_quat.device)
+        self.goal_quat = torch.where(self.hit[:, None], fresh, self.goal_quat)
+
+    def info(self, s: State) -> dict[str, torch.Tensor]:
+        return {"consecutive_successes": self.successes, "success": self.hit}
+
+    # -- observation / reward -----------------------------------------------------------------
+    def observation(self, s: State) -> torch.Tensor:
+        q, v = s["qpos"], s["qvel"]
+        hand = 2 * (q[:, : self._nh] - self._jlo) / (self._jhi - self._jlo) - 1  # Isaac's unscale()
+        oq = self.obj_quat(s)
+        return torch.cat(
+            (
+                hand,
+                self.vel_obs_scale * v[:, : self._nh],
+                self.obj_pos(s),
+                oq,
+                v[:, self._obj_v : self._obj_v + 3],
+                self.vel_obs_scale * v[:, self._obj_v + 3 : self._obj_v + 6],
+                self.goal_quat,
+                quat_mul(oq, quat_conj(self.goal_quat)),
+                s["site_xpos"][:, self._tips].flatten(1),
+                self.prev_action,
+            ),
+            1,
+        )
+
+    def reward_from(self, goal_dist, rot_dist, hit, action):
+        fell = goal_dist >= self.fall_dist
+        terms = {
+            "dist": self.dist_reward_scale * goal_dist,
+            "rot": self.rot_reward_scale / (rot_dist.abs() + self.rot_eps),
+            "action": self.action_penalty_scale * action.square().sum(1),
+            "success": self.reach_goal_bonus * hit.to(torch.float64),
+            "fall": self.fall_penalty * fell.to(torch.float64),
+        }
+        return sum(terms.values()), terms
+
+    def reward(self, s: State, pre, action: torch.Tensor, dt: float):
+        return self.reward_from(self.goal_dist, self.rot_dist, self.hit, action)
+
+    def terminated(self, s: State) -> torch.Tensor:
+        return (self.obj_pos(s) - self.goal_pos).norm(dim=1) >= self.fall_dist
+
+    # -- reset --------------------------------------------------------------------------------
+    def reset_state(self, n: int, generator: torch.Generator):
+        f64 = dict(dtype=torch.float64, device=self.init_qpos.device)
+        q = self.init_qpos.expand(n, -1).clone()
+        u = 2 * torch.rand(n, self._nh, generator=generator, **f64) - 1
+        span = torch.where(u > 0, self._jhi - q[:, : self._nh], q[:, : self._nh] - self._jlo)
+        q[:, : self._nh] = q[:, : self._nh] + self.reset_dof_pos_noise * u * span
+        q[:, self._obj_q : self._obj_q + 2] += self.reset_position_noise * (2 * torch.rand(n, 2, generator=generator, **f64) - 1)
+        q[:, self._obj_q + 3 : self._obj_q + 7] = random_quat(n, generator, q.device)
+        return q, self.init_qvel.expand(n, -1).clone()
+
+    def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
+        n = env_ids.numel()
+        self.goal_quat[env_ids] = random_quat(n, generator, self.goal_quat.device)
+        self.successes[env_ids] = 0.0
+        self.hit[env_ids] = False
+        self.prev_action[env_ids] = 0.0
+        # position targets start at the middle of the actuator ranges (Isaac starts them at the default pose)
+        targets = ((self._clo + self._chi) / 2).expand(n, -1).clone()
+        self.prev_targets[env_ids] = targets
+        ctrl = physics.views["ctrl"][env_ids]
+        ctrl.copy_(targets)
+        physics.views["ctrl"][env_ids] = ctrl
+
+
+def make_shadow_hand_env(*, num_envs: int, device="cpu", seed=None, nthread=None, batch_shape=None, **kwargs):
+    """``shadow_hand`` env (a :class:`ManipulationEnv` running :class:`ShadowHandTask`)."""
+    return ManipulationEnv(ShadowHandTask(**kwargs), num_envs, device=device, seed=seed, nthread=nthread, batch_shape=batch_shape)
+
+
+make_shadow_hand = register_env("shadow_hand")(make_shadow_hand_env)
