@@ -92,6 +92,7 @@ class FrankaNutPickTask(ManipulationTask):
     ctrl_decimation: int = 2
     timestep: float = 0.002
     max_episode_steps: int = 120
+    action_mode: str = "unit"
     pos_action_scale: float = 0.05
     rot_action_scale: float = 0.1
     kp: tuple[float, ...] = FRANKA_KP
@@ -124,6 +125,7 @@ class FrankaNutPickTask(ManipulationTask):
     data_fields = ("xanchor", "xaxis", "site_xpos", "site_xmat", "qfrc_bias", "sensordata", "xpos", "xquat")
     reward_terms = ("reach", "grasp", "lift", "action", "success")
     info_keys = ("success", "both_contact", "nut_height")
+    state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env", "kd_env")
     num_envs: int = field(default=1, repr=False)
 
     def model_source(self) -> str:

@@ -52,6 +52,7 @@ def random_quat(n: int, generator: torch.Generator, device=None) -> torch.Tensor
 class ShadowHandTask(ManipulationTask):
     frame_skip: int = 8  # 0.002 s x 8 = 1/62.5 s, close to Isaac's dt 1/60
     max_episode_steps: int = 600
+    action_mode: str = "unit"
     act_moving_average: float = 1.0
     dist_reward_scale: float = -10.0
     rot_reward_scale: float = 1.0
@@ -69,6 +70,7 @@ class ShadowHandTask(ManipulationTask):
     data_fields = ("site_xpos",)
     reward_terms = ("dist", "rot", "action", "success", "fall")
     info_keys = ("consecutive_successes", "success")
+    state_keys = ("prev_targets", "prev_action", "goal_quat", "successes", "hit", "rot_dist", "goal_dist")
     num_envs: int = field(default=1, repr=False)
 
     def model_source(self) -> str:

@@ -32,6 +32,19 @@ class ManipulationTask(Task):
     action_dim: int = 0
     ctrl_decimation: int = 1
     info_keys: ClassVar[tuple[str, ...]] = ()
+    state_keys: ClassVar[tuple[str, ...]] = ()
+    """Per-env task buffers saved by ``state_dict`` (so ``MujocoBatchEnv.env_state`` resumes them)."""
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k).clone() for k in self.state_keys}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        for k in self.state_keys:
+            setattr(self, k, state[k].clone())
+
+    def check_action_mode(self) -> None:
+        if self.action_mode != "unit":
+            raise ValueError(f"{type(self).__name__} acts in [-1, 1]: action_mode must be 'unit', got {self.action_mode!r}")
 
     def apply_action(self, s: State, action: torch.Tensor) -> None:
         raise NotImplementedError
@@ -50,6 +63,7 @@ class ManipulationEnv(MujocoBatchEnv):
     """:class:`MujocoBatchEnv` running a :class:`ManipulationTask` (see the module docstring)."""
 
     def __init__(self, task: ManipulationTask, num_envs: int, **kwargs) -> None:
+        task.check_action_mode()
         task.num_envs = num_envs  # tasks size their per-env buffers in setup()
         super().__init__(task, num_envs, **kwargs)
 

@@ -1,0 +1,29 @@
+# PBRL-DDPG on Shadow Hand (the paper's Table II: 16384 envs per member, MLP [512, 256, 128]).
+name: shadow_hand_pbrl_ddpg
+seed: 0
+algorithm: ddpg
+env:
+  name: shadow_hand
+  envs_per_member: 16384
+  device: cuda
+population:
+  size: 8
+  evolve: true
+  n_start: 10000000
+  n_evo: 2000000
+  mutation: perturb
+ddpg:
+  horizon: 1
+  hidden: [512, 256, 128]
+  activation: elu
+  batch_size: 4096
+  buffer_size: 1000000
+  epochs: 4
+  gamma: 0.99
+  n_step: 3
+  tau: 0.05
+  warmup_steps: 32
+  double_q: true
+train:
+  total_env_steps: 1000000000
+  checkpoint_every: 2000

@@ -1,0 +1,28 @@
+# CPU-sized PBRL-SAC on Franka nut pick (2 members x 16 envs).
+name: franka_nut_pick_cpu_pbrl_sac
+seed: 0
+algorithm: sac
+env:
+  name: franka_nut_pick
+  envs_per_member: 16
+population:
+  size: 2
+  evolve: true
+  n_start: 20000
+  n_evo: 10000
+  mutation: perturb
+sac:
+  horizon: 1
+  hidden: [256, 128, 64]
+  activation: elu
+  batch_size: 256
+  buffer_size: 100000
+  epochs: 1
+  gamma: 0.99
+  n_step: 3
+  tau: 0.05
+  warmup_steps: 32
+train:
+  total_env_steps: 100000
+  checkpoint_every: 1000
+  threads: 1

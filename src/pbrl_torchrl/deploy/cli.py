@@ -1,0 +1,67 @@
+"""``pbrl export`` and ``pbrl evaluate`` (entry points ``export_main(argv)`` / ``evaluate_main(argv)``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import torch
+
+
+def export_main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="pbrl export", description="Export one member of a PPO run as a self-contained policy (.pt2).")
+    p.add_argument("run_dir", help="run directory (holds checkpoints/)")
+    p.add_argument("--member", default="best", help="'best', 'worst' (by simulated success rate) or a member index")
+    p.add_argument("--out", required=True, help="output file (.pt2)")
+    p.add_argument("--episodes", type=int, default=16, help="episodes per member for best/worst selection")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    from pbrl_torchrl.deploy.export import export_member, load_run, member_module, member_success_rates, population_from_state
+
+    torch.set_num_threads(1)
+    config, state = load_run(a.run_dir)
+    cfg, ppo = population_from_state(config, state)
+    rates = None
+    if a.member in ("best", "worst"):
+        rates = member_success_rates(ppo, cfg, a.episodes, a.seed)
+        member = int(rates.argmax() if a.member == "best" else rates.argmin())
+        label = a.member
+    else:
+        member, label = int(a.member), f"member {a.member}"
+        if not 0 <= member < ppo.num_members:
+            p.error(f"--member {member} is out of range for a population of {ppo.num_members}")
+    meta = {
+        "env": cfg.env.name, "env_kwargs": dict(cfg.env.kwargs), "algorithm": f"PBRL-{cfg.algorithm.upper()}"
+        if cfg.population.evolve and cfg.population.size > 1 else cfg.algorithm.upper(),
+        "agent": label, "member": member, "obs_dim": ppo.obs_dim, "action_dim": ppo.action_dim,
+        "sim_success_rates": None if rates is None else rates.tolist(), "run": config.get("name"),
+    }
+    path = export_member(member_module(ppo, member), a.out, meta)
+    print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates")}}))
+    return 0
+
+
+def evaluate_main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="pbrl evaluate", description="Run N trials of exported policies in the deployment variant of their task.")
+    p.add_argument("policies", nargs="+", help="exported policy files (.pt2)")
+    p.add_argument("--trials", type=int, default=30)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-deployment", action="store_true", help="evaluate in the training variant instead")
+    a = p.parse_args(argv)
+    from pbrl_torchrl.deploy.evaluate import evaluate_policy, format_table
+    from pbrl_torchrl.deploy.export import load_exported
+
+    torch.set_num_threads(1)
+    rows = []
+    for path in a.policies:
+        policy, meta = load_exported(path)
+        score = evaluate_policy(policy, meta["env"], a.trials, a.seed, deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
+        ok = int((score > 0).sum())
+        rows.append({"algorithm": meta.get("algorithm", "?"), "agent": meta.get("agent", path), "successes": ok, "trials": a.trials})
+    print(format_table(rows))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(export_main(sys.argv[1:]))

@@ -1,0 +1,82 @@
+"""Deployment: export round-trip (same actions as the live member), best/worst selection, evaluate table."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from pbrl_torchrl.checkpoint import CheckpointManager
+from pbrl_torchrl.deploy import format_table, load_exported
+from pbrl_torchrl.deploy.cli import evaluate_main, export_main
+from pbrl_torchrl.recipes.builders import build_ppo
+from pbrl_torchrl.recipes.config import config_to_dict, load_config
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    cfg = load_config("configs/ppo/franka_nut_pick_cpu.yaml", overrides=["ppo.hidden=[32,16]"])
+    ppo, _ = build_ppo(cfg, 22, 7)
+    g = torch.Generator().manual_seed(0)
+    ppo.normalizer.state["mean"].copy_(torch.randn(2, 22, generator=g, dtype=torch.float64))
+    ppo.normalizer.state["var"].copy_(torch.rand(2, 22, generator=g, dtype=torch.float64) + 0.1)
+    ppo.normalizer.state["count"].fill_(100.0)
+    state = {"format": "test", "algorithm_name": "ppo", "config": config_to_dict(cfg), "algorithm": ppo.state_dict()}
+    CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
+    return tmp_path, ppo
+
+
+def test_export_round_trip_matches_live_member(run_dir, tmp_path):
+    path, ppo = run_dir
+    out = tmp_path / "m1.pt2"
+    assert export_main([str(path), "--member", "1", "--out", str(out)]) == 0
+    policy, meta = load_exported(out)
+    assert meta["member"] == 1 and meta["env"] == "franka_nut_pick" and meta["obs_dim"] == 22
+    obs = 3 * torch.randn(2, 5, 22, generator=torch.Generator().manual_seed(1))
+    from tensordict import TensorDict
+
+    live = ppo.policy(deterministic=True)(TensorDict({"observation": obs.clone()}, [2, 5]))["action"]
+    torch.testing.assert_close(policy(obs[1]), live[1], atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(policy(obs[0]), live[0], atol=1e-3)  # it is member 1, not member 0
+    assert policy(obs[1][:1]).shape == (1, 7)  # dynamic batch
+
+
+def test_exported_file_loads_without_pbrl(run_dir, tmp_path):
+    path, _ = run_dir
+    out = tmp_path / "m0.pt2"
+    export_main([str(path), "--member", "0", "--out", str(out)])
+    code = (
+        "import sys, torch; sys.modules['pbrl_torchrl'] = None; sys.modules['torchrl'] = None; "
+        f"m = torch.export.load({str(out)!r}).module(); print(tuple(m(torch.zeros(3, 22)).shape))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "(3, 7)"
+
+
+def test_best_worst_export_and_deployment_table(run_dir, tmp_path, capsys):
+    path, _ = run_dir
+    best, worst = tmp_path / "best.pt2", tmp_path / "worst.pt2"
+    assert export_main([str(path), "--member", "best", "--episodes", "2", "--out", str(best)]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["agent"] == "best" and len(info["sim_success_rates"]) == 2
+    export_main([str(path), "--member", "worst", "--episodes", "2", "--out", str(worst)])
+    capsys.readouterr()
+    assert evaluate_main([str(best), str(worst), "--trials", "3"]) == 0
+    table = capsys.readouterr().out
+    assert "| Algorithm" in table and "Successful trials" in table and "Success rate" in table
+    assert table.count("/3 ") == 2 and "best" in table and "worst" in table
+
+
+def test_format_table():
+    t = format_table([{"algorithm": "PBRL-PPO", "agent": "best", "successes": 27, "trials": 30}])
+    assert t.splitlines()[2] == "| PBRL-PPO  | best  | 27/30             | 90.0%        |"
