@@ -299,7 +299,7 @@ class PopulationReplayBuffer:
         """Restores a :meth:`state_dict`; without stored data the buffer restarts empty."""
         if "data" not in state:
             self.written = 0
-            self.storage._len = 0
+            self.storage._len = 0  # TorchRL's fill level (read by storage.get); the cursor is ours
             self.finals["owner"].fill_(-1)
             self.finals["cursor"].zero_()
             return

@@ -437,7 +437,6 @@ class PopulationSAC(OffPolicyPopulation):
     def __init__(self, num_members: int, obs_dim: int, action_dim: int, envs_per_member: int, settings: SACSettings,
                  hyperparameters: TensorDict, *, space: HyperparameterSpace | None = None, seed: int = 0,
                  device: str | torch.device = "cpu") -> None:
-        self._hp_init = hyperparameters
         super().__init__(num_members, obs_dim, action_dim, envs_per_member, settings, hyperparameters,
                          space=space or sac_hyperparameter_space(), seed=seed, device=device)
         if settings.max_grad_norm <= 0:
@@ -448,8 +447,7 @@ class PopulationSAC(OffPolicyPopulation):
         s = self.settings
         actor = make_tanh_normal_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, s.log_std_min, s.log_std_max)
         critic = make_q_critic(self.obs_dim, self.action_dim, s.hidden, s.activation)
-        loss = make_sac_loss(actor, critic, float(self._hp_init["target_entropy"][member]), s)
-        return loss
+        return make_sac_loss(actor, critic, float(self.hyperparameters["target_entropy"][member]), s)
 
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
         return {
