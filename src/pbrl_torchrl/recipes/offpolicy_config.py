@@ -32,7 +32,7 @@ class SACConfig:
     log_std_min: float = -5.0
     log_std_max: float = 5.0
     final_obs_fraction: float = 0.02  # side ring for final observations of truncated steps (fraction of buffer_size)
-    checkpoint_replay: bool = False  # also save the replay contents in checkpoints (large)
+    checkpoint_replay: bool = True  # save the replay contents in checkpoints (large: see docs/offpolicy.md)
     metrics_batch: int = 256  # samples per member for the q-value / entropy diagnostics
 
 
@@ -57,5 +57,5 @@ class DDPGConfig:
     loss_function: Literal["l2", "l1", "smooth_l1"] = "l2"
     reward_scale: float = 1.0
     final_obs_fraction: float = 0.02
-    checkpoint_replay: bool = False
+    checkpoint_replay: bool = True
     metrics_batch: int = 256
