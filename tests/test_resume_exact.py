@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from pbrl_torchrl.checkpoint import CheckpointManager
+from pbrl_torchrl.logging import read_member_scalars
 from pbrl_torchrl.recipes.config import load_config
 from pbrl_torchrl.recipes.train import resume, train
 
@@ -49,3 +50,6 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
     assert torch.isfinite(a["pbt"]["fitness"]["last_fitness"]).all()  # episodes of 24 steps finished
     assert json.dumps(a["pbt"]["lineage"]) == json.dumps(b["pbt"]["lineage"])  # NaN-safe comparison
     assert torch.equal(a["env"]["physics"]["qpos"], b["env"]["physics"]["qpos"])
+    # the task's named reward terms are logged per member next to the losses
+    metrics = set(read_member_scalars(full.run_dir / "run.rrd").metric)
+    assert {"reward_terms/forward", "reward_terms/ctrl", "info/unstable"} <= metrics

@@ -71,6 +71,21 @@ def unique_run_dir(root: str | Path, name: str) -> Path:
     return candidate
 
 
+def _env_metrics(batch, n: int) -> dict[str, torch.Tensor]:
+    """Per-member batch means of every env-provided ``("next", "reward_terms" | "info", name)``
+    entry (e.g. a task's named reward terms, the quadruped's terrain level), for logging."""
+    data = as_member_major(batch, n)
+    out = {}
+    for group in ("reward_terms", "info"):
+        sub = data.get(("next", group), None)
+        if sub is None:
+            continue
+        for name, value in sub.items():
+            if isinstance(value, torch.Tensor) and (value.is_floating_point() or value.dtype == torch.bool):
+                out[f"{group}/{name}"] = value.reshape(n, -1).float().mean(1)
+    return out
+
+
 def _episode_stats(batch, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean return and length of the episodes each member finished in ``batch`` (NaN if none)."""
     data = as_member_major(batch, n)
@@ -256,6 +271,7 @@ class _Run:
             "episode_length": episode_length,
             "fitness": fitness,
             **{key: metrics[key] for key in metrics.keys()},
+            **_env_metrics(batch, n),
             **{f"hp/{key}": algo.hyperparameters[key] for key in algo.space.names},
         })
         finite = fitness[torch.isfinite(fitness)]
