@@ -14,6 +14,35 @@ import warnings
 warnings.filterwarnings("ignore")
 
 
+def _time_simulation() -> list[float]:
+    """Accumulates the wall time spent inside env steps/resets (the simulation share of collection)."""
+    import time
+
+
+    total = [0.0]
+    for name in ("_step", "_reset"):
+        for cls in _env_classes():
+            original = getattr(cls, name)
+
+            def timed(self, *a, _original=original, **k):
+                start = time.perf_counter()
+                try:
+                    return _original(self, *a, **k)
+                finally:
+                    total[0] += time.perf_counter() - start
+
+            setattr(cls, name, timed)
+    return total
+
+
+def _env_classes():
+    from torchrl.envs import GymWrapper
+
+    from pbrl_torchrl.envs.engine import MujocoBatchEnv
+
+    return [GymWrapper, MujocoBatchEnv]
+
+
 def main() -> None:
     import torch
 
@@ -28,24 +57,28 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=6)
     parser.add_argument("--hidden", default="[64,64]")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--reward-scale", type=float, default=1.0)
     args = parser.parse_args()
+    sim_time = _time_simulation()
     print(f"env {args.env}, {args.envs_per_member} envs/member, horizon {args.horizon}, hidden {args.hidden}, "
           f"4 epochs, minibatch {args.envs_per_member * args.horizon // 4}/member, torch threads {args.threads}\n")
-    print("| members | iteration (s) | env frames/s (all members) | collect | update | PBT (evolve every iteration) | logging | PBT + logging |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| members | iteration (s) | env frames/s (all members) | collect: simulation | collect: policy + TorchRL | update | PBT (evolve every iteration) | logging | PBT + logging |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for n in args.members:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = load_config(None, [
                 f"env.name={args.env}", f"env.envs_per_member={args.envs_per_member}", f"population.size={n}",
                 "population.n_start=0", "population.n_evo=1", f"ppo.horizon={args.horizon}", f"ppo.hidden={args.hidden}",
-                f"ppo.minibatch_size={args.envs_per_member * args.horizon // 4}", "ppo.epochs=4",
+                f"ppo.minibatch_size={args.envs_per_member * args.horizon // 4}", "ppo.epochs=4", f"ppo.reward_scale={args.reward_scale}",
                 f"train.total_env_steps={args.iterations * args.envs_per_member * args.horizon}", f"train.run_dir={tmp}",
                 "train.progress=false", "train.checkpoint_every=0", f"train.threads={args.threads}", "name=bench",
             ])
+            sim_time[0] = 0.0
             s = train(cfg)
         t = s.time_split
         it = s.wall_time_s / s.iterations
-        print(f"| {n} | {it:.3f} | {s.env_steps_per_s:.0f} | {100 * t['collect']:.1f}% | {100 * t['update']:.1f}% | "
+        sim = sim_time[0] / s.wall_time_s
+        print(f"| {n} | {it:.3f} | {s.env_steps_per_s:.0f} | {100 * sim:.1f}% | {100 * (t['collect'] - sim):.1f}% | {100 * t['update']:.1f}% | "
               f"{100 * t['pbt']:.2f}% | {100 * t['logging']:.2f}% | {100 * (t['pbt'] + t['logging']):.2f}% |")
         torch.set_num_threads(args.threads)
 
