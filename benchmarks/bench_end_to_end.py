@@ -23,8 +23,10 @@ import warnings
 warnings.filterwarnings("ignore")
 
 
-def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int) -> dict:
+def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int, threads: int) -> dict:
     import torch
+
+    torch.set_num_threads(threads)
     from torchrl.collectors import Collector
 
     from pbrl_torchrl.envs import make_env
@@ -86,8 +88,6 @@ def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
     collector = Collector(env, actor, frames_per_batch=2048, total_frames=2048 * (iterations + 1))
     start = None
     for i, batch in enumerate(collector):
-        if i == 1:
-            start = time.perf_counter()
         with torch.no_grad():
             gae(batch)
         flat = batch.reshape(-1)
@@ -99,6 +99,8 @@ def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
                 total.backward()
                 nn.utils.clip_grad_norm_(loss.parameters(), 0.5)
                 optim.step()
+        if i == 0:  # timing starts after the warm-up iteration: it covers collection + update
+            start = time.perf_counter()
     collector.shutdown()
     wall = time.perf_counter() - start
     return {"frames": 2048 * iterations, "wall_s": wall, "fps": 2048 * iterations / wall}
@@ -107,7 +109,7 @@ def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
 def run_torchrl_procs(env_id: str, members: int, iterations: int) -> dict:
     start = time.perf_counter()
     procs = [
-        subprocess.Popen([sys.executable, __file__, "--only", "torchrl-single", "--env", env_id, "--iterations", str(iterations), "--seed", str(i)],
+        subprocess.Popen([sys.executable, __file__, "--only", "torchrl-single", "--gym-id", env_id, "--iterations", str(iterations), "--seed", str(i)],
                          stdout=subprocess.PIPE, text=True)
         for i in range(members)
     ]
@@ -118,13 +120,13 @@ def run_torchrl_procs(env_id: str, members: int, iterations: int) -> dict:
     return {"frames": frames, "wall_s": wall, "fps": sum(r["fps"] for r in results)}
 
 
-def run_sb3(env_id: str, iterations: int) -> dict:
+def run_sb3(env_id: str, iterations: int, threads: int) -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
     import torch
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     env = make_vec_env(env_id, n_envs=8, seed=0)
     model = PPO("MlpPolicy", env, seed=0, device="cpu", verbose=0)
     model.learn(total_timesteps=8 * 2048)  # warm-up update
@@ -142,18 +144,23 @@ def main() -> None:
     parser.add_argument("--envs-per-member", type=int, default=8)
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--only", choices=["pbrl", "torchrl-procs", "torchrl-single", "sb3"], default=None)
+    parser.add_argument("--engine-env", default="halfcheetah", help="also run PBRL on this batched-engine task ('' to skip)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for pbrl and sb3 (the n TorchRL processes use 1 each)")
     args = parser.parse_args()
     if args.only == "torchrl-single":
-        print(json.dumps(run_torchrl_single(args.gym_id if args.env.startswith("gym:") is False else args.env[4:], args.iterations, args.seed)))
+        print(json.dumps(run_torchrl_single(args.gym_id, args.iterations, args.seed)))
         return
     rows = {}
-    if args.only in (None, "pbrl"):
-        rows[f"PBRL-PPO n={args.members} ({args.env}, one process)"] = run_pbrl(args.env, args.members, args.iterations, args.envs_per_member)
+    if args.only in (None, "pbrl", "pbrl-both"):
+        rows[f"PBRL-PPO n={args.members} ({args.env}, one process)"] = run_pbrl(args.env, args.members, args.iterations, args.envs_per_member, args.threads)
+    if args.only is None and args.engine_env:
+        rows[f"PBRL-PPO n={args.members} ({args.engine_env}: batched engine, one process)"] = run_pbrl(
+            args.engine_env, args.members, args.iterations, args.envs_per_member, args.threads)
     if args.only in (None, "torchrl-procs"):
         rows[f"{args.members} x TorchRL PPO ({args.gym_id}), {args.members} processes"] = run_torchrl_procs(args.gym_id, args.members, args.iterations)
     if args.only in (None, "sb3"):
-        rows[f"SB3 PPO, 8 envs ({args.gym_id}), one agent"] = run_sb3(args.gym_id, args.iterations)
+        rows[f"SB3 PPO, 8 envs ({args.gym_id}), one agent"] = run_sb3(args.gym_id, args.iterations, args.threads)
     print("| setup | frames timed | wall (s) | aggregate frames/s |")
     print("|---|---|---|---|")
     for name, r in rows.items():
