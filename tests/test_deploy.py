@@ -80,3 +80,16 @@ def test_best_worst_export_and_deployment_table(run_dir, tmp_path, capsys):
 def test_format_table():
     t = format_table([{"algorithm": "PBRL-PPO", "agent": "best", "successes": 27, "trials": 30}])
     assert t.splitlines()[2] == "| PBRL-PPO  | best  | 27/30             | 90.0%        |"
+
+
+def test_rollout_view_writes_rrd(run_dir, tmp_path):
+    import rerun as rr
+
+    path, _ = run_dir
+    out = tmp_path / "m0.pt2"
+    export_main([str(path), "--member", "0", "--out", str(out)])
+    assert evaluate_main([str(out), "--trials", "2", "--view", str(tmp_path / "views")]) == 0
+    rrd = tmp_path / "views" / "m0.rrd"
+    assert rrd.is_file() and rrd.stat().st_size > 0
+    rr.chunk.RrdReader(str(rrd)).stream().collect()  # a readable recording
+    assert rrd.stat().st_size > 20_000  # geometry + 120 steps of transforms and scalars

@@ -226,3 +226,33 @@ def test_success_detector_rejects_a_lift_with_one_finger_off():
     assert task.success.tolist() == [True, False]
     assert task.lost.tolist() == [False, True]
     assert torch.stack(firsts)[:, 0].sum() == 1  # the bonus fires once
+
+
+def test_env_state_round_trip_includes_task_state():
+    env = make_env("franka_nut_pick", num_envs=2, seed=0, nthread=1, plai=False, **SCRIPTED)
+    g = torch.Generator().manual_seed(0)
+    td = env.reset()
+    for _ in range(3):
+        td["action"] = 2 * torch.rand(2, 7, generator=g) - 1
+        _, td = env.step_and_maybe_reset(td)
+    state = env.env_state()
+    assert state["task"] is not None and "target_pos" in state["task"]
+    actions = [2 * torch.rand(2, 7, generator=g) - 1 for _ in range(4)]
+
+    def run():
+        t = env.reset() if run.first else td.clone()
+        out = []
+        for a in actions:
+            t["action"] = a
+            _, t = env.step_and_maybe_reset(t)
+            out.append(t["observation"].clone())
+        return torch.stack(out)
+
+    run.first = False
+    ref = run()
+    env.load_env_state(state)
+    torch.testing.assert_close(env.task.target_pos, state["task"]["target_pos"])
+    run.first = True
+    # load_env_state recomputes kinematics with mj_forward; the controller reads kinematics that
+    # lag qpos by one substep in an uninterrupted run, so the continuation differs slightly
+    torch.testing.assert_close(run(), ref, atol=1e-3, rtol=0)

@@ -24,8 +24,9 @@ def export_main(argv: list[str] | None = None) -> int:
     cfg, ppo = population_from_state(config, state)
     rates = None
     if a.member in ("best", "worst"):
-        rates = member_success_rates(ppo, cfg, a.episodes, a.seed)
-        member = int(rates.argmax() if a.member == "best" else rates.argmin())
+        rates, returns = member_success_rates(ppo, cfg, a.episodes, a.seed)
+        order = sorted(range(ppo.num_members), key=lambda i: (float(rates[i]), float(returns[i])))
+        member = order[-1] if a.member == "best" else order[0]
         label = a.member
     else:
         member, label = int(a.member), f"member {a.member}"
@@ -35,10 +36,11 @@ def export_main(argv: list[str] | None = None) -> int:
         "env": cfg.env.name, "env_kwargs": dict(cfg.env.kwargs), "algorithm": f"PBRL-{cfg.algorithm.upper()}"
         if cfg.population.evolve and cfg.population.size > 1 else cfg.algorithm.upper(),
         "agent": label, "member": member, "obs_dim": ppo.obs_dim, "action_dim": ppo.action_dim,
-        "sim_success_rates": None if rates is None else rates.tolist(), "run": config.get("name"),
+        "sim_success_rates": None if rates is None else rates.tolist(),
+        "sim_mean_returns": None if rates is None else returns.tolist(), "run": config.get("name"),
     }
     path = export_member(member_module(ppo, member), a.out, meta)
-    print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates")}}))
+    print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")}}))
     return 0
 
 
@@ -48,6 +50,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=30)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-deployment", action="store_true", help="evaluate in the training variant instead")
+    p.add_argument("--view", metavar="DIR", default=None, help="also save one rollout per policy as DIR/<policy>.rrd (Rerun)")
     a = p.parse_args(argv)
     from pbrl_torchrl.deploy.evaluate import evaluate_policy, format_table
     from pbrl_torchrl.deploy.export import load_exported
@@ -59,6 +62,14 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         score = evaluate_policy(policy, meta["env"], a.trials, a.seed, deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
         ok = int((score > 0).sum())
         rows.append({"algorithm": meta.get("algorithm", "?"), "agent": meta.get("agent", path), "successes": ok, "trials": a.trials})
+        if a.view:
+            from pathlib import Path
+
+            from pbrl_torchrl.deploy.view import log_policy_rollout
+
+            rrd = log_policy_rollout(policy, meta["env"], Path(a.view) / f"{Path(path).stem}.rrd", seed=a.seed,
+                                     deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
+            print(f"rollout view: {rrd}")
     print(format_table(rows))
     return 0
 

@@ -83,8 +83,11 @@ def member_module(ppo, member: int) -> ExportedPolicy:
 
 
 @torch.no_grad()
-def member_success_rates(ppo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None) -> torch.Tensor:
-    """Simulated success rate per member: one deterministic episode in each of ``episodes_per_member`` envs."""
+def member_success_rates(
+    ppo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(success rate, mean episode return)`` per member: one deterministic episode in each of
+    ``episodes_per_member`` envs (the return breaks ties between equal success rates)."""
     from pbrl_torchrl.envs import make_env
 
     name = cfg.env.name
@@ -95,6 +98,7 @@ def member_success_rates(ppo, cfg, episodes_per_member: int = 16, seed: int = 0,
     key = SUCCESS_KEYS.get(name)
     steps = env.base_env.max_episode_steps if hasattr(env, "base_env") else env.max_episode_steps
     score = torch.zeros(n * episodes_per_member)
+    ret = torch.zeros(n * episodes_per_member)
     ended = torch.zeros(n * episodes_per_member, dtype=torch.bool)
     for _ in range(steps):
         td = policy(td)
@@ -103,8 +107,10 @@ def member_success_rates(ppo, cfg, episodes_per_member: int = 16, seed: int = 0,
         val = nxt.get(key).flatten() if key is not None else nxt["reward"].flatten()
         done = nxt["done"].flatten() & ~ended
         score = torch.where(done, val.float(), score)
+        if "episode_reward" in nxt.keys():
+            ret = torch.where(done, nxt["episode_reward"].flatten().float(), ret)
         ended |= done
-    return score.reshape(n, episodes_per_member).mean(1)
+    return (score > 0).float().reshape(n, -1).mean(1), ret.reshape(n, -1).mean(1)
 
 
 def export_member(module: ExportedPolicy, path: str | Path, meta: dict) -> Path:
