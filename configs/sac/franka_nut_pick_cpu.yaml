@@ -11,6 +11,8 @@ population:
   n_start: 20000
   n_evo: 10000
   mutation: perturb
+  hyperparameters:   # 7 action dims: the paper's target-entropy range (-20..-10) is for 17+ dims
+    target_entropy: {low: -14.0, high: -3.5, default: -7.0}
 sac:
   horizon: 1
   hidden: [256, 128, 64]
