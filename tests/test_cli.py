@@ -40,6 +40,9 @@ def test_train_then_plot(tmp_path, capsys):
     assert hp.loc[first["iteration"]] == pytest.approx(first["new_hyperparameters"]["kl_threshold"], rel=1e-6)
 
     assert main(["plot", str(run), "--out", str(tmp_path / "plots")]) == 0
+    with pytest.raises(SystemExit) as exit_info:  # deployment tools are routed to their own parsers
+        main(["export", "--help"])
+    assert exit_info.value.code == 0
     pngs = list((tmp_path / "plots").rglob("*.png"))
     assert any(p.name == "episode_return.png" for p in pngs) and all(p.stat().st_size > 1000 for p in pngs)
 

@@ -125,10 +125,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--metric", default="episode_return")
     r.add_argument("--out", default=None)
     r.set_defaults(func=_protocol)
+    for name, (_, _, help_text) in _DELEGATED.items():
+        sub.add_parser(name, help=help_text, add_help=False)  # listed in `pbrl --help`; parsed by its own module
     return parser
 
 
+# Subcommands with their own argument parsers (the deployment tools).
+_DELEGATED = {
+    "export": ("pbrl_torchrl.deploy.cli", "export_main", "export one member of a PPO run as a self-contained policy (.pt2)"),
+    "evaluate": ("pbrl_torchrl.deploy.cli", "evaluate_main", "run N trials of an exported policy in the deployment variant of its task"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in _DELEGATED:
+        import importlib
+
+        module, func, _ = _DELEGATED[argv[0]]
+        return getattr(importlib.import_module(module), func)(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 

@@ -334,7 +334,7 @@ class MujocoBatchEnv(EnvBase):
             "done": col(terminated | truncated),
             "info": {"unstable": col(unstable)},
             "episode_reward": col(self._episode_return.to(torch.float32)),
-            "step_count": col(self._step_count),
+            "step_count": col(self._step_count.clone()),  # a copy: the auto-reset zeroes the live counter
         }
         if reward is not None:  # None for reset outputs, which carry no reward
             data["reward"] = col(reward.to(torch.float32))
