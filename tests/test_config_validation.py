@@ -76,3 +76,13 @@ def test_every_shipped_recipe_validates():
     assert recipes
     for path in recipes:
         load_config(path)
+
+
+def test_ppo_config_section_covers_every_ppo_setting():
+    import dataclasses
+
+    from pbrl_torchrl.objectives.ppo import PPOSettings
+    from pbrl_torchrl.recipes.config import PPOConfig
+
+    settings = {f.name for f in dataclasses.fields(PPOSettings)}
+    assert settings <= {f.name for f in dataclasses.fields(PPOConfig)}

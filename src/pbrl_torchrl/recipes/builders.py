@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
@@ -76,14 +78,9 @@ def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
 
 def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
     space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population)
-    p = cfg.ppo
-    settings = PPOSettings(
-        hidden=list(p.hidden), activation=p.activation, gamma=p.gamma, gae_lambda=p.gae_lambda,
-        clip_epsilon=p.clip_epsilon, critic_coeff=p.critic_coeff, loss_critic_type=p.loss_critic_type,
-        epochs=p.epochs, minibatch_size=p.minibatch_size, max_grad_norm=p.max_grad_norm, initial_lr=p.initial_lr,
-        lr_factor=p.lr_factor, min_lr=p.min_lr, max_lr=p.max_lr, normalize_observations=p.normalize_observations,
-        normalize_advantage=p.normalize_advantage, reward_scale=p.reward_scale,
-    )
+    # the config section carries every PPOSettings field (plus the horizon, used by the loop)
+    names = {f.name for f in dataclasses.fields(PPOSettings)}
+    settings = PPOSettings(**{k: v for k, v in dataclasses.asdict(cfg.ppo).items() if k in names})
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     ppo = PopulationPPO(cfg.population.size, obs_dim, action_dim, settings, hp, space=space, seed=cfg.seed, device=cfg.env.device)
     return ppo, space
