@@ -35,7 +35,13 @@ def ppo_hyperparameter_space(
     entropy_coeff: tuple[float, float, float] = (1e-4, 1e-3, 1e-3),
     actor_variance: tuple[float, float, float] = (0.3, 1.0, 1.0),
 ) -> HyperparameterSpace:
-    """The paper's PBRL-PPO space (Table I): (low, high, baseline default) per key."""
+    """The paper's PBRL-PPO space (Table I): (low, high, baseline default) per key.
+
+    As in the paper's released code, ``actor_variance`` is the fixed (not learned) variance of
+    the Gaussian policy. With a fixed variance the policy entropy is a constant, so the entropy
+    term shifts the loss value by ``-entropy_coeff * H`` but contributes no gradient: mutating
+    ``entropy_coeff`` has no effect on learning in this setup (faithful to the reference).
+    """
     return HyperparameterSpace(
         [
             Hyperparameter("kl_threshold", *kl_threshold, scale="linear", target="schedule"),
