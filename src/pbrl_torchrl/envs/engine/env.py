@@ -165,6 +165,12 @@ class MujocoBatchEnv(EnvBase):
             views["ctrl"].copy_(action)
         pre = task.pre_step(views)
         unstable = self.physics.step(self.frame_skip)
+        return self._finish_step(action, pre, unstable)
+
+    def _finish_step(self, action: torch.Tensor, pre, unstable: torch.Tensor) -> TensorDictBase:
+        """After the physics: observation, reward, termination, instability quarantine, episode
+        counters and the output TensorDict (shared by subclasses that step the physics differently)."""
+        task, views = self.task, self.physics.views
         obs = task.observation(views)
         reward, terms = task.reward(views, pre, action, self.dt)
         terminated = task.terminated(views)

@@ -87,17 +87,7 @@ class ManipulationEnv(MujocoBatchEnv):
             unstable |= self.physics.step(n)
             done += n
         task.post_step(views, self._generator)
-        obs = task.observation(views)
-        reward, terms = task.reward(views, pre, action, self.dt)
-        terminated = task.terminated(views)
-        unstable |= ~torch.isfinite(obs).all(1) | ~torch.isfinite(reward)
-        if bool(unstable.any()):
-            obs, reward, terms, terminated = self._quarantine(unstable, obs, reward, terms, terminated)
-        self._step_count += 1
-        if hasattr(self, "_episode_return"):  # env-held episode return (engine >= resume support)
-            self._episode_return += reward
-        truncated = (self._step_count >= self.max_episode_steps) | unstable
-        return self._output(obs, reward, terms, terminated, truncated, unstable)
+        return self._finish_step(action, pre, unstable)
 
     def _output(self, obs, reward, terms, terminated, truncated, unstable) -> TensorDictBase:
         out = super()._output(obs, reward, terms, terminated, truncated, unstable)
