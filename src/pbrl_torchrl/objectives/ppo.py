@@ -10,7 +10,7 @@ member's own data only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Literal, Mapping
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -56,12 +56,12 @@ class PPOSettings:
     """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
 
     hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
-    activation: str = "elu"
+    activation: Literal["elu", "relu", "tanh"] = "elu"
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_epsilon: float = 0.2
     critic_coeff: float = 1.0
-    loss_critic_type: str = "l2"
+    loss_critic_type: Literal["l2", "l1", "smooth_l1"] = "l2"
     epochs: int = 4
     minibatch_size: int = 256  # per member
     max_grad_norm: float = 1.0

@@ -78,7 +78,7 @@ def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
 
 def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
     space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population)
-    # the config section carries every PPOSettings field (plus the horizon, used by the loop)
+    # the config section is PPOSettings plus the horizon (used by the loop)
     names = {f.name for f in dataclasses.fields(PPOSettings)}
     settings = PPOSettings(**{k: v for k, v in dataclasses.asdict(cfg.ppo).items() if k in names})
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)

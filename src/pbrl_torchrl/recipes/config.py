@@ -16,6 +16,7 @@ from typing import Any, Literal, get_args, get_origin
 
 import yaml
 
+from pbrl_torchrl.objectives.ppo import PPOSettings
 from pbrl_torchrl.recipes.offpolicy_config import DDPGConfig, SACConfig
 
 
@@ -59,25 +60,10 @@ class PopulationConfig:
 
 
 @dataclass
-class PPOConfig:
+class PPOConfig(PPOSettings):
+    """The ``ppo:`` section: every :class:`PPOSettings` field, plus the rollout horizon the loop uses."""
+
     horizon: int = 32
-    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
-    activation: Literal["elu", "relu", "tanh"] = "elu"
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    critic_coeff: float = 1.0
-    loss_critic_type: Literal["l2", "l1", "smooth_l1"] = "l2"
-    epochs: int = 4
-    minibatch_size: int = 256
-    max_grad_norm: float = 1.0
-    initial_lr: float = 5e-4
-    lr_factor: float = 1.5
-    min_lr: float = 1e-6
-    max_lr: float = 1e-2
-    normalize_observations: bool = True
-    normalize_advantage: bool = True
-    reward_scale: float = 1.0
 
 
 @dataclass
