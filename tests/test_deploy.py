@@ -93,3 +93,32 @@ def test_rollout_view_writes_rrd(run_dir, tmp_path):
     assert rrd.is_file() and rrd.stat().st_size > 0
     rr.chunk.RrdReader(str(rrd)).stream().collect()  # a readable recording
     assert rrd.stat().st_size > 20_000  # geometry + 120 steps of transforms and scalars
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "ddpg"])
+def test_offpolicy_export_round_trip_matches_live_member(algorithm, tmp_path):
+    """SAC (tanh of the Gaussian mean) and DDPG (the actor) export like PPO: same actions as the
+    live member's deterministic policy, normalization folded in."""
+    from tensordict import TensorDict
+
+    from pbrl_torchrl.envs import make_env
+    from pbrl_torchrl.recipes.algorithms import build_algorithm
+
+    cfg = load_config(f"configs/{algorithm}/franka_nut_pick_cpu.yaml",
+                      overrides=[f"{algorithm}.hidden=[32,16]", "env.envs_per_member=2", f"{algorithm}.buffer_size=64"])
+    algo = build_algorithm(cfg, make_env("franka_nut_pick", num_envs=1, seed=0))
+    g = torch.Generator().manual_seed(0)
+    algo.normalizer.state["mean"].copy_(torch.randn(2, 22, generator=g, dtype=torch.float64))
+    algo.normalizer.state["var"].copy_(torch.rand(2, 22, generator=g, dtype=torch.float64) + 0.1)
+    algo.normalizer.state["count"].fill_(100.0)
+    state = {"format": "test", "algorithm_name": algorithm, "config": config_to_dict(cfg), "algorithm": algo.state_dict()}
+    CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
+    out = tmp_path / f"{algorithm}.pt2"
+    assert export_main([str(tmp_path), "--member", "1", "--out", str(out)]) == 0
+    policy, meta = load_exported(out)
+    assert meta["algorithm"] == f"PBRL-{algorithm.upper()}" and meta["action_dim"] == 7
+    obs = 3 * torch.randn(2, 5, 22, generator=torch.Generator().manual_seed(1))
+    live = algo.policy(deterministic=True)(TensorDict({"observation": obs.clone()}, [2, 5]))["action"]
+    torch.testing.assert_close(policy(obs[1]), live[1], atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(policy(obs[0]), live[0], atol=1e-3)
+    assert policy(obs[1]).abs().max() <= 1.0  # squashed into the action box

@@ -1,5 +1,10 @@
-# CPU-sized quadruped_terrain recipe (2-core machine): small terrain (5 levels of 2 m tiles),
-# 5 s episodes so the curriculum acts within minutes, levels start at 0, no pushes.
+# CPU-sized quadruped_terrain recipe (2-core machine, ~5 min per 700k env steps per member):
+# small terrain (5 levels of 2 m tiles), 5 s episodes so the curriculum acts within minutes,
+# levels start at 0, no pushes. Two budget choices (the full recipe keeps Isaac's):
+# - commands: forward 0.4..1 m/s, no lateral command, yaw rate +-0.5 rad/s (the paper's task
+#   samples vx, vy, yaw in [-1, 1]; omnidirectional tracking needs the paper-scale budget);
+# - a small fixed actor variance (0.02..0.2 instead of 0.3..1.0: noise of std 0.5 rad per joint
+#   target drowns a velocity signal learnt in 1M steps).
 # Full-size: configs/ppo/quadruped_terrain.yaml.
 name: quadruped_terrain_cpu
 seed: 0
@@ -11,6 +16,9 @@ env:
     nthread: 1
     episode_length_s: 5.0
     max_init_level: 0
+    lin_vel_x_range: [0.4, 1.0]
+    lin_vel_y_range: [0.0, 0.0]
+    yaw_rate_range: [-0.5, 0.5]
     reward_scales:
       joint_acc: -2.5e-7  # legged_gym's weight; Isaac's -5e-4 zeroes the (clipped) reward of an untrained Go1
     terrain:
@@ -21,6 +29,8 @@ population:
   size: 2
   n_start: 200000
   n_evo: 100000
+  hyperparameters:
+    actor_variance: {low: 0.02, high: 0.2, default: 0.1}
 ppo:
   horizon: 32
   hidden: [128, 64]
@@ -29,6 +39,6 @@ ppo:
   minibatch_size: 2048
   initial_lr: 0.001
 train:
-  total_env_steps: 500000
+  total_env_steps: 1400000
   threads: 1
-  checkpoint_every: 0
+  checkpoint_every: 50

@@ -80,6 +80,17 @@ def test_reset_randomization_ranges():
     assert (zaxis < -0.5).float().mean() > 0.9
 
 
+def test_start_above_the_nut_option():
+    env = make_env("franka_nut_pick", num_envs=32, seed=0, nthread=1, plai=False, ee_pos_relative_to_nut=True,
+                   ee_pos_mean=(0.0, 0.0, 0.08), ee_pos_std=(0.01, 0.01, 0.01), ee_rot_std=(0.1, 0.1, 0.3))
+    env.reset()
+    task, v = env.task, env.physics.views
+    offset = task.ee_pos(v) - task.nut_pos(v)
+    # IK reaches the sampled start (3 sigma of 1 cm around 8 cm above the nut, the box clamp at z >= 0.1 aside)
+    assert (offset[:, :2].abs() < 0.035).all() and (offset[:, 2] > 0.05).all() and (offset[:, 2] < 0.125).all()
+    assert offset[:, 0].std() > 0.003  # still randomized
+
+
 def test_batched_jacobian_matches_mj_jacsite():
     env = make_env("franka_nut_pick", num_envs=3, seed=1, nthread=1, plai=False)
     env.reset()

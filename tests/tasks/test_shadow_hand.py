@@ -84,6 +84,35 @@ def test_goal_reached_gives_bonus_new_goal_and_counts():
     assert not nxt["done"].any()  # reaching a goal does not end the episode
 
 
+def test_relative_goals_turn_the_cube_about_z_by_the_configured_angle():
+    from pbrl_torchrl.envs.tasks.manipulation.rotations import quat_conj, quat_mul
+
+    env = _env(64, goal_angle_range=(0.2, 0.4), goal_axis="z")
+    task, v = env.task, env.physics.views
+    td = env.reset()
+
+    def turn(obj, goal):  # goal = dq * obj -> dq = goal * obj^-1 must be a rotation about world z
+        dq = quat_mul(goal, quat_conj(obj))
+        dq = torch.where(dq[:, :1] < 0, -dq, dq)
+        return dq, 2 * torch.atan2(dq[:, 1:].norm(dim=1), dq[:, 0])
+
+    dq, angle = turn(task.obj_quat(v), task.goal_quat)
+    assert ((angle > 0.2 - 1e-9) & (angle < 0.4 + 1e-9)).all(), angle
+    torch.testing.assert_close(dq[:, 1:3], torch.zeros(64, 2, dtype=torch.float64), atol=1e-12, rtol=0)
+    assert (dq[:, 3] > 0).any() and (dq[:, 3] < 0).any()  # both turning directions
+    # a reached goal is replaced by a new one relative to the cube's orientation at that step
+    task.goal_quat[0] = task.obj_quat(v)[0]
+    td["action"] = torch.zeros(64, 20)
+    out, td = env.step_and_maybe_reset(td)
+    assert out["next", "info", "success"][0].item() == 1.0
+    _, angle0 = turn(task.obj_quat(v)[:1], task.goal_quat[:1])
+    assert 0.2 - 1e-9 < angle0.item() < 0.4 + 1e-9
+    with pytest.raises(ValueError, match="goal_axis"):
+        _env(1, goal_axis="x")
+    with pytest.raises(ValueError, match="goal_angle_range"):
+        _env(1, goal_angle_range=(0.5, 0.2))
+
+
 def test_cube_drop_is_penalised_and_resets():
     env = _env(2)
     task, v = env.task, env.physics.views

@@ -10,7 +10,7 @@ import torch
 
 
 def export_main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="pbrl export", description="Export one member of a PPO run as a self-contained policy (.pt2).")
+    p = argparse.ArgumentParser(prog="pbrl export", description="Export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2).")
     p.add_argument("run_dir", help="run directory (holds checkpoints/)")
     p.add_argument("--member", default="best", help="'best', 'worst' (by simulated success rate) or a member index")
     p.add_argument("--out", required=True, help="output file (.pt2)")
@@ -21,25 +21,27 @@ def export_main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     config, state = load_run(a.run_dir)
-    cfg, ppo = population_from_state(config, state)
+    from pbrl_torchrl.recipes.builders import env_kwargs
+
+    cfg, algo = population_from_state(config, state)
     rates = None
     if a.member in ("best", "worst"):
-        rates, returns = member_success_rates(ppo, cfg, a.episodes, a.seed)
-        order = sorted(range(ppo.num_members), key=lambda i: (float(rates[i]), float(returns[i])))
+        rates, returns = member_success_rates(algo, cfg, a.episodes, a.seed)
+        order = sorted(range(algo.num_members), key=lambda i: (float(rates[i]), float(returns[i])))
         member = order[-1] if a.member == "best" else order[0]
         label = a.member
     else:
         member, label = int(a.member), f"member {a.member}"
-        if not 0 <= member < ppo.num_members:
-            p.error(f"--member {member} is out of range for a population of {ppo.num_members}")
+        if not 0 <= member < algo.num_members:
+            p.error(f"--member {member} is out of range for a population of {algo.num_members}")
     meta = {
-        "env": cfg.env.name, "env_kwargs": dict(cfg.env.kwargs), "algorithm": f"PBRL-{cfg.algorithm.upper()}"
+        "env": cfg.env.name, "env_kwargs": env_kwargs(cfg), "algorithm": f"PBRL-{cfg.algorithm.upper()}"
         if cfg.population.evolve and cfg.population.size > 1 else cfg.algorithm.upper(),
-        "agent": label, "member": member, "obs_dim": ppo.obs_dim, "action_dim": ppo.action_dim,
+        "agent": label, "member": member, "obs_dim": algo.obs_dim, "action_dim": algo.action_dim,
         "sim_success_rates": None if rates is None else rates.tolist(),
         "sim_mean_returns": None if rates is None else returns.tolist(), "run": config.get("name"),
     }
-    path = export_member(member_module(ppo, member), a.out, meta)
+    path = export_member(member_module(algo, member), a.out, meta)
     print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")}}))
     return 0
 

@@ -74,6 +74,7 @@ APPLICATION_ID = "pbrl_torchrl"
 MEMBERS_ROOT = "/members"
 POPULATION_ROOT = "/population"
 EVENTS_PATH = "/events"
+ROLLOUT_PREFIX = "/rollout"  # rollout views (logging.rollout) live under this root
 
 # Metric names become entity-path parts: keep them to a safe alphabet ("/" nests).
 _METRIC_RE = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
@@ -134,10 +135,14 @@ def _member_colors(n: int) -> list[tuple[int, int, int]]:
 
 
 def make_blueprint(
-    member_metrics: list[str], member_names: list[str], has_population: bool = True
+    member_metrics: list[str], member_names: list[str], has_population: bool = True, rollouts: list[str] | None = None
 ) -> rrb.Blueprint:
     """Grid of ``TimeSeriesView`` (one per member metric, all members overlaid; one for
-    ``/population``) above a ``TextLogView`` of ``/events``; time panel on ``env_steps``."""
+    ``/population``) above a ``TextLogView`` of ``/events``; time panel on ``env_steps``.
+
+    With ``rollouts`` (entity paths written by :func:`~pbrl_torchrl.logging.rollout.log_rollout`),
+    a column of 3D views (one tab per rollout, the newest active) with the rollout's per-step
+    scalars sits to the right; scrub them on the ``rollout_step`` timeline."""
     views: list[Any] = [
         rrb.TimeSeriesView(
             origin=f"{MEMBERS_ROOT}/{m}",
@@ -151,6 +156,17 @@ def make_blueprint(
         views.append(rrb.TimeSeriesView(origin=POPULATION_ROOT, name="population"))
     events = rrb.TextLogView(origin=EVENTS_PATH, name="PBT events")
     root = rrb.Vertical(rrb.Grid(*views, name="metrics"), events, row_shares=[4, 1]) if views else rrb.Vertical(events)
+    if rollouts:
+        tabs = [
+            rrb.Vertical(
+                rrb.Spatial3DView(origin=f"/{r.strip('/')}", name=r.strip("/")),
+                rrb.TimeSeriesView(origin=f"/{r.strip('/')}", name=f"{r.strip('/')} reward", contents=[
+                    "$origin/reward", "$origin/info/**"]),
+                row_shares=[3, 1], name=r.strip("/"),
+            )
+            for r in rollouts
+        ]
+        root = rrb.Horizontal(root, rrb.Tabs(*tabs, active_tab=len(tabs) - 1), column_shares=[3, 2])
     return rrb.Blueprint(root, rrb.TimePanel(timeline="env_steps"), auto_views=False)
 
 
@@ -186,8 +202,11 @@ def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
     metrics: dict[str, None] = {}
     members: dict[str, None] = {}
     has_pop = False
+    rollouts: dict[str, None] = {}
     for chunk in store.stream():
         e = chunk.entity_path
+        if e.startswith(ROLLOUT_PREFIX) and "/robot/" in e:
+            rollouts.setdefault(e[: e.index("/robot/")], None)
         if e.startswith(MEMBERS_ROOT + "/"):
             metric, _, leaf = e[len(MEMBERS_ROOT) + 1 :].rpartition("/")
             if metric and _MEMBER_RE.match(leaf):
@@ -198,7 +217,7 @@ def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
     rec = rr.RecordingStream(application_id=recs[0].application_id, recording_id=recs[0].recording_id)
     if not rr.is_enabled(recording=rec):
         raise RuntimeError("Rerun is disabled (RERUN env var): cannot rewrite the file")
-    rec.save(str(tmp), default_blueprint=make_blueprint(list(metrics), sorted(members), has_pop))
+    rec.save(str(tmp), default_blueprint=make_blueprint(list(metrics), sorted(members), has_pop, list(rollouts)))
     rr.send_chunks(store, recording=rec)
     rec.flush()
     rec.disconnect()
@@ -260,7 +279,8 @@ class RunLogger:
         self._iters_since_flush: set[int] = set()
         self._styled: set[str] = set()  # entity paths whose static SeriesLines style was sent
         self._fields: dict[str, pa.Field] = {}
-        self._blueprint_metrics: tuple[tuple[str, ...], bool] | None = None
+        self._blueprint_metrics: tuple | None = None
+        self.rollouts: list[str] = []  # rollout views logged into this file (entity paths)
         self.num_flushes = 0
         self._closed = False
 
@@ -523,10 +543,26 @@ class RunLogger:
     # ------------------------------------------------------------------ blueprint
 
     def _make_blueprint(self, member_metrics: list[str], has_population: bool) -> rrb.Blueprint:
-        return make_blueprint(member_metrics, self.member_names, has_population)
+        return make_blueprint(member_metrics, self.member_names, has_population, self.rollouts)
+
+    @property
+    def recording(self) -> rr.RecordingStream:
+        """The underlying stream, for logging extra entities (e.g. a rollout view) into the run's file."""
+        return self._rec
+
+    def add_rollout(self, entity_path: str) -> None:
+        """Registers a rollout view written under ``entity_path`` so the blueprint shows it."""
+        self._check_open()
+        path = "/" + entity_path.strip("/")
+        if not path.startswith(ROLLOUT_PREFIX):
+            raise ValueError(f"rollout views live under {ROLLOUT_PREFIX!r}, got {entity_path!r}")
+        if path not in self.rollouts:
+            self.rollouts.append(path)
+        if self.enabled:
+            self._maybe_send_blueprint()
 
     def _maybe_send_blueprint(self) -> None:
-        key = (tuple(self.metrics_seen), bool(self.population_metrics_seen))
+        key = (tuple(self.metrics_seen), bool(self.population_metrics_seen), tuple(self.rollouts))
         if key == self._blueprint_metrics or not key[0]:
             return
         self._rec.send_blueprint(

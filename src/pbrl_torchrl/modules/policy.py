@@ -43,6 +43,22 @@ def make_mlp(in_features: int, out_features: int, hidden: Sequence[int], activat
     return MLP(in_features=in_features, out_features=out_features, num_cells=list(hidden), activation_class=activation_class(activation))
 
 
+def copy_member_params_(module: nn.Module, stacked, member: int) -> nn.Module:
+    """Copies member ``member`` of a stacked parameter TensorDict (leading dim ``n``, keys in the
+    module's ``named_parameters`` layout) into a plain single-member ``module``; returns it."""
+    with torch.no_grad():
+        for name, p in module.named_parameters():
+            p.copy_(stacked.get(tuple(name.split(".")))[member])
+    return module
+
+
+class TanhOfLoc(nn.Module):
+    """``[..., 2 * act] -> tanh(loc)``: the deterministic action of a tanh-squashed Gaussian head."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(x.chunk(2, dim=-1)[0])
+
+
 def make_gaussian_actor(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str, variance: float) -> ProbabilisticActor:
     """``observation -> (loc, scale) -> action`` with a fixed-variance diagonal Gaussian."""
     net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), FixedVarianceHead(variance))

@@ -30,7 +30,7 @@ from torchrl.modules import Actor
 from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise
-from pbrl_torchrl.modules.policy import make_mlp
+from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.sac import OffPolicyPopulation, OffPolicySettings, make_q_critic
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
@@ -130,6 +130,12 @@ class PopulationDDPG(OffPolicyPopulation):
                 "target_value": out["target_value"].mean(),
             }
         )
+
+    def member_actor(self, member: int) -> nn.Module:
+        s = self.settings
+        mlp = make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
+        copy_member_params_(mlp, self.params["actor_network_params"]["module", "0"], member)
+        return nn.Sequential(mlp, nn.Tanh()).eval()
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         action = self._vmapped_actor(self.params["actor_network_params"], member_obs)

@@ -15,6 +15,7 @@ from typing import Literal, Mapping
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -22,7 +23,7 @@ from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import gaussian_entropy, make_gaussian_actor, make_value_critic
+from pbrl_torchrl.modules.policy import copy_member_params_, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member, zero_members_
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
@@ -206,6 +207,13 @@ class PopulationPPO:
 
     def values(self, member_obs: torch.Tensor) -> torch.Tensor:
         return self._vmapped_value(self.params["critic_network_params"], member_obs)
+
+    def member_actor(self, member: int) -> nn.Module:
+        """Member ``member``'s deterministic actor (the Gaussian mean) as a plain single-member
+        ``nn.Module`` on *normalized* observations, weights copied (for export and rollout views)."""
+        s = self.settings
+        mlp = make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
+        return copy_member_params_(mlp, self.params["actor_network_params"]["module", "0", "module", "0"], member).eval()
 
     def policy(self, deterministic: bool = False) -> PopulationGaussianPolicy:
         """A TensorDict module for TorchRL collectors (``Collector(env, ppo.policy())``)."""

@@ -34,7 +34,7 @@ from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import make_mlp
+from pbrl_torchrl.modules.policy import TanhOfLoc, copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member, zero_members_
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
@@ -241,6 +241,11 @@ class OffPolicyPopulation:
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """Actions ``[n, B, act]`` for normalized observations ``[n, B, obs]``."""
+        raise NotImplementedError
+
+    def member_actor(self, member: int) -> nn.Module:
+        """Member ``member``'s deterministic actor as a plain ``nn.Module`` on *normalized*
+        observations, weights copied (for export and rollout views)."""
         raise NotImplementedError
 
     def _diagnostics(self, data: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -478,6 +483,12 @@ class PopulationSAC(OffPolicyPopulation):
     @property
     def alpha(self) -> torch.Tensor:
         return self.params["log_alpha"].detach().exp()
+
+    def member_actor(self, member: int) -> nn.Module:
+        s = self.settings
+        mlp = make_mlp(self.obs_dim, 2 * self.action_dim, s.hidden, s.activation)
+        copy_member_params_(mlp, self.params["actor_network_params"]["module", "0", "module", "0"], member)
+        return nn.Sequential(mlp, TanhOfLoc()).eval()  # tanh of the mean, as act(deterministic=True)
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         loc, scale = self._vmapped_actor(self.params["actor_network_params"], member_obs)

@@ -14,12 +14,19 @@ from pbrl_torchrl.population.hyperparameters import Hyperparameter
 from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig
 
 
+def env_kwargs(cfg: RunConfig) -> dict:
+    """``make_env`` options of the run's task: the config's ``env.kwargs``, with batched-engine
+    tasks acting in [-1, 1] (``action_mode="unit"``) as the policies do."""
+    kwargs = dict(cfg.env.kwargs)
+    if not cfg.env.name.startswith("gym:"):
+        kwargs.setdefault("action_mode", "unit")
+    return kwargs
+
+
 def build_env(cfg: RunConfig) -> EnvBase:
     """The population's ``n * k`` envs with actions in [-1, 1] and episode return/length tracking."""
     n, k = cfg.population.size, cfg.env.envs_per_member
-    kwargs = dict(cfg.env.kwargs)
-    if not cfg.env.name.startswith("gym:"):
-        kwargs.setdefault("action_mode", "unit")  # batched-engine tasks: policy acts in [-1, 1]
+    kwargs = env_kwargs(cfg)
     try:
         env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed, **kwargs)
     except (TypeError, ValueError) as err:

@@ -75,6 +75,10 @@ class TrainConfig:
     keep_checkpoints: int = 3  # newest checkpoints kept in <run>/checkpoints
     progress: bool = True
     threads: int = 0  # torch intra-op threads; 0 = leave torch's default
+    # Rerun view of the best member's rollout in the run's own .rrd (batched-engine tasks only)
+    rollout_view: bool = True  # one view at the end of the run
+    view_every: int = 0  # also every this many iterations; 0 = only at the end
+    view_steps: int = 0  # steps per view; 0 = one full episode
 
 
 @dataclass
@@ -126,6 +130,9 @@ class RunConfig:
             raise ConfigError(f"train.checkpoint_every must be >= 0, got {self.train.checkpoint_every}")
         _positive(self, "train.log_flush_every", self.train.log_flush_every)
         _positive(self, "train.keep_checkpoints", self.train.keep_checkpoints)
+        for key in ("view_every", "view_steps"):
+            if getattr(self.train, key) < 0:
+                raise ConfigError(f"train.{key} must be >= 0, got {getattr(self.train, key)}")
         return self
 
     @property

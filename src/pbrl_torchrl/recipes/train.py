@@ -23,12 +23,12 @@ from pbrl_torchrl.logging import RunLogger
 from pbrl_torchrl.logging.rerun_logger import next_segment_path
 from pbrl_torchrl.population import PopulationTrainer, as_member_major
 from pbrl_torchrl.recipes.algorithms import build_algorithm
-from pbrl_torchrl.recipes.builders import build_env, build_mutation
+from pbrl_torchrl.recipes.builders import build_env, build_mutation, env_kwargs
 from pbrl_torchrl.recipes.config import ConfigError, RunConfig, config_to_dict, dump_config, load_config
 
 CHECKPOINT_FORMAT = "pbrl_torchrl.run.v1"
 RESUMABLE_KEYS = ("train.total_env_steps", "train.progress", "train.checkpoint_every", "train.keep_checkpoints",
-                  "train.log_flush_every", "train.threads")
+                  "train.log_flush_every", "train.threads", "train.rollout_view", "train.view_every", "train.view_steps")
 
 
 class PopulationFailedError(RuntimeError):
@@ -73,16 +73,24 @@ def unique_run_dir(root: str | Path, name: str) -> Path:
 
 def _env_metrics(batch, n: int) -> dict[str, torch.Tensor]:
     """Per-member batch means of every env-provided ``("next", "reward_terms" | "info", name)``
-    entry (e.g. a task's named reward terms, the quadruped's terrain level), for logging."""
+    entry (e.g. a task's named reward terms, the quadruped's terrain level), for logging; for
+    ``info`` entries also ``episode_end/<name>``: the mean over the episodes that ended in the
+    batch (NaN if none), e.g. Franka's success rate or Shadow Hand's consecutive successes."""
     data = as_member_major(batch, n)
     out = {}
+    done = data.get(("next", "done")).reshape(n, -1)
+    count = done.sum(1)
     for group in ("reward_terms", "info"):
         sub = data.get(("next", group), None)
         if sub is None:
             continue
         for name, value in sub.items():
             if isinstance(value, torch.Tensor) and (value.is_floating_point() or value.dtype == torch.bool):
-                out[f"{group}/{name}"] = value.reshape(n, -1).float().mean(1)
+                value = value.reshape(n, -1).float()
+                out[f"{group}/{name}"] = value.mean(1)
+                if group == "info" and value.shape == done.shape:
+                    end = (value * done).sum(1) / count.clamp_min(1)
+                    out[f"episode_end/{name}"] = torch.where(count > 0, end, torch.full_like(end, float("nan")))
     return out
 
 
@@ -236,6 +244,8 @@ class _Run:
             timings["logging"] += t_log - t_pbt
             if cfg.train.checkpoint_every and pbt.iteration % cfg.train.checkpoint_every == 0:
                 self.save_checkpoint()
+            if cfg.train.view_every and pbt.iteration % cfg.train.view_every == 0 and pbt.iteration < self.total_iterations:
+                self.log_rollout_view()
             last = time.perf_counter()
             if pbt.iteration >= self.total_iterations:
                 break
@@ -243,9 +253,38 @@ class _Run:
         if progress is not None:
             progress.close()
         self.save_checkpoint()
+        if cfg.train.rollout_view and remaining > 0:
+            self.log_rollout_view()
         logger.close(compact=True)  # merges the run's small chunks: several times smaller on disk
         pbt.lineage.write_jsonl(self.run_dir / "lineage.jsonl")
         return self._summary()
+
+    def log_rollout_view(self) -> None:
+        """One episode of the current best member in a fresh single env of the task, drawn into the
+        run's ``.rrd`` under ``rollout/it<iteration>`` (robot, objects, reward and info per step)."""
+        from pbrl_torchrl.deploy.export import member_module
+        from pbrl_torchrl.envs import make_env
+        from pbrl_torchrl.logging.rollout import log_rollout, supports_rollout_view
+
+        if not self.logger.enabled or not supports_rollout_view(_base_env(self.env)):
+            return
+        start = time.perf_counter()
+        fitness = torch.nan_to_num(self.pbt.fitness.fitness(), nan=float("-inf"))
+        best = int(fitness.argmax())
+        it = self.pbt.iteration
+        env = make_env(self.cfg.env.name, num_envs=1, seed=self.cfg.seed + 1000 + it, **{**env_kwargs(self.cfg), "nthread": 1})
+        rng = torch.get_rng_state()  # the view must not change the run's random stream
+        try:
+            summary = log_rollout(self.logger, member_module(self.algo, best), env, path=f"rollout/it{it}",
+                                  steps=self.cfg.train.view_steps or None, iteration=it)
+        finally:
+            torch.set_rng_state(rng)
+            env.close()
+        self.logger.add_rollout(summary.path)
+        info = ", ".join(f"{k} {v:.3g}" for k, v in summary.info.items())
+        self.logger.log_event(it, self.pbt.env_steps, f"rollout view of member {best} ({summary.steps} steps, return "
+                              f"{summary.episode_return:.4g}{', ' + info if info else ''}) in {summary.path}")
+        self.timings["logging"] += time.perf_counter() - start
 
     def _report_failures(self, failed_before: torch.Tensor, collector) -> None:
         algo, pbt = self.algo, self.pbt

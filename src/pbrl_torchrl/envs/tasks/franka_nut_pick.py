@@ -102,6 +102,9 @@ class FrankaNutPickTask(ManipulationTask):
     ee_pos_std: tuple[float, float, float] = (0.2, 0.2, 0.1)
     ee_pos_low: tuple[float, float, float] = (0.25, -0.5, 0.1)
     ee_pos_high: tuple[float, float, float] = (0.75, 0.5, 0.35)
+    # True: ee_pos_mean is an offset from the sampled nut position (start above the nut; a
+    # curriculum knob for small budgets), clamped to the same ee_pos_low/high box
+    ee_pos_relative_to_nut: bool = False
     ee_rot_mean: tuple[float, float, float] = (math.pi, 0.0, math.pi)
     ee_rot_std: tuple[float, float, float] = (0.3, 0.3, 1.0)
     nut_pos_mean: tuple[float, float, float] = (0.42, 0.27, 0.02)
@@ -302,9 +305,14 @@ class FrankaNutPickTask(ManipulationTask):
     def reset_state(self, n: int, generator: torch.Generator):
         return self.init_qpos.expand(n, -1).clone(), self.init_qvel.expand(n, -1).clone()
 
-    def sample_ee_targets(self, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample_ee_targets(self, n: int, g: torch.Generator, nut_pos: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         f64 = dict(dtype=torch.float64, device=self.init_qpos.device)
-        pos = torch.as_tensor(self.ee_pos_mean, **f64) + torch.as_tensor(self.ee_pos_std, **f64) * torch.randn(n, 3, generator=g, **f64)
+        mean = torch.as_tensor(self.ee_pos_mean, **f64)
+        if self.ee_pos_relative_to_nut:
+            if nut_pos is None:
+                raise ValueError("ee_pos_relative_to_nut needs the nut positions")
+            mean = mean + nut_pos
+        pos = mean + torch.as_tensor(self.ee_pos_std, **f64) * torch.randn(n, 3, generator=g, **f64)
         pos = pos.clamp(torch.as_tensor(self.ee_pos_low, **f64), torch.as_tensor(self.ee_pos_high, **f64))
         eul = torch.as_tensor(self.ee_rot_mean, **f64) + torch.as_tensor(self.ee_rot_std, **f64) * torch.randn(n, 3, generator=g, **f64)
         quat = quat_from_euler_xyz(eul[:, 0], eul[:, 1], eul[:, 2])
@@ -351,7 +359,7 @@ class FrankaNutPickTask(ManipulationTask):
         )
         views["qpos"][env_ids] = qpos
         # EE pose: sampled, reached by IK from the home posture
-        pos, quat = self.sample_ee_targets(n, g)
+        pos, quat = self.sample_ee_targets(n, g, nut_pos)
         self.solve_ik(physics, env_ids, pos, quat)
         physics.forward(env_ids)
         ctrl = views["ctrl"][env_ids]

@@ -27,7 +27,7 @@ import torch
 from pbrl_torchrl.envs.engine.task import State
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationEnv, ManipulationTask
-from pbrl_torchrl.envs.tasks.manipulation.rotations import quat_conj, quat_mul, rotation_distance
+from pbrl_torchrl.envs.tasks.manipulation.rotations import axis_angle_to_quat, quat_conj, quat_mul, rotation_distance
 
 FINGERTIPS = ("ff", "mf", "rf", "lf", "th")
 
@@ -65,6 +65,12 @@ class ShadowHandTask(ManipulationTask):
     reset_position_noise: float = 0.01
     reset_dof_pos_noise: float = 0.2
     vel_obs_scale: float = 0.2
+    # goals: None = uniformly random orientations (Isaac); (lo, hi) = the cube's current orientation
+    # turned by an angle in [lo, hi] rad (random sign) about ``goal_axis`` ("z": the world vertical,
+    # as gymnasium-robotics' HandManipulateBlockRotateZ; "random": a random axis). A curriculum knob
+    # for small budgets: relative goals are reachable long before arbitrary ones.
+    goal_angle_range: tuple[float, float] | None = None
+    goal_axis: str = "z"
 
     action_dim = 20
     data_fields = ("site_xpos",)
@@ -78,6 +84,31 @@ class ShadowHandTask(ManipulationTask):
 
     def edit_spec(self, spec: mujoco.MjSpec) -> None:
         spec.delete(spec.body("target"))
+
+    def __post_init__(self) -> None:
+        if self.goal_axis not in ("z", "random"):
+            raise ValueError(f"goal_axis must be 'z' or 'random', got {self.goal_axis!r}")
+        if self.goal_angle_range is not None:
+            lo, hi = self.goal_angle_range
+            if not 0 <= lo <= hi <= 3.1416:
+                raise ValueError(f"goal_angle_range must be (lo, hi) with 0 <= lo <= hi <= pi, got {self.goal_angle_range}")
+
+    def sample_goals(self, obj_quat: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """New goal orientations for cubes at ``obj_quat`` ``(n, 4)`` (see ``goal_angle_range``)."""
+        n, device = obj_quat.shape[0], obj_quat.device
+        if self.goal_angle_range is None:
+            return random_quat(n, generator, device)
+        f64 = dict(dtype=torch.float64, device=device)
+        lo, hi = self.goal_angle_range
+        angle = lo + (hi - lo) * torch.rand(n, generator=generator, **f64)
+        angle = torch.where(torch.rand(n, generator=generator, **f64) < 0.5, -angle, angle)
+        if self.goal_axis == "z":
+            axis = torch.tensor([0.0, 0.0, 1.0], **f64).expand(n, 3)
+        else:
+            axis = torch.randn(n, 3, generator=generator, **f64)
+            axis = axis / axis.norm(dim=1, keepdim=True)
+        goal = quat_mul(axis_angle_to_quat(axis * angle[:, None]), obj_quat)  # a world-frame turn of the cube
+        return torch.where(goal[:, :1] < 0, -goal, goal)
 
     def setup(self, model: mujoco.MjModel, device: torch.device) -> None:
         super().setup(model, device)
@@ -122,7 +153,7 @@ class ShadowHandTask(ManipulationTask):
         self.hit = self.rot_dist.abs() < self.success_tolerance
         self.successes = self.successes + self.hit.to(torch.float64)
         # new random goal for the envs that reached theirs (drawn for all, kept where hit: fixed stream use)
-        fresh = random_quat(self.num_envs, generator, self.goal_quat.device)
+        fresh = self.sample_goals(self.obj_quat(s), generator)
         self.goal_quat = torch.where(self.hit[:, None], fresh, self.goal_quat)
 
     def info(self, s: State) -> dict[str, torch.Tensor]:
@@ -179,7 +210,7 @@ class ShadowHandTask(ManipulationTask):
 
     def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
         n = env_ids.numel()
-        self.goal_quat[env_ids] = random_quat(n, generator, self.goal_quat.device)
+        self.goal_quat[env_ids] = self.sample_goals(physics.views["qpos"][env_ids][:, self._obj_q + 3 : self._obj_q + 7], generator)
         self.successes[env_ids] = 0.0
         self.hit[env_ids] = False
         self.prev_action[env_ids] = 0.0
