@@ -1,8 +1,6 @@
 """PBRL-PPO learns: a small population on Pendulum-v1 goes from random (about -1200) to below -400
 within 50k env steps per member (about 15 s on 2 cores)."""
 
-import torch
-
 from pbrl_torchrl.recipes.config import load_config
 from pbrl_torchrl.recipes.train import train
 from pbrl_torchrl.logging import read_member_scalars

@@ -1,6 +1,5 @@
 """Checkpoints, resume, crash safety, corrupt input and whole-population failure."""
 
-import json
 import os
 import signal
 import subprocess

@@ -91,6 +91,23 @@ def test_start_above_the_nut_option():
     assert offset[:, 0].std() > 0.003  # still randomized
 
 
+def test_binary_gripper_mode_closes_on_any_negative_command():
+    env = make_env("franka_nut_pick", num_envs=3, seed=0, nthread=1, plai=False, gripper_mode="binary")
+    td = env.reset()
+    action = torch.zeros(3, 7)
+    action[:, 6] = torch.tensor([-0.05, 0.0, 0.3])
+    td["action"] = action
+    env.step(td)
+    assert env.physics.views["ctrl"][:, 7].tolist() == [0.0, 255.0, 255.0]
+    cont = make_env("franka_nut_pick", num_envs=3, seed=0, nthread=1, plai=False)
+    td = cont.reset()
+    td["action"] = action
+    cont.step(td)
+    torch.testing.assert_close(cont.physics.views["ctrl"][:, 7], 127.5 * (action[:, 6].double() + 1))
+    with pytest.raises(ValueError, match="gripper_mode"):
+        make_env("franka_nut_pick", num_envs=1, seed=0, gripper_mode="soft")
+
+
 def test_batched_jacobian_matches_mj_jacsite():
     env = make_env("franka_nut_pick", num_envs=3, seed=1, nthread=1, plai=False)
     env.reset()

@@ -1,6 +1,5 @@
 """Shadow Hand cube reorientation: specs, seeding, reward terms, goal success/resample, fall reset."""
 
-import math
 
 import pytest
 import torch

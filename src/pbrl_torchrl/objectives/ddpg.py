@@ -14,7 +14,7 @@ Critic (``double_q``):
 - ``False``: TorchRL's ``DDPGLoss`` (one critic, ``delay_actor=True`` so it vmaps).
 Both are vmapped over the stacked members by :class:`~pbrl_torchrl.objectives.stacked.StackedLoss`;
 the smoothing noise inside ``vmap(randomness="same")`` is one draw shared by the members (see
-:mod:`pbrl_torchrl.objectives.sac`).
+:mod:`pbrl_torchrl.objectives.offpolicy`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise
 from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.optim import PopulationAdam
-from pbrl_torchrl.objectives.sac import OffPolicyPopulation, OffPolicySettings, make_q_critic
+from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, OffPolicySettings, make_q_critic
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 
 

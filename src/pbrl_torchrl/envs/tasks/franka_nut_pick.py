@@ -95,6 +95,9 @@ class FrankaNutPickTask(ManipulationTask):
     action_mode: str = "unit"
     pos_action_scale: float = 0.05
     rot_action_scale: float = 0.1
+    # "continuous": the gripper action sets the finger target (-1 closed .. +1 open); "binary": a
+    # negative action closes fully, a non-negative one opens fully (easier to explore)
+    gripper_mode: str = "continuous"
     kp: tuple[float, ...] = FRANKA_KP
     kd: tuple[float, ...] = FRANKA_KD
     # randomization (paper's Table: "Simulated environment and real control configuration")
@@ -130,6 +133,10 @@ class FrankaNutPickTask(ManipulationTask):
     info_keys = ("success", "both_contact", "nut_height")
     state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env", "kd_env")
     num_envs: int = field(default=1, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.gripper_mode not in ("continuous", "binary"):
+            raise ValueError(f"gripper_mode must be 'continuous' or 'binary', got {self.gripper_mode!r}")
 
     def model_source(self) -> str:
         return menagerie_panda_xml()
@@ -230,7 +237,10 @@ class FrankaNutPickTask(ManipulationTask):
         self.target_pos = self.ee_pos(s) + self.pos_action_scale * action[:, :3]
         dq = axis_angle_to_quat(self.rot_action_scale * action[:, 3:6])
         self.target_quat = quat_mul(dq, self.ee_quat(s))
-        s["ctrl"][:, 7] = 127.5 * (action[:, 6].clamp(-1, 1) + 1)
+        grip = action[:, 6].clamp(-1, 1)
+        if self.gripper_mode == "binary":
+            grip = torch.where(grip < 0, -1.0, 1.0).to(grip.dtype)
+        s["ctrl"][:, 7] = 127.5 * (grip + 1)
 
     def control(self, s: State) -> None:
         jac = self.jacobian(s)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from torchrl.data import Unbounded
 
 from pbrl_torchrl.envs.engine import State, Task
@@ -426,7 +427,7 @@ class QuadrupedTerrainEnv(MujocoBatchEnv):
         for k in ("terrain_level", "terrain_type"):
             self.observation_spec["info", k] = Unbounded(shape=(*self.batch_size, 1), dtype=torch.float32, device=self.device)
 
-    def _output(self, *args) -> "TensorDict":  # noqa: F821
+    def _output(self, *args) -> TensorDictBase:
         out = super()._output(*args)
         for k in ("terrain_level", "terrain_type"):
             v = getattr(self.task, k).to(torch.float32).reshape(*self.batch_size, 1)

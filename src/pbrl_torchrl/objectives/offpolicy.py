@@ -1,0 +1,364 @@
+"""The off-policy core PBRL-SAC and PBRL-DDPG share (:class:`OffPolicyPopulation`).
+
+Per member: actor, critics and their target copies, per-network Adam optimizers with per-member
+learning rates and step counts, observation statistics and its own replay slice. The member loss
+(a TorchRL loss module) is vmapped over the stacked members by
+:class:`~pbrl_torchrl.objectives.stacked.StackedLoss`; n-step returns come from the replay
+(:mod:`pbrl_torchrl.objectives.nstep`). Subclasses (:mod:`~pbrl_torchrl.objectives.sac`,
+:mod:`~pbrl_torchrl.objectives.ddpg`) build the member loss, the optimizers and the action.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.modules import ValueOperator
+
+from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
+from pbrl_torchrl.data.replay import PopulationReplayBuffer
+from pbrl_torchrl.modules.exploration import uniform_actions
+from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
+from pbrl_torchrl.modules.policy import make_mlp
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member, zero_members_
+from pbrl_torchrl.objectives.stacked import StackedLoss
+from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
+from pbrl_torchrl.population.layout import as_member_major
+
+__all__ = ["OffPolicySettings", "OffPolicyPolicy", "OffPolicyPopulation", "make_q_critic", "soft_update_"]
+
+
+# -- settings --------------------------------------------------------------------------------------
+@dataclass
+class OffPolicySettings:
+    """Non-mutated settings shared by PBRL-SAC and PBRL-DDPG (the paper's Table II defaults)."""
+
+    hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
+    activation: str = "elu"
+    batch_size: int = 4096  # per member, per gradient step
+    buffer_size: int = 1_000_000  # transitions per member
+    epochs: int = 4  # gradient steps per collected batch
+    gamma: float = 0.99
+    n_step: int = 3
+    tau: float = 0.05
+    warmup_steps: int = 32  # per-env steps of uniform random actions; updates start after them
+    max_grad_norm: float = 0.0  # 0 = no clipping; otherwise per member and per network
+    normalize_observations: bool = True
+    loss_function: str = "l2"
+    reward_scale: float = 1.0
+    final_obs_fraction: float = 0.02  # side ring for final observations of truncated steps
+    checkpoint_replay: bool = False  # store the replay contents in state_dict() (large)
+    metrics_batch: int = 256  # samples used for the q-value / entropy diagnostics
+
+
+
+
+# -- networks --------------------------------------------------------------------------------------
+def make_q_critic(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str) -> ValueOperator:
+    """``(observation, action) -> state_action_value``."""
+    return ValueOperator(make_mlp(obs_dim + action_dim, 1, hidden, activation), in_keys=["observation", "action"])
+
+
+
+
+# -- helpers ---------------------------------------------------------------------------------------
+def _first(key) -> str:
+    return key[0] if isinstance(key, tuple) else key
+
+
+@torch.no_grad()
+def soft_update_(pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float) -> None:
+    """``target <- (1 - tau) * target + tau * online`` on stacked tensors, in place.
+
+    TorchRL's ``SoftUpdate`` walks a *single* loss module's ``target_*`` parameters; the
+    population's parameters live in the stacked TensorDict of a ``StackedLoss`` (the base loss only
+    holds a template), so the same arithmetic (``lerp_`` by ``tau``) runs here over the stacked
+    tensors, every member at once. Checked against ``SoftUpdate`` in tests/offpolicy.
+    """
+    if pairs:
+        targets, online = zip(*pairs)
+        torch._foreach_lerp_(list(targets), list(online), tau)
+
+
+class OffPolicyPolicy(TensorDictModuleBase):
+    """Collection policy: per-member normalization and vmapped actor, exploration outside ``vmap``.
+
+    Reads ``observation`` flat ``[n * k, obs]`` (member blocks) or ``[n, k, obs]`` and writes
+    ``action`` in the same layout. During warm-up (fewer than ``warmup_steps`` per-env steps stored)
+    actions are uniform in ``[-1, 1]``; counted in stored steps, so with ``horizon > 1`` the warm-up
+    is rounded up to whole collector batches.
+    """
+
+    in_keys = ["observation"]
+    out_keys = ["action"]
+
+    def __init__(self, algo: "OffPolicyPopulation", deterministic: bool = False) -> None:
+        super().__init__()
+        self._algo = [algo]  # a list: the policy does not register the population as a submodule
+        self.deterministic = deterministic
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        algo = self._algo[0]
+        obs = tensordict.get("observation")
+        lead = obs.shape[:-1]
+        if not self.deterministic and algo.in_warmup:
+            action = uniform_actions((*lead, algo.action_dim), generator=algo.generator, device=obs.device, dtype=obs.dtype)
+        else:
+            member_obs = obs.reshape(algo.num_members, -1, obs.shape[-1])
+            action = algo.act(algo.normalizer.normalize(member_obs), deterministic=self.deterministic)
+            action = torch.nan_to_num(action.reshape(*lead, -1), nan=0.0)  # a failed member must not break its envs
+        tensordict.set("action", action)
+        return tensordict
+
+
+# -- the shared off-policy population --------------------------------------------------------------
+class OffPolicyPopulation:
+    """Everything PBRL-SAC and PBRL-DDPG share: stacked loss, per-member optimizers, target
+    networks, observation statistics, per-member replay, the update loop, exploit state and
+    checkpoints. Subclasses build the member loss, the optimizers and the action computation.
+
+    Implements :class:`~pbrl_torchrl.population.PopulationAlgorithm`.
+    """
+
+    critic_key: str = "qvalue_network_params"
+    loss_terms: tuple[str, ...] = ("loss_actor", "loss_qvalue")
+    metric_names: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        num_members: int,
+        obs_dim: int,
+        action_dim: int,
+        envs_per_member: int,
+        settings: OffPolicySettings,
+        hyperparameters: TensorDict,
+        *,
+        space: HyperparameterSpace,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.num_members = num_members
+        self.obs_dim = obs_dim
+        self.action_dim = action_dim
+        self.envs_per_member = envs_per_member
+        self.settings = settings
+        self.space = space
+        self.space.check(hyperparameters)
+        self.hyperparameters = hyperparameters.clone()
+        self.device = torch.device(device)
+        losses = []
+        for i in range(num_members):
+            torch.manual_seed(seed + i)
+            losses.append(self._make_member_loss(i))
+        self.loss = StackedLoss(losses, self._reduce_member_loss).to(self.device)
+        self.params = self.loss.params
+        self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
+        self.replay = PopulationReplayBuffer(
+            num_members, envs_per_member, obs_dim, action_dim, settings.buffer_size,
+            n_step=settings.n_step, gamma=settings.gamma, final_obs_fraction=settings.final_obs_fraction, device=self.device,
+        )
+        self.optimizers: dict[str, PopulationAdam] = self._make_optimizers()
+        self._target_pairs = self._find_target_pairs()
+        self.generator = torch.Generator().manual_seed(seed + 10_007)
+        # A member whose loss, gradients or parameters go non-finite stops updating and is flagged
+        # here; PBT gives it fitness -inf and the next evolution replaces it (as in PopulationPPO).
+        self.faults = TensorDict({"failed": torch.zeros(num_members, dtype=torch.bool)}, batch_size=[num_members])
+        self.gradient_steps = 0
+        self._vmapped_actor = torch.vmap(self._member_actor, (0, 0))
+        self.apply_hyperparameters()
+
+    # -- subclass hooks ------------------------------------------------------------------------
+    def _make_member_loss(self, member: int):
+        raise NotImplementedError
+
+    def _make_optimizers(self) -> dict[str, PopulationAdam]:
+        raise NotImplementedError
+
+    def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+        raise NotImplementedError
+
+    def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """Actions ``[n, B, act]`` for normalized observations ``[n, B, obs]``."""
+        raise NotImplementedError
+
+    def member_actor(self, member: int) -> nn.Module:
+        """Member ``member``'s deterministic actor as a plain ``nn.Module`` on *normalized*
+        observations, weights copied (for export and rollout views)."""
+        raise NotImplementedError
+
+    def _diagnostics(self, data: TensorDictBase) -> dict[str, torch.Tensor]:
+        return {}
+
+    def _extra_metrics(self) -> dict[str, torch.Tensor]:
+        return {}
+
+    # -- construction helpers ------------------------------------------------------------------
+    def _parameters_under(self, prefix: str) -> list[torch.Tensor]:
+        """The stacked trainable tensors whose key starts with ``prefix`` (e.g. ``actor_network_params``)."""
+        return [
+            p for key, p in self.params.items(True, True)
+            if _first(key) == prefix and isinstance(p, nn.Parameter) and p.requires_grad
+        ]
+
+    def _find_target_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        pairs = []
+        for key, target in self.params.items(True, True):
+            head = _first(key)
+            if head.startswith("target_"):
+                source_key = (head[len("target_"):], *key[1:]) if isinstance(key, tuple) else head[len("target_"):]
+                pairs.append((target.data, self.params.get(source_key).data))
+        if not pairs:
+            raise RuntimeError("the loss has no target parameters")
+        return pairs
+
+    def _member_actor(self, params: TensorDictBase, obs: torch.Tensor):
+        with params.to_module(self.loss.base.actor_network):
+            return self._actor_net(obs)
+
+    @property
+    def _actor_net(self) -> nn.Module:
+        raise NotImplementedError
+
+    # -- PopulationAlgorithm protocol ----------------------------------------------------------
+    def policy(self, deterministic: bool = False) -> OffPolicyPolicy:
+        """A TensorDict module for TorchRL collectors (``Collector(env, algo.policy())``)."""
+        return OffPolicyPolicy(self, deterministic=deterministic)
+
+    def member_state(self) -> Mapping[str, TensorDictBase]:
+        """Weights and target weights (and ``log_alpha`` / loss buffers), every optimizer's
+        moments, step and lr, the observation statistics, and the replay (member-major views)."""
+        return {
+            "params": self.params,
+            **{f"optimizer_{name}": opt.state for name, opt in self.optimizers.items()},
+            "normalizer": self.normalizer.state,
+            "faults": self.faults,
+            **self.replay.member_state(),
+        }
+
+    @property
+    def failed(self) -> torch.Tensor:
+        """``[n]`` bool: members whose updates were stopped by a non-finite loss, gradient or parameter."""
+        return self.faults["failed"]
+
+    def apply_hyperparameters(self) -> None:
+        hp = self.hyperparameters
+        self.optimizers["actor"].lr.copy_(hp["actor_lr"])
+        self.optimizers["critic"].lr.copy_(hp["critic_lr"])
+
+    @property
+    def in_warmup(self) -> bool:
+        return self.replay.written < self.settings.warmup_steps
+
+    @property
+    def ready(self) -> bool:
+        """Whether :meth:`update` takes gradient steps (warm-up over and n-step windows stored)."""
+        return not self.in_warmup and self.replay.can_sample()
+
+    # -- training ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def prepare(self, sample: TensorDictBase) -> TensorDictBase:
+        """Normalizes a replay sample's observations (current statistics) and scales its rewards."""
+        sample.set("observation", self.normalizer.normalize(sample.get("observation")))
+        sample.set(("next", "observation"), self.normalizer.normalize(sample.get(("next", "observation"))))
+        if self.settings.reward_scale != 1.0:
+            sample.set(("next", "reward"), sample.get(("next", "reward")) * self.settings.reward_scale)
+        return sample
+
+    def gradient_step(self, data: TensorDictBase) -> TensorDict:
+        """One gradient step of every member on ``data`` (``[n, B]``, prepared): loss, backward,
+        optional per-member clipping, the actor/critic(/alpha) Adam steps, the soft target update.
+
+        A member whose loss or gradients are non-finite is not updated (weights, targets and
+        optimizer state unchanged), now or later, and is flagged in :attr:`failed`.
+        """
+        out = self.loss(data)
+        total = sum(out[key] for key in self.loss_terms)
+        for opt in self.optimizers.values():
+            opt.zero_grad()
+        total.sum().backward()  # members share no parameters: each gets its own gradient
+        grads = [p.grad for opt in self.optimizers.values() for p in opt.params]
+        healthy = ~self.failed & torch.isfinite(total.detach()).cpu() & finite_per_member(grads).cpu()
+        zero_members_(grads, ~healthy)
+        metrics = {key: out[key].detach() for key in out.keys()}
+        if self.settings.max_grad_norm > 0:
+            for name in ("actor", "critic"):
+                metrics[f"grad_norm_{name}"] = clip_grad_norm_per_member_(self.optimizers[name].params, self.settings.max_grad_norm)
+        active = None if bool(healthy.all()) else healthy
+        for opt in self.optimizers.values():
+            opt.step(active=active)
+        if active is None:
+            soft_update_(self._target_pairs, self.settings.tau)
+        else:  # a stopped member's targets stay as they were
+            keep = ~healthy.to(self.device)
+            saved = [target[keep].clone() for target, _ in self._target_pairs]
+            soft_update_(self._target_pairs, self.settings.tau)
+            for (target, _), old in zip(self._target_pairs, saved):
+                target[keep] = old
+        params = [p for opt in self.optimizers.values() for p in opt.params]
+        self.failed.copy_(~healthy | ~finite_per_member(params).cpu())
+        self.gradient_steps += 1
+        return TensorDict(metrics, batch_size=[self.num_members])
+
+    def update(self, batch: TensorDictBase) -> TensorDict:
+        """Stores a collected batch, then ``epochs`` gradient steps on fresh per-member replay samples.
+
+        Returns per-member metrics (batch ``[n]``); losses and q-values are NaN during warm-up.
+        """
+        s = self.settings
+        data = as_member_major(batch, self.num_members)
+        self.replay.extend(data)
+        obs = data.get("observation")
+        self.normalizer.update(obs, members=~self.failed & finite_per_member([obs]).cpu())
+        metrics: dict[str, torch.Tensor] = {}
+        if self.ready:
+            sums: dict[str, torch.Tensor] = {}
+            for _ in range(s.epochs):
+                sample = self.prepare(self.replay.sample(s.batch_size, generator=self.generator))
+                out = self.gradient_step(sample)
+                for key in out.keys():
+                    sums[key] = sums.get(key, 0) + out[key].float()
+            metrics = {key: value / s.epochs for key, value in sums.items()}
+            metrics.update(self._diagnostics(sample[:, : s.metrics_batch]))
+        nan = torch.full((self.num_members,), float("nan"))
+        result = {name: metrics.get(name, nan).float().cpu() for name in self.metric_names}
+        result["actor_lr"] = self.optimizers["actor"].lr.float().cpu()
+        result["critic_lr"] = self.optimizers["critic"].lr.float().cpu()
+        result["replay_transitions"] = torch.full((self.num_members,), float(len(self.replay)))
+        result["lost_final_obs"] = self.replay.finals["lost_final_obs"].float().cpu()
+        result["failed"] = self.failed.float()
+        result.update({k: v.float().cpu() for k, v in self._extra_metrics().items()})
+        return TensorDict(result, batch_size=[self.num_members])
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Plain tensors (``weights_only``-loadable). The replay contents are included only with
+        ``settings.checkpoint_replay`` (they are ``len(replay) * bytes_per_transition`` per member)."""
+        return {
+            "params": to_plain(self.params),
+            "optimizers": {name: to_plain(opt.state) for name, opt in self.optimizers.items()},
+            "normalizer": to_plain(self.normalizer.state),
+            "faults": to_plain(self.faults),
+            "hyperparameters": to_plain(self.hyperparameters),
+            "generator": self.generator.get_state(),
+            "gradient_steps": torch.tensor(self.gradient_steps),
+            "replay": self.replay.state_dict(include_data=self.settings.checkpoint_replay),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`; without stored replay data the buffers restart empty (and
+        the warm-up runs again)."""
+        load_plain_into_(self.params, state["params"])
+        for name, opt in self.optimizers.items():
+            load_plain_into_(opt.state, state["optimizers"][name])
+        load_plain_into_(self.normalizer.state, state["normalizer"])
+        load_plain_into_(self.faults, state["faults"])
+        load_plain_into_(self.hyperparameters, state["hyperparameters"])
+        self.generator.set_state(state["generator"])
+        self.gradient_steps = int(state["gradient_steps"])
+        self.replay.load_state_dict(state["replay"])
+        self.apply_hyperparameters()
