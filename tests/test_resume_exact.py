@@ -53,3 +53,21 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
     # the task's named reward terms are logged per member next to the losses
     metrics = set(read_member_scalars(full.run_dir / "run.rrd").metric)
     assert {"reward_terms/forward", "reward_terms/ctrl", "info/unstable"} <= metrics
+
+
+def test_resume_mid_episode_keeps_plai_targets(tmp_path):
+    """Franka nut pick under PLAI: the integrated pose targets are part of the checkpoint, so a run
+    resumed in the middle of its 120-step episodes continues them bit-identically."""
+    over = [
+        "env.name=franka_nut_pick", "env.envs_per_member=2", "env.kwargs={nthread: 1}", "population.size=2",
+        "population.evolve=false", "ppo.horizon=8", "ppo.minibatch_size=8", "ppo.hidden=[16]", "ppo.epochs=1",
+        "train.progress=false", "train.checkpoint_every=1", "train.rollout_view=false", "seed=5",
+    ]
+    full = train(load_config(None, over + ["train.total_env_steps=48", f"train.run_dir={tmp_path}", "name=full"]))
+    part = train(load_config(None, over + ["train.total_env_steps=24", f"train.run_dir={tmp_path}", "name=part"]))
+    saved = final_state(part.run_dir)["env_transforms"]
+    assert list(saved) == ["0:PLAI"] and saved["0:PLAI"]["target_pos"].shape == (4, 3)
+    resume(part.run_dir, ["train.total_env_steps=48"])
+    a, b = final_state(full.run_dir), final_state(part.run_dir)
+    assert torch.equal(a["env"]["physics"]["qpos"], b["env"]["physics"]["qpos"])  # 48 steps, no episode ended
+    assert torch.equal(a["env_transforms"]["0:PLAI"]["target_pos"], b["env_transforms"]["0:PLAI"]["target_pos"])

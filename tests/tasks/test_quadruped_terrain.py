@@ -224,3 +224,32 @@ def test_task_state_roundtrip(env):
     env.task.terrain_level[:] = 2
     env.task.load_state_dict(state)
     assert torch.equal(env.task.terrain_level, state["terrain_level"])
+
+
+def test_env_state_round_trip_with_randomized_friction_and_mass():
+    """A checkpointed env (per-env friction and trunk mass randomized, mid-episode) continues
+    bit-identically in a fresh env: the randomized model fields are part of the env state."""
+    kw = dict(added_mass_range=(-1.0, 1.0), friction_range=(0.5, 1.25), action_mode="unit")
+    g = torch.Generator().manual_seed(0)
+    actions = [torch.rand(4, 12, generator=g) * 2 - 1 for _ in range(12)]
+    a = small_env(4, seed=1, **kw)
+    td = a.reset()
+    for act in actions[:6]:
+        td["action"] = act
+        _, td = a.step_and_maybe_reset(td)
+    saved = a.env_state()
+    assert set(saved["physics"]["model_fields"]) == {"geom_friction", "body_mass"}
+    ref = []
+    for act in actions[6:]:
+        td["action"] = act
+        out, td = a.step_and_maybe_reset(td)
+        ref.append(out["next", "observation"].clone())
+    b = small_env(4, seed=2, **kw)  # other seed: other friction and masses until the load
+    b.reset()
+    assert not torch.equal(b.physics.model_field("body_mass"), saved["physics"]["model_fields"]["body_mass"])
+    b.load_env_state(saved)
+    td = b.reset()
+    for act, expected in zip(actions[6:], ref):
+        td["action"] = act
+        out, td = b.step_and_maybe_reset(td)
+        assert torch.equal(out["next", "observation"], expected)

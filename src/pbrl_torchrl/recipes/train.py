@@ -131,6 +131,26 @@ def _base_env(env):
     return getattr(env, "base_env", env)
 
 
+def _stateful_transforms(env) -> list:
+    """Env transforms that carry state across steps (e.g. PLAI's integrated targets), in order."""
+    transform = getattr(env, "transform", None)
+    if transform is None:
+        return []
+    items = list(transform) if hasattr(transform, "__iter__") else [transform]
+    return [t for t in items if hasattr(t, "transform_state")]
+
+
+def _transform_states(env) -> dict:
+    return {f"{i}:{type(t).__name__}": t.transform_state() for i, t in enumerate(_stateful_transforms(env))}
+
+
+def _load_transform_states(env, states: dict) -> None:
+    for i, t in enumerate(_stateful_transforms(env)):
+        key = f"{i}:{type(t).__name__}"
+        if key in states:  # older checkpoints have none: that transform then restarts at its reset
+            t.load_transform_state(states[key])
+
+
 # -- the run ----------------------------------------------------------------------------------
 class _Run:
     """Objects of one run and the loop over its iterations."""
@@ -165,6 +185,7 @@ class _Run:
             "pbt": to_plain(self.pbt.state_dict()),
             "rng": rng_state(),
             "env": env.env_state() if hasattr(env, "env_state") else None,
+            "env_transforms": _transform_states(self.env),
             "timings": dict(self.timings),
         }
 
@@ -181,6 +202,7 @@ class _Run:
         env = _base_env(self.env)
         if state.get("env") is not None and hasattr(env, "load_env_state"):
             env.load_env_state(state["env"])
+            _load_transform_states(self.env, state.get("env_transforms") or {})
         else:
             self.logger.log_event(self.pbt.iteration + 1, self.pbt.env_steps, "resumed: this env cannot save its state, so every "
                                   "episode restarts (weights, optimizers and PBT state continue exactly)", level="WARN")

@@ -234,10 +234,8 @@ class MujocoBatchEnv(EnvBase):
         """Restores :meth:`env_state`; the next full ``reset()`` (e.g. a new collector's first one)
         then continues the saved episodes instead of starting new ones.
 
-        Derived quantities (body positions, ...) are recomputed from the restored state with
-        ``mj_forward``; a task whose step reads derived quantities left over from the previous
-        step (Humanoid's and Ant's forward-progress terms) sees them recomputed on the first step
-        after the load, so that one step can differ from an uninterrupted run at rounding level.
+        The exposed output views (body positions, sensors, ...) are put back as the saved step
+        left them (not recomputed at the restored ``qpos``), so the continued run is bit-identical.
         """
         if state["last_obs"].shape != self._last_obs.shape:
             raise ValueError(f"env state is for {tuple(state['last_obs'].shape)} observations, this env has {tuple(self._last_obs.shape)}")

@@ -124,17 +124,40 @@ class MjBatchBackend:
 
     def get_state(self) -> dict[str, torch.Tensor]:
         """Copies of every integration-state row field (time, qpos, qvel, act, warm start, ctrl,
-        applied forces, mocap, userdata, plugin state, ...): what the next step depends on."""
-        return {name: _view(self.batch.bind(name)).clone() for name in mujoco.batch._STATE_FIELDS}
+        applied forces, mocap, userdata, plugin state, ...): what the next step depends on; plus,
+        under ``"derived"``, the exposed output views (``site_xpos``, ``sensordata``, ...) as the
+        last step left them: tasks read them between steps (MuJoCo computes them at the start of
+        a step, one substep behind ``qpos``), so a resume must not recompute them."""
+        state: dict = {name: _view(self.batch.bind(name)).clone() for name in mujoco.batch._STATE_FIELDS}
+        state["derived"] = {name: v.clone() for name, v in self.views.items() if name not in mujoco.batch._STATE_FIELDS}
+        # per-env model fields a task randomized (friction, added mass): part of the episode too
+        state["model_fields"] = {name: v.clone() for name, v in self._model_fields.items()}
+        return state
 
-    def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Writes :meth:`get_state` back into the rows, then recomputes the bound outputs."""
+    def set_state(self, state: dict) -> None:
+        """Writes :meth:`get_state` back: the randomized model fields, the state rows, a forward
+        pass for the bound outputs, then the saved output views (states saved without them keep
+        the recomputed values)."""
+        masses_changed = False
+        for name, value in (state.get("model_fields") or {}).items():
+            field = self.model_field(name)
+            if field.shape != value.shape:
+                raise ValueError(f"model field {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(field.shape)}")
+            field.copy_(value)
+            masses_changed |= name in ("body_mass", "body_inertia")
+        if masses_changed:
+            self.set_const(None)  # derived mass constants, as the randomization did
         for name, value in state.items():
+            if name in ("derived", "model_fields"):
+                continue
             row = _view(self.batch.bind(name))
             if row.shape != value.shape:
                 raise ValueError(f"physics state {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(row.shape)}")
             row.copy_(value)
         self.forward(None)
+        for name, value in (state.get("derived") or {}).items():
+            if name in self.views and self.views[name].shape == value.shape:
+                self.views[name].copy_(value)
 
     def model_field(self, name: str) -> torch.Tensor:
         if name not in self._model_fields:

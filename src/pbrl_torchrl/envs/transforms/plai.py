@@ -61,6 +61,22 @@ class PLAI(Transform):
         self.max_offset = max_offset
         self.target_pos: torch.Tensor | None = None
         self.target_quat: torch.Tensor | None = None
+        self._continue_on_full_reset = False  # set by load_transform_state (resume)
+
+    def transform_state(self) -> dict:
+        """The integrated targets, for run checkpoints (``None`` before the first reset)."""
+        if self.target_pos is None:
+            return {"target_pos": None, "target_quat": None}
+        return {"target_pos": self.target_pos.clone(), "target_quat": self.target_quat.clone()}
+
+    def load_transform_state(self, state: dict) -> None:
+        """Restores :meth:`transform_state`; like the engine's ``load_env_state``, the next full
+        reset (a new collector's first one) then continues the saved targets."""
+        if state.get("target_pos") is None:
+            self.target_pos = self.target_quat = None
+            return
+        self.target_pos, self.target_quat = state["target_pos"].clone(), state["target_quat"].clone()
+        self._continue_on_full_reset = True
 
     @classmethod
     def for_franka(cls, task) -> "PLAI":
@@ -73,6 +89,10 @@ class PLAI(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         pos, quat = self._measured(tensordict_reset.get(self.observation_key))
         mask = None if tensordict is None else tensordict.get("_reset", None)
+        if self._continue_on_full_reset and mask is None and self.target_pos is not None and self.target_pos.shape == pos.shape:
+            self._continue_on_full_reset = False  # resumed: the env continues its episodes, and so do the targets
+            return tensordict_reset
+        self._continue_on_full_reset = False
         if self.target_pos is None or self.target_pos.shape != pos.shape or mask is None:
             self.target_pos, self.target_quat = pos.clone(), quat.clone()
         else:
