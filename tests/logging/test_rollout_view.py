@@ -1,6 +1,8 @@
 """Rollout views in the run's own .rrd: the best member's episode drawn beside the learning curves."""
 
 import collections
+import json
+import math
 import warnings
 
 import rerun as rr
@@ -50,15 +52,22 @@ def test_run_rrd_holds_the_best_members_rollout(tmp_path):
 
 
 def test_views_do_not_change_training(tmp_path):
-    with_views = _tiny(tmp_path, "a", "train.view_steps=10", "train.view_every=1")
-    without = _tiny(tmp_path, "b", "train.rollout_view=false")
+    evolve = ["population.n_start=64", "population.n_evo=64", "env.kwargs={max_episode_steps: 24}"]
+    with_views = _tiny(tmp_path, "a", "train.view_steps=10", "train.view_every=1", *evolve)
+    without = _tiny(tmp_path, "b", "train.rollout_view=false", "train.view_every=1", *evolve)
+    assert with_views.evolutions == without.evolutions >= 2
+    assert all(math.isfinite(f) for f in with_views.fitness)  # 24-step episodes: a real ranking
     assert _rollout_rows(without.run_dir / "run.rrd") == collections.Counter()
     _, a = CheckpointManager(with_views.run_dir / "checkpoints").load_latest()
     _, b = CheckpointManager(without.run_dir / "checkpoints").load_latest()
-    la, lb = _tensors(a["algorithm"]), _tensors(b["algorithm"])  # weights, optimizers, normalizers
+    # weights, optimizers, normalizers, PBT state, process RNGs, env state
+    la = _tensors({k: a[k] for k in ("algorithm", "pbt", "rng", "env")})
+    lb = _tensors({k: b[k] for k in ("algorithm", "pbt", "rng", "env")})
     assert la.keys() == lb.keys() and len(la) > 10
+    assert json.dumps(a["pbt"]["lineage"]) == json.dumps(b["pbt"]["lineage"])  # NaN-safe
+    assert a["rng"]["python"] == b["rng"]["python"]
     for key in la:
-        assert torch.equal(la[key], lb[key]), key
+        torch.testing.assert_close(la[key], lb[key], rtol=0, atol=0, equal_nan=True, msg=key)
 
 
 def _tensors(tree, prefix="") -> dict:
@@ -91,3 +100,31 @@ def test_quadruped_rollout_draws_terrain_and_robot(tmp_path):
     rows = _rollout_rows(tmp_path / "q.rrd")
     assert rows["/rollout/q/terrain"] == 1 and rows["/rollout/q/robot/joint_transforms"] == 21 * 13
     assert summary.steps == 20 and not summary.done and "terrain_level" in summary.info
+
+
+def test_a_failing_view_is_reported_and_training_goes_on(tmp_path, monkeypatch):
+    import pbrl_torchrl.logging.rollout as rollout
+
+    def broken(*args, **kwargs):
+        raise OSError("read-only asset directory")
+
+    monkeypatch.setattr(rollout, "log_rollout", broken)
+    summary = _tiny(tmp_path, "broken", "train.view_every=2")
+    assert summary.iterations == 4 and (summary.run_dir / "summary.json").is_file()
+    events = read_events(summary.run_dir / "run.rrd")
+    warn = events[events["text"].str.startswith("rollout view failed")]
+    assert len(warn) == 2 and set(warn["level"]) == {"WARN"} and "read-only asset directory" in warn["text"].iloc[0]
+
+
+def test_resumed_segment_keeps_the_earlier_views_in_its_layout(tmp_path, monkeypatch):
+    from pbrl_torchrl.logging.rerun_logger import RunLogger, rollout_paths
+    from pbrl_torchrl.recipes.train import resume
+
+    first = _tiny(tmp_path, "seg", "train.view_steps=5", "train.checkpoint_every=2")
+    assert rollout_paths(first.run_dir / "run.rrd") == ["/rollout/it4"]
+    added = []
+    original = RunLogger.add_rollout
+    monkeypatch.setattr(RunLogger, "add_rollout", lambda self, p: (added.append(p), original(self, p))[1])
+    resume(first.run_dir, ["train.total_env_steps=384"])
+    assert added == ["/rollout/it4", "rollout/it6"]  # the earlier view, then this segment's own
+    assert rollout_paths(first.run_dir / "run.1.rrd") == ["/rollout/it6"]

@@ -89,6 +89,8 @@ def test_start_above_the_nut_option():
     # IK reaches the sampled start (3 sigma of 1 cm around 8 cm above the nut, the box clamp at z >= 0.1 aside)
     assert (offset[:, :2].abs() < 0.035).all() and (offset[:, 2] > 0.05).all() and (offset[:, 2] < 0.125).all()
     assert offset[:, 0].std() > 0.003  # still randomized
+    with pytest.raises(ValueError, match="offset from the nut"):  # the absolute default is not an offset
+        make_env("franka_nut_pick", num_envs=1, seed=0, ee_pos_relative_to_nut=True)
 
 
 def test_binary_gripper_mode_closes_on_any_negative_command():
@@ -239,6 +241,34 @@ def test_scripted_grasp_and_lift_succeeds_and_open_gripper_fails():
     assert info["nut_height"][:, 0].max() > 0.1  # env 0 really lifted the nut
     assert info["nut_height"][:, 1].abs().max() < 0.01
     assert info["both_contact"][-1, 0].item() == 1.0
+
+
+def test_scripted_grasp_phase_closes_and_lifts_after_a_policy_reach():
+    """Factory-style episodes: the policy only has to reach; the last steps close and lift."""
+    env = make_env("franka_nut_pick", num_envs=2, seed=0, nthread=1, plai=False, scripted_grasp_steps=45, **SCRIPTED)
+    task, v = env.task, env.physics.views
+    td = env.reset()
+    q0, nut = task.ee_quat(v).clone(), task.nut_pos(v).clone()
+    heights = []
+    for t in range(120):
+        goal = nut.clone()
+        goal[1, 2] = 0.12  # env 1 never goes down
+        e = pose_error(goal, q0, task.ee_pos(v), task.ee_quat(v))
+        a = torch.cat([(e[:, :3] / task.pos_action_scale).clamp(-1, 1), (e[:, 3:] / task.rot_action_scale).clamp(-1, 1),
+                       torch.ones(2, 1, dtype=torch.float64)], 1)  # the policy keeps the gripper open
+        if t >= 75:
+            a = -a  # ignored: the scripted phase has taken over
+        td["action"] = a.float()
+        out, td = env.step_and_maybe_reset(td)
+        heights.append(out["next", "info", "nut_height"][0].item())
+        if t == 99:  # 25 scripted steps: the gripper is commanded closed (the policy says open), no lift yet
+            assert v["ctrl"][:, 7].tolist() == [0.0, 0.0] and v["qpos"][0, task._finger_q].sum().item() < 0.06
+            assert heights[-1] < 0.005
+    final = out["next", "info"]
+    assert final["success"].flatten().tolist() == [1.0, 0.0]
+    assert max(heights) > task.success_height and out["next", "done"].all()
+    with pytest.raises(ValueError, match="scripted_grasp_steps"):
+        make_env("franka_nut_pick", num_envs=1, seed=0, scripted_grasp_steps=120)
 
 
 def test_success_detector_rejects_a_lift_with_one_finger_off():

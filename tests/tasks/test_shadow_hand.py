@@ -108,8 +108,9 @@ def test_relative_goals_turn_the_cube_about_z_by_the_configured_angle():
     assert 0.2 - 1e-9 < angle0.item() < 0.4 + 1e-9
     with pytest.raises(ValueError, match="goal_axis"):
         _env(1, goal_axis="x")
-    with pytest.raises(ValueError, match="goal_angle_range"):
-        _env(1, goal_angle_range=(0.5, 0.2))
+    for bad in [(0.5, 0.2), (0.05, 0.3), (0.2, 4.0), (0.2,)]:  # unordered, below the tolerance, > pi, not a pair
+        with pytest.raises(ValueError, match="goal_angle_range"):
+            _env(1, goal_angle_range=bad)
 
 
 def test_cube_drop_is_penalised_and_resets():

@@ -8,7 +8,8 @@
 holding one (e.g. :class:`pbrl_torchrl.logging.RunLogger`). Joint values are read from ``qpos``
 through the compiled model's ``jnt_qposadr`` (free joints take position + quaternion, as in MuJoCo).
 The MJCF must be a file path (meshes resolve relative to it); an XML string is written to a
-temporary file inside ``asset_dir`` first.
+temporary file first (in ``asset_dir`` if given, else the system temp dir: then its mesh and
+texture paths must be absolute, see :func:`spec_xml_with_absolute_assets`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,18 @@ import mujoco
 import numpy as np
 import rerun as rr
 
-__all__ = ["MjcfRolloutLogger", "heightfield_mesh"]
+__all__ = ["MjcfRolloutLogger", "heightfield_mesh", "spec_xml_with_absolute_assets"]
+
+
+def spec_xml_with_absolute_assets(spec: mujoco.MjSpec, source_path: str | os.PathLike) -> str:
+    """``spec.to_xml()`` with its mesh/texture directories made absolute (relative to the MJCF
+    file ``source_path``), so the XML loads from any directory (e.g. a temp file)."""
+    base = os.path.dirname(os.path.abspath(os.fspath(source_path)))
+    for attr in ("meshdir", "texturedir"):
+        value = getattr(spec, attr, "") or ""
+        if not os.path.isabs(value):
+            setattr(spec, attr, os.path.normpath(os.path.join(base, value)))
+    return spec.to_xml()
 
 
 def _recording(rec) -> rr.RecordingStream:
@@ -43,7 +55,8 @@ class MjcfRolloutLogger:
         prefix: entity path prefix for the robot (several robots: different prefixes).
         timeline: name of the sequence timeline ``log_step`` writes on.
         frame_prefix: prefix for the transform frame names (default: derived from ``prefix``).
-        asset_dir: directory for an XML string's temporary file (so relative mesh paths resolve).
+        asset_dir: directory for an XML string's temporary file (so relative mesh paths resolve);
+            ``None`` = the system temp dir.
         joints: restrict to these joint names (default: every joint).
     """
 
@@ -61,10 +74,17 @@ class MjcfRolloutLogger:
             self._tmp = path
             src = path
         self.path = src
-        model = mujoco.MjModel.from_xml_path(src)
-        fp = frame_prefix if frame_prefix is not None else self.prefix.replace("/", "_") + "/"
-        self.tree = rr.mjcf.MjcfTree.from_file_path(src, entity_path_prefix=self.prefix, frame_prefix=fp)
-        self.tree.log_to_recording(self.rec)
+        try:
+            model = mujoco.MjModel.from_xml_path(src)
+            fp = frame_prefix if frame_prefix is not None else self.prefix.replace("/", "_") + "/"
+            # static frames under the robot's own prefix: the default /tf_static is shared, so a
+            # second robot (or a later rollout view) would replace the first one's fixed offsets
+            self.tree = rr.mjcf.MjcfTree.from_file_path(src, entity_path_prefix=self.prefix, frame_prefix=fp,
+                                                        static_transform_entity_path=f"{self.prefix}/tf_static")
+            self.tree.log_to_recording(self.rec)
+        except BaseException:
+            self.close()
+            raise
         self._joints = []  # (rerun joint, qpos slice)
         for j in self.tree.joints():
             jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j.name)

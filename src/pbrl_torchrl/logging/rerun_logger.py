@@ -65,6 +65,7 @@ __all__ = [
     "make_blueprint",
     "compact_rrd",
     "next_segment_path",
+    "rollout_paths",
     "MEMBERS_ROOT",
     "POPULATION_ROOT",
     "EVENTS_PATH",
@@ -161,7 +162,7 @@ def make_blueprint(
             rrb.Vertical(
                 rrb.Spatial3DView(origin=f"/{r.strip('/')}", name=r.strip("/")),
                 rrb.TimeSeriesView(origin=f"/{r.strip('/')}", name=f"{r.strip('/')} reward", contents=[
-                    "$origin/reward", "$origin/info/**"]),
+                    "$origin/reward", "$origin/reward_terms/**", "$origin/info/**"]),
                 row_shares=[3, 1], name=r.strip("/"),
             )
             for r in rollouts
@@ -180,6 +181,26 @@ def next_segment_path(path: str | Path) -> Path:
     while (cand := path.with_name(f"{path.stem}.{k}{suffix}")).exists():
         k += 1
     return cand
+
+
+def _rollout_paths(store) -> list[str]:
+    found: dict[str, None] = {}
+    for chunk in store.stream():
+        e = chunk.entity_path
+        if e.startswith(ROLLOUT_PREFIX + "/") and "/robot/" in e:
+            found.setdefault(e[: e.index("/robot/")], None)
+    return list(found)
+
+
+def rollout_paths(path: str | Path) -> list[str]:
+    """Entity paths of the rollout views in an ``.rrd`` file (``/rollout/it<k>``), in file order."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = rr.chunk.RrdReader(str(path))
+        recs = reader.recordings()
+        if not recs:
+            return []
+        return _rollout_paths(reader.stream(store=recs[0]).collect())
 
 
 def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
@@ -202,11 +223,9 @@ def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
     metrics: dict[str, None] = {}
     members: dict[str, None] = {}
     has_pop = False
-    rollouts: dict[str, None] = {}
+    rollouts = _rollout_paths(store)
     for chunk in store.stream():
         e = chunk.entity_path
-        if e.startswith(ROLLOUT_PREFIX) and "/robot/" in e:
-            rollouts.setdefault(e[: e.index("/robot/")], None)
         if e.startswith(MEMBERS_ROOT + "/"):
             metric, _, leaf = e[len(MEMBERS_ROOT) + 1 :].rpartition("/")
             if metric and _MEMBER_RE.match(leaf):
@@ -217,7 +236,7 @@ def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
     rec = rr.RecordingStream(application_id=recs[0].application_id, recording_id=recs[0].recording_id)
     if not rr.is_enabled(recording=rec):
         raise RuntimeError("Rerun is disabled (RERUN env var): cannot rewrite the file")
-    rec.save(str(tmp), default_blueprint=make_blueprint(list(metrics), sorted(members), has_pop, list(rollouts)))
+    rec.save(str(tmp), default_blueprint=make_blueprint(list(metrics), sorted(members), has_pop, rollouts))
     rr.send_chunks(store, recording=rec)
     rec.flush()
     rec.disconnect()
@@ -554,7 +573,7 @@ class RunLogger:
         """Registers a rollout view written under ``entity_path`` so the blueprint shows it."""
         self._check_open()
         path = "/" + entity_path.strip("/")
-        if not path.startswith(ROLLOUT_PREFIX):
+        if not path.startswith(ROLLOUT_PREFIX + "/"):
             raise ValueError(f"rollout views live under {ROLLOUT_PREFIX!r}, got {entity_path!r}")
         if path not in self.rollouts:
             self.rollouts.append(path)

@@ -7,8 +7,9 @@ The training loop calls this at the end of a run (and every ``train.view_every``
 the best member, so the view lives in the run's own ``.rrd`` beside the learning curves;
 ``pbrl evaluate --view`` calls it for exported policies. Geometry comes from the task's *edited*
 model (``Task.edit_spec``: Franka's nut, the quadruped's feet-only collision set), written with
-``MjSpec.to_xml`` next to the original MJCF so its mesh paths resolve; Rerun's MJCF importer skips
+``MjSpec.to_xml`` (asset paths made absolute) to a temporary file; Rerun's MJCF importer skips
 heightfields, so a terrain is logged as a mesh (:func:`~pbrl_torchrl.logging.mjcf_view.heightfield_mesh`).
+Each view logs the full geometry again (about 8 MB for the Go1, 10 MB for the Franka scene).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import rerun as rr
 import torch
 
-from pbrl_torchrl.logging.mjcf_view import MjcfRolloutLogger, _recording, heightfield_mesh
+from pbrl_torchrl.logging.mjcf_view import MjcfRolloutLogger, _recording, heightfield_mesh, spec_xml_with_absolute_assets
 
 __all__ = ["ROLLOUT_ROOT", "ROLLOUT_TIMELINE", "RolloutSummary", "log_rollout", "supports_rollout_view"]
 
@@ -92,12 +93,13 @@ def log_rollout(
     if terrain is not None:
         stride = max(1, int(np.ceil(np.sqrt(terrain.heights.size / MAX_TERRAIN_VERTICES))))
         stream.log(f"{path}/terrain", heightfield_mesh(terrain.heights, terrain.config.horizontal_scale, stride=stride))
-    with warnings.catch_warnings():  # MuJoCo's note on deprecated compiler attributes of the source XML
-        warnings.filterwarnings("ignore", message="compiler attribute", category=UserWarning)
-        view = MjcfRolloutLogger(stream, spec.to_xml(), prefix=f"{path}/robot", timeline=timeline,
-                                 asset_dir=os.path.dirname(src))
     episode_return, done, last_info, t = 0.0, False, {}, 0
+    view = None
     try:
+        with warnings.catch_warnings():  # MuJoCo's note on deprecated compiler attributes of the source XML
+            warnings.filterwarnings("ignore", message="compiler attribute", category=UserWarning)
+            view = MjcfRolloutLogger(stream, spec_xml_with_absolute_assets(spec, src), prefix=f"{path}/robot",
+                                     timeline=timeline)
         td = env.reset()
         view.log_step(0, base.physics.views["qpos"][env_index].numpy())
         limit = steps or base.max_episode_steps
@@ -125,6 +127,7 @@ def log_rollout(
                 done = True
                 break
     finally:
-        view.close()
+        if view is not None:
+            view.close()
         stream.reset_time()
     return RolloutSummary(path=path, steps=t, episode_return=episode_return, done=done, info=last_info)

@@ -20,7 +20,8 @@ from torchrl.collectors import Collector
 
 from pbrl_torchrl.checkpoint import CheckpointError, CheckpointManager, to_plain
 from pbrl_torchrl.logging import RunLogger
-from pbrl_torchrl.logging.rerun_logger import next_segment_path
+from pbrl_torchrl.logging.readback import segment_paths
+from pbrl_torchrl.logging.rerun_logger import next_segment_path, rollout_paths
 from pbrl_torchrl.population import PopulationTrainer, as_member_major
 from pbrl_torchrl.recipes.algorithms import build_algorithm
 from pbrl_torchrl.recipes.builders import build_env, build_mutation, env_kwargs
@@ -266,7 +267,8 @@ class _Run:
             timings["logging"] += t_log - t_pbt
             if cfg.train.checkpoint_every and pbt.iteration % cfg.train.checkpoint_every == 0:
                 self.save_checkpoint()
-            if cfg.train.view_every and pbt.iteration % cfg.train.view_every == 0 and pbt.iteration < self.total_iterations:
+            if (cfg.train.rollout_view and cfg.train.view_every and pbt.iteration % cfg.train.view_every == 0
+                    and pbt.iteration < self.total_iterations):
                 self.log_rollout_view()
             last = time.perf_counter()
             if pbt.iteration >= self.total_iterations:
@@ -283,7 +285,10 @@ class _Run:
 
     def log_rollout_view(self) -> None:
         """One episode of the current best member in a fresh single env of the task, drawn into the
-        run's ``.rrd`` under ``rollout/it<iteration>`` (robot, objects, reward and info per step)."""
+        run's ``.rrd`` under ``rollout/it<iteration>`` (robot, objects, reward and info per step).
+
+        A view never changes the run (the process RNGs are restored) and never stops it: a
+        failure is logged as a WARN event and training goes on."""
         from pbrl_torchrl.deploy.export import member_module
         from pbrl_torchrl.envs import make_env
         from pbrl_torchrl.logging.rollout import log_rollout, supports_rollout_view
@@ -294,14 +299,19 @@ class _Run:
         fitness = torch.nan_to_num(self.pbt.fitness.fitness(), nan=float("-inf"))
         best = int(fitness.argmax())
         it = self.pbt.iteration
-        env = make_env(self.cfg.env.name, num_envs=1, seed=self.cfg.seed + 1000 + it, **{**env_kwargs(self.cfg), "nthread": 1})
-        rng = torch.get_rng_state()  # the view must not change the run's random stream
+        rng = rng_state()
+        env = None
         try:
+            env = make_env(self.cfg.env.name, num_envs=1, seed=self.cfg.seed + 1000 + it, **{**env_kwargs(self.cfg), "nthread": 1})
             summary = log_rollout(self.logger, member_module(self.algo, best), env, path=f"rollout/it{it}",
                                   steps=self.cfg.train.view_steps or None, iteration=it)
+        except Exception as err:  # a view is a convenience: report it, keep training
+            self.logger.log_event(it, self.pbt.env_steps, f"rollout view failed: {type(err).__name__}: {err}", level="WARN")
+            return
         finally:
-            torch.set_rng_state(rng)
-            env.close()
+            set_rng_state(rng)
+            if env is not None:
+                env.close()
         self.logger.add_rollout(summary.path)
         info = ", ".join(f"{k} {v:.3g}" for k, v in summary.info.items())
         self.logger.log_event(it, self.pbt.env_steps, f"rollout view of member {best} ({summary.steps} steps, return "
@@ -402,6 +412,10 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None) -> RunSummar
     _prepare(cfg)
     run = _Run(cfg, run_dir, recording_id=state.get("recording_id"))
     run.load(state)
+    for segment in segment_paths(run_dir / "run.rrd"):  # keep the earlier segments' views in the layout
+        if segment != run.logger.path:
+            for path in rollout_paths(segment):
+                run.logger.add_rollout(path)
     # logged on the first iteration this segment trains (readback drops rows an earlier segment
     # wrote at or after a later segment's first iteration)
     run.logger.log_event(run.pbt.iteration + 1, run.pbt.env_steps, f"resumed from the checkpoint of iteration {run.pbt.iteration}")

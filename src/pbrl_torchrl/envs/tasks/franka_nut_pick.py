@@ -49,6 +49,7 @@ NUT_HALF_HEIGHT = 0.0065
 NUT_APOTHEM = 0.012  # 24 mm across flats
 NUT_HOLE_RADIUS = 0.008  # M16
 NUT_MASS = 0.03
+PAPER_EE_POS_MEAN = (0.5, -0.2, 0.2)  # the paper's N([0, -0.2, 0.2], ...) in Factory's table frame, in the base frame
 
 
 def menagerie_panda_xml() -> str:
@@ -98,10 +99,17 @@ class FrankaNutPickTask(ManipulationTask):
     # "continuous": the gripper action sets the finger target (-1 closed .. +1 open); "binary": a
     # negative action closes fully, a non-negative one opens fully (easier to explore)
     gripper_mode: str = "continuous"
+    # Factory's pick task scripts the grasp: over the last ``scripted_grasp_steps`` steps of an
+    # episode the policy's actions are ignored; the arm holds its target and closes the gripper
+    # for ``scripted_close_steps`` steps, then lifts at ``scripted_lift_speed`` m per step. 0 =
+    # off (the policy also closes and lifts).
+    scripted_grasp_steps: int = 0
+    scripted_close_steps: int = 25  # the Panda's fingers take ~20 steps (0.3 s) to close on the nut
+    scripted_lift_speed: float = 0.006
     kp: tuple[float, ...] = FRANKA_KP
     kd: tuple[float, ...] = FRANKA_KD
     # randomization (paper's Table: "Simulated environment and real control configuration")
-    ee_pos_mean: tuple[float, float, float] = (0.5, -0.2, 0.2)
+    ee_pos_mean: tuple[float, float, float] = PAPER_EE_POS_MEAN
     ee_pos_std: tuple[float, float, float] = (0.2, 0.2, 0.1)
     ee_pos_low: tuple[float, float, float] = (0.25, -0.5, 0.1)
     ee_pos_high: tuple[float, float, float] = (0.75, 0.5, 0.35)
@@ -131,12 +139,22 @@ class FrankaNutPickTask(ManipulationTask):
     data_fields = ("xanchor", "xaxis", "site_xpos", "site_xmat", "qfrc_bias", "sensordata", "xpos", "xquat")
     reward_terms = ("reach", "grasp", "lift", "action", "success")
     info_keys = ("success", "both_contact", "nut_height")
-    state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env", "kd_env")
+    state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env",
+                  "kd_env", "episode_step")
     num_envs: int = field(default=1, repr=False)
 
     def __post_init__(self) -> None:
         if self.gripper_mode not in ("continuous", "binary"):
             raise ValueError(f"gripper_mode must be 'continuous' or 'binary', got {self.gripper_mode!r}")
+        if not 0 <= self.scripted_grasp_steps < self.max_episode_steps:
+            raise ValueError(f"scripted_grasp_steps must be in [0, max_episode_steps={self.max_episode_steps}), got {self.scripted_grasp_steps}")
+        if self.scripted_grasp_steps and not 0 <= self.scripted_close_steps <= self.scripted_grasp_steps:
+            raise ValueError(f"scripted_close_steps must be in [0, scripted_grasp_steps={self.scripted_grasp_steps}], got {self.scripted_close_steps}")
+        if self.ee_pos_relative_to_nut and tuple(self.ee_pos_mean) == PAPER_EE_POS_MEAN:
+            raise ValueError(
+                "ee_pos_relative_to_nut=True reads ee_pos_mean as an offset from the nut, but ee_pos_mean is the "
+                f"paper's absolute mean {PAPER_EE_POS_MEAN}; give an offset, e.g. ee_pos_mean=(0.0, 0.0, 0.08)"
+            )
 
     def model_source(self) -> str:
         return menagerie_panda_xml()
@@ -206,6 +224,7 @@ class FrankaNutPickTask(ManipulationTask):
         self.success = torch.zeros(b, dtype=torch.bool, device=device)
         self.new_success = torch.zeros(b, dtype=torch.bool, device=device)
         self.nut_noise = torch.zeros(b, 3, **f64)
+        self.episode_step = torch.zeros(b, dtype=torch.long, device=device)
         self._keypoints = torch.linspace(-0.025, 0.025, 4, **f64)
 
     # -- state accessors ----------------------------------------------------------------------
@@ -234,12 +253,23 @@ class FrankaNutPickTask(ManipulationTask):
             action, self.prev_action = self.prev_action, action.clone()
         else:
             self.prev_action = action.clone()
+        held_pos, held_quat = self.target_pos, self.target_quat
         self.target_pos = self.ee_pos(s) + self.pos_action_scale * action[:, :3]
         dq = axis_angle_to_quat(self.rot_action_scale * action[:, 3:6])
         self.target_quat = quat_mul(dq, self.ee_quat(s))
         grip = action[:, 6].clamp(-1, 1)
         if self.gripper_mode == "binary":
             grip = torch.where(grip < 0, -1.0, 1.0).to(grip.dtype)
+        if self.scripted_grasp_steps:
+            phase = self.episode_step - (self.max_episode_steps - self.scripted_grasp_steps)
+            scripted = phase >= 0
+            lift = (phase >= self.scripted_close_steps).to(held_pos.dtype) * self.scripted_lift_speed
+            held_pos = held_pos.clone()
+            held_pos[:, 2] += lift
+            self.target_pos = torch.where(scripted[:, None], held_pos, self.target_pos)
+            self.target_quat = torch.where(scripted[:, None], held_quat, self.target_quat)
+            grip = torch.where(scripted, -1.0, grip).to(grip.dtype)
+        self.episode_step = self.episode_step + 1
         s["ctrl"][:, 7] = 127.5 * (grip + 1)
 
     def control(self, s: State) -> None:
@@ -378,6 +408,7 @@ class FrankaNutPickTask(ManipulationTask):
         views["ctrl"][env_ids] = ctrl
         self.target_pos[env_ids] = views["site_xpos"][env_ids][:, self._ee_site]
         self.target_quat[env_ids] = mat_to_quat(views["site_xmat"][env_ids][:, self._ee_site])
+        self.episode_step[env_ids] = 0
         for buf in (self.lifting, self.lost, self.success, self.new_success):
             buf[env_ids] = False
         self.prev_action[env_ids] = 0.0

@@ -18,6 +18,7 @@ drawn), ``fall = -50`` when the cube is more than 0.24 m from the goal position 
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -89,9 +90,16 @@ class ShadowHandTask(ManipulationTask):
         if self.goal_axis not in ("z", "random"):
             raise ValueError(f"goal_axis must be 'z' or 'random', got {self.goal_axis!r}")
         if self.goal_angle_range is not None:
-            lo, hi = self.goal_angle_range
-            if not 0 <= lo <= hi <= 3.1416:
-                raise ValueError(f"goal_angle_range must be (lo, hi) with 0 <= lo <= hi <= pi, got {self.goal_angle_range}")
+            if len(self.goal_angle_range) != 2:
+                raise ValueError(f"goal_angle_range must be a pair (lo, hi) in radians, got {self.goal_angle_range!r}")
+            lo, hi = (float(x) for x in self.goal_angle_range)
+            # lo below the success tolerance would hand out successes with no action (a new goal
+            # already reached at the next step)
+            if not self.success_tolerance <= lo <= hi <= math.pi:
+                raise ValueError(
+                    f"goal_angle_range must satisfy success_tolerance ({self.success_tolerance}) <= lo <= hi <= pi, "
+                    f"got {self.goal_angle_range}"
+                )
 
     def sample_goals(self, obj_quat: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """New goal orientations for cubes at ``obj_quat`` ``(n, 4)`` (see ``goal_angle_range``)."""

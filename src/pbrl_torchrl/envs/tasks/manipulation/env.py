@@ -40,7 +40,8 @@ class ManipulationTask(Task):
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         for k in self.state_keys:
-            setattr(self, k, state[k].clone())
+            if k in state:  # a buffer added after the checkpoint was written keeps its reset value
+                setattr(self, k, state[k].clone())
 
     def check_action_mode(self) -> None:
         if self.action_mode != "unit":
