@@ -1,10 +1,20 @@
 # CPU-sized PBRL-SAC on Franka nut pick (2 members x 16 envs).
+# env options as the PPO CPU recipe (configs/ppo/franka_nut_pick_cpu.yaml): a task variant for small budgets
 name: franka_nut_pick_cpu_pbrl_sac
 seed: 0
 algorithm: sac
 env:
   name: franka_nut_pick
   envs_per_member: 16
+  kwargs:
+    nthread: 1
+    ee_pos_relative_to_nut: true
+    ee_pos_mean: [0.0, 0.0, 0.08]
+    ee_pos_std: [0.01, 0.01, 0.01]
+    ee_rot_std: [0.1, 0.1, 0.3]
+    scripted_grasp_steps: 45
+    pos_action_scale: 0.02
+    rot_action_scale: 0.05
 population:
   size: 2
   evolve: true

@@ -1,10 +1,15 @@
 # CPU-sized PBRL-SAC on Shadow Hand (2 members x 16 envs).
+# env options as the PPO CPU recipe (configs/ppo/shadow_hand_cpu.yaml): a task variant for small budgets
 name: shadow_hand_cpu_pbrl_sac
 seed: 0
 algorithm: sac
 env:
   name: shadow_hand
   envs_per_member: 16
+  kwargs:
+    nthread: 1
+    goal_angle_range: [0.1, 0.3]
+    goal_axis: z
 population:
   size: 2
   evolve: true
