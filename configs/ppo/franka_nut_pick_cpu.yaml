@@ -30,6 +30,6 @@ ppo:
   epochs: 5
   minibatch_size: 1920
 train:
-  total_env_steps: 600000
+  total_env_steps: 1500000
   threads: 1
   log_flush_every: 5

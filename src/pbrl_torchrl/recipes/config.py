@@ -75,8 +75,9 @@ class TrainConfig:
     keep_checkpoints: int = 3  # newest checkpoints kept in <run>/checkpoints
     progress: bool = True
     threads: int = 0  # torch intra-op threads; 0 = leave torch's default
-    # Rerun view of the best member's rollout in the run's own .rrd (batched-engine tasks only)
-    rollout_view: bool = True  # one view at the end of the run
+    # Rerun view of the best member's rollout in the run's own .rrd (batched-engine tasks only;
+    # each view re-logs the robot's geometry: about 8 MB for the Go1, 10 MB for the Franka scene)
+    rollout_view: bool = True  # one view at the end of the run; false turns every view off
     view_every: int = 0  # also every this many iterations; 0 = only at the end
     view_steps: int = 0  # steps per view; 0 = one full episode
 
