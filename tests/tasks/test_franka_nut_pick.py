@@ -93,6 +93,13 @@ def test_start_above_the_nut_option():
         make_env("franka_nut_pick", num_envs=1, seed=0, ee_pos_relative_to_nut=True)
 
 
+def test_nut_offset_observation_option():
+    env = make_env("franka_nut_pick", num_envs=3, seed=0, nthread=1, observe_nut_offset=True)
+    obs = env.reset()["observation"]
+    assert obs.shape == (3, 25) and env.observation_spec["observation"].shape[-1] == 25
+    torch.testing.assert_close(obs[:, 22:], obs[:, 15:18] - obs[:, 8:11])  # nut - EE, after the paper's 22
+
+
 def test_binary_gripper_mode_closes_on_any_negative_command():
     env = make_env("franka_nut_pick", num_envs=3, seed=0, nthread=1, plai=False, gripper_mode="binary")
     td = env.reset()

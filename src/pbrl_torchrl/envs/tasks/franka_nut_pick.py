@@ -104,6 +104,9 @@ class FrankaNutPickTask(ManipulationTask):
     # for ``scripted_close_steps`` steps, then lifts at ``scripted_lift_speed`` m per step. 0 =
     # off (the policy also closes and lifts).
     scripted_grasp_steps: int = 0
+    # append the (estimated) nut position relative to the end effector to the observation
+    # (3 more values; the paper's observation has only the absolute poses)
+    observe_nut_offset: bool = False
     scripted_close_steps: int = 25  # the Panda's fingers take ~20 steps (0.3 s) to close on the nut
     scripted_lift_speed: float = 0.006
     kp: tuple[float, ...] = FRANKA_KP
@@ -310,9 +313,11 @@ class FrankaNutPickTask(ManipulationTask):
     def observation(self, s: State) -> torch.Tensor:
         q = s["qpos"]
         width = q[:, self._finger_q].sum(1, keepdim=True)
-        return torch.cat(
-            (q[:, self._arm_q], width, self.ee_pos(s), self.ee_quat(s), self.nut_pos(s) + self.nut_noise, self.nut_quat(s)), 1
-        )
+        ee, nut = self.ee_pos(s), self.nut_pos(s) + self.nut_noise
+        parts = [q[:, self._arm_q], width, ee, self.ee_quat(s), nut, self.nut_quat(s)]
+        if self.observe_nut_offset:
+            parts.append(nut - ee)
+        return torch.cat(parts, 1)
 
     def keypoint_distance(self, ee_pos, ee_quat, nut_pos, nut_quat) -> torch.Tensor:
         """Factory's keypoint distance: mean distance of 4 points along the gripper's and the nut's axis."""
