@@ -10,8 +10,14 @@ import torch
 from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.deploy import format_table, load_exported
 from pbrl_torchrl.deploy.cli import evaluate_main, export_main
-from pbrl_torchrl.recipes.builders import build_ppo
+from pbrl_torchrl.envs import make_env
+from pbrl_torchrl.recipes.builders import build_ppo, env_dims, env_kwargs
 from pbrl_torchrl.recipes.config import config_to_dict, load_config
+
+
+def _dims(cfg) -> tuple[int, int]:
+    """(observation, action) sizes of the recipe's task variant (the CPU Franka recipe observes 25)."""
+    return env_dims(make_env(cfg.env.name, num_envs=1, seed=0, **env_kwargs(cfg)))
 
 
 @pytest.fixture(autouse=True)
@@ -25,10 +31,11 @@ def _one_thread():
 @pytest.fixture
 def run_dir(tmp_path):
     cfg = load_config("configs/ppo/franka_nut_pick_cpu.yaml", overrides=["ppo.hidden=[32,16]"])
-    ppo, _ = build_ppo(cfg, 22, 7)
+    obs_dim, act_dim = _dims(cfg)
+    ppo, _ = build_ppo(cfg, obs_dim, act_dim)
     g = torch.Generator().manual_seed(0)
-    ppo.normalizer.state["mean"].copy_(torch.randn(2, 22, generator=g, dtype=torch.float64))
-    ppo.normalizer.state["var"].copy_(torch.rand(2, 22, generator=g, dtype=torch.float64) + 0.1)
+    ppo.normalizer.state["mean"].copy_(torch.randn(2, obs_dim, generator=g, dtype=torch.float64))
+    ppo.normalizer.state["var"].copy_(torch.rand(2, obs_dim, generator=g, dtype=torch.float64) + 0.1)
     ppo.normalizer.state["count"].fill_(100.0)
     state = {"format": "test", "algorithm_name": "ppo", "config": config_to_dict(cfg), "algorithm": ppo.state_dict()}
     CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
@@ -40,8 +47,8 @@ def test_export_round_trip_matches_live_member(run_dir, tmp_path):
     out = tmp_path / "m1.pt2"
     assert export_main([str(path), "--member", "1", "--out", str(out)]) == 0
     policy, meta = load_exported(out)
-    assert meta["member"] == 1 and meta["env"] == "franka_nut_pick" and meta["obs_dim"] == 22
-    obs = 3 * torch.randn(2, 5, 22, generator=torch.Generator().manual_seed(1))
+    assert meta["member"] == 1 and meta["env"] == "franka_nut_pick" and meta["obs_dim"] == ppo.obs_dim
+    obs = 3 * torch.randn(2, 5, ppo.obs_dim, generator=torch.Generator().manual_seed(1))
     from tensordict import TensorDict
 
     live = ppo.policy(deterministic=True)(TensorDict({"observation": obs.clone()}, [2, 5]))["action"]
@@ -51,12 +58,12 @@ def test_export_round_trip_matches_live_member(run_dir, tmp_path):
 
 
 def test_exported_file_loads_without_pbrl(run_dir, tmp_path):
-    path, _ = run_dir
+    path, ppo = run_dir
     out = tmp_path / "m0.pt2"
     export_main([str(path), "--member", "0", "--out", str(out)])
     code = (
         "import sys, torch; sys.modules['pbrl_torchrl'] = None; sys.modules['torchrl'] = None; "
-        f"m = torch.export.load({str(out)!r}).module(); print(tuple(m(torch.zeros(3, 22)).shape))"
+        f"m = torch.export.load({str(out)!r}).module(); print(tuple(m(torch.zeros(3, {ppo.obs_dim})).shape))"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
@@ -101,15 +108,15 @@ def test_offpolicy_export_round_trip_matches_live_member(algorithm, tmp_path):
     live member's deterministic policy, normalization folded in."""
     from tensordict import TensorDict
 
-    from pbrl_torchrl.envs import make_env
     from pbrl_torchrl.recipes.algorithms import build_algorithm
 
     cfg = load_config(f"configs/{algorithm}/franka_nut_pick_cpu.yaml",
                       overrides=[f"{algorithm}.hidden=[32,16]", "env.envs_per_member=2", f"{algorithm}.buffer_size=64"])
-    algo = build_algorithm(cfg, make_env("franka_nut_pick", num_envs=1, seed=0))
+    algo = build_algorithm(cfg, make_env("franka_nut_pick", num_envs=1, seed=0, **env_kwargs(cfg)))
+    n_obs = algo.obs_dim
     g = torch.Generator().manual_seed(0)
-    algo.normalizer.state["mean"].copy_(torch.randn(2, 22, generator=g, dtype=torch.float64))
-    algo.normalizer.state["var"].copy_(torch.rand(2, 22, generator=g, dtype=torch.float64) + 0.1)
+    algo.normalizer.state["mean"].copy_(torch.randn(2, n_obs, generator=g, dtype=torch.float64))
+    algo.normalizer.state["var"].copy_(torch.rand(2, n_obs, generator=g, dtype=torch.float64) + 0.1)
     algo.normalizer.state["count"].fill_(100.0)
     state = {"format": "test", "algorithm_name": algorithm, "config": config_to_dict(cfg), "algorithm": algo.state_dict()}
     CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
@@ -117,7 +124,7 @@ def test_offpolicy_export_round_trip_matches_live_member(algorithm, tmp_path):
     assert export_main([str(tmp_path), "--member", "1", "--out", str(out)]) == 0
     policy, meta = load_exported(out)
     assert meta["algorithm"] == f"PBRL-{algorithm.upper()}" and meta["action_dim"] == 7
-    obs = 3 * torch.randn(2, 5, 22, generator=torch.Generator().manual_seed(1))
+    obs = 3 * torch.randn(2, 5, n_obs, generator=torch.Generator().manual_seed(1))
     live = algo.policy(deterministic=True)(TensorDict({"observation": obs.clone()}, [2, 5]))["action"]
     torch.testing.assert_close(policy(obs[1]), live[1], atol=1e-5, rtol=1e-5)
     assert not torch.allclose(policy(obs[0]), live[0], atol=1e-3)

@@ -13,6 +13,7 @@ env:
     ee_pos_std: [0.01, 0.01, 0.01]
     ee_rot_std: [0.1, 0.1, 0.3]
     scripted_grasp_steps: 45
+    observe_nut_offset: true
     pos_action_scale: 0.02
     rot_action_scale: 0.05
 population:
