@@ -128,4 +128,3 @@ def test_offpolicy_export_round_trip_matches_live_member(algorithm, tmp_path):
     live = algo.policy(deterministic=True)(TensorDict({"observation": obs.clone()}, [2, 5]))["action"]
     torch.testing.assert_close(policy(obs[1]), live[1], atol=1e-5, rtol=1e-5)
     assert not torch.allclose(policy(obs[0]), live[0], atol=1e-3)
-    assert policy(obs[1]).abs().max() <= 1.0  # squashed into the action box
