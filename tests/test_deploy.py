@@ -20,14 +20,6 @@ def _dims(cfg) -> tuple[int, int]:
     return env_dims(make_env(cfg.env.name, num_envs=1, seed=0, **env_kwargs(cfg)))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture
 def run_dir(tmp_path):
     cfg = load_config("configs/ppo/franka_nut_pick_cpu.yaml", overrides=["ppo.hidden=[32,16]"])

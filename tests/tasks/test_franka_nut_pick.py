@@ -22,14 +22,6 @@ SCRIPTED = dict(
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_specs_keys_and_defaults():
     env = make_env("franka_nut_pick", num_envs=4, seed=0, nthread=1, batch_shape=(2, 2))
     check_env_specs(env)

@@ -9,14 +9,6 @@ from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.envs.tasks.manipulation.rotations import rotation_distance
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _env(n=2, **kw):
     return make_env("shadow_hand", num_envs=n, seed=0, nthread=1, **kw)
 
