@@ -24,7 +24,8 @@ from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import make_mlp
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member, zero_members_
+from pbrl_torchrl.objectives.faults import MemberFaults
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
@@ -117,7 +118,7 @@ class OffPolicyPolicy(TensorDictModuleBase):
 
 
 # -- the shared off-policy population --------------------------------------------------------------
-class OffPolicyPopulation:
+class OffPolicyPopulation(MemberFaults):
     """Everything PBRL-SAC and PBRL-DDPG share: stacked loss, per-member optimizers, target
     networks, observation statistics, per-member replay, the update loop, exploit state and
     checkpoints. Subclasses build the member loss, the optimizers and the action computation.
@@ -165,9 +166,7 @@ class OffPolicyPopulation:
         self.optimizers: dict[str, PopulationAdam] = self._make_optimizers()
         self._target_pairs = self._find_target_pairs()
         self.generator = torch.Generator().manual_seed(seed + 10_007)
-        # A member whose loss, gradients or parameters go non-finite stops updating and is flagged
-        # here; PBT gives it fitness -inf and the next evolution replaces it (as in PopulationPPO).
-        self.faults = TensorDict({"failed": torch.zeros(num_members, dtype=torch.bool)}, batch_size=[num_members])
+        self._init_faults(num_members)  # objectives/faults.py
         self.gradient_steps = 0
         self._vmapped_actor = torch.vmap(self._member_actor, (0, 0))
         self.apply_hyperparameters()
@@ -240,11 +239,6 @@ class OffPolicyPopulation:
             **self.replay.member_state(),
         }
 
-    @property
-    def failed(self) -> torch.Tensor:
-        """``[n]`` bool: members whose updates were stopped by a non-finite loss, gradient or parameter."""
-        return self.faults["failed"]
-
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
         self.optimizers["actor"].lr.copy_(hp["actor_lr"])
@@ -282,8 +276,7 @@ class OffPolicyPopulation:
             opt.zero_grad()
         total.sum().backward()  # members share no parameters: each gets its own gradient
         grads = [p.grad for opt in self.optimizers.values() for p in opt.params]
-        healthy = ~self.failed & torch.isfinite(total.detach()).cpu() & finite_per_member(grads).cpu()
-        zero_members_(grads, ~healthy)
+        healthy = self._healthy_members(total, grads)
         metrics = {key: out[key].detach() for key in out.keys()}
         if self.settings.max_grad_norm > 0:
             for name in ("actor", "critic"):
@@ -300,7 +293,7 @@ class OffPolicyPopulation:
             for (target, _), old in zip(self._target_pairs, saved):
                 target[keep] = old
         params = [p for opt in self.optimizers.values() for p in opt.params]
-        self.failed.copy_(~healthy | ~finite_per_member(params).cpu())
+        self._flag_failures_(healthy, params)
         self.gradient_steps += 1
         return TensorDict(metrics, batch_size=[self.num_members])
 
@@ -313,7 +306,7 @@ class OffPolicyPopulation:
         data = as_member_major(batch, self.num_members)
         self.replay.extend(data)
         obs = data.get("observation")
-        self.normalizer.update(obs, members=~self.failed & finite_per_member([obs]).cpu())
+        self.normalizer.update(obs, members=self._finite_rows(obs))
         metrics: dict[str, torch.Tensor] = {}
         if self.ready:
             sums: dict[str, torch.Tensor] = {}

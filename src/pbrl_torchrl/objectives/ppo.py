@@ -25,7 +25,8 @@ from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import copy_member_params_, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member, zero_members_
+from pbrl_torchrl.objectives.faults import MemberFaults
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
@@ -107,7 +108,7 @@ class PopulationGaussianPolicy(TensorDictModuleBase):
         return tensordict
 
 
-class PopulationPPO:
+class PopulationPPO(MemberFaults):
     """``n`` PPO members as one stacked model; implements :class:`~pbrl_torchrl.population.PopulationMembers`.
 
     Args:
@@ -152,9 +153,7 @@ class PopulationPPO:
         self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
         self.generator = torch.Generator().manual_seed(seed + 10_007)
-        # A member whose loss, gradients or parameters go non-finite stops updating and is
-        # flagged here; PBT gives it fitness -inf and the next evolution replaces it.
-        self.faults = TensorDict({"failed": torch.zeros(num_members, dtype=torch.bool)}, batch_size=[num_members])
+        self._init_faults(num_members)  # objectives/faults.py
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         self.apply_hyperparameters()
@@ -227,11 +226,6 @@ class PopulationPPO:
             "normalizer": self.normalizer.state,
             "faults": self.faults,
         }
-
-    @property
-    def failed(self) -> torch.Tensor:
-        """``[n]`` bool: members whose update was stopped by a non-finite loss, gradient or parameter."""
-        return self.faults["failed"]
 
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
@@ -312,11 +306,10 @@ class PopulationPPO:
                 self.optimizer.zero_grad()
                 total.sum().backward()  # members share no parameters: each gets its own gradient
                 grads = [p.grad for p in params]
-                active = ~self.failed & torch.isfinite(total.detach()).cpu() & finite_per_member(grads).cpu()
-                zero_members_(grads, ~active)  # a bad member's gradient stays its own, and is dropped
+                active = self._healthy_members(total, grads)
                 grad_norm_sum += clip_grad_norm_per_member_(params, s.max_grad_norm).cpu()
                 self.optimizer.step(active=active)
-                self.failed.copy_(~active | ~finite_per_member(params).cpu())
+                self._flag_failures_(active, params)
                 for key, value in out.items():
                     sums[key] = sums.get(key, 0) + value.detach()
                 steps += 1
@@ -333,7 +326,7 @@ class PopulationPPO:
         self.optimizer.lr.copy_(torch.where(self.failed, self.optimizer.lr, new_lr))
         metrics["lr"] = self.optimizer.lr.clone()
         metrics["failed"] = self.failed.clone().float()
-        self.normalizer.update(raw_obs, members=~self.failed & finite_per_member([raw_obs]).cpu())
+        self.normalizer.update(raw_obs, members=self._finite_rows(raw_obs))
         return metrics
 
 
