@@ -36,6 +36,15 @@ def _check_buffer(cfg: RunConfig, settings, name: str) -> None:
         )
 
 
+def _population(cls, cfg: RunConfig, env: EnvBase, settings, space):
+    """``cls`` (PopulationSAC / PopulationDDPG) with the config's space overrides and initial draws."""
+    space = apply_space_overrides(space, cfg.population)
+    hp = initial_hyperparameters(space, cfg.population, cfg.seed)
+    obs_dim, action_dim = env_dims(env)
+    return cls(cfg.population.size, obs_dim, action_dim, cfg.env.envs_per_member, settings, hp,
+               space=space, seed=cfg.seed, device=cfg.env.device)
+
+
 def build_sac_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationSAC:
     settings = _settings(SACSettings, cfg.sac, "sac")
     if not settings.log_std_min < settings.log_std_max:
@@ -43,11 +52,7 @@ def build_sac_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationSAC:
     if settings.initial_alpha <= 0 or settings.alpha_lr <= 0:
         raise ConfigError("sac.initial_alpha and sac.alpha_lr must be > 0")
     _check_buffer(cfg, settings, "sac")
-    space = apply_space_overrides(sac_hyperparameter_space(), cfg.population)
-    hp = initial_hyperparameters(space, cfg.population, cfg.seed)
-    obs_dim, action_dim = env_dims(env)
-    return PopulationSAC(cfg.population.size, obs_dim, action_dim, cfg.env.envs_per_member, settings, hp,
-                         space=space, seed=cfg.seed, device=cfg.env.device)
+    return _population(PopulationSAC, cfg, env, settings, sac_hyperparameter_space())
 
 
 def build_ddpg_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationDDPG:
@@ -57,8 +62,4 @@ def build_ddpg_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationDDPG:
     if settings.policy_noise < 0 or settings.noise_clip < 0:
         raise ConfigError("ddpg.policy_noise and ddpg.noise_clip must be >= 0")
     _check_buffer(cfg, settings, "ddpg")
-    space = apply_space_overrides(ddpg_hyperparameter_space(), cfg.population)
-    hp = initial_hyperparameters(space, cfg.population, cfg.seed)
-    obs_dim, action_dim = env_dims(env)
-    return PopulationDDPG(cfg.population.size, obs_dim, action_dim, cfg.env.envs_per_member, settings, hp,
-                          space=space, seed=cfg.seed, device=cfg.env.device)
+    return _population(PopulationDDPG, cfg, env, settings, ddpg_hyperparameter_space())
