@@ -80,7 +80,8 @@ def build(algo: str, n: int, p: dict):
 def build_loop(algo: str, n: int, p: dict):
     """n independent TorchRL agents (loss + Adams + SoftUpdate), as without vectorization."""
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, make_ddpg_loss, make_deterministic_actor
-    from pbrl_torchrl.objectives.sac import SACSettings, make_q_critic, make_sac_loss, make_tanh_normal_actor
+    from pbrl_torchrl.objectives.offpolicy import make_q_critic
+    from pbrl_torchrl.objectives.sac import SACSettings, make_sac_loss, make_tanh_normal_actor
 
     agents = []
     for i in range(n):

@@ -95,8 +95,8 @@ def test_missing_checkpoint_and_missing_run_are_named(tmp_path):
     with pytest.raises(CheckpointError, match="named by the manifest is missing"):
         resume(run)
     (run / "checkpoints" / "manifest.json").unlink()
-    with pytest.raises(CheckpointError, match="no checkpoint in"):
-        resume(run)
+    # no manifest and no checkpoint file left: nothing was learned that could be lost, so the run starts over
+    assert resume(run).iterations == 1
     with pytest.raises(CheckpointError, match="not a run directory"):
         resume(tmp_path / "nope")
 

@@ -5,7 +5,7 @@ import math
 import torch
 from tensordict import TensorDict
 
-from pbrl_torchrl.recipes.train import _env_metrics
+from pbrl_torchrl.logging.metrics import env_metrics as _env_metrics
 
 
 def test_episode_end_info_is_the_mean_over_finished_episodes():

@@ -1,16 +1,13 @@
 """Atomic checkpoint files: a crash mid-write never leaves a partial file under the final name.
 
-Written with ``torch.save`` to a temporary file in the same directory, fsynced, then renamed over
-the destination (``os.replace`` is atomic on POSIX), and the directory is fsynced so the rename
-survives a power loss. Loading uses ``torch.load(weights_only=True)``: a checkpoint cannot run code.
+Written with ``torch.save`` through :func:`pbrl_torchrl.atomic.write_atomic` (temporary file,
+fsync, atomic rename, directory fsync). Loading uses ``torch.load(weights_only=True)``: a checkpoint cannot run code.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +15,9 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+
+from pbrl_torchrl.atomic import write_atomic, write_text_atomic
+from pbrl_torchrl.errors import PbrlError
 
 
 def to_plain(obj: Any) -> Any:
@@ -47,32 +47,9 @@ def load_plain_into_(target: TensorDictBase, plain: dict) -> None:
             live.data.copy_(value)
 
 
-def _write_atomic(path: Path, write) -> Path:
-    """Runs ``write(file)`` on a temporary file beside ``path``, fsyncs it, renames it over
-    ``path`` and fsyncs the directory."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-    return path
-
-
 def save_atomic(obj: Any, path: str | Path) -> Path:
     """``torch.save(obj)`` to ``path`` atomically; returns the path."""
-    return _write_atomic(Path(path), lambda f: torch.save(obj, f))
+    return write_atomic(Path(path), lambda f: torch.save(obj, f))
 
 
 def load_checkpoint(path: str | Path) -> Any:
@@ -85,9 +62,10 @@ def load_checkpoint(path: str | Path) -> Any:
 
 # -- rotating checkpoints with a manifest -------------------------------------------------------
 MANIFEST_FORMAT = "pbrl_torchrl.checkpoints.v1"
+_ENTRY_KEYS = frozenset({"file", "iteration", "env_steps", "sha256", "bytes"})
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(PbrlError, RuntimeError):
     """A checkpoint is missing, corrupt, or does not match the run that tries to load it."""
 
 
@@ -97,10 +75,6 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    _write_atomic(Path(path), lambda f: f.write(text.encode()))
 
 
 @dataclass
@@ -131,37 +105,74 @@ class CheckpointManager:
             return []
         try:
             manifest = json.loads(self.manifest_path.read_text())
-        except json.JSONDecodeError as err:
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise CheckpointError(f"checkpoint manifest {self.manifest_path} is corrupt: {err}") from None
-        if manifest.get("format") != MANIFEST_FORMAT:
-            raise CheckpointError(f"{self.manifest_path}: unknown manifest format {manifest.get('format')!r}")
-        return list(manifest["entries"])
+        except OSError as err:
+            raise CheckpointError(f"checkpoint manifest {self.manifest_path} cannot be read: {err.strerror or err}") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+            found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+            raise CheckpointError(f"{self.manifest_path}: not a checkpoint manifest (format {found!r}, expected {MANIFEST_FORMAT!r})")
+        entries = manifest.get("entries")
+        if not isinstance(entries, list) or not all(isinstance(e, dict) and _ENTRY_KEYS <= set(e) for e in entries):
+            raise CheckpointError(f"{self.manifest_path} is corrupt: 'entries' must be a list of entries with keys {sorted(_ENTRY_KEYS)}")
+        return list(entries)
 
     def _write_manifest(self, entries: list[dict]) -> None:
         write_text_atomic(self.manifest_path, json.dumps({"format": MANIFEST_FORMAT, "entries": entries}, indent=1))
 
     def save(self, state: Any, *, iteration: int, env_steps: int) -> Path:
-        """Writes ``state`` as checkpoint ``iteration``, lists it, then prunes the oldest."""
-        self.directory.mkdir(parents=True, exist_ok=True)
-        path = save_atomic(state, self.directory / f"ckpt-{iteration:09d}.pt")
-        entry = {
-            "file": path.name, "iteration": int(iteration), "env_steps": int(env_steps),
-            "sha256": sha256_file(path), "bytes": path.stat().st_size, "written_at": _time.time(),
-        }
-        entries = [e for e in self.entries() if e["file"] != path.name] + [entry]
-        keep, drop = entries[-self.keep_last:], entries[: -self.keep_last]
-        self._write_manifest(keep)
-        for old in drop:  # no longer named by the durable manifest: safe to delete
-            (self.directory / old["file"]).unlink(missing_ok=True)
+        """Writes ``state`` as checkpoint ``iteration``, lists it, then prunes the oldest and any
+        checkpoint file the manifest does not list.
+
+        A failed write (a full disk, a lost mount) raises :class:`CheckpointError` naming the file
+        and the cause; the previous manifest and every checkpoint it lists stay intact."""
+        target = self.directory / f"ckpt-{iteration:09d}.pt"
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            path = save_atomic(state, target)
+            entry = {
+                "file": path.name, "iteration": int(iteration), "env_steps": int(env_steps),
+                "sha256": sha256_file(path), "bytes": path.stat().st_size, "written_at": _time.time(),
+            }
+            entries = [e for e in self.entries() if e["file"] != path.name] + [entry]
+            keep = entries[-self.keep_last:]
+            self._write_manifest(keep)
+        except OSError as err:
+            listed = [e["file"] for e in self._entries_or_empty() if e["file"] != target.name]
+            if target.name not in listed:  # complete but never listed: it must not linger
+                target.unlink(missing_ok=True)
+            kept = f"the previous checkpoint {self.directory / listed[-1]} is intact" if listed else "no earlier checkpoint exists"
+            raise CheckpointError(f"could not write checkpoint {target}: {err.strerror or err}; {kept}") from None
+        self.remove_unlisted()  # no longer named by the durable manifest: safe to delete
         return path
 
+    def _entries_or_empty(self) -> list[dict]:
+        try:
+            return self.entries()
+        except CheckpointError:
+            return []
+
     def remove_partial_files(self) -> list[Path]:
-        """Deletes temporary files left by a write that was killed (never named by the manifest)."""
+        """Deletes temporary files left by a write that was killed (never named by the manifest)
+        and complete checkpoint files the manifest does not (or no longer) list."""
         removed = []
         if self.directory.exists():
             for tmp in self.directory.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
                 removed.append(tmp)
+        return removed + self.remove_unlisted()
+
+    def remove_unlisted(self) -> list[Path]:
+        """Deletes ``ckpt-*.pt`` files the manifest does not list (a kill between a checkpoint's
+        rename and its manifest, or pruning that a kill interrupted)."""
+        if not self.directory.exists():
+            return []
+        listed = {e["file"] for e in self.entries()}
+        removed = []
+        for path in self.directory.glob("ckpt-*.pt"):
+            if path.name not in listed:
+                path.unlink(missing_ok=True)
+                removed.append(path)
         return removed
 
     def load(self, entry: dict) -> Any:

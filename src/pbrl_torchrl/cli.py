@@ -7,48 +7,52 @@ import sys
 from pathlib import Path
 
 
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def _warn(command: str, text: str) -> None:
+    print(f"pbrl {command}: warning: {text}", file=sys.stderr, flush=True)
+
+
 def _train(args: argparse.Namespace) -> int:
-    from pbrl_torchrl.checkpoint import CheckpointError
-    from pbrl_torchrl.recipes.config import ConfigError, load_config
-    from pbrl_torchrl.recipes.train import resume, train
+    # The config is read and checked before the seconds-long torch/TorchRL imports: a typo is
+    # reported at once.
+    from pbrl_torchrl.recipes.config import load_config
 
     if args.resume is not None:
         overrides = [a for a in [args.config, *args.overrides] if a is not None]
+        from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume
+
         try:
-            summary = resume(args.resume, overrides)
-        except (ConfigError, CheckpointError) as err:
-            print(f"pbrl train --resume: {err}", file=sys.stderr)
-            return 2
-        print(summary.describe())
+            summary = resume(args.resume, overrides, on_start=lambda d: _say(f"pbrl train: resuming {d}"))
+        except RunAlreadyComplete as done:
+            _say(f"pbrl train --resume: {done}")
+            return 0
+        _say(summary.describe())
         return 0
 
     config, overrides = args.config, list(args.overrides)
     if config is not None and "=" in config and not Path(config).exists():
         config, overrides = None, [config, *overrides]  # `pbrl train key=value ...` uses the defaults
-    try:
-        cfg = load_config(config, overrides)
-    except ConfigError as err:
-        print(f"pbrl train: config error: {err}", file=sys.stderr)
-        return 2
-    try:
-        summary = train(cfg)
-    except ConfigError as err:  # raised while building env/population from a valid-looking config
-        print(f"pbrl train: config error: {err}", file=sys.stderr)
-        return 2
-    print(summary.describe())
+    cfg = load_config(config, overrides)
+    for note in cfg.notes():
+        _warn("train", note)
+    from pbrl_torchrl.recipes.train import train
+
+    def started(run_dir: Path) -> None:
+        taken = f" ({Path(cfg.train.run_dir) / cfg.name} is taken)" if run_dir.name != cfg.name else ""
+        _say(f"pbrl train: writing {run_dir}{taken}")
+
+    _say(train(cfg, on_start=started).describe())
     return 0
 
 
 def _protocol(args: argparse.Namespace) -> int:
-    from pbrl_torchrl.recipes.config import ConfigError
     from pbrl_torchrl.recipes.protocol import load_protocol
     from pbrl_torchrl.recipes.train import train
 
-    try:
-        runs = load_protocol(args.protocol).configs(args.overrides)
-    except ConfigError as err:
-        print(f"pbrl protocol: config error: {err}", file=sys.stderr)
-        return 2
+    runs = load_protocol(args.protocol).configs(args.overrides)
     dirs = []
     for i, (variant, cfg) in enumerate(runs):
         print(f"[{i + 1}/{len(runs)}] {variant}: {cfg.name} (population {cfg.population.size}, evolve={cfg.population.evolve})")
@@ -59,23 +63,48 @@ def _protocol(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    """Checks everything it can before writing: a typo in ``--metric`` used to give a blank
+    'no data' PNG and exit 0, which looks like a run that logged nothing."""
+    import difflib
+
     from pbrl_torchrl.logging import segment_paths
-    from pbrl_torchrl.plotting import plot_run, plot_tasks
+    from pbrl_torchrl.plotting import RunData, load_runs, logged_metrics, plot_run, plot_tasks
 
     runs = [Path(r) for r in args.runs]
+    not_dirs = [str(r) for r in runs if not r.is_dir()]
+    if not_dirs:
+        print(f"pbrl plot: no such run directory: {', '.join(not_dirs)}", file=sys.stderr)
+        return 2
     missing = [str(r) for r in runs if not (r / "run.rrd").is_file()]
     if missing:
         print(f"pbrl plot: no run.rrd in {', '.join(missing)} (pass run directories, e.g. runs/<name>)", file=sys.stderr)
+        return 2
+    loaded: dict[Path, list[RunData]] = {}
+    for run in runs:
+        loaded[run], skipped = load_runs(segment_paths(run / "run.rrd"))
+        for path, why in skipped:
+            print(f"pbrl plot: warning: skipping unreadable segment {path} ({why})", file=sys.stderr)
+    metrics = logged_metrics([r for rs in loaded.values() for r in rs])
+    if args.metric not in metrics:
+        if not metrics:
+            print(f"pbrl plot: no metric {args.metric!r}: nothing is logged yet in {', '.join(map(str, runs))}",
+                  file=sys.stderr)
+            return 2
+        close = difflib.get_close_matches(args.metric, metrics, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        print(f"pbrl plot: no metric {args.metric!r} in these runs{hint}; logged metrics: {', '.join(metrics)}",
+              file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else runs[0] / "plots"
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     tasks: dict[str, dict[str, list[Path]]] = {}  # task -> label -> segments: one panel per task
     for run in runs:
-        segments = segment_paths(run / "run.rrd")
-        written += plot_run(segments, out / run.name)
-        label = run.name if args.label_by_dir else _label(run)
-        tasks.setdefault(_task(run), {}).setdefault(label, []).extend(segments)
+        for data in loaded[run]:  # one per recording id; normally a run folder holds one
+            folder = out / run.name if len(loaded[run]) == 1 else out / run.name / data.recording_id
+            written += plot_run(list(data.paths), folder)
+            label = run.name if args.label_by_dir else _label(run)
+            tasks.setdefault(_task(run), {}).setdefault(label, []).extend(data.paths)
     written.append(plot_tasks(tasks, metric=args.metric, out=out / f"{args.metric.replace('/', '__')}.png"))
     for path in written:
         print(path)
@@ -86,26 +115,34 @@ def _task(run: Path) -> str:
     import yaml
 
     cfg_path = run / "config.yaml"
-    return yaml.safe_load(cfg_path.read_text()).get("env", {}).get("name", "?") if cfg_path.exists() else "?"
+    cfg = (yaml.safe_load(cfg_path.read_text()) or {}) if cfg_path.exists() else {}
+    return (cfg.get("env") or {}).get("name", "?")
 
 
 def _label(run: Path) -> str:
-    """'PPO baseline (n=8)' or 'PBRL-PPO n=4' from the run's saved config."""
+    """'PPO baseline, 4 seeds' or 'PBRL-PPO |P|=4' from the run's saved config.
+
+    It names the variant only; the plot adds ', N runs' when a label averages several
+    runs, so no count is said twice."""
     import yaml
 
     cfg_path = run / "config.yaml"
     if not cfg_path.exists():
         return run.name
-    cfg = yaml.safe_load(cfg_path.read_text())
-    algo = cfg.get("algorithm", "ppo").upper()
-    pop = cfg.get("population", {})
-    if not pop.get("evolve", True) or pop.get("size", 1) == 1:
-        return f"{algo} baseline ({pop.get('size', 1)} seeds)"
-    return f"PBRL-{algo} |P|={pop.get('size')}"
+    cfg = yaml.safe_load(cfg_path.read_text()) or {}
+    algo = str(cfg.get("algorithm", "ppo")).upper()
+    pop = cfg.get("population") or {}
+    size = pop.get("size", 1)
+    if not pop.get("evolve", True) or size == 1:
+        return f"{algo} baseline, {size} seeds" if size != 1 else f"{algo} baseline"
+    return f"PBRL-{algo} |P|={size}"
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from pbrl_torchrl import __version__
+
     parser = argparse.ArgumentParser(prog="pbrl", description="Population-based RL on TorchRL")
+    parser.add_argument("--version", action="version", version=f"pbrl_torchrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a population from a recipe YAML")
     t.add_argument("config", nargs="?", default=None, help="recipe YAML (configs/...); defaults if omitted")
@@ -132,13 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Subcommands with their own argument parsers (the deployment tools).
 _DELEGATED = {
-    "export": ("pbrl_torchrl.deploy.cli", "export_main", "export one member of a PPO run as a self-contained policy (.pt2)"),
+    "export": ("pbrl_torchrl.deploy.cli", "export_main", "export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2)"),
     "evaluate": ("pbrl_torchrl.deploy.cli", "evaluate_main", "run N trials of an exported policy in the deployment variant of its task"),
 }
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def _dispatch(argv: list[str]) -> int:
     if argv and argv[0] in _DELEGATED:
         import importlib
 
@@ -146,6 +182,39 @@ def main(argv: list[str] | None = None) -> int:
         return getattr(importlib.import_module(module), func)(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``pbrl``: every error a user can cause ends in one line naming the key, value or file and a
+    non-zero exit (2: bad input; 1: the system refused, e.g. a full disk); ``PBRL_DEBUG=1`` shows
+    the traceback instead."""
+    import os
+
+    from pbrl_torchrl.errors import PbrlError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = argv[0] if argv and not argv[0].startswith("-") else ""
+    prefix = f"pbrl {command}".strip()
+    if os.environ.get("PBRL_DEBUG"):
+        return _dispatch(argv)
+    try:
+        return _dispatch(argv)
+    except PbrlError as err:
+        print(f"{prefix}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prefix}: interrupted (a run continues from its last checkpoint with `pbrl train --resume runs/<name>`)", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print(f"{prefix}: error: out of memory; reduce population.size, env.envs_per_member or the networks", file=sys.stderr)
+        return 1
+    except OSError as err:
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"{prefix}: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
+    except Exception as err:  # a bug or an unforeseen input: still one line, with the way to see more
+        print(f"{prefix}: internal error: {type(err).__name__}: {err} (run with PBRL_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

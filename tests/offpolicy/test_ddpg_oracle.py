@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space, make_deterministic_actor
-from pbrl_torchrl.objectives.sac import make_q_critic
+from pbrl_torchrl.objectives.offpolicy import make_q_critic
 
 N, OBS, ACT, K, B, GAMMA = 3, 4, 2, 2, 40, 0.9
 HIDDEN = [16, 16]

@@ -17,7 +17,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, make_q_critic, make_tanh_normal_actor, sac_hyperparameter_space
+from pbrl_torchrl.objectives.offpolicy import make_q_critic
+from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, make_tanh_normal_actor, sac_hyperparameter_space
 
 N, OBS, ACT, K, B, GAMMA = 3, 5, 2, 2, 48, 0.9
 HIDDEN = [16, 16]

@@ -43,6 +43,10 @@ class ExportedPolicy(nn.Module):
 
 def load_run(run_dir: str | Path) -> tuple[dict, dict]:
     """``(config dict, checkpoint state)`` of a run's newest verified checkpoint."""
+    from pbrl_torchrl.checkpoint import CheckpointError
+
+    if not (Path(run_dir) / "checkpoints").is_dir():
+        raise CheckpointError(f"{str(run_dir)!r} is not a run directory (no checkpoints/); pass runs/<name>")
     _, state = CheckpointManager(Path(run_dir) / "checkpoints").load_latest()
     return state["config"], state
 
@@ -120,6 +124,27 @@ def export_member(module: ExportedPolicy, path: str | Path, meta: dict) -> Path:
 
 def load_exported(path: str | Path) -> tuple[nn.Module, dict]:
     """``(callable obs -> action, metadata)`` of an exported policy (plain ``torch.export.load``)."""
+    from pbrl_torchrl.checkpoint import CheckpointError
+
+    import logging
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"exported policy {str(path)!r} does not exist (make one with `pbrl export RUN --out FILE.pt2`)")
+    if not path.is_file():
+        raise CheckpointError(f"exported policy {str(path)!r} is not a file (pass the .pt2 that `pbrl export` wrote)")
     extra = {"meta.json": ""}
-    program = torch.export.load(str(path), extra_files=extra)
-    return program.module(), json.loads(extra["meta.json"] or "{}")
+    export_log = logging.getLogger("torch.export")
+    level = export_log.level
+    export_log.setLevel(logging.CRITICAL)  # torch.export logs a traceback at WARNING before it raises
+    try:
+        program = torch.export.load(str(path), extra_files=extra)
+        meta = json.loads(extra["meta.json"] or "{}")
+    except Exception as err:  # torch.export raises zipfile/runtime errors of several kinds on a foreign file
+        first = str(err).splitlines()[0] if str(err) else ""
+        raise CheckpointError(f"{str(path)!r} is not an exported policy (.pt2 from `pbrl export`): {type(err).__name__}: {first}") from None
+    finally:
+        export_log.setLevel(level)
+    if "env" not in meta:
+        raise CheckpointError(f"{str(path)!r} has no pbrl_torchrl metadata (meta.json): export it with `pbrl export`")
+    return program.module(), meta

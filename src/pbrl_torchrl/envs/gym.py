@@ -27,6 +27,7 @@ from torchrl.envs import (
 def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int | None = None, **make_kwargs) -> EnvBase:
     """A TorchRL env over ``num_envs`` gymnasium ``env_id`` copies, actions in [-1, 1], float32
     observations, with ``episode_reward`` and ``step_count`` tracked for fitness and logging."""
+    _check_continuous_actions(env_id, gym.make(env_id, **make_kwargs))
     vector = gym.vector.SyncVectorEnv(
         [lambda: gym.make(env_id, **make_kwargs) for _ in range(num_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
@@ -45,3 +46,19 @@ def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int |
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def _check_continuous_actions(env_id: str, probe) -> None:
+    """The population's policies act in [-1, 1]: only bounded continuous (``Box``) action spaces fit."""
+    import numpy as np
+
+    try:
+        space = probe.action_space
+    finally:
+        probe.close()
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"gym:{env_id} has a {type(space).__name__} action space ({space}); only continuous "
+                         "(Box) action spaces are supported (PPO, SAC and DDPG here act in [-1, 1])")
+    if not (np.isfinite(space.low).all() and np.isfinite(space.high).all()):
+        raise ValueError(f"gym:{env_id} has an unbounded action space ({space}); actions are scaled from [-1, 1], "
+                         "so every action dimension needs finite bounds")

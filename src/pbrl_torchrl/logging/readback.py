@@ -5,7 +5,7 @@ also works on a file whose writer was killed (no footer: it reads up to the
 last complete message). This needs only ``pyarrow`` (a rerun-sdk dependency);
 ``ChunkStore.reader()`` would need the optional ``datafusion`` package.
 
-Several paths are treated as consecutive segments of one run, in the order
+A run folder (``runs/<name>``) or its ``run.rrd`` stands for all its segments. Several paths are treated as consecutive segments of one run, in the order
 given (``run.rrd``, ``run.1.rrd``, ... after a resume). With
 ``overlap="truncate"`` (default), rows of an earlier segment at or after the
 first iteration of a later segment are dropped: a resumed run restarts from a
@@ -35,6 +35,8 @@ __all__ = [
     "read_run",
     "recording_id",
     "segment_paths",
+    "run_segments",
+    "readable_segments",
     "group_segments",
 ]
 
@@ -47,13 +49,50 @@ _EVENT_COLUMNS = ["iteration", "env_steps", "text", "level"]
 _MEMBER_LEAF = re.compile(r"^m(\d+)$")
 
 
+def run_segments(path: str | Path) -> list[Path]:
+    """Every readable segment of one run, in order, from a run folder (``runs/<name>``) or its
+    first file (``runs/<name>/run.rrd``); empty or unreadable segments are skipped with a warning."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "run.rrd"
+        if not path.exists() and not segment_paths(path):
+            raise FileNotFoundError(f"{path.parent} holds no run.rrd (is it a run folder?)")
+    elif not path.exists():
+        raise FileNotFoundError(f"{path} does not exist")
+    segments = segment_paths(path)
+    return readable_segments(segments if segments and segments[0] == path else [path])
+
+
+def readable_segments(paths: Iterable[str | Path]) -> list[Path]:
+    """``paths`` without the files that hold no recording: a 0-byte or header-only segment left by
+    a process killed as it started, or a file that is not an ``.rrd``. Each one skipped is named in
+    a warning; nothing is raised, so one bad segment never hides the rest of a run."""
+    out = []
+    for p in map(Path, paths):
+        try:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="RRD file has no footer")
+                recs = rr.chunk.RrdReader(str(p)).recordings()
+        except Exception as err:  # rerun's reader raises RuntimeError/ValueError on short or foreign files
+            warnings.warn(f"{p}: skipped, not a readable .rrd ({str(err).splitlines()[0] if str(err) else type(err).__name__})",
+                          RuntimeWarning, stacklevel=2)
+            continue
+        if not recs:
+            warnings.warn(f"{p}: skipped, it holds no recording (an empty segment of a killed run?)", RuntimeWarning, stacklevel=2)
+            continue
+        out.append(p)
+    return out
+
+
 def _as_paths(paths: PathsLike) -> list[Path]:
+    """A run folder or a run's ``run.rrd`` -> all its segments; a list -> those files; unreadable
+    segments skipped (with a warning)."""
     if isinstance(paths, (str, Path)):
-        return [Path(paths)]
+        return run_segments(paths)
     out = [Path(p) for p in paths]
     if not out:
         raise ValueError("no paths given")
-    return out
+    return readable_segments(out)
 
 
 def recording_id(path: str | Path) -> str:
@@ -235,8 +274,9 @@ def read_events(paths: PathsLike, overlap: Overlap = "truncate") -> pd.DataFrame
 
 
 def group_segments(paths: Iterable[str | Path]) -> dict[str, list[Path]]:
-    """Group paths by recording id (segments of one run share it), keeping the given order."""
+    """Group paths by recording id (segments of one run share it), keeping the given order;
+    unreadable segments are skipped with a warning."""
     groups: dict[str, list[Path]] = {}
-    for p in paths:
+    for p in readable_segments(paths):
         groups.setdefault(recording_id(p), []).append(Path(p))
     return groups

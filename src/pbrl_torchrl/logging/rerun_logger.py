@@ -45,6 +45,7 @@ a RunLogger warns once, writes no file and drops its buffers at each flush.
 from __future__ import annotations
 
 import colorsys
+import os
 import re
 import sys
 import uuid
@@ -66,6 +67,7 @@ __all__ = [
     "compact_rrd",
     "next_segment_path",
     "rollout_paths",
+    "has_footer",
     "MEMBERS_ROOT",
     "POPULATION_ROOT",
     "EVENTS_PATH",
@@ -193,14 +195,26 @@ def _rollout_paths(store) -> list[str]:
 
 
 def rollout_paths(path: str | Path) -> list[str]:
-    """Entity paths of the rollout views in an ``.rrd`` file (``/rollout/it<k>``), in file order."""
+    """Entity paths of the rollout views in an ``.rrd`` file (``/rollout/it<k>``), in file order
+    (none for an empty or unreadable file: a segment killed as it started)."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="RRD file has no footer")
-        reader = rr.chunk.RrdReader(str(path))
-        recs = reader.recordings()
+        try:
+            reader = rr.chunk.RrdReader(str(path))
+            recs = reader.recordings()
+        except Exception:  # rerun raises RuntimeError/ValueError on short files
+            return []
         if not recs:
             return []
         return _rollout_paths(reader.stream(store=recs[0]).collect())
+
+
+def has_footer(path: str | Path) -> bool:
+    """False for a file whose writer was killed (rerun warns it has no footer; ``rerun rrd verify`` fails)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rr.chunk.RrdReader(str(path)).recordings()
+    return not any("no footer" in str(w.message) for w in caught)
 
 
 def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
@@ -412,6 +426,19 @@ class RunLogger:
             self._iters_since_flush.add(iteration)
 
     # ------------------------------------------------------------------ writing
+
+    def sync(self) -> None:
+        """Write every buffered row and make the file durable (fsync).
+
+        The training loop calls this before it declares a checkpoint, so a resume from that
+        checkpoint finds every row and event up to it in the file, even after a SIGKILL."""
+        self.flush(blocking=True)
+        if self.enabled and self.path.exists():
+            fd = os.open(self.path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
 
     def flush(self, blocking: bool = True) -> None:
         """Write every buffered row now; with ``blocking``, return once it is in the file."""

@@ -34,6 +34,15 @@ class FixedVarianceHead(nn.Module):
         return loc, self.variance.sqrt().expand_as(loc)
 
 
+def finite_actions(action: torch.Tensor) -> torch.Tensor:
+    """``action`` with every non-finite entry set to 0 (mid-range of [-1, 1]).
+
+    A member whose weights or observations went NaN would otherwise hand NaN actions to the
+    simulator, which refuses them and stops the whole population. Its envs keep stepping with a
+    neutral action instead; the fault detector flags the member and the next evolution replaces it."""
+    return torch.where(torch.isfinite(action), action, torch.zeros((), dtype=action.dtype, device=action.device))
+
+
 def gaussian_entropy(variance: torch.Tensor, action_dim: int) -> torch.Tensor:
     """Entropy of a diagonal Gaussian with equal variance in every dimension."""
     return action_dim * 0.5 * (1.0 + torch.log(2 * math.pi * variance))

@@ -19,7 +19,6 @@ the smoothing noise inside ``vmap(randomness="same")`` is one draw shared by the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import torch
@@ -32,16 +31,9 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise
 from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.optim import PopulationAdam
-from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, OffPolicySettings, make_q_critic
+from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
+from pbrl_torchrl.objectives.settings import DDPGSettings
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
-
-
-@dataclass
-class DDPGSettings(OffPolicySettings):
-    double_q: bool = True
-    target_policy_smoothing: bool = False  # TD3-style noise on the target action (needs double_q)
-    policy_noise: float = 0.2
-    noise_clip: float = 0.5
 
 
 def ddpg_hyperparameter_space(

@@ -10,7 +10,6 @@ learning rates and step counts, observation statistics and its own replay slice.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import torch
@@ -23,39 +22,15 @@ from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import make_mlp
+from pbrl_torchrl.modules.policy import finite_actions, make_mlp
 from pbrl_torchrl.objectives.faults import MemberFaults
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.settings import OffPolicySettings
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
 
 __all__ = ["OffPolicySettings", "OffPolicyPolicy", "OffPolicyPopulation", "make_q_critic", "soft_update_"]
-
-
-# -- settings --------------------------------------------------------------------------------------
-@dataclass
-class OffPolicySettings:
-    """Non-mutated settings shared by PBRL-SAC and PBRL-DDPG (the paper's Table II defaults)."""
-
-    hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
-    activation: str = "elu"
-    batch_size: int = 4096  # per member, per gradient step
-    buffer_size: int = 1_000_000  # transitions per member
-    epochs: int = 4  # gradient steps per collected batch
-    gamma: float = 0.99
-    n_step: int = 3
-    tau: float = 0.05
-    warmup_steps: int = 32  # per-env steps of uniform random actions; updates start after them
-    max_grad_norm: float = 0.0  # 0 = no clipping; otherwise per member and per network
-    normalize_observations: bool = True
-    loss_function: str = "l2"
-    reward_scale: float = 1.0
-    final_obs_fraction: float = 0.02  # side ring for final observations of truncated steps
-    checkpoint_replay: bool = False  # store the replay contents in state_dict() (large)
-    metrics_batch: int = 256  # samples used for the q-value / entropy diagnostics
-
-
 
 
 # -- networks --------------------------------------------------------------------------------------
@@ -112,7 +87,7 @@ class OffPolicyPolicy(TensorDictModuleBase):
         else:
             member_obs = obs.reshape(algo.num_members, -1, obs.shape[-1])
             action = algo.act(algo.normalizer.normalize(member_obs), deterministic=self.deterministic)
-            action = torch.nan_to_num(action.reshape(*lead, -1), nan=0.0)  # a failed member must not break its envs
+            action = finite_actions(action.reshape(*lead, -1))  # a failed member must not break its envs
         tensordict.set("action", action)
         return tensordict
 

@@ -9,8 +9,7 @@ member's own data only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal, Mapping
+from typing import Mapping
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -23,10 +22,11 @@ from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import copy_member_params_, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
+from pbrl_torchrl.modules.policy import copy_member_params_, finite_actions, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.faults import MemberFaults
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
@@ -53,29 +53,6 @@ def ppo_hyperparameter_space(
     )
 
 
-@dataclass
-class PPOSettings:
-    """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
-
-    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
-    activation: Literal["elu", "relu", "tanh"] = "elu"
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    critic_coeff: float = 1.0
-    loss_critic_type: Literal["l2", "l1", "smooth_l1"] = "l2"
-    epochs: int = 4
-    minibatch_size: int = 256  # per member
-    max_grad_norm: float = 1.0
-    initial_lr: float = 5e-4
-    lr_factor: float = 1.5
-    min_lr: float = 1e-6
-    max_lr: float = 1e-2
-    normalize_observations: bool = True
-    normalize_advantage: bool = True
-    reward_scale: float = 1.0
-
-
 class PopulationGaussianPolicy(TensorDictModuleBase):
     """Collection policy: per-member normalization, vmapped actor mean, fixed-variance sampling.
 
@@ -100,7 +77,8 @@ class PopulationGaussianPolicy(TensorDictModuleBase):
         member_obs = obs.reshape(ppo.num_members, -1, obs.shape[-1])
         loc, scale = ppo.actor_mean_and_scale(ppo.normalizer.normalize(member_obs))
         dist = IndependentNormal(loc, scale)
-        action = loc if self.deterministic else dist.sample()
+        # a failed member's NaN must not reach the simulator (its log-probs stay NaN: only its own update sees them)
+        action = finite_actions(loc if self.deterministic else dist.sample())
         log_prob = dist.log_prob(action)
         tensordict.set("action", action.reshape(*lead, -1))
         tensordict.set("action_log_prob", log_prob.reshape(lead))

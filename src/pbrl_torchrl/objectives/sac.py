@@ -20,7 +20,6 @@ numbers. The collection policy samples outside ``vmap``, independently per membe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import torch
@@ -31,26 +30,13 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, ValueEstimators
 
 from pbrl_torchrl.modules.policy import TanhOfLoc, copy_member_params_, make_mlp
-from pbrl_torchrl.objectives.offpolicy import (  # noqa: F401  (re-exported: the shared core's old home)
-    OffPolicyPolicy,
-    OffPolicyPopulation,
-    OffPolicySettings,
-    make_q_critic,
-    soft_update_,
-)
+from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
+from pbrl_torchrl.objectives.settings import SACSettings
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 
 
 # -- settings and spaces ---------------------------------------------------------------------------
-@dataclass
-class SACSettings(OffPolicySettings):
-    initial_alpha: float = 1.0
-    alpha_lr: float = 0.005
-    log_std_min: float = -5.0
-    log_std_max: float = 5.0
-
-
 def sac_hyperparameter_space(
     actor_lr: tuple[float, float, float] = (1e-4, 1e-3, 1e-4),
     critic_lr: tuple[float, float, float] = (1e-4, 1e-3, 1e-4),

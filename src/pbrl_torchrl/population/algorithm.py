@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
@@ -21,6 +22,9 @@ class PopulationAlgorithm(PopulationMembers, Protocol):
     """
 
     space: HyperparameterSpace
+    #: ``[n]`` bool: members whose loss, gradients or parameters went non-finite (they stop
+    #: updating; the next evolution replaces them)
+    failed: torch.Tensor
 
     def policy(self, deterministic: bool = False) -> TensorDictModuleBase: ...
 

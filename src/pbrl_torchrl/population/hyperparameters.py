@@ -45,6 +45,8 @@ class Hyperparameter:
                 raise ValueError(f"hyperparameter {self.name!r}: {attr} must be a finite number, got {value!r}")
         if not self.low < self.high:
             raise ValueError(f"hyperparameter {self.name!r}: low ({self.low}) must be < high ({self.high})")
+        if not self.low <= self.default <= self.high:
+            raise ValueError(f"hyperparameter {self.name!r}: default ({self.default}) must lie in [low, high] = [{self.low}, {self.high}]")
         if self.scale not in ("linear", "log"):
             raise ValueError(f"hyperparameter {self.name!r}: scale must be 'linear' or 'log', got {self.scale!r}")
         if self.scale == "log" and self.low <= 0:

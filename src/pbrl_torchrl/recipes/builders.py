@@ -18,7 +18,7 @@ def env_kwargs(cfg: RunConfig) -> dict:
     """``make_env`` options of the run's task: the config's ``env.kwargs``, with batched-engine
     tasks acting in [-1, 1] (``action_mode="unit"``) as the policies do."""
     kwargs = dict(cfg.env.kwargs)
-    if not cfg.env.name.startswith("gym:"):
+    if not cfg.env.name.startswith(("gym:", "dmc:")):  # those two scale actions with TorchRL's ActionScaling
         kwargs.setdefault("action_mode", "unit")
     return kwargs
 

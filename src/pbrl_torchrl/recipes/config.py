@@ -2,13 +2,18 @@
 
 Every section is a dataclass; loading walks the dataclasses, so an unknown key fails with the
 closest valid name and a value of the wrong type or out of range fails naming the key and what is
-allowed.
+allowed. The algorithm sections *are* the algorithms' settings dataclasses
+(:mod:`pbrl_torchrl.objectives.settings`) plus the rollout horizon, so each field is declared and
+checked in one place. Nothing here imports torch or TorchRL: a recipe is checked in well under a
+second, before the framework imports.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,12 +21,19 @@ from typing import Any, Literal, get_args, get_origin
 
 import yaml
 
-from pbrl_torchrl.objectives.ppo import PPOSettings
-from pbrl_torchrl.recipes.offpolicy_config import DDPGConfig, SACConfig
+from pbrl_torchrl.errors import PbrlError
+from pbrl_torchrl.objectives.settings import DDPGSettings, PPOSettings, SACSettings
 
 
-class ConfigError(ValueError):
+class ConfigError(PbrlError, ValueError):
     """A configuration key or value is invalid; the message names it and what is allowed."""
+
+
+#: a run name is one path component: it names ``<train.run_dir>/<name>`` and nothing else
+RUN_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+=-]{0,127}$")
+#: devices a config may name (the availability of CUDA is checked when the run starts)
+DEVICE_RE = re.compile(r"^(cpu|cuda|cuda:\d+|mps)$")
+MAX_SEED = 2**31 - 1  # numpy's seed range is [0, 2**32); members and envs add offsets to the seed
 
 
 @dataclass
@@ -63,7 +75,36 @@ class PopulationConfig:
 class PPOConfig(PPOSettings):
     """The ``ppo:`` section: every :class:`PPOSettings` field, plus the rollout horizon the loop uses."""
 
-    horizon: int = 32
+    horizon: int = 32  # env steps per member env per iteration
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.horizon > 0:
+            raise ValueError(f"horizon must be > 0, got {self.horizon}")
+
+
+@dataclass
+class SACConfig(SACSettings):
+    """The ``sac:`` section: every :class:`SACSettings` field, plus the rollout horizon."""
+
+    horizon: int = 1  # env steps per member env per iteration
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.horizon > 0:
+            raise ValueError(f"horizon must be > 0, got {self.horizon}")
+
+
+@dataclass
+class DDPGConfig(DDPGSettings):
+    """The ``ddpg:`` section: every :class:`DDPGSettings` field, plus the rollout horizon."""
+
+    horizon: int = 1  # env steps per member env per iteration
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.horizon > 0:
+            raise ValueError(f"horizon must be > 0, got {self.horizon}")
 
 
 @dataclass
@@ -74,7 +115,9 @@ class TrainConfig:
     checkpoint_every: int = 50  # iterations; 0 = only at the end
     keep_checkpoints: int = 3  # newest checkpoints kept in <run>/checkpoints
     progress: bool = True
-    threads: int = 0  # torch intra-op threads; 0 = leave torch's default
+    # torch intra-op threads; 0 = auto: 1 per process (small networks: a second thread only
+    # spin-waits on a loaded 2-core machine, see docs/benchmarks.md "Threads")
+    threads: int = 0
     # Rerun view of the best member's rollout in the run's own .rrd (batched-engine tasks only;
     # each view re-logs the robot's geometry: about 8 MB for the Go1, 10 MB for the Franka scene)
     rollout_view: bool = True  # one view at the end of the run; false turns every view off
@@ -95,45 +138,56 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
 
     def validate(self) -> "RunConfig":
-        """Range checks that types alone cannot express; raises :class:`ConfigError`."""
+        """Checks across keys that the sections cannot make alone; raises :class:`ConfigError`.
+
+        The env name is checked last: it may import the task registry (torch, MuJoCo)."""
+        if not RUN_NAME_RE.match(self.name) or ".." in self.name:
+            raise ConfigError(
+                f"name {self.name!r} must be one path component: 1-128 of letters, digits and . _ + = -, "
+                "starting with a letter or digit (it names the folder <train.run_dir>/<name>)"
+            )
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
+        if not DEVICE_RE.match(self.env.device):
+            raise ConfigError(f"env.device must be 'cpu', 'cuda', 'cuda:<index>' or 'mps'; got {self.env.device!r}")
+        _positive("env.envs_per_member", self.env.envs_per_member)
+        pop = self.population
+        _positive("population.size", pop.size)
+        if pop.n_start < 0:
+            raise ConfigError(f"population.n_start must be >= 0 (per-member env steps), got {pop.n_start}")
+        _positive("population.n_evo", pop.n_evo)
+        if not 0 < pop.quantile <= 0.5:
+            raise ConfigError(f"population.quantile must be in (0, 0.5], got {pop.quantile}")
+        if not 0 < pop.perturb_low < pop.perturb_high:
+            raise ConfigError(f"population.perturb_low/perturb_high need 0 < low < high, got {pop.perturb_low}, {pop.perturb_high}")
+        if not 0 <= pop.dexpbt_prob <= 1:
+            raise ConfigError(f"population.dexpbt_prob must be in [0, 1], got {pop.dexpbt_prob}")
+        if not 1 <= pop.dexpbt_mu_min < pop.dexpbt_mu_max:
+            raise ConfigError("population.dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max, "
+                              f"got {pop.dexpbt_mu_min}, {pop.dexpbt_mu_max}")
+        for key, r in pop.hyperparameters.items():
+            if not r.low < r.high:
+                raise ConfigError(f"population.hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
+            if not r.low <= r.default <= r.high:
+                raise ConfigError(f"population.hyperparameters.{key}: default ({r.default}) must lie in [low, high] = [{r.low}, {r.high}]")
+            if r.scale == "log" and r.low <= 0:
+                raise ConfigError(f"population.hyperparameters.{key}: log scale needs low > 0, got {r.low}")
+        self._validate_algorithm()
+        t = self.train
+        _positive("train.total_env_steps", t.total_env_steps)
+        if not t.run_dir:
+            raise ConfigError("train.run_dir must be a folder path, got an empty string")
+        for key in ("checkpoint_every", "threads", "view_every", "view_steps"):
+            if getattr(t, key) < 0:
+                raise ConfigError(f"train.{key} must be >= 0, got {getattr(t, key)}")
+        _positive("train.log_flush_every", t.log_flush_every)
+        _positive("train.keep_checkpoints", t.keep_checkpoints)
         from pbrl_torchrl.envs.registry import check_env_name
 
         try:
             check_env_name(self.env.name)
         except ValueError as err:
             raise ConfigError(f"env.name: {err}") from None
-        _positive(self, "env.envs_per_member", self.env.envs_per_member)
-        _positive(self, "population.size", self.population.size)
-        if self.population.n_start < 0:
-            raise ConfigError(f"population.n_start must be >= 0 (per-member env steps), got {self.population.n_start}")
-        _positive(self, "population.n_evo", self.population.n_evo)
-        if not 0 < self.population.quantile <= 0.5:
-            raise ConfigError(f"population.quantile must be in (0, 0.5], got {self.population.quantile}")
-        if not 0 < self.population.perturb_low < self.population.perturb_high:
-            raise ConfigError(
-                f"population.perturb_low/perturb_high need 0 < low < high, got {self.population.perturb_low}, {self.population.perturb_high}"
-            )
-        if not 0 <= self.population.dexpbt_prob <= 1:
-            raise ConfigError(f"population.dexpbt_prob must be in [0, 1], got {self.population.dexpbt_prob}")
-        if not 1 <= self.population.dexpbt_mu_min < self.population.dexpbt_mu_max:
-            raise ConfigError("population.dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max")
-        for key, r in self.population.hyperparameters.items():
-            if not r.low < r.high:
-                raise ConfigError(f"population.hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
-            if r.scale == "log" and r.low <= 0:
-                raise ConfigError(f"population.hyperparameters.{key}: log scale needs low > 0, got {r.low}")
-        if self.algorithm == "ppo":
-            self._validate_ppo()
-        else:
-            self._validate_offpolicy(self.algorithm, getattr(self, self.algorithm))
-        _positive(self, "train.total_env_steps", self.train.total_env_steps)
-        if self.train.checkpoint_every < 0:
-            raise ConfigError(f"train.checkpoint_every must be >= 0, got {self.train.checkpoint_every}")
-        _positive(self, "train.log_flush_every", self.train.log_flush_every)
-        _positive(self, "train.keep_checkpoints", self.train.keep_checkpoints)
-        for key in ("view_every", "view_steps"):
-            if getattr(self.train, key) < 0:
-                raise ConfigError(f"train.{key} must be >= 0, got {getattr(self.train, key)}")
         return self
 
     @property
@@ -141,47 +195,51 @@ class RunConfig:
         """Env steps per member env per iteration, for the configured algorithm."""
         return getattr(self, self.algorithm).horizon
 
-    def _validate_offpolicy(self, name: str, c: SACConfig | DDPGConfig) -> None:
-        for key in ("horizon", "batch_size", "buffer_size", "epochs", "n_step"):
-            _positive(self, f"{name}.{key}", getattr(c, key))
-        if not c.hidden or any(h < 1 for h in c.hidden):
-            raise ConfigError(f"{name}.hidden must be a non-empty list of positive layer widths, got {c.hidden}")
-        if not 0 < c.tau <= 1:
-            raise ConfigError(f"{name}.tau must be in (0, 1], got {c.tau}")
-        if not 0 < c.gamma <= 1:
-            raise ConfigError(f"{name}.gamma must be in (0, 1], got {c.gamma}")
-        if c.warmup_steps < 0 or c.max_grad_norm < 0:
-            raise ConfigError(f"{name}.warmup_steps and {name}.max_grad_norm must be >= 0")
-        if c.activation not in ("elu", "relu", "tanh"):
-            raise ConfigError(f"{name}.activation must be one of 'elu', 'relu', 'tanh'; got {c.activation!r}")
+    @property
+    def algorithm_settings(self) -> PPOConfig | SACConfig | DDPGConfig:
+        """The configured algorithm's section (its settings dataclass)."""
+        return getattr(self, self.algorithm)
 
-    def _validate_ppo(self) -> None:
-        p = self.ppo
-        for name in ("horizon", "epochs", "minibatch_size"):
-            _positive(self, f"ppo.{name}", getattr(p, name))
-        if not p.hidden or any(h < 1 for h in p.hidden):
-            raise ConfigError(f"ppo.hidden must be a non-empty list of positive layer widths, got {p.hidden}")
-        frames = self.env.envs_per_member * p.horizon
-        if p.minibatch_size > frames:
+    def _validate_algorithm(self) -> None:
+        k = self.env.envs_per_member
+        if self.algorithm == "ppo":
+            p = self.ppo
+            frames = k * p.horizon
+            if p.minibatch_size > frames:
+                raise ConfigError(
+                    f"ppo.minibatch_size ({p.minibatch_size}) exceeds the frames per member per iteration "
+                    f"(env.envs_per_member * ppo.horizon = {frames})"
+                )
+            if frames % p.minibatch_size:
+                raise ConfigError(
+                    f"ppo.minibatch_size ({p.minibatch_size}) must divide env.envs_per_member * ppo.horizon ({frames})"
+                )
+            return
+        c = self.algorithm_settings
+        if c.buffer_size < k * (c.n_step + 1):
             raise ConfigError(
-                f"ppo.minibatch_size ({p.minibatch_size}) exceeds the frames per member per iteration "
-                f"(env.envs_per_member * ppo.horizon = {frames})"
+                f"{self.algorithm}.buffer_size ({c.buffer_size}) must hold at least n_step + 1 = {c.n_step + 1} "
+                f"env steps of env.envs_per_member = {k} envs"
             )
-        if frames % p.minibatch_size:
-            raise ConfigError(
-                f"ppo.minibatch_size ({p.minibatch_size}) must divide env.envs_per_member * ppo.horizon ({frames})"
-            )
-        if not 0 < p.gamma <= 1 or not 0 <= p.gae_lambda <= 1:
-            raise ConfigError(f"ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1], got {p.gamma}, {p.gae_lambda}")
-        if not 0 < p.min_lr <= p.initial_lr <= p.max_lr:
-            raise ConfigError(f"ppo learning rates need 0 < min_lr <= initial_lr <= max_lr, got {p.min_lr}, {p.initial_lr}, {p.max_lr}")
-        if p.lr_factor <= 1:
-            raise ConfigError(f"ppo.lr_factor must be > 1, got {p.lr_factor}")
-        for name in ("clip_epsilon", "max_grad_norm", "reward_scale"):
-            _positive(self, f"ppo.{name}", getattr(p, name))
+
+    def notes(self) -> list[str]:
+        """Warnings about a valid config that will not do what it seems to (printed at start)."""
+        pop, total = self.population, self.train.total_env_steps
+        if not pop.evolve:
+            return []
+        if pop.size == 1:
+            return ["population.size=1 cannot evolve (PBT needs at least 2 members): this run trains one member "
+                    "without PBT; set population.size >= 2, or population.evolve=false to silence this"]
+        if pop.n_start >= total:
+            return [f"population.n_start {pop.n_start} >= train.total_env_steps {total}: no evolution will happen"]
+        evolutions = total // pop.n_evo - pop.n_start // pop.n_evo
+        if evolutions < 2:
+            return [f"population.n_start {pop.n_start}, n_evo {pop.n_evo} and train.total_env_steps {total} "
+                    f"leave room for about {evolutions} evolution(s): PBT needs several to act"]
+        return []
 
 
-def _positive(cfg: RunConfig, key: str, value: float) -> None:
+def _positive(key: str, value: float) -> None:
     if not value > 0:
         raise ConfigError(f"{key} must be > 0, got {value!r}")
 
@@ -194,6 +252,23 @@ def _type_name(tp: Any) -> str:
     if origin in (list, dict):
         return str(tp).replace("typing.", "")
     return getattr(tp, "__name__", str(tp))
+
+
+_NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+
+
+def _number(value: Any, key: str, kind: str) -> float | int:
+    """A YAML number, or a string YAML 1.1 left unparsed (``1e5``, ``3e-4``), as int or float."""
+    if isinstance(value, bool):
+        raise ConfigError(f"{key} must be {kind}, got {value!r}")
+    if isinstance(value, str) and _NUMBER_RE.match(value.strip()):
+        text = value.strip()
+        value = int(text) if re.fullmatch(r"[+-]?\d+", text) else float(text)
+    if not isinstance(value, (int, float)):
+        raise ConfigError(f"{key} must be {kind}, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{key} must be a finite number, got {value!r}")
+    return value
 
 
 def _coerce(value: Any, tp: Any, key: str) -> Any:
@@ -211,7 +286,7 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key} must be a list of {_type_name(item)}, got {value!r}")
         return [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
-    if origin is dict:
+    if origin is dict or tp is dict:
         args = get_args(tp)
         if not isinstance(value, dict):
             raise ConfigError(f"{key} must be a mapping, got {value!r}")
@@ -223,13 +298,12 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             raise ConfigError(f"{key} must be true or false, got {value!r}")
         return value
     if tp is int:
-        if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+        number = _number(value, key, "an integer")
+        if isinstance(number, float) and not number.is_integer():
             raise ConfigError(f"{key} must be an integer, got {value!r}")
-        return int(value)
+        return int(number)
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key} must be a number, got {value!r}")
-        return float(value)
+        return float(_number(value, key, "a number"))
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{key} must be a string, got {value!r}")
@@ -252,10 +326,14 @@ def _build(cls: type, data: dict, prefix: str = "") -> Any:
         return cls(**kwargs)
     except TypeError as err:
         raise ConfigError(f"{prefix or 'config'}: {err}") from None
+    except ValueError as err:  # a settings dataclass's own check: "<field> must be ..."
+        raise ConfigError(f"{prefix + '.' if prefix else ''}{err}") from None
 
 
 def _set_dotted(data: dict, dotted: str, value: Any) -> None:
     keys = dotted.split(".")
+    if not all(keys):
+        raise ConfigError(f"override key {dotted!r} must look like section.key (no empty parts)")
     node = data
     for k in keys[:-1]:
         node = node.setdefault(k, {})
@@ -271,8 +349,42 @@ def parse_overrides(overrides: list[str]) -> list[tuple[str, Any]]:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key.sub=value")
         key, raw = item.split("=", 1)
-        parsed.append((key.strip(), yaml.safe_load(raw) if raw.strip() else ""))
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as err:
+            raise ConfigError(f"override {item!r}: the value is not valid YAML ({_yaml_problem(err)})") from None
+        parsed.append((key.strip(), value))
     return parsed
+
+
+def _yaml_problem(err: yaml.YAMLError) -> str:
+    mark = getattr(err, "problem_mark", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return where + str(getattr(err, "problem", None) or err).strip().splitlines()[0]
+
+
+def read_yaml_mapping(path: str | Path, what: str = "config file") -> dict:
+    """A YAML file that must hold a non-empty mapping; every failure is a :class:`ConfigError` naming the file."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{what} {str(path)!r} does not exist")
+    if path.is_dir():
+        raise ConfigError(f"{what} {str(path)!r} is a directory; pass a YAML file (e.g. configs/ppo/pendulum.yaml)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {str(path)!r} is not UTF-8 text (a binary file?)") from None
+    except OSError as err:
+        raise ConfigError(f"{what} {str(path)!r} cannot be read: {err.strerror or err}") from None
+    try:
+        loaded = yaml.safe_load(text)  # safe_load: tags such as !!python/object are refused, never run
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{what} {str(path)!r} is not valid YAML: {_yaml_problem(err)}") from None
+    if loaded is None:
+        raise ConfigError(f"{what} {str(path)!r} is empty; a recipe needs at least one section (see configs/)")
+    if not isinstance(loaded, dict):
+        raise ConfigError(f"{what} {str(path)!r} must hold a mapping at top level, got {type(loaded).__name__}")
+    return loaded
 
 
 def config_from_dict(data: dict) -> RunConfig:
@@ -281,15 +393,7 @@ def config_from_dict(data: dict) -> RunConfig:
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
     """Reads a recipe YAML (or the defaults when ``path`` is None) and applies overrides."""
-    data: dict = {}
-    if path is not None:
-        path = Path(path)
-        if not path.exists():
-            raise ConfigError(f"config file {str(path)!r} does not exist")
-        loaded = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"config file {str(path)!r} must hold a mapping at top level")
-        data = loaded
+    data: dict = read_yaml_mapping(path) if path is not None else {}
     for key, value in parse_overrides(overrides or []):
         _set_dotted(data, key, value)
     return config_from_dict(data)
@@ -300,4 +404,6 @@ def config_to_dict(cfg: RunConfig) -> dict:
 
 
 def dump_config(cfg: RunConfig, path: str | Path) -> None:
-    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+    from pbrl_torchrl.atomic import write_text_atomic
+
+    write_text_atomic(Path(path), yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

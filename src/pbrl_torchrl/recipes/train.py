@@ -7,10 +7,12 @@ its newest verified checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import random
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,20 +21,24 @@ import torch
 from torchrl.collectors import Collector
 
 from pbrl_torchrl.checkpoint import CheckpointError, CheckpointManager, to_plain
+from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.logging import RunLogger
-from pbrl_torchrl.logging.readback import segment_paths
-from pbrl_torchrl.logging.rerun_logger import next_segment_path, rollout_paths
-from pbrl_torchrl.population import PopulationTrainer, as_member_major
+from pbrl_torchrl.logging.metrics import env_metrics, episode_stats
+from pbrl_torchrl.logging.readback import readable_segments, segment_paths
+from pbrl_torchrl.logging.rerun_logger import compact_rrd, has_footer, next_segment_path, rollout_paths
+from pbrl_torchrl.population import PopulationTrainer
 from pbrl_torchrl.recipes.algorithms import build_algorithm
-from pbrl_torchrl.recipes.builders import build_env, build_mutation, env_kwargs
+from pbrl_torchrl.recipes.builders import build_env, build_mutation, env_dims, env_kwargs
 from pbrl_torchrl.recipes.config import ConfigError, RunConfig, config_to_dict, dump_config, load_config
+from pbrl_torchrl.recipes.memory import check_env_memory, check_population_memory
+from pbrl_torchrl.recipes.run_dir import RunLock, check_writable_root, claim_run_dir
 
 CHECKPOINT_FORMAT = "pbrl_torchrl.run.v1"
 RESUMABLE_KEYS = ("train.total_env_steps", "train.progress", "train.checkpoint_every", "train.keep_checkpoints",
                   "train.log_flush_every", "train.threads", "train.rollout_view", "train.view_every", "train.view_steps")
 
 
-class PopulationFailedError(RuntimeError):
+class PopulationFailedError(PbrlError, RuntimeError):
     """Every member of the population failed; training cannot continue."""
 
 
@@ -52,61 +58,32 @@ class RunSummary:
     def describe(self) -> str:
         hp = ", ".join(f"{k}={v:.4g}" for k, v in self.best_hyperparameters.items())
         split = ", ".join(f"{k} {100 * v:.1f}%" for k, v in self.time_split.items())
+        best = self.fitness[self.best_member]
+        fitness = f"fitness {best:.4g}" if math.isfinite(best) else "no finished episode yet"
         return (
             f"done: {self.iterations} iterations, {self.env_steps_per_member} env steps per member, "
-            f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s ({split})\n"
-            f"best member {self.best_member}: fitness {self.fitness[self.best_member]:.4g}; {hp}\n"
-            f"files in {self.run_dir}: run.rrd (open with `rerun {self.run_dir}/run*.rrd`), "
-            f"checkpoints/, lineage.jsonl, config.yaml, summary.json"
+            f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s for the population ({split})\n"
+            f"best member {self.best_member}: {fitness}; {hp}\n"
+            f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
+            f"view it: {rerun_command(self.run_dir)}"
         )
 
 
-def unique_run_dir(root: str | Path, name: str) -> Path:
-    """``root/name``, or ``root/name-1``, ``-2``... so an earlier run is never overwritten."""
-    root = Path(root)
-    candidate, i = root / name, 0
-    while candidate.exists() and any(candidate.iterdir()):
-        i += 1
-        candidate = root / f"{name}-{i}"
-    candidate.mkdir(parents=True, exist_ok=True)
-    return candidate
+def rerun_command(run_dir: Path) -> str:
+    """The command that opens a run's segments in the Rerun viewer, as this Python can run it
+    (``rerun`` is only on PATH when the venv is activated)."""
+    import shlex
+    import shutil
+    import sys
 
-
-def _env_metrics(batch, n: int) -> dict[str, torch.Tensor]:
-    """Per-member batch means of every env-provided ``("next", "reward_terms" | "info", name)``
-    entry (e.g. a task's named reward terms, the quadruped's terrain level), for logging; for
-    ``info`` entries also ``episode_end/<name>``: the mean over the episodes that ended in the
-    batch (NaN if none), e.g. Franka's success rate or Shadow Hand's consecutive successes."""
-    data = as_member_major(batch, n)
-    out = {}
-    done = data.get(("next", "done")).reshape(n, -1)
-    count = done.sum(1)
-    for group in ("reward_terms", "info"):
-        sub = data.get(("next", group), None)
-        if sub is None:
-            continue
-        for name, value in sub.items():
-            if isinstance(value, torch.Tensor) and (value.is_floating_point() or value.dtype == torch.bool):
-                value = value.reshape(n, -1).float()
-                out[f"{group}/{name}"] = value.mean(1)
-                if group == "info" and value.shape == done.shape:
-                    end = (value * done).sum(1) / count.clamp_min(1)
-                    out[f"episode_end/{name}"] = torch.where(count > 0, end, torch.full_like(end, float("nan")))
-    return out
-
-
-def _episode_stats(batch, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean return and length of the episodes each member finished in ``batch`` (NaN if none)."""
-    data = as_member_major(batch, n)
-    done = data.get(("next", "done")).reshape(n, -1)
-    ret = data.get(("next", "episode_reward")).reshape(n, -1)
-    length = data.get(("next", "step_count"), None)
-    length = torch.full_like(ret, float("nan")) if length is None else length.reshape(n, -1).to(ret.dtype)
-    count = done.sum(1)
-    nan = torch.tensor(float("nan"))
-    mean_ret = torch.where(count > 0, (ret * done).sum(1) / count.clamp_min(1), nan)
-    mean_len = torch.where(count > 0, (length * done).sum(1) / count.clamp_min(1), nan)
-    return mean_ret, mean_len
+    exe = Path(sys.executable).parent / "rerun"
+    viewer = str(exe) if exe.exists() else ("rerun" if shutil.which("rerun") else f"{sys.executable} -m rerun")
+    try:
+        viewer = str(Path(viewer).relative_to(Path.cwd())) if Path(viewer).is_absolute() else viewer
+    except ValueError:
+        pass
+    segments = [str(p) for p in segment_paths(Path(run_dir) / "run.rrd")] or [str(Path(run_dir) / "run.rrd")]
+    return " ".join([viewer, *map(shlex.quote, segments)])
 
 
 # -- process-wide RNG state -------------------------------------------------------------------
@@ -153,26 +130,59 @@ def _load_transform_states(env, states: dict) -> None:
 
 
 # -- the run ----------------------------------------------------------------------------------
-class _Run:
-    """Objects of one run and the loop over its iterations."""
+class _Timings(dict):
+    """Seconds spent per phase of the loop (checkpointed, so a resumed run reports its whole time)."""
 
-    def __init__(self, cfg: RunConfig, run_dir: Path, recording_id: str | None = None) -> None:
+    PHASES = ("collect", "update", "pbt", "logging", "checkpoint")
+
+    def __init__(self) -> None:
+        super().__init__({phase: 0.0 for phase in self.PHASES})
+
+    @contextlib.contextmanager
+    def __call__(self, phase: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self[phase] += time.perf_counter() - start
+
+
+class _Run:
+    """Objects of one run and the loop over its iterations.
+
+    Built in two steps so a run that fails to build leaves no folder behind: ``_Run(cfg)`` builds
+    the envs, the population and the PBT hook; :meth:`open` then attaches the run folder (logger,
+    checkpoints)."""
+
+    def __init__(self, cfg: RunConfig) -> None:
         self.cfg = cfg
-        self.run_dir = run_dir
         n, k = cfg.population.size, cfg.env.envs_per_member
+        check_env_memory(cfg)
         self.env = build_env(cfg)
+        check_population_memory(cfg, *env_dims(self.env))
         self.algo = build_algorithm(cfg, self.env)
-        self.logger = RunLogger(next_segment_path(run_dir / "run.rrd"), num_members=n, recording_id=recording_id,
-                                flush_every=cfg.train.log_flush_every)
+        self.logger: RunLogger | None = None
         self.pbt = PopulationTrainer(
             self.algo, self.algo.space, build_mutation(cfg.population),
             n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
-            seed=cfg.seed, enabled=cfg.population.evolve, on_event=self.logger.log_event,
+            seed=cfg.seed, enabled=cfg.population.evolve, on_event=self._event,
         )
-        self.checkpoints = CheckpointManager(run_dir / "checkpoints", keep_last=cfg.train.keep_checkpoints)
         self.frames_per_member = k * cfg.horizon
         self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
-        self.timings = {"collect": 0.0, "update": 0.0, "pbt": 0.0, "logging": 0.0, "checkpoint": 0.0}
+        self.timings = _Timings()
+        self._rng_to_restore = None
+        self.num_members = n
+        self.pending_warnings: list[str] = []  # found before the log is open; logged once it is
+
+    def open(self, run_dir: Path, recording_id: str | None = None) -> "_Run":
+        self.run_dir = run_dir
+        self.logger = RunLogger(next_segment_path(run_dir / "run.rrd"), num_members=self.num_members,
+                                recording_id=recording_id, flush_every=self.cfg.train.log_flush_every)
+        self.checkpoints = CheckpointManager(run_dir / "checkpoints", keep_last=self.cfg.train.keep_checkpoints)
+        return self
+
+    def _event(self, iteration: int, env_steps: int, text: str, level: str = "INFO") -> None:
+        self.logger.log_event(iteration, env_steps, text, level=level)
 
     # state
     def state(self) -> dict:
@@ -205,83 +215,79 @@ class _Run:
             env.load_env_state(state["env"])
             _load_transform_states(self.env, state.get("env_transforms") or {})
         else:
-            self.logger.log_event(self.pbt.iteration + 1, self.pbt.env_steps, "resumed: this env cannot save its state, so every "
-                                  "episode restarts (weights, optimizers and PBT state continue exactly)", level="WARN")
+            self.pending_warnings.append("resumed: this env cannot save its state, so every episode restarts "
+                                         "(weights, optimizers and PBT state continue exactly)")
         self._rng_to_restore = state["rng"]
 
     def save_checkpoint(self) -> Path:
-        start = time.perf_counter()
-        path = self.checkpoints.save(self.state(), iteration=self.pbt.iteration, env_steps=self.pbt.env_steps)
-        self.timings["checkpoint"] += time.perf_counter() - start
-        return path
+        """Makes the log durable up to this iteration, then writes and lists the checkpoint: a
+        resume from it finds every logged row and event up to it exactly once."""
+        with self.timings("checkpoint"):
+            self.logger.sync()
+            return self.checkpoints.save(self.state(), iteration=self.pbt.iteration, env_steps=self.pbt.env_steps)
 
     # loop
     def run(self) -> RunSummary:
-        cfg, algo, pbt, logger = self.cfg, self.algo, self.pbt, self.logger
-        n = cfg.population.size
+        cfg, algo, pbt, timings = self.cfg, self.algo, self.pbt, self.timings
         remaining = self.total_iterations - pbt.iteration
-        frames_per_batch = n * self.frames_per_member
+        frames_per_batch = self.num_members * self.frames_per_member
         collector = Collector(
             self.env, algo.policy(), frames_per_batch=frames_per_batch, total_frames=frames_per_batch * max(remaining, 1),
             auto_register_policy_transforms=False,
         )
-        if getattr(self, "_rng_to_restore", None) is not None:
+        if self._rng_to_restore is not None:
             set_rng_state(self._rng_to_restore)  # after the collector's construction, before its first step
-        progress = None
-        if cfg.train.progress and remaining > 0:
-            from tqdm.auto import tqdm
-
-            progress = tqdm(total=self.total_iterations * self.frames_per_member, initial=pbt.env_steps, unit="step",
-                            desc=f"{cfg.name} (per member)", mininterval=2.0)
-        timings = self.timings
+        progress = self._progress_bar() if cfg.train.progress and remaining > 0 else None
         start = last = time.perf_counter()
         elapsed_before = sum(timings.values())
-        iterator = iter(collector) if remaining > 0 else iter(())
-        for batch in iterator:
-            now = time.perf_counter()
-            timings["collect"] += now - last
-
-            failed_before = algo.failed.clone() if hasattr(algo, "failed") else None
-            metrics = algo.update(batch)
-            t_update = time.perf_counter()
-            timings["update"] += t_update - now
-            if failed_before is not None:
+        batches = iter(collector) if remaining > 0 else iter(())
+        while pbt.iteration < self.total_iterations:
+            with timings("collect"):
+                batch = next(batches, None)
+            if batch is None:
+                break
+            with timings("update"):
+                failed_before = algo.failed.clone()
+                metrics = algo.update(batch)
                 self._report_failures(failed_before, collector)
-
-            pbt.step(batch)
-            t_pbt = time.perf_counter()
-            timings["pbt"] += t_pbt - t_update
-
-            self._log(batch, metrics, elapsed_before + (t_pbt - start))
-            if progress is not None:
-                fitness = pbt.fitness.fitness()
-                finite = fitness[torch.isfinite(fitness)]
-                progress.update(self.frames_per_member)
-                progress.set_postfix(
-                    steps_per_s=f"{n * self.frames_per_member / max(t_pbt - last, 1e-9):.0f}",
-                    best=f"{float(finite.max()) if finite.numel() else float('nan'):.1f}",
-                    mean=f"{float(finite.mean()) if finite.numel() else float('nan'):.1f}",
-                    evolutions=pbt.num_evolutions,
-                )
-            t_log = time.perf_counter()
-            timings["logging"] += t_log - t_pbt
+            with timings("pbt"):
+                pbt.step(batch)
+            with timings("logging"):
+                self._log(batch, metrics, elapsed_before + (time.perf_counter() - start))
+                if progress is not None:
+                    self._update_progress(progress, time.perf_counter() - last)
+            last = time.perf_counter()
             if cfg.train.checkpoint_every and pbt.iteration % cfg.train.checkpoint_every == 0:
                 self.save_checkpoint()
-            if (cfg.train.rollout_view and cfg.train.view_every and pbt.iteration % cfg.train.view_every == 0
-                    and pbt.iteration < self.total_iterations):
+            if cfg.train.rollout_view and cfg.train.view_every and pbt.iteration % cfg.train.view_every == 0 \
+                    and pbt.iteration < self.total_iterations:
                 self.log_rollout_view()
-            last = time.perf_counter()
-            if pbt.iteration >= self.total_iterations:
-                break
         collector.shutdown()
         if progress is not None:
             progress.close()
-        self.save_checkpoint()
+        listed = self.checkpoints.entries()
+        if not listed or listed[-1]["iteration"] != pbt.iteration:
+            self.save_checkpoint()
         if cfg.train.rollout_view and remaining > 0:
             self.log_rollout_view()
-        logger.close(compact=True)  # merges the run's small chunks: several times smaller on disk
+        self.logger.close(compact=True)  # merges the run's small chunks: several times smaller on disk
         pbt.lineage.write_jsonl(self.run_dir / "lineage.jsonl")
         return self._summary()
+
+    def _progress_bar(self):
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.total_iterations * self.frames_per_member, initial=self.pbt.env_steps, unit="step",
+                    desc=f"{self.run_dir.name} (env steps per member)", mininterval=2.0)
+
+    def _update_progress(self, progress, seconds: float) -> None:
+        fitness = self.pbt.fitness.fitness()
+        finite = fitness[torch.isfinite(fitness)]
+        progress.update(self.frames_per_member)
+        progress.set_postfix_str(
+            f"population {self.num_members * self.frames_per_member / max(seconds, 1e-9):.0f} env steps/s, "
+            + (f"fitness best {float(finite.max()):.1f} mean {float(finite.mean()):.1f}" if finite.numel() else "no finished episode yet")
+            + f", evolutions {self.pbt.num_evolutions}", refresh=False)
 
     def log_rollout_view(self) -> None:
         """One episode of the current best member in a fresh single env of the task, drawn into the
@@ -334,15 +340,15 @@ class _Run:
             )
 
     def _log(self, batch, metrics, elapsed: float) -> None:
-        algo, pbt, n = self.algo, self.pbt, self.cfg.population.size
-        episode_return, episode_length = _episode_stats(batch, n)
+        algo, pbt, n = self.algo, self.pbt, self.num_members
+        episode_return, episode_length = episode_stats(batch, n)
         fitness = pbt.fitness.fitness()
         self.logger.log_member_scalars(pbt.iteration, pbt.env_steps, {
             "episode_return": episode_return,
             "episode_length": episode_length,
             "fitness": fitness,
             **{key: metrics[key] for key in metrics.keys()},
-            **_env_metrics(batch, n),
+            **env_metrics(batch, n),
             **{f"hp/{key}": algo.hyperparameters[key] for key in algo.space.names},
         })
         finite = fitness[torch.isfinite(fitness)]
@@ -354,7 +360,7 @@ class _Run:
         })
 
     def _summary(self) -> RunSummary:
-        algo, pbt, n = self.algo, self.pbt, self.cfg.population.size
+        algo, pbt, n = self.algo, self.pbt, self.num_members
         wall = sum(self.timings.values())
         fitness = pbt.fitness.fitness()
         best = int(torch.nan_to_num(fitness, nan=float("-inf")).argmax())
@@ -370,33 +376,96 @@ class _Run:
             env_steps_per_s=n * pbt.env_steps / max(wall, 1e-9),
             time_split={key: value / max(wall, 1e-9) for key, value in self.timings.items()},
         )
-        (self.run_dir / "summary.json").write_text(json.dumps({**summary.__dict__, "run_dir": str(self.run_dir)}, indent=2))
+        from pbrl_torchrl.atomic import write_text_atomic
+
+        write_text_atomic(self.run_dir / "summary.json", json.dumps({**summary.__dict__, "run_dir": str(self.run_dir)}, indent=2))
         return summary
 
 
-def _prepare(cfg: RunConfig) -> None:
+def prepare_process(cfg: RunConfig) -> None:
+    """Process-wide settings of a run: checks the device, sets torch's threads, seeds the RNGs."""
     cfg.validate()
-    if cfg.train.threads > 0:
-        torch.set_num_threads(cfg.train.threads)
+    if cfg.env.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"env.device={cfg.env.device!r} but this torch has no CUDA device "
+                          f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use env.device=cpu")
+    if cfg.env.device.startswith("cuda:") and int(cfg.env.device[5:]) >= torch.cuda.device_count():
+        raise ConfigError(f"env.device={cfg.env.device!r}: only {torch.cuda.device_count()} CUDA device(s) are visible")
+    if cfg.env.device == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("env.device='mps' but MPS is not available on this machine; use env.device=cpu")
+    # 0 = auto: one intra-op thread per process. The recipes' networks are small; a second thread
+    # only spin-waits, and on a shared 2-core machine 2 threads made the quick start 4x slower.
+    torch.set_num_threads(cfg.train.threads or 1)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
 
 
-def train(cfg: RunConfig, *, run_dir: Path | None = None) -> RunSummary:
-    """Trains the configured population to ``cfg.train.total_env_steps`` per member."""
-    _prepare(cfg)
-    run_dir = Path(run_dir) if run_dir is not None else unique_run_dir(cfg.train.run_dir, cfg.name)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    dump_config(cfg, run_dir / "config.yaml")
-    return _Run(cfg, run_dir).run()
+def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunSummary:
+    """Trains the configured population to ``cfg.train.total_env_steps`` per member.
+
+    The run folder (``<train.run_dir>/<name>``, or ``<name>-1``... if taken) is created only once
+    the population is built; ``on_start(run_dir)`` is called then (the CLI says where the run goes)."""
+    prepare_process(cfg)
+    check_writable_root(cfg.train.run_dir if run_dir is None else Path(run_dir).parent)
+    run = _Run(cfg)
+    if run_dir is not None:
+        run_dir = Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        lock = RunLock(run_dir)
+    else:
+        run_dir, lock = claim_run_dir(cfg.train.run_dir, cfg.name)
+    with lock:
+        dump_config(cfg, run_dir / "config.yaml")
+        run.open(run_dir)
+        if on_start is not None:
+            on_start(run_dir)
+        return run.run()
 
 
-def resume(run_dir: str | Path, overrides: list[str] | None = None) -> RunSummary:
+class RunAlreadyComplete(Exception):
+    """``resume`` found the run at its budget already; ``summary`` is what it reported then."""
+
+    def __init__(self, run_dir: Path, env_steps: int, total: int) -> None:
+        super().__init__(f"{run_dir} is already complete ({env_steps} env steps per member of train.total_env_steps="
+                         f"{total}); nothing was written. To train longer: pbrl train --resume {run_dir} "
+                         f"train.total_env_steps=<more>")
+        self.run_dir, self.env_steps, self.total = run_dir, env_steps, total
+
+
+def repair_segments(run_dir: Path) -> list[str]:
+    """Before a resume: every earlier segment of the run is readable and finalized.
+
+    A segment that holds no recording (a process killed as it created it) is removed: it holds no
+    data. A segment whose writer was killed has no footer (``rerun rrd verify`` fails on it) and
+    is rewritten with one (same recording, same rows). Returns what was done, for the event log."""
+    notes = []
+    segments = segment_paths(run_dir / "run.rrd")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        readable = set(readable_segments(segments))
+    for segment in segments:
+        if segment not in readable:
+            segment.unlink()
+            notes.append(f"removed {segment.name}: it held no recording (a start-up that was killed)")
+        elif not has_footer(segment):
+            compact_rrd(segment)
+            notes.append(f"finalized {segment.name}: its writer was killed before writing the footer")
+    return notes
+
+
+def _first_recording_id(run_dir: Path) -> str | None:
+    from pbrl_torchrl.logging.readback import recording_id
+
+    segments = segment_paths(run_dir / "run.rrd")
+    return recording_id(segments[0]) if segments else None
+
+
+def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=None) -> RunSummary:
     """Continues ``run_dir`` from its newest verified checkpoint.
 
     Only ``train.*`` run-length and logging keys may be overridden (e.g. a larger
     ``train.total_env_steps``); everything that defines the population comes from the run itself.
+    A run already at its budget raises :class:`RunAlreadyComplete` and writes nothing.
     """
     run_dir = Path(run_dir)
     if not (run_dir / "config.yaml").is_file():
@@ -406,21 +475,41 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None) -> RunSummar
         if key not in RESUMABLE_KEYS:
             raise ConfigError(f"cannot change {key!r} when resuming; allowed: {', '.join(RESUMABLE_KEYS)}")
     cfg = load_config(run_dir / "config.yaml", overrides)
-    manager = CheckpointManager(run_dir / "checkpoints", keep_last=cfg.train.keep_checkpoints)
-    manager.remove_partial_files()
-    _, state = manager.load_latest()
-    _prepare(cfg)
-    run = _Run(cfg, run_dir, recording_id=state.get("recording_id"))
-    run.load(state)
-    for segment in segment_paths(run_dir / "run.rrd"):  # keep the earlier segments' views in the layout
-        if segment != run.logger.path:
-            for path in rollout_paths(segment):
-                run.logger.add_rollout(path)
-    # logged on the first iteration this segment trains (readback drops rows an earlier segment
-    # wrote at or after a later segment's first iteration)
-    run.logger.log_event(run.pbt.iteration + 1, run.pbt.env_steps, f"resumed from the checkpoint of iteration {run.pbt.iteration}")
-    dump_config(cfg, run_dir / "config.yaml")
-    return run.run()
+    with RunLock(run_dir):
+        manager = CheckpointManager(run_dir / "checkpoints", keep_last=cfg.train.keep_checkpoints)
+        if manager.entries():
+            _, state = manager.load_latest()
+        elif any(manager.directory.glob("ckpt-*.pt")):  # files but no manifest: never guess, never delete
+            raise CheckpointError(f"no checkpoint in {manager.directory} is listed (missing or empty {manager.manifest_path.name}), "
+                                  "but checkpoint files are there; restore the manifest or start a new run")
+        else:  # killed before its first checkpoint: nothing was learned yet, so start it over in place
+            state = None
+        prepare_process(cfg)
+        run = _Run(cfg)
+        if state is not None:
+            run.load(state)  # checks the whole checkpoint against this run before anything is written
+            if run.pbt.iteration >= run.total_iterations and (run_dir / "summary.json").is_file():
+                raise RunAlreadyComplete(run_dir, run.pbt.env_steps, cfg.train.total_env_steps)
+        else:
+            run.pending_warnings.append("no checkpoint had been written: the run starts over from iteration 1")
+        check_writable_root(run_dir)
+        manager.remove_partial_files()
+        notes = repair_segments(run_dir) + run.pending_warnings
+        recording = state.get("recording_id") if state is not None else _first_recording_id(run_dir)
+        run.open(run_dir, recording_id=recording)
+        for segment in segment_paths(run_dir / "run.rrd"):  # keep the earlier segments' views in the layout
+            if segment != run.logger.path:
+                for path in rollout_paths(segment):
+                    run.logger.add_rollout(path)
+        # logged on the first iteration this segment trains (readback drops rows an earlier segment
+        # wrote at or after a later segment's first iteration)
+        for note in notes:
+            run.logger.log_event(run.pbt.iteration + 1, run.pbt.env_steps, note, level="WARN")
+        run.logger.log_event(run.pbt.iteration + 1, run.pbt.env_steps, f"resumed from the checkpoint of iteration {run.pbt.iteration}")
+        dump_config(cfg, run_dir / "config.yaml")
+        if on_start is not None:
+            on_start(run_dir)
+        return run.run()
 
 
 def _check_compatible(cfg: RunConfig, saved: dict) -> None:

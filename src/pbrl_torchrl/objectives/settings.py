@@ -1,0 +1,160 @@
+"""The non-mutated settings of each algorithm, declared once and checked once.
+
+These dataclasses are both the algorithms' constructor arguments and (with the rollout horizon
+added in :mod:`pbrl_torchrl.recipes.config`) the ``ppo:`` / ``sac:`` / ``ddpg:`` sections of a
+recipe. This module imports nothing heavy (no torch, no TorchRL) on purpose: a recipe is validated
+with it before the seconds-long framework imports, so a typo is reported at once.
+
+Every check runs in ``__post_init__`` and raises ``ValueError("<field> ...")``; the config layer
+prefixes the section name (``ppo.clip_epsilon must be > 0, got inf``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+Activation = Literal["elu", "relu", "tanh"]
+LossType = Literal["l2", "l1", "smooth_l1"]
+
+__all__ = ["PPOSettings", "OffPolicySettings", "SACSettings", "DDPGSettings", "Activation", "LossType"]
+
+
+def _finite(name: str, value: float) -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+
+
+def _positive(name: str, value: float) -> None:
+    _finite(name, value)
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    _finite(name, value)
+    if not value >= 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _in_range(name: str, value: float, low: float, high: float, *, low_open: bool = False) -> None:
+    _finite(name, value)
+    ok = (low < value if low_open else low <= value) and value <= high
+    if not ok:
+        raise ValueError(f"{name} must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
+
+
+def _hidden(name: str, hidden: list[int]) -> None:
+    if not hidden or any(not isinstance(h, int) or h < 1 for h in hidden):
+        raise ValueError(f"{name} must be a non-empty list of positive layer widths, got {hidden!r}")
+
+
+def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}; got {value!r}")
+
+
+@dataclass
+class PPOSettings:
+    """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
+
+    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
+    activation: Activation = "elu"
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    critic_coeff: float = 1.0
+    loss_critic_type: LossType = "l2"
+    epochs: int = 4
+    minibatch_size: int = 256  # per member
+    max_grad_norm: float = 1.0
+    initial_lr: float = 5e-4
+    lr_factor: float = 1.5
+    min_lr: float = 1e-6
+    max_lr: float = 1e-2
+    normalize_observations: bool = True
+    normalize_advantage: bool = True
+    reward_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        _hidden("hidden", self.hidden)
+        _choice("activation", self.activation, ("elu", "relu", "tanh"))
+        _choice("loss_critic_type", self.loss_critic_type, ("l2", "l1", "smooth_l1"))
+        _in_range("gamma", self.gamma, 0, 1, low_open=True)
+        _in_range("gae_lambda", self.gae_lambda, 0, 1)
+        for name in ("epochs", "minibatch_size", "clip_epsilon", "max_grad_norm", "reward_scale"):
+            _positive(name, getattr(self, name))
+        _non_negative("critic_coeff", self.critic_coeff)
+        for name in ("min_lr", "initial_lr", "max_lr", "lr_factor"):
+            _finite(name, getattr(self, name))
+        if not 0 < self.min_lr <= self.initial_lr <= self.max_lr:
+            raise ValueError(f"initial_lr, min_lr, max_lr need 0 < min_lr <= initial_lr <= max_lr, got {self.min_lr}, {self.initial_lr}, {self.max_lr}")
+        if not self.lr_factor > 1:
+            raise ValueError(f"lr_factor must be > 1, got {self.lr_factor}")
+
+
+@dataclass
+class OffPolicySettings:
+    """Non-mutated settings shared by PBRL-SAC and PBRL-DDPG (the paper's Table II defaults)."""
+
+    hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
+    activation: Activation = "elu"
+    batch_size: int = 4096  # per member, per gradient step
+    buffer_size: int = 1_000_000  # transitions per member
+    epochs: int = 4  # gradient steps per collected batch
+    gamma: float = 0.99
+    n_step: int = 3
+    tau: float = 0.05
+    warmup_steps: int = 32  # per-env steps of uniform random actions; updates start after them
+    max_grad_norm: float = 0.0  # 0 = no clipping; otherwise per member and per network
+    normalize_observations: bool = True
+    loss_function: LossType = "l2"
+    reward_scale: float = 1.0
+    final_obs_fraction: float = 0.02  # side ring for final observations of truncated steps (fraction of buffer_size)
+    checkpoint_replay: bool = True  # save the replay contents in checkpoints (large: see docs/offpolicy.md)
+    metrics_batch: int = 256  # samples per member for the q-value / entropy diagnostics
+
+    def __post_init__(self) -> None:
+        _hidden("hidden", self.hidden)
+        _choice("activation", self.activation, ("elu", "relu", "tanh"))
+        _choice("loss_function", self.loss_function, ("l2", "l1", "smooth_l1"))
+        for name in ("batch_size", "buffer_size", "epochs", "n_step", "reward_scale", "metrics_batch"):
+            _positive(name, getattr(self, name))
+        _in_range("gamma", self.gamma, 0, 1, low_open=True)
+        _in_range("tau", self.tau, 0, 1, low_open=True)
+        _in_range("final_obs_fraction", self.final_obs_fraction, 0, 1, low_open=True)
+        _non_negative("warmup_steps", self.warmup_steps)
+        _non_negative("max_grad_norm", self.max_grad_norm)
+
+
+@dataclass
+class SACSettings(OffPolicySettings):
+    initial_alpha: float = 1.0
+    alpha_lr: float = 0.005
+    log_std_min: float = -5.0
+    log_std_max: float = 5.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _positive("initial_alpha", self.initial_alpha)
+        _positive("alpha_lr", self.alpha_lr)
+        _finite("log_std_min", self.log_std_min)
+        _finite("log_std_max", self.log_std_max)
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError(f"log_std_min ({self.log_std_min}) must be < log_std_max ({self.log_std_max})")
+
+
+@dataclass
+class DDPGSettings(OffPolicySettings):
+    double_q: bool = True  # two critics, min in the target (TD3Loss); false: one critic (DDPGLoss)
+    target_policy_smoothing: bool = False  # TD3-style noise on the target action (needs double_q)
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _non_negative("policy_noise", self.policy_noise)
+        _non_negative("noise_clip", self.noise_clip)
+        if self.target_policy_smoothing and not self.double_q:
+            raise ValueError("target_policy_smoothing needs double_q=true (TorchRL's DDPGLoss has no smoothing)")
