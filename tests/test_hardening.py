@@ -88,7 +88,7 @@ def test_empty_and_header_only_segments_are_skipped_then_removed_at_resume(tmp_p
 
 
 def test_a_killed_segment_gets_its_footer_at_resume(tmp_path):
-    from pbrl_torchrl.logging.rerun_logger import has_footer
+    from pbrl_torchrl.logging.segments import has_footer
 
     run = train(small(tmp_path, 256)).run_dir
     data = (run / "run.rrd").read_bytes()

@@ -1,4 +1,4 @@
-"""``pbrl`` command line: ``pbrl train CONFIG [key=value ...]``, ``pbrl plot RUN [RUN ...]``."""
+"""``pbrl`` command line: ``train``, ``plot``, ``config``, ``recipes``, ``protocol``, ``export``, ``evaluate``."""
 
 from __future__ import annotations
 
@@ -32,10 +32,7 @@ def _train(args: argparse.Namespace) -> int:
         _say(summary.describe())
         return 0
 
-    config, overrides = args.config, list(args.overrides)
-    if config is not None and "=" in config and not Path(config).exists():
-        config, overrides = None, [config, *overrides]  # `pbrl train key=value ...` uses the defaults
-    cfg = load_config(config, overrides)
+    cfg = _load(args.config, args.overrides)
     for note in cfg.notes():
         _warn("train", note)
     from pbrl_torchrl.recipes.train import train
@@ -45,6 +42,54 @@ def _train(args: argparse.Namespace) -> int:
         _say(f"pbrl train: writing {run_dir}{taken}")
 
     _say(train(cfg, on_start=started).describe())
+    return 0
+
+
+def _load(config: str | None, overrides: list[str]):
+    """A recipe file or a shipped recipe name (``ppo/pendulum``) plus overrides; no config: the defaults."""
+    from pbrl_torchrl.recipes.catalog import resolve_config_path
+    from pbrl_torchrl.recipes.config import load_config
+
+    overrides = list(overrides)
+    if config is not None and "=" in config and not Path(config).exists():
+        config, overrides = None, [config, *overrides]  # `pbrl train key=value ...` uses the defaults
+    return load_config(resolve_config_path(config) if config is not None else None, overrides)
+
+
+def _config(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.recipes.describe import format_config
+
+    cfg = _load(args.config, args.overrides)
+    if args.yaml:
+        import yaml
+
+        from pbrl_torchrl.recipes.config import config_to_dict
+
+        _say(yaml.safe_dump(config_to_dict(cfg), sort_keys=False).rstrip())
+    else:
+        _say(format_config(cfg, changed_only=args.changed))
+    for note in cfg.notes():
+        _warn("config", note)
+    return 0
+
+
+def _recipes(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.recipes.catalog import recipe_names, recipe_path, recipes_root
+
+    if args.action == "show":
+        if not args.name:
+            raise SystemExit("pbrl recipes show: name a recipe, e.g. `pbrl recipes show ppo/humanoid > my.yaml`")
+        sys.stdout.write(recipe_path(args.name).read_text())
+        return 0
+    import yaml
+
+    for kind in (None, "protocols"):
+        for name in recipe_names(kind):
+            first = next((line for line in recipe_path(name).read_text().splitlines() if line.startswith("#")), "#")
+            data = yaml.safe_load(recipe_path(name).read_text()) or {}
+            env = data.get("env", {}).get("name", data.get("base", "")) if isinstance(data, dict) else ""
+            _say(f"{name:<34} {str(env):<24} {first.lstrip('# ').strip()[:70]}")
+    _say(f"({recipes_root()}; `pbrl recipes show NAME > my.yaml` copies one; `pbrl train NAME` trains it)")
     return 0
 
 
@@ -145,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pbrl_torchrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a population from a recipe YAML")
-    t.add_argument("config", nargs="?", default=None, help="recipe YAML (configs/...); defaults if omitted")
+    t.add_argument("config", nargs="?", default=None, help="recipe YAML, or a shipped recipe name (`pbrl recipes`); defaults if omitted")
     t.add_argument("overrides", nargs="*", help="key.sub=value overrides, e.g. population.size=8")
     t.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue RUN_DIR from its newest verified checkpoint (only train.* keys may be overridden)")
@@ -156,6 +201,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: <first run>/plots)")
     p.add_argument("--label-by-dir", action="store_true", help="label curves by run folder instead of config")
     p.set_defaults(func=_plot)
+    c = sub.add_parser("config", help="print the resolved config: every key, its value, type, default and allowed values")
+    c.add_argument("config", nargs="?", default=None, help="recipe YAML or shipped recipe name (default: the defaults)")
+    c.add_argument("overrides", nargs="*", help="key.sub=value overrides")
+    c.add_argument("--yaml", action="store_true", help="print the resolved config as YAML (a recipe you can train)")
+    c.add_argument("--changed", action="store_true", help="only the keys that differ from the defaults")
+    c.set_defaults(func=_config)
+    rc = sub.add_parser("recipes", help="list the recipes shipped with the package, or print one")
+    rc.add_argument("action", nargs="?", choices=["list", "show"], default="list")
+    rc.add_argument("name", nargs="?", default=None, help="with show: a recipe name, e.g. ppo/humanoid")
+    rc.set_defaults(func=_recipes)
     r = sub.add_parser("protocol", help="run a protocol YAML (variants x seeds, e.g. the paper's |P| sweep) and plot it")
     r.add_argument("protocol", help="protocol YAML (configs/protocols/...)")
     r.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
@@ -205,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prefix}: interrupted (a run continues from its last checkpoint with `pbrl train --resume runs/<name>`)", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `pbrl recipes | head`: the reader left; not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except MemoryError:
         print(f"{prefix}: error: out of memory; reduce population.size, env.envs_per_member or the networks", file=sys.stderr)
         return 1

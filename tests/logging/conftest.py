@@ -3,7 +3,7 @@ import pytest
 
 @pytest.fixture(autouse=True)
 def _rerun_on(monkeypatch):
-    # tests/conftest.py sets RERUN=off for the whole suite; these tests need real files.
+    # These tests need real files even where the environment disables Rerun (RERUN=off);
     # Rerun reads the variable when a RecordingStream is created.
     monkeypatch.setenv("RERUN", "on")
     yield

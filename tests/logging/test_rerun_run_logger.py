@@ -83,13 +83,7 @@ def _write_run(path: Path, flush_every: int = 5, recording_id: str = "run-a", it
     return lg
 
 
-@pytest.fixture(params=["record_batch", "send_columns"])
-def writer(request, monkeypatch):
-    monkeypatch.setattr(RunLogger, "member_writer", request.param)
-    return request.param
-
-
-def test_member_scalars_round_trip_with_nans(tmp_path, writer):
+def test_member_scalars_round_trip_with_nans(tmp_path):
     path = tmp_path / "run.rrd"
     lg = _write_run(path)
     assert list(lg.metrics_seen) == ["episode_return", "kl", "hp/entropy_coeff"]
@@ -107,7 +101,7 @@ def test_member_scalars_round_trip_with_nans(tmp_path, writer):
     assert not ((got["metric"] == "episode_return") & (got["iteration"] == 4)).any()
 
 
-def test_population_scalars_and_events(tmp_path, writer):
+def test_population_scalars_and_events(tmp_path):
     path = tmp_path / "run.rrd"
     _write_run(path)
     pop = read_population_scalars(path)
@@ -164,7 +158,7 @@ def _member_chunks(path: Path) -> list:
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # reading the file while it is written
-def test_batching_defers_and_batches(tmp_path, writer):
+def test_batching_defers_and_batches(tmp_path):
     path = tmp_path / "run.rrd"
     lg = RunLogger(path, N, recording_id="b", flush_every=5)
     for it in range(5):
@@ -257,7 +251,7 @@ def test_file_of_killed_writer_reads_back(tmp_path):
 
 
 def test_disabled_rerun_is_a_quiet_no_op(tmp_path, monkeypatch):
-    monkeypatch.setenv("RERUN", "off")  # what tests/conftest.py does for the rest of the suite
+    monkeypatch.setenv("RERUN", "off")  # a user who turned Rerun off
     path = tmp_path / "off.rrd"
     with pytest.warns(RuntimeWarning, match="Rerun is disabled"):
         lg = RunLogger(path, N, flush_every=1)
@@ -297,7 +291,7 @@ def _rerun_cli() -> str | None:
 
 
 @pytest.mark.skipif(_rerun_cli() is None, reason="rerun CLI not installed")
-def test_rerun_cli_verifies_the_file(tmp_path, writer):
+def test_rerun_cli_verifies_the_file(tmp_path):
     # The viewer's own loader: catches chunks the Python readback would accept but Rerun rejects
     # (e.g. a NaN written as a null float inside a Scalars list).
     path = tmp_path / "run.rrd"

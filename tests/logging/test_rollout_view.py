@@ -117,7 +117,8 @@ def test_a_failing_view_is_reported_and_training_goes_on(tmp_path, monkeypatch):
 
 
 def test_resumed_segment_keeps_the_earlier_views_in_its_layout(tmp_path, monkeypatch):
-    from pbrl_torchrl.logging.rerun_logger import RunLogger, rollout_paths
+    from pbrl_torchrl.logging.rerun_logger import RunLogger
+    from pbrl_torchrl.logging.segments import rollout_paths
     from pbrl_torchrl.recipes.train import resume
 
     first = _tiny(tmp_path, "seg", "train.view_steps=5", "train.checkpoint_every=2")

@@ -92,10 +92,13 @@ def test_gradient_of_one_member_does_not_touch_others():
     ppo = make_population()
     data = make_data()
     out = ppo.loss(data)
-    out["loss_objective"][2].backward()
+    (out["loss_objective"][2] + out["loss_critic"][2]).backward()  # member 2's actor and critic
+    touched = []
     for key, p in ppo.loss.params.items(True, True):
         if getattr(p, "grad", None) is None:
             continue
         others = torch.cat([p.grad[j].flatten() for j in (0, 1, 3)])
         assert torch.count_nonzero(others) == 0, key
-        assert torch.count_nonzero(p.grad[2]) > 0 or "critic" in str(key), key
+        assert torch.count_nonzero(p.grad[2]) > 0, key  # every trained tensor of member 2 moved
+        touched.append(key[0])
+    assert {"actor_network_params", "critic_network_params"} <= set(touched)

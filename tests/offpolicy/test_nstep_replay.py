@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDict
 
 from pbrl_torchrl.data import PopulationReplayBuffer
-from pbrl_torchrl.objectives.nstep import nstep_returns
+from pbrl_torchrl.data.nstep import nstep_returns
 from pbrl_torchrl.population import exploit_
 
 GAMMA = 0.9

@@ -10,7 +10,7 @@ N = 20000
 
 
 def space(low=0.0001, high=100.0, scale="linear"):
-    return HyperparameterSpace([Hyperparameter("x", low, high, 1.0, scale=scale), Hyperparameter("y", 1e-4, 1e-2, 1e-3, scale="log")])
+    return HyperparameterSpace([Hyperparameter("x", low, high, min(max(1.0, low), high), scale=scale), Hyperparameter("y", 1e-4, 1e-2, 1e-3, scale="log")])
 
 
 def parents(x=1.0, y=1e-3):

@@ -14,6 +14,11 @@ def test_quantile_sizes(n, expected):
     assert 2 * k <= n
 
 
+def test_quantile_size_uses_exact_decimal_arithmetic():
+    assert quantile_size(100, 0.29) == 29  # 100 * 0.29 == 28.999999999999996 in floating point
+    assert quantile_size(10, 0.3) == 3 and quantile_size(7, 0.5) == 3 and quantile_size(3, 0.1) == 1
+
+
 def test_quantile_validation():
     with pytest.raises(ValueError, match="quantile must be in"):
         quantile_size(4, 0.6)

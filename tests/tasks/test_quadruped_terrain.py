@@ -21,7 +21,6 @@ def small_env(num_envs=6, seed=0, **kw):
 
 @pytest.fixture(scope="module")
 def env():
-    torch.set_num_threads(1)
     return small_env()
 
 
@@ -94,7 +93,6 @@ def _rot_inv(quat, v):
 
 
 def test_reward_terms_by_hand():
-    torch.set_num_threads(1)
     e = small_env(2, seed=1, add_noise=False, clip_reward_min=None, reward_scales={"stumble": -0.3})
     td = e.reset()
     for _ in range(40):  # settle on the ground so the feet are in contact

@@ -26,7 +26,7 @@ Sampling
 :meth:`PopulationReplayBuffer.sample` draws, for every member independently, ``batch_size``
 uniform (time, env) pairs of that member's own slice and returns the n-step transitions as a
 ``[n, batch_size]`` TensorDict in TorchRL's multi-step format (see
-:mod:`pbrl_torchrl.objectives.nstep`).
+:mod:`pbrl_torchrl.data.nstep`).
 
 Exploit
 -------
@@ -45,7 +45,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage
 
 from pbrl_torchrl.checkpoint import to_plain
-from pbrl_torchrl.objectives.nstep import nstep_returns
+from pbrl_torchrl.data.nstep import nstep_returns
 from pbrl_torchrl.population.layout import as_member_major
 
 STEP_KEYS = ("observation", "action", "reward", "terminated", "truncated")

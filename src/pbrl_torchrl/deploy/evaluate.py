@@ -1,31 +1,32 @@
 """Evaluate an exported policy in the "deployment" variant of its task, as the paper's real trials.
 
-The deployment variant of ``franka_nut_pick`` perturbs what a real cell perturbs: observation
-noise on the nut pose (the estimated pose of a detector), a one-step action latency, controller
-gains perturbed per trial, and randomized nut friction; PLAI stays on. Each trial is one episode
-of one env; all trials run in parallel.
+Each task declares its deployment variant and success key where it registers (``register_env``):
+``franka_nut_pick``'s perturbs what a real cell perturbs (observation noise on the nut pose, a
+one-step action latency, controller gains per trial, nut friction; PLAI stays on). Each trial is
+one episode of one env; all trials run in parallel.
 """
 
 from __future__ import annotations
 
 import torch
 
-DEPLOYMENT_VARIANTS: dict[str, dict] = {
-    "franka_nut_pick": dict(nut_obs_noise=0.005, action_latency=1, gain_noise=0.2, friction_range=(0.6, 1.4), plai=True),
-    "shadow_hand": dict(),
-}
+def deployment_variant(env_name: str) -> dict:
+    """The task options of ``env_name``'s deployment variant, as the task declared them (``register_env``)."""
+    from pbrl_torchrl.envs.registry import task_info
+
+    return dict(task_info(env_name).get("deployment") or {})
 
 
 @torch.no_grad()
 def evaluate_policy(policy, env_name: str, trials: int = 30, seed: int = 0, deployment: bool = True, **env_kwargs) -> torch.Tensor:
     """Per-trial success (Franka: success at the episode end; Shadow Hand: consecutive successes)."""
-    from pbrl_torchrl.deploy.export import SUCCESS_KEYS
     from pbrl_torchrl.envs import make_env
+    from pbrl_torchrl.envs.registry import task_info
 
-    kwargs = dict(DEPLOYMENT_VARIANTS.get(env_name, {}) if deployment else {}, **env_kwargs)
+    kwargs = dict(deployment_variant(env_name) if deployment else {}, **env_kwargs)
     env = make_env(env_name, num_envs=trials, seed=seed, **kwargs)
     base = getattr(env, "base_env", env)
-    key = SUCCESS_KEYS.get(env_name, None)
+    key = task_info(env_name).get("success_key")
     td = env.reset()
     score = torch.zeros(trials)
     ended = torch.zeros(trials, dtype=torch.bool)

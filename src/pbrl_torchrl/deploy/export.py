@@ -16,30 +16,9 @@ import json
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from pbrl_torchrl.checkpoint import CheckpointManager
-
-# Per-episode success signal of each task (the progress measure), read at the episode's last step.
-SUCCESS_KEYS = {"franka_nut_pick": ("info", "success"), "shadow_hand": ("info", "consecutive_successes")}
-
-
-class ExportedPolicy(nn.Module):
-    """``obs -> actor(clamp((obs - mean) / std, -clip, clip))``: one member, normalization folded in."""
-
-    def __init__(self, actor: nn.Module, mean: torch.Tensor, std: torch.Tensor, clip: float | None) -> None:
-        super().__init__()
-        self.actor = actor
-        self.register_buffer("mean", mean.to(torch.float32))
-        self.register_buffer("std", std.to(torch.float32))
-        self.clip = clip
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = (obs - self.mean) / self.std
-        if self.clip is not None:
-            x = x.clamp(-self.clip, self.clip)
-        return self.actor(x)
-
+from pbrl_torchrl.modules.member_policy import ExportedPolicy, member_module  # noqa: F401  (the export API)
 
 def load_run(run_dir: str | Path) -> tuple[dict, dict]:
     """``(config dict, checkpoint state)`` of a run's newest verified checkpoint."""
@@ -66,20 +45,6 @@ def population_from_state(config: dict, state: dict):
     return cfg, algo
 
 
-def member_module(algo, member: int) -> ExportedPolicy:
-    """The live member ``member`` of ``algo`` as a plain ``nn.Module`` (weights copied)."""
-    if not 0 <= member < algo.num_members:
-        raise ValueError(f"member {member} is out of range for a population of {algo.num_members}")
-    norm = algo.normalizer
-    if norm.enabled:
-        mean = norm.state["mean"][member].to(torch.float32)
-        std = (norm.state["var"][member].to(torch.float32) + norm.eps).sqrt()
-        clip = float(norm.clip)
-    else:
-        mean, std, clip = torch.zeros(algo.obs_dim), torch.ones(algo.obs_dim), None
-    return ExportedPolicy(algo.member_actor(member), mean, std, clip).eval()
-
-
 @torch.no_grad()
 def member_success_rates(
     algo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None
@@ -94,8 +59,10 @@ def member_success_rates(
     env = make_env(name, num_envs=n * episodes_per_member, seed=seed, **dict(task_kwargs(cfg), **(env_kwargs or {})))
     policy = algo.policy(deterministic=True)
     td = env.reset()
-    key = SUCCESS_KEYS.get(name)
-    steps = env.base_env.max_episode_steps if hasattr(env, "base_env") else env.max_episode_steps
+    from pbrl_torchrl.envs.registry import task_info
+
+    key = task_info(name).get("success_key")
+    steps = episode_step_limit(env, name)
     score = torch.zeros(n * episodes_per_member)
     ret = torch.zeros(n * episodes_per_member)
     ended = torch.zeros(n * episodes_per_member, dtype=torch.bool)
@@ -109,7 +76,23 @@ def member_success_rates(
         if "episode_reward" in nxt.keys():
             ret = torch.where(done, nxt["episode_reward"].flatten().float(), ret)
         ended |= done
+        if bool(ended.all()):
+            break
     return (score > 0).float().reshape(n, -1).mean(1), ret.reshape(n, -1).mean(1)
+
+
+def episode_step_limit(env, name: str, default: int = 100_000) -> int:
+    """Steps after which every episode of ``env`` has ended: the engine's time limit, the
+    gymnasium spec's ``max_episode_steps``, else ``default`` (loops stop once all episodes end)."""
+    base = getattr(env, "base_env", env)
+    limit = getattr(base, "max_episode_steps", None)
+    if isinstance(limit, int):
+        return limit
+    if name.startswith("gym:"):
+        import gymnasium as gym
+
+        return gym.spec(name[4:]).max_episode_steps or default
+    return default
 
 
 def export_member(module: ExportedPolicy, path: str | Path, meta: dict) -> Path:
@@ -122,7 +105,7 @@ def export_member(module: ExportedPolicy, path: str | Path, meta: dict) -> Path:
     return path
 
 
-def load_exported(path: str | Path) -> tuple[nn.Module, dict]:
+def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
     """``(callable obs -> action, metadata)`` of an exported policy (plain ``torch.export.load``)."""
     from pbrl_torchrl.checkpoint import CheckpointError
 

@@ -9,8 +9,9 @@ Three families of names:
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Callable, Protocol
+
+from pbrl_torchrl.registry import TASKS
 
 if TYPE_CHECKING:  # torchrl is imported by the factories, not here: checking a name stays instant
     from torchrl.envs import EnvBase
@@ -20,38 +21,31 @@ class EnvFactory(Protocol):
     def __call__(self, *, num_envs: int, device: str = "cpu", seed: int | None = None, **kwargs) -> EnvBase: ...
 
 
-_REGISTRY: dict[str, EnvFactory] = {}
+def register_env(name: str, *, success_key: tuple[str, ...] | None = None,
+                 deployment: dict | None = None) -> Callable[[EnvFactory], EnvFactory]:
+    """Decorator registering ``factory`` under ``name`` (case-insensitive, unique), with what the
+    task declares about itself:
 
-#: The built-in batched-engine tasks and the module whose ``register_env`` call registers each.
-#: A module is imported when its task is first built, so checking a config's env name imports
-#: neither MuJoCo nor torch (``tests/envs/test_registry.py`` checks this table against what the
-#: modules register). Tasks of your own need no entry: ``@register_env`` is enough.
-BUILTIN_TASKS: dict[str, str] = {
-    "ant": "pbrl_torchrl.envs.tasks.ant",
-    "halfcheetah": "pbrl_torchrl.envs.tasks.halfcheetah",
-    "humanoid": "pbrl_torchrl.envs.tasks.humanoid",
-    "quadruped_terrain": "pbrl_torchrl.envs.tasks.quadruped_terrain",
-    "franka_nut_pick": "pbrl_torchrl.envs.tasks.franka_nut_pick",
-    "shadow_hand": "pbrl_torchrl.envs.tasks.shadow_hand",
-}
+    - ``success_key``: the ``("next", ...)`` entry that scores an episode at its end (e.g.
+      ``("info", "success")``); export's ``--member best`` and ``pbrl evaluate`` rank by it, and
+      fall back to the episode return for tasks without one.
+    - ``deployment``: the task options of its deployment variant (``pbrl evaluate``), e.g.
+      observation noise and action latency for a real cell.
+    """
+    return TASKS.register(name, success_key=success_key, deployment=dict(deployment or {}))
 
 
-def register_env(name: str) -> Callable[[EnvFactory], EnvFactory]:
-    """Decorator registering ``factory`` under ``name`` (lower-case, unique)."""
-
-    def decorator(factory: EnvFactory) -> EnvFactory:
-        key = name.lower()
-        if key in _REGISTRY and _REGISTRY[key] is not factory:
-            raise ValueError(f"env name {name!r} is already registered")
-        _REGISTRY[key] = factory
-        return factory
-
-    return decorator
+def task_info(name: str) -> dict:
+    """What the task ``name`` declared when it registered (``success_key``, ``deployment``);
+    empty for the ``gym:`` and ``dmc:`` families."""
+    if name.startswith(("gym:", "dmc:")):
+        return {}
+    return dict(TASKS.get(name).meta)
 
 
 def registered_envs() -> list[str]:
     """Sorted names accepted by :func:`make_env` (besides ``gym:<id>`` and ``dmc:<domain>-<task>``)."""
-    return sorted(set(_REGISTRY) | set(BUILTIN_TASKS))
+    return TASKS.names()
 
 
 def check_env_name(name: str) -> None:
@@ -69,15 +63,7 @@ def check_env_name(name: str) -> None:
 
         parse_dmc_name(name[len("dmc:"):])
         return
-    if name.lower() not in _REGISTRY and name.lower() not in BUILTIN_TASKS:
-        import difflib
-
-        close = difflib.get_close_matches(name.lower(), registered_envs(), n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ValueError(
-            f"unknown env {name!r}{hint}; registered: {registered_envs()} or 'gym:<gymnasium id>' (e.g. 'gym:Pendulum-v1')"
-            " or 'dmc:<domain>-<task>' (e.g. 'dmc:cheetah-run')"
-        )
+    TASKS.check(name)
 
 
 def make_env(name: str, *, num_envs: int, device: str = "cpu", seed: int | None = None, **kwargs) -> EnvBase:
@@ -93,8 +79,5 @@ def make_env(name: str, *, num_envs: int, device: str = "cpu", seed: int | None 
         from pbrl_torchrl.envs.dmc import make_dmc_env
 
         return make_dmc_env(name[len("dmc:"):], num_envs=num_envs, device=device, seed=seed, **kwargs)
-    key = name.lower()
-    if key not in _REGISTRY:
-        importlib.import_module(BUILTIN_TASKS[key])  # its register_env call fills the registry
-    factory = _REGISTRY[key]
+    factory = TASKS.get(name).obj
     return factory(num_envs=num_envs, device=device, seed=seed, **kwargs)

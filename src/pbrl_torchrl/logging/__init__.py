@@ -1,4 +1,4 @@
-"""Run logging to Rerun ``.rrd`` files and reading them back (see :mod:`.rerun_logger`, :mod:`.readback`)."""
+"""Run logging (the :class:`RunLog` contract; Rerun ``.rrd`` files by default, CSV as an option) and reading runs back."""
 
 from .readback import (
     group_segments,
@@ -11,7 +11,11 @@ from .readback import (
     run_segments,
     segment_paths,
 )
-from .rerun_logger import APPLICATION_ID, RunLogger, compact_rrd, make_blueprint, member_name, next_segment_path
+from .base import RunLog, open_run_log, register_logger
+from .blueprint import make_blueprint
+from .paths import APPLICATION_ID
+from .rerun_logger import RunLogger, compact_rrd, member_name
+from .segments import next_segment_path
 
 
 def __getattr__(name: str):
@@ -25,7 +29,10 @@ def __getattr__(name: str):
 
 __all__ = [
     "APPLICATION_ID",
+    "RunLog",
     "RunLogger",
+    "open_run_log",
+    "register_logger",
     "RerunLogger",
     "member_name",
     "make_blueprint",

@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-from pbrl_torchrl.population.layout import as_member_major
+from pbrl_torchrl.population.layout import as_member_major, by_member
 
 __all__ = ["env_metrics", "episode_stats"]
 
@@ -20,7 +20,7 @@ def env_metrics(batch: TensorDictBase, n: int) -> dict[str, torch.Tensor]:
     batch (NaN if none), e.g. Franka's success rate or Shadow Hand's consecutive successes."""
     data = as_member_major(batch, n)
     out = {}
-    done = data.get(("next", "done")).reshape(n, -1)
+    done = by_member(data.get(("next", "done")), n, keep_last=0)
     count = done.sum(1)
     for group in ("reward_terms", "info"):
         sub = data.get(("next", group), None)
@@ -28,7 +28,7 @@ def env_metrics(batch: TensorDictBase, n: int) -> dict[str, torch.Tensor]:
             continue
         for name, value in sub.items():
             if isinstance(value, torch.Tensor) and (value.is_floating_point() or value.dtype == torch.bool):
-                value = value.reshape(n, -1).float()
+                value = by_member(value, n, keep_last=0).float()
                 out[f"{group}/{name}"] = value.mean(1)
                 if group == "info" and value.shape == done.shape:
                     end = (value * done).sum(1) / count.clamp_min(1)
@@ -39,10 +39,10 @@ def env_metrics(batch: TensorDictBase, n: int) -> dict[str, torch.Tensor]:
 def episode_stats(batch: TensorDictBase, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean return and length of the episodes each member finished in ``batch`` (NaN if none)."""
     data = as_member_major(batch, n)
-    done = data.get(("next", "done")).reshape(n, -1)
-    ret = data.get(("next", "episode_reward")).reshape(n, -1)
+    done = by_member(data.get(("next", "done")), n, keep_last=0)
+    ret = by_member(data.get(("next", "episode_reward")), n, keep_last=0)
     length = data.get(("next", "step_count"), None)
-    length = torch.full_like(ret, float("nan")) if length is None else length.reshape(n, -1).to(ret.dtype)
+    length = torch.full_like(ret, float("nan")) if length is None else by_member(length, n, keep_last=0).to(ret.dtype)
     count = done.sum(1)
     nan = torch.tensor(float("nan"))
     mean_ret = torch.where(count > 0, (ret * done).sum(1) / count.clamp_min(1), nan)

@@ -26,7 +26,7 @@ import pandas as pd
 import pyarrow as pa
 import rerun as rr
 
-from .rerun_logger import EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT
+from .paths import EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT
 
 __all__ = [
     "read_member_scalars",

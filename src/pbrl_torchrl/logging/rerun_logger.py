@@ -17,17 +17,19 @@ chunk per entity per flush: population scalars and events with
 ``send_columns``; member scalars (n x metrics series) as one Arrow record
 batch turned into one chunk per entity by ``rr.chunk.Chunk.from_record_batch``
 and queued with ``rr.send_chunks`` -- the same chunks ``send_columns`` makes,
-at a fraction of the per-series Python cost (``member_writer="send_columns"``
-keeps the per-series reference path). Between flushes a call costs a dict
+at a fraction of the per-series Python cost (tests/logging checks the file
+against ``rr.Scalars`` logged series by series). Between flushes a call costs a dict
 lookup and one stacked tensor copy. A writer that dies loses at most the
 unflushed rows; everything flushed reads back with
 :mod:`pbrl_torchrl.logging.readback`.
 
-Cost (2 shared CPU cores, 16 members x 15 metrics, ``tests/logging/bench_logging_cost.py``):
-about 1 ms per iteration at ``flush_every=10`` (send_columns: about 5 ms), about
+Cost (2 shared CPU cores, 16 members x 15 metrics, ``benchmarks/bench_logging_cost.py``):
+about 1 ms per iteration at ``flush_every=10`` (one send_columns per series: about 5 ms), about
 0.3 ms at 50. Each chunk costs ~1.4 kB in the file, so flush_every=10 writes
 ~35 kB per iteration for 240 series; :func:`compact_rrd` / ``close(compact=True)``
 merges them afterwards (~5x smaller).
+
+The viewer layout is :mod:`.blueprint`; the segments of a resumed run are :mod:`.segments`.
 
 Blueprint: the file is opened with a minimal default blueprint (population
 view + event log). Member metrics are only known once they are logged, so
@@ -38,13 +40,12 @@ for the population scalars, and a ``TextLogView`` of ``/events``) is sent with
 opened in the viewer, the last blueprint sent wins (it is both the active and
 the default one), so the layout always covers every metric in the file.
 
-With Rerun disabled (env ``RERUN=off``, as the test suite's conftest sets),
-a RunLogger warns once, writes no file and drops its buffers at each flush.
+With Rerun disabled (env ``RERUN=off``), a RunLogger warns once, writes no
+file and drops its buffers at each flush.
 """
 
 from __future__ import annotations
 
-import colorsys
 import os
 import re
 import sys
@@ -59,25 +60,12 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-__all__ = [
-    "RunLogger",
-    "APPLICATION_ID",
-    "member_name",
-    "make_blueprint",
-    "compact_rrd",
-    "next_segment_path",
-    "rollout_paths",
-    "has_footer",
-    "MEMBERS_ROOT",
-    "POPULATION_ROOT",
-    "EVENTS_PATH",
-]
+from pbrl_torchrl.logging.base import register_logger
+from pbrl_torchrl.logging.blueprint import make_blueprint, member_colors
+from pbrl_torchrl.logging.paths import APPLICATION_ID, EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT, ROLLOUT_PREFIX
+from pbrl_torchrl.logging.segments import _rollout_paths
 
-APPLICATION_ID = "pbrl_torchrl"
-MEMBERS_ROOT = "/members"
-POPULATION_ROOT = "/population"
-EVENTS_PATH = "/events"
-ROLLOUT_PREFIX = "/rollout"  # rollout views (logging.rollout) live under this root
+__all__ = ["RunLogger", "member_name", "compact_rrd"]
 
 # Metric names become entity-path parts: keep them to a safe alphabet ("/" nests).
 _METRIC_RE = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
@@ -123,100 +111,6 @@ def _check_metric(name: str) -> str:
     return name
 
 
-def _member_colors(n: int) -> list[tuple[int, int, int]]:
-    """Distinct, stable colors per member (same member -> same color in every view)."""
-    tab10 = [
-        (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-        (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
-    ]  # fmt: skip
-    if n <= len(tab10):
-        return tab10[:n]
-    return [
-        tuple(int(255 * c) for c in colorsys.hsv_to_rgb(i / n, 0.75, 0.9))  # type: ignore[misc]
-        for i in range(n)
-    ]
-
-
-def make_blueprint(
-    member_metrics: list[str], member_names: list[str], has_population: bool = True, rollouts: list[str] | None = None
-) -> rrb.Blueprint:
-    """Grid of ``TimeSeriesView`` (one per member metric, all members overlaid; one for
-    ``/population``) above a ``TextLogView`` of ``/events``; time panel on ``env_steps``.
-
-    With ``rollouts`` (entity paths written by :func:`~pbrl_torchrl.logging.rollout.log_rollout`),
-    a column of 3D views (one tab per rollout, the newest active) with the rollout's per-step
-    scalars sits to the right; scrub them on the ``rollout_step`` timeline."""
-    views: list[Any] = [
-        rrb.TimeSeriesView(
-            origin=f"{MEMBERS_ROOT}/{m}",
-            # exact members only: a metric "a" must not swallow a nested metric "a/b"
-            contents=[f"$origin/{mm}" for mm in member_names],
-            name=m,
-        )
-        for m in member_metrics
-    ]
-    if has_population:
-        views.append(rrb.TimeSeriesView(origin=POPULATION_ROOT, name="population"))
-    events = rrb.TextLogView(origin=EVENTS_PATH, name="PBT events")
-    root = rrb.Vertical(rrb.Grid(*views, name="metrics"), events, row_shares=[4, 1]) if views else rrb.Vertical(events)
-    if rollouts:
-        tabs = [
-            rrb.Vertical(
-                rrb.Spatial3DView(origin=f"/{r.strip('/')}", name=r.strip("/")),
-                rrb.TimeSeriesView(origin=f"/{r.strip('/')}", name=f"{r.strip('/')} reward", contents=[
-                    "$origin/reward", "$origin/reward_terms/**", "$origin/info/**"]),
-                row_shares=[3, 1], name=r.strip("/"),
-            )
-            for r in rollouts
-        ]
-        root = rrb.Horizontal(root, rrb.Tabs(*tabs, active_tab=len(tabs) - 1), column_shares=[3, 2])
-    return rrb.Blueprint(root, rrb.TimePanel(timeline="env_steps"), auto_views=False)
-
-
-def next_segment_path(path: str | Path) -> Path:
-    """Where a resumed run writes: ``run.rrd`` if free, else the first free ``run.<k>.rrd`` (k >= 1)."""
-    path = Path(path)
-    if not path.exists():
-        return path
-    suffix = path.suffix or ".rrd"
-    k = 1
-    while (cand := path.with_name(f"{path.stem}.{k}{suffix}")).exists():
-        k += 1
-    return cand
-
-
-def _rollout_paths(store) -> list[str]:
-    found: dict[str, None] = {}
-    for chunk in store.stream():
-        e = chunk.entity_path
-        if e.startswith(ROLLOUT_PREFIX + "/") and "/robot/" in e:
-            found.setdefault(e[: e.index("/robot/")], None)
-    return list(found)
-
-
-def rollout_paths(path: str | Path) -> list[str]:
-    """Entity paths of the rollout views in an ``.rrd`` file (``/rollout/it<k>``), in file order
-    (none for an empty or unreadable file: a segment killed as it started)."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="RRD file has no footer")
-        try:
-            reader = rr.chunk.RrdReader(str(path))
-            recs = reader.recordings()
-        except Exception:  # rerun raises RuntimeError/ValueError on short files
-            return []
-        if not recs:
-            return []
-        return _rollout_paths(reader.stream(store=recs[0]).collect())
-
-
-def has_footer(path: str | Path) -> bool:
-    """False for a file whose writer was killed (rerun warns it has no footer; ``rerun rrd verify`` fails)."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        rr.chunk.RrdReader(str(path)).recordings()
-    return not any("no footer" in str(w.message) for w in caught)
-
-
 def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
     """Rewrite a RunLogger file with its many small chunks merged (same recording id).
 
@@ -258,6 +152,7 @@ def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
     return target
 
 
+@register_logger("rerun")
 class RunLogger:
     """Batched Rerun logger for one PBT run (one ``.rrd`` file).
 
@@ -277,9 +172,27 @@ class RunLogger:
         happens when the first row of iteration ``k + flush_every`` arrives).
     """
 
-    #: How member scalars are written: ``"record_batch"`` (default: one Arrow batch split into
-    #: one chunk per entity in a single native call) or ``"send_columns"`` (one call per series).
-    member_writer: str = "record_batch"
+    supports_rollout_views = True
+
+    @classmethod
+    def open_run(cls, run_dir: Path, num_members: int, *, flush_every: int, resume_from: int | None,
+                 recording_id: str | None = None) -> tuple["RunLogger", list[str]]:
+        """The log of a new run (``run_dir/run.rrd``) or of a resumed one: the next free segment
+        ``run.<k>.rrd`` with the run's recording id, after repairing what a killed process left
+        (:func:`~pbrl_torchrl.logging.segments.repair_segments`); earlier rollout views stay in the layout."""
+        from pbrl_torchrl.logging.readback import recording_id as read_id
+        from pbrl_torchrl.logging.readback import segment_paths
+        from pbrl_torchrl.logging.segments import next_segment_path, repair_segments, rollout_paths
+
+        notes = repair_segments(run_dir) if resume_from is not None else []
+        earlier = segment_paths(run_dir / "run.rrd")
+        if recording_id is None and earlier:
+            recording_id = read_id(earlier[0])
+        logger = cls(next_segment_path(run_dir / "run.rrd"), num_members, recording_id=recording_id, flush_every=flush_every)
+        for segment in earlier:
+            for path in rollout_paths(segment):
+                logger.add_rollout(path)
+        return logger, notes
 
     def __init__(
         self,
@@ -298,7 +211,7 @@ class RunLogger:
         self.recording_id = recording_id if recording_id is not None else uuid.uuid4().hex
         self.flush_every = int(flush_every)
         self.member_names = [member_name(i, self.num_members) for i in range(self.num_members)]
-        self._colors = _member_colors(self.num_members)
+        self._colors = member_colors(self.num_members)
 
         # Everything ever logged (insertion order) -- callers can inspect these.
         self.metrics_seen: dict[str, None] = {}  # member metrics
@@ -542,19 +455,6 @@ class RunLogger:
         batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
         rr.send_chunks(rr.chunk.Chunk.from_record_batch(batch), recording=self._rec)
 
-    def _write_members_send_columns(self, rows: list[tuple[int, int, list[str], Any]]) -> None:
-        """Reference writer: one ``send_columns`` per (metric, member) series, NaN rows dropped."""
-        its, ess, names, mat = self._member_matrix(rows)
-        for j, name in enumerate(names):
-            for m in range(self.num_members):
-                col = mat[:, j, m]
-                ok = ~np.isnan(col)
-                if not ok.any():
-                    continue
-                entity = f"{MEMBERS_ROOT}/{name}/{self.member_names[m]}"
-                self._style_new_entities([(entity, m)])
-                self._send(entity, its[ok], ess[ok], rr.Scalars.columns(scalars=np.ascontiguousarray(col[ok])))
-
     def _write(self) -> None:
         """Send every buffered row (one chunk per entity)."""
         self._iters_since_flush.clear()
@@ -564,10 +464,7 @@ class RunLogger:
         wrote = False
         rows, self._member_rows = self._member_rows, []
         if rows:
-            if self.member_writer == "record_batch":
-                self._write_members_record_batch(rows)
-            else:
-                self._write_members_send_columns(rows)
+            self._write_members_record_batch(rows)
             wrote = True
 
         # Population scalars.

@@ -18,6 +18,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from pbrl_torchrl.population.layout import by_member
+
 
 def mixed_sigmas(sigma_min: torch.Tensor, sigma_max: torch.Tensor, envs_per_member: int) -> torch.Tensor:
     """Per-env noise scales ``[n, N]`` from per-member bounds ``[n]`` (linspace per member)."""
@@ -88,7 +90,7 @@ class MixedGaussianNoise(TensorDictModuleBase):
     def add_noise(self, action: torch.Tensor) -> torch.Tensor:
         """``action`` ``[n * N, act]`` or ``[n, N, act]`` plus noise, clamped; same shape."""
         shape = action.shape
-        member_actions = action.reshape(self.num_members, -1, shape[-1])
+        member_actions = by_member(action, self.num_members)
         sigma = self.sigmas(member_actions.shape[1]).to(action.device, action.dtype).unsqueeze(-1)
         noise = torch.randn(member_actions.shape, generator=self.generator, dtype=action.dtype).to(action.device)
         return (member_actions + sigma * noise).clamp(self.low, self.high).reshape(shape)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
+from pbrl_torchrl.population.layout import by_member
+
 
 class PopulationObservationNorm:
     """Running mean/variance per member over every non-member batch dimension (parallel Welford)."""
@@ -50,7 +52,7 @@ class PopulationObservationNorm:
             keep = ~members.cpu()
             self.state[keep] = before[keep]
             return
-        x = obs.reshape(self.num_members, -1, self.obs_dim).double().cpu()
+        x = by_member(obs, self.num_members).double().cpu()
         batch_count = x.shape[1]
         batch_mean = x.mean(1)
         batch_var = x.var(1, unbiased=False)

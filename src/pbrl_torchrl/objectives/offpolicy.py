@@ -4,7 +4,7 @@ Per member: actor, critics and their target copies, per-network Adam optimizers 
 learning rates and step counts, observation statistics and its own replay slice. The member loss
 (a TorchRL loss module) is vmapped over the stacked members by
 :class:`~pbrl_torchrl.objectives.stacked.StackedLoss`; n-step returns come from the replay
-(:mod:`pbrl_torchrl.objectives.nstep`). Subclasses (:mod:`~pbrl_torchrl.objectives.sac`,
+(:mod:`pbrl_torchrl.data.nstep`). Subclasses (:mod:`~pbrl_torchrl.objectives.sac`,
 :mod:`~pbrl_torchrl.objectives.ddpg`) build the member loss, the optimizers and the action.
 """
 
@@ -28,7 +28,7 @@ from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_mem
 from pbrl_torchrl.objectives.settings import OffPolicySettings
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
-from pbrl_torchrl.population.layout import as_member_major
+from pbrl_torchrl.population.layout import as_member_major, by_member
 
 __all__ = ["OffPolicySettings", "OffPolicyPolicy", "OffPolicyPopulation", "make_q_critic", "soft_update_"]
 
@@ -85,7 +85,7 @@ class OffPolicyPolicy(TensorDictModuleBase):
         if not self.deterministic and algo.in_warmup:
             action = uniform_actions((*lead, algo.action_dim), generator=algo.generator, device=obs.device, dtype=obs.dtype)
         else:
-            member_obs = obs.reshape(algo.num_members, -1, obs.shape[-1])
+            member_obs = by_member(obs, algo.num_members)
             action = algo.act(algo.normalizer.normalize(member_obs), deterministic=self.deterministic)
             action = finite_actions(action.reshape(*lead, -1))  # a failed member must not break its envs
         tensordict.set("action", action)

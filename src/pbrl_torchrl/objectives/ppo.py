@@ -29,7 +29,7 @@ from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_mem
 from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
-from pbrl_torchrl.population.layout import as_member_major
+from pbrl_torchrl.population.layout import as_member_major, by_member
 
 
 def ppo_hyperparameter_space(
@@ -74,7 +74,7 @@ class PopulationGaussianPolicy(TensorDictModuleBase):
         ppo = self._ppo[0]
         obs = tensordict.get("observation")
         lead = obs.shape[:-1]
-        member_obs = obs.reshape(ppo.num_members, -1, obs.shape[-1])
+        member_obs = by_member(obs, ppo.num_members)
         loc, scale = ppo.actor_mean_and_scale(ppo.normalizer.normalize(member_obs))
         dist = IndependentNormal(loc, scale)
         # a failed member's NaN must not reach the simulator (its log-probs stay NaN: only its own update sees them)

@@ -7,7 +7,7 @@ rate and step count, observation statistics, and its own replay slice. The loss 
 ``SACLoss`` (v2: no value network, ``num_qvalue_nets=2``, min over the target critics) vmapped over
 the stacked members by :class:`~pbrl_torchrl.objectives.stacked.StackedLoss`; its scalar
 ``_target_entropy`` and ``log_alpha`` become per-member ``[n]`` tensors there. n-step returns come
-from the replay (:mod:`pbrl_torchrl.objectives.nstep`) through TorchRL's TD(0) estimator, which
+from the replay (:mod:`pbrl_torchrl.data.nstep`) through TorchRL's TD(0) estimator, which
 raises ``gamma`` to ``steps_to_next_obs``.
 
 Sampling noise inside the loss: ``vmap(randomness="same")`` (``"different"`` fails on

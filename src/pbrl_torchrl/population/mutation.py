@@ -9,17 +9,30 @@ code let them drift unbounded).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDict
 
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
+from pbrl_torchrl.registry import MUTATIONS
+
+
+def register_mutation(name: str):
+    """Class decorator registering a :class:`Mutation` subclass as ``population.mutation: <name>``."""
+    return MUTATIONS.register(name)
 
 
 class Mutation:
-    """Base class: subclasses implement :meth:`_mutate`; clamping is shared."""
+    """Base class: subclasses implement :meth:`_mutate` (and :meth:`from_config` if they take
+    options from the config's ``population:`` section); clamping is shared."""
 
     clamp: bool = True
+
+    @classmethod
+    def from_config(cls, population: Any) -> "Mutation":
+        """The operator configured by a ``population:`` section (``PopulationConfig``)."""
+        return cls(clamp=population.clamp)
 
     def __call__(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
         space.check(parents)
@@ -30,6 +43,7 @@ class Mutation:
         raise NotImplementedError
 
 
+@register_mutation("perturb")
 @dataclass
 class PerturbMutation(Mutation):
     """Multiplies each value by a factor ~ U(low, high), or one of {low, high} with ``discrete=True``
@@ -44,6 +58,10 @@ class PerturbMutation(Mutation):
         if not 0 < self.low < self.high:
             raise ValueError(f"perturb factors need 0 < low < high, got low={self.low}, high={self.high}")
 
+    @classmethod
+    def from_config(cls, population: Any) -> "PerturbMutation":
+        return cls(population.perturb_low, population.perturb_high, population.perturb_discrete, population.clamp)
+
     def _mutate(self, parents, space, generator):
         out = {}
         m = parents.batch_size[0]
@@ -57,6 +75,7 @@ class PerturbMutation(Mutation):
         return TensorDict(out, batch_size=parents.batch_size)
 
 
+@register_mutation("resample")
 @dataclass
 class ResampleMutation(Mutation):
     """Draws fresh values from the prior (uniform, or log-uniform for log-scale keys)."""
@@ -67,6 +86,7 @@ class ResampleMutation(Mutation):
         return space.sample(parents.batch_size[0], generator)
 
 
+@register_mutation("dexpbt")
 @dataclass
 class DexPBTMutation(Mutation):
     """DexPBT (Petrenko et al., 2023): with probability ``prob`` a value is multiplied or divided
@@ -83,6 +103,10 @@ class DexPBTMutation(Mutation):
         if not 1.0 <= self.mu_min < self.mu_max:
             raise ValueError(f"DexPBT needs 1 <= mu_min < mu_max, got mu_min={self.mu_min}, mu_max={self.mu_max}")
 
+    @classmethod
+    def from_config(cls, population: Any) -> "DexPBTMutation":
+        return cls(population.dexpbt_prob, population.dexpbt_mu_min, population.dexpbt_mu_max, population.clamp)
+
     def _mutate(self, parents, space, generator):
         out = {}
         m = parents.batch_size[0]
@@ -95,12 +119,6 @@ class DexPBTMutation(Mutation):
         return TensorDict(out, batch_size=parents.batch_size)
 
 
-MUTATIONS = {"perturb": PerturbMutation, "resample": ResampleMutation, "dexpbt": DexPBTMutation}
-
-
 def make_mutation(name: str, **kwargs) -> Mutation:
-    """Builds a mutation operator by config name (``perturb``, ``resample``, ``dexpbt``)."""
-    if name not in MUTATIONS:
-        raise ValueError(f"unknown mutation {name!r}; choose one of {sorted(MUTATIONS)}")
-    return MUTATIONS[name](**kwargs)
-
+    """Builds a registered mutation operator by name (``perturb``, ``resample``, ``dexpbt``, yours)."""
+    return MUTATIONS.get(name).obj(**kwargs)

@@ -9,7 +9,9 @@ Non-finite fitness (NaN: no episode ever finished; -inf: a failed member) ranks 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import torch
 
@@ -22,7 +24,8 @@ def quantile_size(n: int, quantile: float) -> int:
         raise ValueError(f"quantile must be in (0, 0.5], got {quantile}")
     if n == 1:
         return 0
-    return max(1, int(n * quantile))
+    # exact decimal arithmetic: n * 0.29 in floating point is 28.999..., floor(100 * 29/100) is 29
+    return max(1, math.floor(n * Fraction(repr(float(quantile)))))
 
 
 @dataclass(frozen=True)

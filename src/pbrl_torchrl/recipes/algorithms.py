@@ -1,32 +1,39 @@
 """Algorithm name -> builder, so the training loop stays algorithm-agnostic.
 
 A builder takes the validated config and the env and returns a
-:class:`~pbrl_torchrl.population.algorithm.PopulationAlgorithm`.
+:class:`~pbrl_torchrl.population.algorithm.PopulationAlgorithm`. Register one where it is
+defined, with the class of its config section::
+
+    @register_algorithm("td3", config=TD3Config)
+    def build_td3(cfg: RunConfig, env: EnvBase) -> PopulationAlgorithm: ...
+
+A recipe then says ``algorithm: td3`` and holds a ``td3:`` section (``plugins: [my_td3]`` imports
+the module first). This module imports nothing heavy: the config layer checks algorithm names
+with it.
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
 
-from torchrl.envs import EnvBase
+from pbrl_torchrl.registry import ALGORITHMS
 
-from pbrl_torchrl.population.algorithm import PopulationAlgorithm
-from pbrl_torchrl.recipes.config import ConfigError, RunConfig
+if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
 
-Builder = Callable[[RunConfig, EnvBase], PopulationAlgorithm]
+    from pbrl_torchrl.population.algorithm import PopulationAlgorithm
+    from pbrl_torchrl.recipes.config import RunConfig
 
-_BUILDERS: dict[str, str] = {
-    "ppo": "pbrl_torchrl.recipes.builders:build_ppo_algorithm",
-    "sac": "pbrl_torchrl.recipes.offpolicy:build_sac_algorithm",
-    "ddpg": "pbrl_torchrl.recipes.offpolicy:build_ddpg_algorithm",
-}
+Builder = Callable[["RunConfig", "EnvBase"], "PopulationAlgorithm"]
+
+__all__ = ["Builder", "build_algorithm", "register_algorithm"]
 
 
-def build_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationAlgorithm:
-    target = _BUILDERS.get(cfg.algorithm)
-    if target is None:
-        raise ConfigError(f"algorithm must be one of {sorted(_BUILDERS)}, got {cfg.algorithm!r}")
-    module, func = target.split(":")
-    builder: Builder = getattr(importlib.import_module(module), func)
+def register_algorithm(name: str, *, config: type) -> Callable[[Builder], Builder]:
+    """Decorator registering ``builder`` as algorithm ``name`` with config section class ``config``."""
+    return ALGORITHMS.register(name, config=config)
+
+
+def build_algorithm(cfg: "RunConfig", env: "EnvBase") -> "PopulationAlgorithm":
+    builder: Any = ALGORITHMS.get(cfg.algorithm).obj
     return builder(cfg, env)

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
 from pbrl_torchrl.envs import make_env
-from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
-from pbrl_torchrl.population import HyperparameterSpace, Mutation, make_mutation
+from pbrl_torchrl.objectives.ppo import PopulationPPO, ppo_hyperparameter_space
+from pbrl_torchrl.population import HyperparameterSpace, Mutation
 from pbrl_torchrl.population.hyperparameters import Hyperparameter
-from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig
+from pbrl_torchrl.recipes.algorithms import register_algorithm
+from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, PPOConfig, RunConfig
+from pbrl_torchrl.registry import MUTATIONS
 
 
 def env_kwargs(cfg: RunConfig) -> dict:
@@ -65,11 +65,8 @@ def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig) -> 
 
 
 def build_mutation(pop: PopulationConfig) -> Mutation:
-    if pop.mutation == "perturb":
-        return make_mutation("perturb", low=pop.perturb_low, high=pop.perturb_high, discrete=pop.perturb_discrete, clamp=pop.clamp)
-    if pop.mutation == "dexpbt":
-        return make_mutation("dexpbt", prob=pop.dexpbt_prob, mu_min=pop.dexpbt_mu_min, mu_max=pop.dexpbt_mu_max, clamp=pop.clamp)
-    return make_mutation("resample", clamp=pop.clamp)
+    """The registered mutation scheme ``population.mutation``, built from the population section."""
+    return MUTATIONS.get(pop.mutation).obj.from_config(pop)
 
 
 def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, seed: int):
@@ -79,15 +76,14 @@ def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, s
     return space.defaults(pop.size)
 
 
+@register_algorithm("ppo", config=PPOConfig)
 def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
     return build_ppo(cfg, *env_dims(env))[0]
 
 
 def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
     space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population)
-    # the config section is PPOSettings plus the horizon (used by the loop)
-    names = {f.name for f in dataclasses.fields(PPOSettings)}
-    settings = PPOSettings(**{k: v for k, v in dataclasses.asdict(cfg.ppo).items() if k in names})
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
-    ppo = PopulationPPO(cfg.population.size, obs_dim, action_dim, settings, hp, space=space, seed=cfg.seed, device=cfg.env.device)
+    # the config section is a PPOSettings (plus the horizon the loop uses)
+    ppo = PopulationPPO(cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device)
     return ppo, space

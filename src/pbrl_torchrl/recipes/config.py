@@ -22,7 +22,8 @@ from typing import Any, Literal, get_args, get_origin
 import yaml
 
 from pbrl_torchrl.errors import PbrlError
-from pbrl_torchrl.objectives.settings import DDPGSettings, PPOSettings, SACSettings
+from pbrl_torchrl.objectives.settings import DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
+from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS
 
 
 class ConfigError(PbrlError, ValueError):
@@ -59,7 +60,7 @@ class PopulationConfig:
     n_start: int = 10_000_000  # per-member env steps (paper: 1e7; Franka nut pick 2e5)
     n_evo: int = 2_000_000  # per-member env steps (paper: 2e6; Franka nut pick 1e5)
     quantile: float = 0.25
-    mutation: Literal["perturb", "resample", "dexpbt"] = "perturb"
+    mutation: str = "perturb"  # a registered mutation scheme: perturb, resample, dexpbt or your own
     clamp: bool = True
     perturb_low: float = 0.8
     perturb_high: float = 1.2
@@ -123,19 +124,26 @@ class TrainConfig:
     rollout_view: bool = True  # one view at the end of the run; false turns every view off
     view_every: int = 0  # also every this many iterations; 0 = only at the end
     view_steps: int = 0  # steps per view; 0 = one full episode
+    logger: str = "rerun"  # a registered run logger: rerun (.rrd, the viewer, rollout views) or csv
 
 
 @dataclass
 class RunConfig:
     name: str = "run"
     seed: int = 0
-    algorithm: Literal["ppo", "sac", "ddpg"] = "ppo"
+    algorithm: str = "ppo"  # a registered algorithm: ppo, sac, ddpg or your own (see plugins)
     env: EnvConfig = field(default_factory=EnvConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sac: SACConfig = field(default_factory=SACConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    # modules (dotted names, or .py files relative to the recipe) imported before the rest of the
+    # recipe is read, so their @register_algorithm / @register_mutation / @register_env run first
+    plugins: list[str] = field(default_factory=list)
+    # sections of registered algorithms that are not built in (``td3:`` for ``algorithm: td3``);
+    # in YAML they sit at the top level like ``ppo:``
+    plugin_sections: dict = field(default_factory=dict)
 
     def validate(self) -> "RunConfig":
         """Checks across keys that the sections cannot make alone; raises :class:`ConfigError`.
@@ -146,6 +154,10 @@ class RunConfig:
                 f"name {self.name!r} must be one path component: 1-128 of letters, digits and . _ + = -, "
                 "starting with a letter or digit (it names the folder <train.run_dir>/<name>)"
             )
+        for key, registry, value in (("algorithm", ALGORITHMS, self.algorithm), ("population.mutation", MUTATIONS, self.population.mutation),
+                                     ("train.logger", LOGGERS, self.train.logger)):
+            if value not in registry:
+                raise ConfigError(f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}")
         if not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
         if not DEVICE_RE.match(self.env.device):
@@ -190,20 +202,34 @@ class RunConfig:
             raise ConfigError(f"env.name: {err}") from None
         return self
 
+    def __getattr__(self, name: str) -> Any:
+        """``cfg.td3`` for the section of a registered plugin algorithm, like ``cfg.ppo``."""
+        sections = self.__dict__.get("plugin_sections", {})
+        if name in sections:
+            return sections[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     @property
     def horizon(self) -> int:
         """Env steps per member env per iteration, for the configured algorithm."""
-        return getattr(self, self.algorithm).horizon
+        return self.algorithm_settings.horizon
 
     @property
-    def algorithm_settings(self) -> PPOConfig | SACConfig | DDPGConfig:
+    def algorithm_settings(self) -> Any:
         """The configured algorithm's section (its settings dataclass)."""
-        return getattr(self, self.algorithm)
+        if self.algorithm in BUILTIN_SECTIONS:
+            return getattr(self, self.algorithm)
+        if self.algorithm not in self.plugin_sections:  # no section in the recipe: the config class's defaults
+            self.plugin_sections[self.algorithm] = ALGORITHMS.meta(self.algorithm, "config")()
+        return self.plugin_sections[self.algorithm]
 
     def _validate_algorithm(self) -> None:
         k = self.env.envs_per_member
-        if self.algorithm == "ppo":
-            p = self.ppo
+        c = self.algorithm_settings
+        if not isinstance(getattr(c, "horizon", None), int):
+            raise ConfigError(f"{self.algorithm}: its config class {type(c).__name__} needs an int field 'horizon'")
+        if isinstance(c, PPOSettings):
+            p = c
             frames = k * p.horizon
             if p.minibatch_size > frames:
                 raise ConfigError(
@@ -215,8 +241,7 @@ class RunConfig:
                     f"ppo.minibatch_size ({p.minibatch_size}) must divide env.envs_per_member * ppo.horizon ({frames})"
                 )
             return
-        c = self.algorithm_settings
-        if c.buffer_size < k * (c.n_step + 1):
+        if isinstance(c, OffPolicySettings) and c.buffer_size < k * (c.n_step + 1):
             raise ConfigError(
                 f"{self.algorithm}.buffer_size ({c.buffer_size}) must hold at least n_step + 1 = {c.n_step + 1} "
                 f"env steps of env.envs_per_member = {k} envs"
@@ -237,6 +262,10 @@ class RunConfig:
             return [f"population.n_start {pop.n_start}, n_evo {pop.n_evo} and train.total_env_steps {total} "
                     f"leave room for about {evolutions} evolution(s): PBT needs several to act"]
         return []
+
+
+#: algorithms whose section is a RunConfig field; other registered algorithms use plugin_sections
+BUILTIN_SECTIONS = ("ppo", "sac", "ddpg")
 
 
 def _positive(key: str, value: float) -> None:
@@ -317,6 +346,12 @@ def _build(cls: type, data: dict, prefix: str = "") -> Any:
     kwargs = {}
     for key, value in data.items():
         full = f"{prefix}.{key}" if prefix else str(key)
+        if cls is RunConfig and key not in names and isinstance(key, str) and key in ALGORITHMS \
+                and ALGORITHMS.get(key).meta.get("config") is not None:  # a plugin algorithm's section
+            kwargs.setdefault("plugin_sections", {})[key] = _coerce(value, ALGORITHMS.meta(key, "config"), key)
+            continue
+        if key == "plugin_sections":
+            raise ConfigError("plugin_sections is filled from the registered algorithms' sections; write `<algorithm>:` instead")
         if key not in names:
             close = difflib.get_close_matches(str(key), names, n=1)
             hint = f"; did you mean {(prefix + '.' if prefix else '') + close[0]!r}?" if close else ""
@@ -387,7 +422,43 @@ def read_yaml_mapping(path: str | Path, what: str = "config file") -> dict:
     return loaded
 
 
-def config_from_dict(data: dict) -> RunConfig:
+def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
+    """Imports each plugin: a dotted module name, or a ``.py`` file (relative to ``base``).
+    Returns them with files made absolute (a run's saved config then finds them from anywhere)."""
+    import importlib
+    import importlib.util
+    import sys
+
+    if not isinstance(plugins, list) or not all(isinstance(p, str) and p for p in plugins):
+        raise ConfigError(f"plugins must be a list of module names or .py files, got {plugins!r}")
+    resolved = []
+    for plugin in plugins:
+        try:
+            if plugin.endswith(".py"):
+                path = (Path(plugin) if Path(plugin).is_absolute() or base is None else base / plugin).absolute()
+                resolved.append(str(path))
+                if not path.is_file():
+                    raise ConfigError(f"plugins: file {str(path)!r} does not exist")
+                name = f"pbrl_plugin_{path.stem}"
+                if name not in sys.modules:
+                    spec = importlib.util.spec_from_file_location(name, path)
+                    module = importlib.util.module_from_spec(spec)
+                    sys.modules[name] = module
+                    spec.loader.exec_module(module)
+            else:
+                resolved.append(plugin)
+                importlib.import_module(plugin)
+        except ConfigError:
+            raise
+        except Exception as err:  # the plugin's own error, named with the plugin
+            raise ConfigError(f"plugins: importing {plugin!r} failed: {type(err).__name__}: {err}") from None
+    return resolved
+
+
+def config_from_dict(data: dict, base: Path | None = None) -> RunConfig:
+    """A validated :class:`RunConfig` from plain data (a recipe's YAML, a checkpoint's config)."""
+    if "plugins" in data:
+        data = {**data, "plugins": import_plugins(data["plugins"], base)}
     return _build(RunConfig, data).validate()
 
 
@@ -396,11 +467,14 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     data: dict = read_yaml_mapping(path) if path is not None else {}
     for key, value in parse_overrides(overrides or []):
         _set_dotted(data, key, value)
-    return config_from_dict(data)
+    return config_from_dict(data, Path(path).parent if path is not None else None)
 
 
 def config_to_dict(cfg: RunConfig) -> dict:
-    return dataclasses.asdict(cfg)
+    """Plain data of ``cfg`` in recipe layout (plugin sections at the top level, like ``ppo:``)."""
+    data = dataclasses.asdict(cfg)
+    data.update(data.pop("plugin_sections"))
+    return data
 
 
 def dump_config(cfg: RunConfig, path: str | Path) -> None:

@@ -12,7 +12,6 @@ import json
 import math
 import random
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,10 +21,9 @@ from torchrl.collectors import Collector
 
 from pbrl_torchrl.checkpoint import CheckpointError, CheckpointManager, to_plain
 from pbrl_torchrl.errors import PbrlError
-from pbrl_torchrl.logging import RunLogger
+from pbrl_torchrl.logging.base import RunLog, open_run_log
 from pbrl_torchrl.logging.metrics import env_metrics, episode_stats
-from pbrl_torchrl.logging.readback import readable_segments, segment_paths
-from pbrl_torchrl.logging.rerun_logger import compact_rrd, has_footer, next_segment_path, rollout_paths
+from pbrl_torchrl.logging.readback import segment_paths
 from pbrl_torchrl.population import PopulationTrainer
 from pbrl_torchrl.recipes.algorithms import build_algorithm
 from pbrl_torchrl.recipes.builders import build_env, build_mutation, env_dims, env_kwargs
@@ -54,6 +52,7 @@ class RunSummary:
     wall_time_s: float
     env_steps_per_s: float
     time_split: dict[str, float] = field(default_factory=dict)
+    logger: str = "rerun"
 
     def describe(self) -> str:
         hp = ", ".join(f"{k}={v:.4g}" for k, v in self.best_hyperparameters.items())
@@ -64,8 +63,9 @@ class RunSummary:
             f"done: {self.iterations} iterations, {self.env_steps_per_member} env steps per member, "
             f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s for the population ({split})\n"
             f"best member {self.best_member}: {fitness}; {hp}\n"
-            f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
-            f"view it: {rerun_command(self.run_dir)}"
+            + (f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
+               f"view it: {rerun_command(self.run_dir)}" if self.logger == "rerun" else
+               f"files in {self.run_dir}: the {self.logger} log, checkpoints/, lineage.jsonl, config.yaml, summary.json")
         )
 
 
@@ -161,7 +161,7 @@ class _Run:
         self.env = build_env(cfg)
         check_population_memory(cfg, *env_dims(self.env))
         self.algo = build_algorithm(cfg, self.env)
-        self.logger: RunLogger | None = None
+        self.logger: RunLog | None = None
         self.pbt = PopulationTrainer(
             self.algo, self.algo.space, build_mutation(cfg.population),
             n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
@@ -174,12 +174,14 @@ class _Run:
         self.num_members = n
         self.pending_warnings: list[str] = []  # found before the log is open; logged once it is
 
-    def open(self, run_dir: Path, recording_id: str | None = None) -> "_Run":
+    def open(self, run_dir: Path, recording_id: str | None = None, resume_from: int | None = None) -> list[str]:
+        """Attaches the run folder: the logger chosen by ``train.logger`` and the checkpoints.
+        Returns the logger's notes about files it repaired (a resumed run)."""
         self.run_dir = run_dir
-        self.logger = RunLogger(next_segment_path(run_dir / "run.rrd"), num_members=self.num_members,
-                                recording_id=recording_id, flush_every=self.cfg.train.log_flush_every)
+        self.logger, notes = open_run_log(self.cfg.train.logger, run_dir, self.num_members, flush_every=self.cfg.train.log_flush_every,
+                                          resume_from=resume_from, recording_id=recording_id)
         self.checkpoints = CheckpointManager(run_dir / "checkpoints", keep_last=self.cfg.train.keep_checkpoints)
-        return self
+        return notes
 
     def _event(self, iteration: int, env_steps: int, text: str, level: str = "INFO") -> None:
         self.logger.log_event(iteration, env_steps, text, level=level)
@@ -295,11 +297,11 @@ class _Run:
 
         A view never changes the run (the process RNGs are restored) and never stops it: a
         failure is logged as a WARN event and training goes on."""
-        from pbrl_torchrl.deploy.export import member_module
+        from pbrl_torchrl.modules.member_policy import member_module
         from pbrl_torchrl.envs import make_env
         from pbrl_torchrl.logging.rollout import log_rollout, supports_rollout_view
 
-        if not self.logger.enabled or not supports_rollout_view(_base_env(self.env)):
+        if not (self.logger.enabled and self.logger.supports_rollout_views) or not supports_rollout_view(_base_env(self.env)):
             return
         start = time.perf_counter()
         fitness = torch.nan_to_num(self.pbt.fitness.fitness(), nan=float("-inf"))
@@ -375,6 +377,7 @@ class _Run:
             wall_time_s=wall,
             env_steps_per_s=n * pbt.env_steps / max(wall, 1e-9),
             time_split={key: value / max(wall, 1e-9) for key, value in self.timings.items()},
+            logger=self.cfg.train.logger,
         )
         from pbrl_torchrl.atomic import write_text_atomic
 
@@ -432,34 +435,6 @@ class RunAlreadyComplete(Exception):
         self.run_dir, self.env_steps, self.total = run_dir, env_steps, total
 
 
-def repair_segments(run_dir: Path) -> list[str]:
-    """Before a resume: every earlier segment of the run is readable and finalized.
-
-    A segment that holds no recording (a process killed as it created it) is removed: it holds no
-    data. A segment whose writer was killed has no footer (``rerun rrd verify`` fails on it) and
-    is rewritten with one (same recording, same rows). Returns what was done, for the event log."""
-    notes = []
-    segments = segment_paths(run_dir / "run.rrd")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        readable = set(readable_segments(segments))
-    for segment in segments:
-        if segment not in readable:
-            segment.unlink()
-            notes.append(f"removed {segment.name}: it held no recording (a start-up that was killed)")
-        elif not has_footer(segment):
-            compact_rrd(segment)
-            notes.append(f"finalized {segment.name}: its writer was killed before writing the footer")
-    return notes
-
-
-def _first_recording_id(run_dir: Path) -> str | None:
-    from pbrl_torchrl.logging.readback import recording_id
-
-    segments = segment_paths(run_dir / "run.rrd")
-    return recording_id(segments[0]) if segments else None
-
-
 def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=None) -> RunSummary:
     """Continues ``run_dir`` from its newest verified checkpoint.
 
@@ -494,13 +469,8 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=
             run.pending_warnings.append("no checkpoint had been written: the run starts over from iteration 1")
         check_writable_root(run_dir)
         manager.remove_partial_files()
-        notes = repair_segments(run_dir) + run.pending_warnings
-        recording = state.get("recording_id") if state is not None else _first_recording_id(run_dir)
-        run.open(run_dir, recording_id=recording)
-        for segment in segment_paths(run_dir / "run.rrd"):  # keep the earlier segments' views in the layout
-            if segment != run.logger.path:
-                for path in rollout_paths(segment):
-                    run.logger.add_rollout(path)
+        notes = run.open(run_dir, recording_id=state.get("recording_id") if state is not None else None,
+                         resume_from=run.pbt.iteration) + run.pending_warnings
         # logged on the first iteration this segment trains (readback drops rows an earlier segment
         # wrote at or after a later segment's first iteration)
         for note in notes:

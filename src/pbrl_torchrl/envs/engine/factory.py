@@ -19,15 +19,21 @@ def task_env_factory(task_cls: type[Task]) -> Callable[..., MujocoBatchEnv]:
 
     def factory(*, num_envs: int, device: str | torch.device = "cpu", seed: int | None = None, **kwargs) -> MujocoBatchEnv:
         env_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in _ENV_ARGS}
+        overrides = {}
         if dataclasses.is_dataclass(task_cls):
             known = {f.name for f in dataclasses.fields(task_cls)}
+            if "action_mode" in kwargs and "action_mode" not in known:  # a Task class attribute every task has
+                overrides["action_mode"] = kwargs.pop("action_mode")
             unknown = sorted(set(kwargs) - known)
             if unknown:
                 raise ValueError(
                     f"unknown option(s) {unknown} for {task_cls.__name__}; "
                     f"env options: {sorted(_ENV_ARGS)}, task options: {sorted(known)}"
                 )
-        return MujocoBatchEnv(task_cls(**kwargs), num_envs, device=device, seed=seed, **env_kwargs)
+        task = task_cls(**kwargs)
+        for name, value in overrides.items():
+            setattr(task, name, value)
+        return MujocoBatchEnv(task, num_envs, device=device, seed=seed, **env_kwargs)
 
     factory.__name__ = f"make_{task_cls.__name__}"
     factory.__doc__ = f"Builds a MujocoBatchEnv running {task_cls.__name__}."

@@ -444,4 +444,9 @@ def make_franka_env(*, num_envs: int, device="cpu", seed=None, plai: bool = True
     return env
 
 
-make_franka_nut_pick = register_env("franka_nut_pick")(make_franka_env)
+# deployment: what a real cell perturbs (detector noise on the nut pose, one step of action
+# latency, per-trial controller gains, nut friction); PLAI stays on
+make_franka_nut_pick = register_env(
+    "franka_nut_pick", success_key=("info", "success"),
+    deployment=dict(nut_obs_noise=0.005, action_latency=1, gain_noise=0.2, friction_range=(0.6, 1.4), plai=True),
+)(make_franka_env)

@@ -235,4 +235,4 @@ def make_shadow_hand_env(*, num_envs: int, device="cpu", seed=None, nthread=None
     return ManipulationEnv(ShadowHandTask(**kwargs), num_envs, device=device, seed=seed, nthread=nthread, batch_shape=batch_shape)
 
 
-make_shadow_hand = register_env("shadow_hand")(make_shadow_hand_env)
+make_shadow_hand = register_env("shadow_hand", success_key=("info", "consecutive_successes"))(make_shadow_hand_env)

@@ -1,10 +1,10 @@
 """Per-iteration cost of RunLogger.log_member_scalars (not a test; run by hand).
 
-    RERUN=on .venv/bin/python tests/logging/bench_logging_cost.py [iterations] [flush_every]
+    .venv/bin/python benchmarks/bench_logging_cost.py [iterations] [flush_every]
 
 16 members x 15 metrics per iteration (torch CPU tensors, one metric half NaN),
 plus 4 population scalars; reports the mean cost per iteration including the
-amortized flushes, for both member writers.
+amortized flushes.
 """
 
 from __future__ import annotations
@@ -27,8 +27,7 @@ NAMES = [
 ]  # fmt: skip
 
 
-def run(writer: str, iters: int, flush_every: int) -> None:
-    RunLogger.member_writer = writer
+def run(iters: int, flush_every: int) -> None:
     data = torch.randn(iters, M, N)
     data[:, 0][torch.rand(iters, N) < 0.5] = float("nan")  # sparse episode returns
     with tempfile.TemporaryDirectory() as d:
@@ -52,7 +51,7 @@ def run(writer: str, iters: int, flush_every: int) -> None:
         t_read = time.perf_counter() - s
     per *= 1e3
     print(
-        f"{writer:>12}: {total / iters * 1e3:.3f} ms/iteration (incl. amortized flush) | "
+        f"RunLogger: {total / iters * 1e3:.3f} ms/iteration (incl. amortized flush) | "
         f"median call {np.median(per):.3f} ms, flush call max {per.max():.1f} ms | close {t_close * 1e3:.0f} ms | "
         f"file {size / 1e6:.1f} MB ({size / iters / 1e3:.1f} kB/it) | read {rows} rows in {t_read:.2f} s"
     )
@@ -63,5 +62,4 @@ if __name__ == "__main__":
     flush_every = int(sys.argv[2]) if len(sys.argv) > 2 else 10
     torch.set_num_threads(1)
     print(f"{N} members x {M} metrics, {iters} iterations, flush_every={flush_every}")
-    for writer in ("record_batch", "send_columns"):
-        run(writer, iters, flush_every)
+    run(iters, flush_every)

@@ -1,0 +1,51 @@
+"""The recipes that ship with the package (``pbrl recipes``), found by name.
+
+A recipe is named by its path under the package's ``configs/`` without ``.yaml``
+(``ppo/humanoid``, ``sac/pendulum_cpu``...). ``pbrl train ppo/pendulum`` works from any folder,
+and ``pbrl recipes show ppo/humanoid > my.yaml`` copies one out to edit.
+"""
+
+from __future__ import annotations
+
+import difflib
+from importlib import resources
+from pathlib import Path
+
+from pbrl_torchrl.recipes.config import ConfigError
+
+__all__ = ["recipes_root", "recipe_names", "recipe_path", "resolve_config_path"]
+
+
+def recipes_root() -> Path:
+    return Path(str(resources.files("pbrl_torchrl") / "configs"))
+
+
+def recipe_names(kind: str | None = None) -> list[str]:
+    """Every shipped recipe (``algorithm/task``), sorted; ``kind="protocols"`` lists the protocols."""
+    root = recipes_root()
+    names = sorted(str(p.relative_to(root).with_suffix("")) for p in root.glob("*/*.yaml"))
+    if kind is None:
+        return [n for n in names if not n.startswith("protocols/")]
+    return [n for n in names if n.startswith(f"{kind}/")]
+
+
+def recipe_path(name: str) -> Path:
+    """The file of a shipped recipe; an unknown name names the closest one."""
+    name = name.removesuffix(".yaml")
+    path = recipes_root() / f"{name}.yaml"
+    if ".." in Path(name).parts or not path.is_file():
+        everything = recipe_names() + recipe_names("protocols")
+        close = difflib.get_close_matches(name, everything, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"no recipe {name!r}{hint}; `pbrl recipes` lists them")
+    return path
+
+
+def resolve_config_path(config: str) -> Path:
+    """A path that exists as given, else a shipped recipe of that name (``ppo/pendulum``), else the
+    path as given (the loader then says it does not exist)."""
+    path = Path(config)
+    if path.exists() or ".." in path.parts:
+        return path
+    shipped = recipes_root() / f"{config.removesuffix('.yaml')}.yaml"
+    return shipped if shipped.is_file() else path

@@ -1,0 +1,74 @@
+"""``pbrl config``: the resolved config with every key, its type, default and allowed values.
+
+Read off the typed schema (the config dataclasses), so it cannot drift from what the loader checks
+by type; range checks beyond the type (``> 0``, ``in (0, 1]``) live in the dataclasses' checks and
+are reported when a value breaks them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, Literal, get_args, get_origin
+
+from pbrl_torchrl.recipes.config import RunConfig
+
+__all__ = ["config_rows", "format_config"]
+
+
+def _type_text(tp: Any) -> tuple[str, str]:
+    """(type name, allowed values) of a field type."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "choice", " | ".join(str(a) for a in get_args(tp))
+    if origin is list:
+        return f"list[{_type_text(get_args(tp)[0])[0]}]", ""
+    if origin is dict or tp is dict:
+        return "mapping", ""
+    return getattr(tp, "__name__", str(tp)), "true | false" if tp is bool else ""
+
+
+def config_rows(cfg: RunConfig) -> list[tuple[str, str, str, str, str]]:
+    """(key, value, type, default, allowed) for every leaf key of ``cfg``."""
+    rows = []
+
+    def walk(obj: Any, default: Any, prefix: str) -> None:
+        hints = typing.get_type_hints(type(obj))
+        for f in dataclasses.fields(obj):
+            value, base = getattr(obj, f.name), getattr(default, f.name)
+            key = f"{prefix}{f.name}"
+            if f.name == "plugin_sections":  # shown like the built-in sections: td3.batch_size, ...
+                for name, section in value.items():
+                    walk(section, type(section)(), f"{name}.")
+                continue
+            if dataclasses.is_dataclass(value):
+                walk(value, base, key + ".")
+                continue
+            kind, allowed = _type_text(hints[f.name])
+            rows.append((key, _show(value), kind, _show(base), allowed))
+
+    walk(cfg, RunConfig(), "")
+    return rows
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_show(v)}" for k, v in value.items()) + "}" if value else "{}"
+    if dataclasses.is_dataclass(value):
+        return _show(dataclasses.asdict(value))
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+def format_config(cfg: RunConfig, changed_only: bool = False) -> str:
+    """A fixed-width table; rows whose value differs from the default are marked with ``*``."""
+    rows = config_rows(cfg)
+    if changed_only:
+        rows = [r for r in rows if r[1] != r[3]]
+    header = ("key", "value", "type", "default", "allowed")
+    widths = [max(len(header[i]), *(len(r[i]) for r in rows)) if rows else len(header[i]) for i in range(4)]
+    lines = ["  " + "  ".join(h.ljust(w) for h, w in zip(header, widths)) + "  " + header[4]]
+    for r in rows:
+        mark = "*" if r[1] != r[3] else " "
+        lines.append(f"{mark} " + "  ".join(c.ljust(w) for c, w in zip(r, widths)) + "  " + r[4])
+    lines.append(f"(* = differs from the default; algorithm in use: {cfg.algorithm}; its section is {cfg.algorithm}.*)")
+    return "\n".join(lines)
