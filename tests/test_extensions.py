@@ -100,3 +100,13 @@ def test_every_builtin_module_registers_what_the_table_says(registry):
     for name in registry.builtin:
         entry = registry.get(name)  # imports the module named in the table
         assert entry.name == name
+
+
+def test_architecture_page_shows_the_example_files_as_they_are():
+    import re
+
+    page = (EXT.parents[1] / "docs" / "architecture.md").read_text()
+    shown = dict(re.findall(r"<!-- example: (\S+) -->\n```python\n(.*?)```", page, flags=re.S))
+    assert set(shown) == {"td3.py", "explore.py", "point_mass.py", "jsonl_logger.py"}
+    for name, code in shown.items():
+        assert code == (EXT / name).read_text(), name

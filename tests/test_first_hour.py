@@ -54,7 +54,8 @@ def test_config_prints_every_key_with_type_default_and_choices(capsys):
     rows = {line[2:].split()[0]: line for line in out.splitlines()[1:-1]}
     assert set(rows) == {k for k in _leaf_keys(config_to_dict(load_config(None)))}
     assert rows["population.size"].startswith("*") and " 8 " in rows["population.size"] and " int " in rows["population.size"]
-    assert "ppo | sac | ddpg" in rows["algorithm"] and "perturb | resample | dexpbt" in rows["population.mutation"]
+    assert "ddpg | ppo | sac" in rows["algorithm"] and "dexpbt | perturb | resample" in rows["population.mutation"]
+    assert "csv" in rows["train.logger"] and "rerun" in rows["train.logger"] and "cuda:<n>" in rows["env.device"] and "gym:<id>" in rows["env.name"]
     assert main(["config", "ppo/pendulum", "population.size=8", "--yaml"]) == 0
     dumped = yaml.safe_load(capsys.readouterr().out)
     assert dumped == config_to_dict(load_config(ROOT / "configs/ppo/pendulum.yaml", ["population.size=8"]))
@@ -89,7 +90,8 @@ def test_describe_with_a_fitness():
 
 def test_readback_of_a_resumed_run_reads_every_segment(tmp_path):
     assert main(["train", "ppo/pendulum", *TINY, f"train.run_dir={tmp_path}", "name=r", "train.checkpoint_every=1"]) == 0
-    resume(tmp_path / "r", ["train.total_env_steps=256"])
+    resume(tmp_path / "r", ["train.total_env_steps=512"])
+    assert (tmp_path / "r" / "run.1.rrd").exists()
     for path in (tmp_path / "r", tmp_path / "r" / "run.rrd"):
         df = read_member_scalars(path)
         assert sorted(df[(df.metric == "lr") & (df.member == 0)].iteration) == [1, 2, 3, 4], path

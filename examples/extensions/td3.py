@@ -11,9 +11,8 @@ from pbrl_torchrl.recipes.builders import apply_space_overrides, env_dims, initi
 
 @dataclass
 class TD3Config(DDPGSettings):
-    """DDPG's settings with TD3's choices as defaults, plus the rollout horizon the loop needs."""
+    """DDPG's settings with TD3's choices as defaults (a subclass only changes defaults)."""
 
-    horizon: int = 1
     double_q: bool = True
     target_policy_smoothing: bool = True
     policy_noise: float = 0.2

@@ -1,8 +1,9 @@
 """The non-mutated settings of each algorithm, declared once and checked once.
 
-These dataclasses are both the algorithms' constructor arguments and (with the rollout horizon
-added in :mod:`pbrl_torchrl.recipes.config`) the ``ppo:`` / ``sac:`` / ``ddpg:`` sections of a
-recipe. This module imports nothing heavy (no torch, no TorchRL) on purpose: a recipe is validated
+These dataclasses are both the algorithms' constructor arguments and the ``ppo:`` / ``sac:`` /
+``ddpg:`` sections of a recipe (a plugin algorithm's section subclasses one of them, or
+:class:`AlgorithmSettings`). Every field is declared once: a subclass only redeclares a field to
+change its default. This module imports nothing heavy (no torch, no TorchRL) on purpose: a recipe is validated
 with it before the seconds-long framework imports, so a typo is reported at once.
 
 Every check runs in ``__post_init__`` and raises ``ValueError("<field> ...")``; the config layer
@@ -18,7 +19,7 @@ from typing import Literal
 Activation = Literal["elu", "relu", "tanh"]
 LossType = Literal["l2", "l1", "smooth_l1"]
 
-__all__ = ["PPOSettings", "OffPolicySettings", "SACSettings", "DDPGSettings", "Activation", "LossType"]
+__all__ = ["AlgorithmSettings", "PPOSettings", "OffPolicySettings", "SACSettings", "DDPGSettings", "Activation", "LossType"]
 
 
 def _finite(name: str, value: float) -> None:
@@ -56,34 +57,52 @@ def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
 
 
 @dataclass
-class PPOSettings:
-    """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
+class AlgorithmSettings:
+    """What every population algorithm has: its rollout length and network, discount, gradient
+    clipping and input/reward scaling. Subclasses change defaults by redeclaring a field."""
 
-    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
+    horizon: int = 1  # env steps per member env per iteration (the training loop's rollout length)
+    epochs: int = 4  # optimisation passes per iteration (PPO: over the batch; off-policy: gradient steps)
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
     activation: Activation = "elu"
     gamma: float = 0.99
+    max_grad_norm: float = 0.0  # 0 = no clipping (off-policy); otherwise per member
+    normalize_observations: bool = True
+    reward_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        _positive("horizon", self.horizon)
+        _positive("epochs", self.epochs)
+        _hidden("hidden", self.hidden)
+        _choice("activation", self.activation, ("elu", "relu", "tanh"))
+        _in_range("gamma", self.gamma, 0, 1, low_open=True)
+        _non_negative("max_grad_norm", self.max_grad_norm)
+        _positive("reward_scale", self.reward_scale)
+
+
+@dataclass
+class PPOSettings(AlgorithmSettings):
+    """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
+
+    horizon: int = 32
+    hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
     gae_lambda: float = 0.95
     clip_epsilon: float = 0.2
     critic_coeff: float = 1.0
     loss_critic_type: LossType = "l2"
-    epochs: int = 4
     minibatch_size: int = 256  # per member
     max_grad_norm: float = 1.0
     initial_lr: float = 5e-4
     lr_factor: float = 1.5
     min_lr: float = 1e-6
     max_lr: float = 1e-2
-    normalize_observations: bool = True
     normalize_advantage: bool = True
-    reward_scale: float = 1.0
 
     def __post_init__(self) -> None:
-        _hidden("hidden", self.hidden)
-        _choice("activation", self.activation, ("elu", "relu", "tanh"))
+        super().__post_init__()
         _choice("loss_critic_type", self.loss_critic_type, ("l2", "l1", "smooth_l1"))
-        _in_range("gamma", self.gamma, 0, 1, low_open=True)
         _in_range("gae_lambda", self.gae_lambda, 0, 1)
-        for name in ("epochs", "minibatch_size", "clip_epsilon", "max_grad_norm", "reward_scale"):
+        for name in ("minibatch_size", "clip_epsilon", "max_grad_norm"):
             _positive(name, getattr(self, name))
         _non_negative("critic_coeff", self.critic_coeff)
         for name in ("min_lr", "initial_lr", "max_lr", "lr_factor"):
@@ -95,37 +114,28 @@ class PPOSettings:
 
 
 @dataclass
-class OffPolicySettings:
+class OffPolicySettings(AlgorithmSettings):
     """Non-mutated settings shared by PBRL-SAC and PBRL-DDPG (the paper's Table II defaults)."""
 
     hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
-    activation: Activation = "elu"
     batch_size: int = 4096  # per member, per gradient step
     buffer_size: int = 1_000_000  # transitions per member
-    epochs: int = 4  # gradient steps per collected batch
-    gamma: float = 0.99
     n_step: int = 3
     tau: float = 0.05
     warmup_steps: int = 32  # per-env steps of uniform random actions; updates start after them
-    max_grad_norm: float = 0.0  # 0 = no clipping; otherwise per member and per network
-    normalize_observations: bool = True
     loss_function: LossType = "l2"
-    reward_scale: float = 1.0
     final_obs_fraction: float = 0.02  # side ring for final observations of truncated steps (fraction of buffer_size)
     checkpoint_replay: bool = True  # save the replay contents in checkpoints (large: see docs/offpolicy.md)
     metrics_batch: int = 256  # samples per member for the q-value / entropy diagnostics
 
     def __post_init__(self) -> None:
-        _hidden("hidden", self.hidden)
-        _choice("activation", self.activation, ("elu", "relu", "tanh"))
+        super().__post_init__()
         _choice("loss_function", self.loss_function, ("l2", "l1", "smooth_l1"))
-        for name in ("batch_size", "buffer_size", "epochs", "n_step", "reward_scale", "metrics_batch"):
+        for name in ("batch_size", "buffer_size", "n_step", "metrics_batch"):
             _positive(name, getattr(self, name))
-        _in_range("gamma", self.gamma, 0, 1, low_open=True)
         _in_range("tau", self.tau, 0, 1, low_open=True)
         _in_range("final_obs_fraction", self.final_obs_fraction, 0, 1, low_open=True)
         _non_negative("warmup_steps", self.warmup_steps)
-        _non_negative("max_grad_norm", self.max_grad_norm)
 
 
 @dataclass

@@ -22,7 +22,7 @@ from typing import Any, Literal, get_args, get_origin
 import yaml
 
 from pbrl_torchrl.errors import PbrlError
-from pbrl_torchrl.objectives.settings import DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
+from pbrl_torchrl.objectives.settings import AlgorithmSettings, DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
 from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS
 
 
@@ -72,40 +72,9 @@ class PopulationConfig:
     hyperparameters: dict[str, HyperparameterRange] = field(default_factory=dict)  # overrides of the space
 
 
-@dataclass
-class PPOConfig(PPOSettings):
-    """The ``ppo:`` section: every :class:`PPOSettings` field, plus the rollout horizon the loop uses."""
-
-    horizon: int = 32  # env steps per member env per iteration
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not self.horizon > 0:
-            raise ValueError(f"horizon must be > 0, got {self.horizon}")
-
-
-@dataclass
-class SACConfig(SACSettings):
-    """The ``sac:`` section: every :class:`SACSettings` field, plus the rollout horizon."""
-
-    horizon: int = 1  # env steps per member env per iteration
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not self.horizon > 0:
-            raise ValueError(f"horizon must be > 0, got {self.horizon}")
-
-
-@dataclass
-class DDPGConfig(DDPGSettings):
-    """The ``ddpg:`` section: every :class:`DDPGSettings` field, plus the rollout horizon."""
-
-    horizon: int = 1  # env steps per member env per iteration
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not self.horizon > 0:
-            raise ValueError(f"horizon must be > 0, got {self.horizon}")
+# The algorithm sections are the algorithms' settings (one declaration per field; the names below
+# are what recipes and plugins have called them).
+PPOConfig, SACConfig, DDPGConfig = PPOSettings, SACSettings, DDPGSettings
 
 
 @dataclass
@@ -226,8 +195,9 @@ class RunConfig:
     def _validate_algorithm(self) -> None:
         k = self.env.envs_per_member
         c = self.algorithm_settings
-        if not isinstance(getattr(c, "horizon", None), int):
-            raise ConfigError(f"{self.algorithm}: its config class {type(c).__name__} needs an int field 'horizon'")
+        if not isinstance(c, AlgorithmSettings):
+            raise ConfigError(f"{self.algorithm}: its config class {type(c).__name__} must subclass AlgorithmSettings "
+                              "(pbrl_torchrl.objectives.settings), which gives the loop its horizon")
         if isinstance(c, PPOSettings):
             p = c
             frames = k * p.horizon

@@ -45,10 +45,24 @@ def config_rows(cfg: RunConfig) -> list[tuple[str, str, str, str, str]]:
                 walk(value, base, key + ".")
                 continue
             kind, allowed = _type_text(hints[f.name])
-            rows.append((key, _show(value), kind, _show(base), allowed))
+            rows.append((key, _show(value), kind, _show(base), _choices(key) or allowed))
 
     walk(cfg, RunConfig(), "")
     return rows
+
+
+def _choices(key: str) -> str:
+    """The allowed values of the string keys that name a registered thing (or a device)."""
+    from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS, TASKS
+
+    registries = {"algorithm": ALGORITHMS, "population.mutation": MUTATIONS, "train.logger": LOGGERS}
+    if key in registries:
+        return " | ".join(registries[key].names())
+    if key == "env.name":
+        return " | ".join(TASKS.names()) + " | gym:<id> | dmc:<domain>-<task>"
+    if key == "env.device":
+        return "cpu | cuda | cuda:<n> | mps"
+    return ""
 
 
 def _show(value: Any) -> str:
