@@ -9,7 +9,7 @@ import subprocess
 import sys
 import typing
 from pathlib import Path
-from typing import Literal, get_args, get_origin
+from typing import Literal, get_origin
 
 import pytest
 

@@ -6,9 +6,11 @@ import math
 from typing import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
+
+from pbrl_torchrl.population.layout import by_member
 
 ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh}
 
@@ -32,6 +34,28 @@ class FixedVarianceHead(nn.Module):
 
     def forward(self, loc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return loc, self.variance.sqrt().expand_as(loc)
+
+
+class PopulationPolicy(TensorDictModuleBase):
+    """Base of the collection policies: reads ``observation`` ``[n * k, obs]`` (member blocks) or
+    ``[n, k, obs]`` and hands each member's rows, normalized with that member's statistics, to the
+    subclass's ``forward``. Holds the population by reference, not as a submodule, so the policy
+    always acts with the live stacked weights (an exploit needs no weight sync)."""
+
+    in_keys = ["observation"]
+
+    def __init__(self, algo, deterministic: bool = False) -> None:
+        super().__init__()
+        self._algo = [algo]  # a list: not registered as a submodule
+        self.deterministic = deterministic
+
+    @property
+    def algo(self):
+        return self._algo[0]
+
+    def member_observations(self, obs: torch.Tensor) -> torch.Tensor:
+        """``[n, k * ..., obs]``, normalized with each member's running statistics."""
+        return self.algo.normalizer.normalize(by_member(obs, self.algo.num_members))
 
 
 def finite_actions(action: torch.Tensor) -> torch.Tensor:

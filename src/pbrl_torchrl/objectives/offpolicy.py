@@ -14,7 +14,6 @@ from typing import Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.modules import ValueOperator
 
@@ -22,13 +21,13 @@ from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import finite_actions, make_mlp
+from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
 from pbrl_torchrl.objectives.faults import MemberFaults
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.settings import OffPolicySettings
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
-from pbrl_torchrl.population.layout import as_member_major, by_member
+from pbrl_torchrl.population.layout import as_member_major
 
 __all__ = ["OffPolicySettings", "OffPolicyPolicy", "OffPolicyPopulation", "make_q_critic", "soft_update_"]
 
@@ -60,33 +59,25 @@ def soft_update_(pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float)
         torch._foreach_lerp_(list(targets), list(online), tau)
 
 
-class OffPolicyPolicy(TensorDictModuleBase):
+class OffPolicyPolicy(PopulationPolicy):
     """Collection policy: per-member normalization and vmapped actor, exploration outside ``vmap``.
 
-    Reads ``observation`` flat ``[n * k, obs]`` (member blocks) or ``[n, k, obs]`` and writes
-    ``action`` in the same layout. During warm-up (fewer than ``warmup_steps`` per-env steps stored)
-    actions are uniform in ``[-1, 1]``; counted in stored steps, so with ``horizon > 1`` the warm-up
-    is rounded up to whole collector batches.
+    Writes ``action`` in the layout of ``observation``. During warm-up (fewer than ``warmup_steps``
+    per-env steps stored) actions are uniform in ``[-1, 1]``; counted in stored steps, so with
+    ``horizon > 1`` the warm-up is rounded up to whole collector batches.
     """
 
-    in_keys = ["observation"]
     out_keys = ["action"]
-
-    def __init__(self, algo: "OffPolicyPopulation", deterministic: bool = False) -> None:
-        super().__init__()
-        self._algo = [algo]  # a list: the policy does not register the population as a submodule
-        self.deterministic = deterministic
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        algo = self._algo[0]
+        algo = self.algo
         obs = tensordict.get("observation")
         lead = obs.shape[:-1]
         if not self.deterministic and algo.in_warmup:
             action = uniform_actions((*lead, algo.action_dim), generator=algo.generator, device=obs.device, dtype=obs.dtype)
         else:
-            member_obs = by_member(obs, algo.num_members)
-            action = algo.act(algo.normalizer.normalize(member_obs), deterministic=self.deterministic)
+            action = algo.act(self.member_observations(obs), deterministic=self.deterministic)
             action = finite_actions(action.reshape(*lead, -1))  # a failed member must not break its envs
         tensordict.set("action", action)
         return tensordict

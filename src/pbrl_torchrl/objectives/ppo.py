@@ -13,7 +13,6 @@ from typing import Mapping
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.modules import IndependentNormal
 from torchrl.objectives import ClipPPOLoss
@@ -22,14 +21,14 @@ from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import copy_member_params_, finite_actions, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
+from pbrl_torchrl.modules.policy import PopulationPolicy, copy_member_params_, finite_actions, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.faults import MemberFaults
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
-from pbrl_torchrl.population.layout import as_member_major, by_member
+from pbrl_torchrl.population.layout import as_member_major
 
 
 def ppo_hyperparameter_space(
@@ -53,7 +52,7 @@ def ppo_hyperparameter_space(
     )
 
 
-class PopulationGaussianPolicy(TensorDictModuleBase):
+class PopulationGaussianPolicy(PopulationPolicy):
     """Collection policy: per-member normalization, vmapped actor mean, fixed-variance sampling.
 
     Reads ``observation`` shaped ``[n, k, obs]`` or flat ``[n * k, obs]`` (member blocks) and writes
@@ -61,21 +60,13 @@ class PopulationGaussianPolicy(TensorDictModuleBase):
     ``vmap`` so each member and env gets independent noise.
     """
 
-    in_keys = ["observation"]
     out_keys = ["action", "action_log_prob", "loc"]
-
-    def __init__(self, ppo: "PopulationPPO", deterministic: bool = False) -> None:
-        super().__init__()
-        self._ppo = [ppo]  # a list, so the policy does not register the population as a submodule
-        self.deterministic = deterministic
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        ppo = self._ppo[0]
         obs = tensordict.get("observation")
         lead = obs.shape[:-1]
-        member_obs = by_member(obs, ppo.num_members)
-        loc, scale = ppo.actor_mean_and_scale(ppo.normalizer.normalize(member_obs))
+        loc, scale = self.algo.actor_mean_and_scale(self.member_observations(obs))
         dist = IndependentNormal(loc, scale)
         # a failed member's NaN must not reach the simulator (its log-probs stay NaN: only its own update sees them)
         action = finite_actions(loc if self.deterministic else dist.sample())
