@@ -85,6 +85,7 @@ class MujocoBatchEnv(EnvBase):
         self.mj_model = build_model(task)
         self.physics = MjBatchBackend(self.mj_model, num_envs, nthread, task.data_fields)
         pdev = self.physics.device
+        task.num_envs = num_envs  # tasks size their per-env buffers in setup()
         task.setup(self.mj_model, pdev)
         self.dt = float(self.mj_model.opt.timestep) * self.frame_skip
         self._init_action_map()
@@ -136,7 +137,7 @@ class MujocoBatchEnv(EnvBase):
         self.observation_spec = Composite(
             observation=Unbounded(shape=(*bs, obs_dim), dtype=torch.float32, device=dev),
             reward_terms=Composite({k: scalar() for k in self.task.reward_terms}, shape=bs, device=dev),
-            info=Composite(unstable=flag(), shape=bs, device=dev),
+            info=Composite(unstable=flag(), **{k: scalar() for k in self.task.info_keys}, shape=bs, device=dev),
             # running return and length of the current episode (as RewardSum / StepCounter give),
             # kept by the env so that a checkpoint of the env holds them
             episode_reward=scalar(),
@@ -219,7 +220,7 @@ class MujocoBatchEnv(EnvBase):
         """Everything the next steps depend on, as plain tensors (for run checkpoints): the physics
         integration state, episode counters and returns, the last observation, the reset-noise
         generator, and the task's own state if it has any (``task.state_dict()``)."""
-        task_state = self.task.state_dict() if hasattr(self.task, "state_dict") else None
+        task_state = self.task.state_dict()
         return {
             "physics": self.physics.get_state(),
             "step_count": self._step_count.clone(),
@@ -336,7 +337,7 @@ class MujocoBatchEnv(EnvBase):
             "terminated": col(terminated),
             "truncated": col(truncated),
             "done": col(terminated | truncated),
-            "info": {"unstable": col(unstable)},
+            "info": {"unstable": col(unstable), **self._task_info()},
             "episode_reward": col(self._episode_return.to(torch.float32)),
             "step_count": col(self._step_count.clone()),  # a copy: the auto-reset zeroes the live counter
         }
@@ -347,8 +348,15 @@ class MujocoBatchEnv(EnvBase):
             out = out.consolidate().to(self.device, non_blocking=True)  # one transfer for every leaf
         return out
 
+    def _task_info(self) -> dict[str, torch.Tensor]:
+        if not self.task.info_keys:
+            return {}
+        info = self.task.info(self.physics.views)
+        return {k: info[k].to(torch.float32).reshape(*self.batch_size, 1) for k in self.task.info_keys}
+
     def _reset_output(self, env_ids: torch.Tensor | None) -> TensorDictBase:
         """Reset-style output; the observation is recomputed only for ``env_ids`` (all if None)."""
+        self.task.observed_ids = env_ids  # tasks with per-env buffers read these rows
         if env_ids is None:
             obs = self.task.observation(self.physics.views)
         else:  # the others still hold their last output's observation

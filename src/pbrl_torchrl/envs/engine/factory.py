@@ -15,7 +15,10 @@ _ENV_ARGS = frozenset(inspect.signature(MujocoBatchEnv.__init__).parameters) - {
 
 
 def task_env_factory(task_cls: type[Task]) -> Callable[..., MujocoBatchEnv]:
-    """A factory taking ``num_envs``, ``device``, ``seed``, MujocoBatchEnv's options and the task's fields."""
+    """A factory taking ``num_envs``, ``device``, ``seed``, MujocoBatchEnv's options and the task's fields.
+
+    The one way every built-in task becomes an env: the env class is the task's ``env_class``
+    (``MujocoBatchEnv``, or ``ManipulationEnv`` for manipulation tasks)."""
 
     def factory(*, num_envs: int, device: str | torch.device = "cpu", seed: int | None = None, **kwargs) -> MujocoBatchEnv:
         env_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in _ENV_ARGS}
@@ -33,7 +36,8 @@ def task_env_factory(task_cls: type[Task]) -> Callable[..., MujocoBatchEnv]:
         task = task_cls(**kwargs)
         for name, value in overrides.items():
             setattr(task, name, value)
-        return MujocoBatchEnv(task, num_envs, device=device, seed=seed, **env_kwargs)
+        env_class = getattr(task_cls, "env_class", None) or MujocoBatchEnv
+        return env_class(task, num_envs, device=device, seed=seed, **env_kwargs)
 
     factory.__name__ = f"make_{task_cls.__name__}"
     factory.__doc__ = f"Builds a MujocoBatchEnv running {task_cls.__name__}."

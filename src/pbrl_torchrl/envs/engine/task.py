@@ -39,6 +39,13 @@ class Task(abc.ABC):
             ``"cfrc_ext"`` makes the engine run ``mj_rnePostConstraint`` after every step, as
             gymnasium does; it reads zero right after a reset or ``set_physics_state``.
         reward_terms: names of the terms :meth:`reward` returns (exposed as ``("reward_terms", name)``).
+        info_keys: names of the extra per-env floats :meth:`info` returns (exposed as
+            ``("info", name)``, logged per member and at episode ends, e.g. ``success``).
+        state_keys: per-env task buffers (attributes of the task, ``(B, ...)`` tensors) that
+            :meth:`state_dict` saves with the env's state, so a resumed run continues exactly.
+
+    What the package needs to know about a task beyond this (its success key, its deployment
+    variant) is declared where it registers: ``register_env(name, success_key=..., deployment=...)``.
     """
 
     frame_skip: int = 1
@@ -46,6 +53,10 @@ class Task(abc.ABC):
     action_mode: ActionMode = "ctrlrange"
     data_fields: ClassVar[tuple[str, ...]] = ()
     reward_terms: ClassVar[tuple[str, ...]] = ()
+    info_keys: ClassVar[tuple[str, ...]] = ()
+    state_keys: ClassVar[tuple[str, ...]] = ()
+    num_envs: int = 0  # set by the env before setup(), so tasks can size their per-env buffers
+    observed_ids: torch.Tensor | None = None  # set by the env: the rows a partial-reset observation is for
 
     # -- model -----------------------------------------------------------------------------
     @abc.abstractmethod
@@ -74,6 +85,18 @@ class Task(abc.ABC):
         self, s: State, pre: Any, action: torch.Tensor, dt: float
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Returns ``(reward (B,), {term name: (B,)})``; ``action`` is the policy's action as float64."""
+
+    def info(self, s: State) -> dict[str, torch.Tensor]:
+        """``{key: (B,)}`` for every name in ``info_keys`` (after the step's reward and termination)."""
+        return {}
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k).clone() for k in self.state_keys}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        for k in self.state_keys:
+            if k in state:  # a buffer added after the checkpoint was written keeps its reset value
+                setattr(self, k, state[k].clone())
 
     def terminated(self, s: State) -> torch.Tensor:
         """``(B,)`` bool: the episode ended in a terminal state (not a time limit)."""

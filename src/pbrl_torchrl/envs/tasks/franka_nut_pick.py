@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 import mujoco
 import torch
 
-from pbrl_torchrl.envs.engine.task import State
+from pbrl_torchrl.envs.engine import State, task_env_factory
 from pbrl_torchrl.envs.registry import register_env
-from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationEnv, ManipulationTask
+from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationTask
 from pbrl_torchrl.envs.tasks.manipulation.rotations import (
     axis_angle_to_quat,
     mat_to_quat,
@@ -431,10 +431,13 @@ class FrankaNutPickTask(ManipulationTask):
             fr[env_ids] = vals.to(fr.dtype)
 
 
-def make_franka_env(*, num_envs: int, device="cpu", seed=None, plai: bool = True, nthread=None, batch_shape=None, **kwargs):
+_make_franka_base = task_env_factory(FrankaNutPickTask)
+
+
+def make_franka_env(*, plai: bool = True, **kwargs):
     """``franka_nut_pick`` env; with ``plai=True`` (default) wrapped in the PLAI action transform."""
-    task = FrankaNutPickTask(**kwargs)
-    env = ManipulationEnv(task, num_envs, device=device, seed=seed, nthread=nthread, batch_shape=batch_shape)
+    env = _make_franka_base(**kwargs)
+    task = env.task
     if plai:
         from torchrl.envs import TransformedEnv
 

@@ -15,7 +15,6 @@ difficulty row 0..num_levels-1) and ``("info", "terrain_type")``.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.resources
 import math
 from dataclasses import dataclass, field
@@ -23,12 +22,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from torchrl.data import Unbounded
 
-from pbrl_torchrl.envs.engine import State, Task
-from pbrl_torchrl.envs.engine.env import MujocoBatchEnv
-from pbrl_torchrl.envs.engine.factory import _ENV_ARGS
+from pbrl_torchrl.envs.engine import State, Task, task_env_factory
 from pbrl_torchrl.envs.engine.task import ActionMode
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.terrain import TERRAIN_TYPES, Terrain, TerrainConfig, generate_terrain
@@ -141,7 +136,9 @@ class QuadrupedTerrainTask(Task):
 
     data_fields = ("sensordata", "actuator_force")
     reward_terms = REWARD_TERMS
-    num_envs: int = 0  # set by the env before setup
+    info_keys = ("terrain_level", "terrain_type")
+    state_keys = ("terrain_level", "terrain_type", "origin", "commands", "heading_target", "actions", "last_actions",
+                  "last_dof_vel", "feet_air_time", "last_contacts", "steps", "distance", "_started")
 
     def __post_init__(self) -> None:
         if isinstance(self.terrain, dict):
@@ -237,18 +234,13 @@ class QuadrupedTerrainTask(Task):
         self.distance = torch.zeros(B, **f64)
         self._started = torch.zeros(B, dtype=torch.bool, device=device)
         self._gen: torch.Generator | None = None
-        self._obs_ids: torch.Tensor | None = None
 
-    STATE_KEYS = ("terrain_level", "terrain_type", "origin", "commands", "heading_target", "actions", "last_actions",
-                  "last_dof_vel", "feet_air_time", "last_contacts", "steps", "distance", "_started")
+    def info(self, s: State) -> dict[str, torch.Tensor]:
+        return {"terrain_level": self.terrain_level, "terrain_type": self.terrain_type}
 
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """Per-env task state (levels, commands, air times, ...) for ``MujocoBatchEnv.env_state``."""
-        return {k: getattr(self, k).clone() for k in self.STATE_KEYS}
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        for k in self.STATE_KEYS:
-            setattr(self, k, state[k].clone())
+    @property
+    def mean_terrain_level(self) -> float:
+        return float(self.terrain_level.to(torch.float64).mean())
 
     def _update_origin(self, ids: torch.Tensor) -> None:
         ox, oy = self.terrain_map.tile_origin(self.terrain_level[ids].to(torch.float64), self.terrain_type[ids].to(torch.float64))
@@ -315,7 +307,7 @@ class QuadrupedTerrainTask(Task):
 
     def observation(self, s: State) -> torch.Tensor:
         b = s["qpos"].shape[0]
-        ids = slice(None) if b == self.num_envs else self._obs_ids  # the engine's partial-reset output
+        ids = slice(None) if b == self.num_envs else self.observed_ids  # the engine's partial-reset output
         k = self.kinematics(s)
         sc = self.obs_scales
         heights = (s["qpos"][:, 2:3] - self.height_offset - self.height_scan(s["qpos"])).clamp(-1, 1)
@@ -390,7 +382,7 @@ class QuadrupedTerrainTask(Task):
 
     def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
         """Per-env reset: curriculum, spawn pose, commands, task state, friction/mass randomization."""
-        self._gen, self._obs_ids, ids, n = generator, env_ids, env_ids, env_ids.numel()
+        self._gen, ids, n = generator, env_ids, env_ids.numel()
         if self.curriculum:
             done = ids[self._started[ids]]
             if done.numel():
@@ -415,45 +407,8 @@ class QuadrupedTerrainTask(Task):
             physics.set_const(ids)
 
 
-class QuadrupedTerrainEnv(MujocoBatchEnv):
-    """MujocoBatchEnv that also outputs ``("info", "terrain_level")`` and ``("info", "terrain_type")``."""
-
-    def __init__(self, task: QuadrupedTerrainTask, num_envs: int, **kwargs) -> None:
-        task.num_envs = num_envs
-        super().__init__(task, num_envs, **kwargs)
-
-    def _make_specs(self, obs_dim: int) -> None:
-        super()._make_specs(obs_dim)
-        for k in ("terrain_level", "terrain_type"):
-            self.observation_spec["info", k] = Unbounded(shape=(*self.batch_size, 1), dtype=torch.float32, device=self.device)
-
-    def _output(self, *args) -> TensorDictBase:
-        out = super()._output(*args)
-        for k in ("terrain_level", "terrain_type"):
-            v = getattr(self.task, k).to(torch.float32).reshape(*self.batch_size, 1)
-            out.set(("info", k), v.to(out.device))
-        return out
-
-    def _reset_output(self, env_ids):
-        self.task._obs_ids = env_ids  # the task's per-env state rows for a partial observation
-        return super()._reset_output(env_ids)
-
-    @property
-    def mean_terrain_level(self) -> float:
-        return float(self.task.terrain_level.to(torch.float64).mean())
+make_quadruped_terrain = register_env("quadruped_terrain")(task_env_factory(QuadrupedTerrainTask))
 
 
-@register_env("quadruped_terrain")
-def make_quadruped_terrain(*, num_envs: int, device="cpu", seed=None, **kwargs) -> QuadrupedTerrainEnv:
-    """``make_env("quadruped_terrain", num_envs=..., [env options], [QuadrupedTerrainTask fields])``."""
-    env_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in _ENV_ARGS}
-    known = {f.name for f in dataclasses.fields(QuadrupedTerrainTask)}
-    unknown = sorted(set(kwargs) - known)
-    if unknown:
-        raise ValueError(f"unknown option(s) {unknown} for QuadrupedTerrainTask; env options: "
-                         f"{sorted(_ENV_ARGS)}, task options: {sorted(known)}")
-    return QuadrupedTerrainEnv(QuadrupedTerrainTask(**kwargs), num_envs, device=device, seed=seed, **env_kwargs)
-
-
-__all__ = ["QuadrupedTerrainTask", "QuadrupedTerrainEnv", "make_quadruped_terrain", "curriculum_update",
+__all__ = ["QuadrupedTerrainTask", "make_quadruped_terrain", "curriculum_update",
            "TERRAIN_TYPES", "go1_xml_path"]

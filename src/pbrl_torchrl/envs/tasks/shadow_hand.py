@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 import mujoco
 import torch
 
-from pbrl_torchrl.envs.engine.task import State
+from pbrl_torchrl.envs.engine import State, task_env_factory
 from pbrl_torchrl.envs.registry import register_env
-from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationEnv, ManipulationTask
+from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationTask
 from pbrl_torchrl.envs.tasks.manipulation.rotations import axis_angle_to_quat, quat_conj, quat_mul, rotation_distance
 
 FINGERTIPS = ("ff", "mf", "rf", "lf", "th")
@@ -230,9 +230,5 @@ class ShadowHandTask(ManipulationTask):
         physics.views["ctrl"][env_ids] = ctrl
 
 
-def make_shadow_hand_env(*, num_envs: int, device="cpu", seed=None, nthread=None, batch_shape=None, **kwargs):
-    """``shadow_hand`` env (a :class:`ManipulationEnv` running :class:`ShadowHandTask`)."""
-    return ManipulationEnv(ShadowHandTask(**kwargs), num_envs, device=device, seed=seed, nthread=nthread, batch_shape=batch_shape)
-
-
+make_shadow_hand_env = task_env_factory(ShadowHandTask)  # a ManipulationEnv running ShadowHandTask
 make_shadow_hand = register_env("shadow_hand", success_key=("info", "consecutive_successes"))(make_shadow_hand_env)

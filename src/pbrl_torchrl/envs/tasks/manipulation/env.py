@@ -9,7 +9,7 @@ The base engine writes the action straight into ``ctrl`` (action dim == ``nu``) 
 - ``control(s)``: every ``ctrl_decimation`` physics substeps, writes ``ctrl`` (e.g. TSI torques);
 - ``post_step(s, generator)``: after the physics, updates per-env task state (success detector,
   goals, observation noise) before observation and reward are computed;
-- ``info_keys`` / ``info(s)``: extra ``("info", key)`` float outputs, e.g. ``success``.
+- (``info_keys`` / ``info(s)`` and ``state_keys``, for every task, are the base ``Task``'s).
 
 Per-env task state lives in ``(B, ...)`` tensors held by the task; ``randomize`` (called on every
 reset with the ids being reset) re-initialises those rows.
@@ -17,11 +17,9 @@ reset with the ids being reset) re-initialises those rows.
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded, Unbounded
+from torchrl.data import Bounded
 
 from pbrl_torchrl.envs.engine.env import MujocoBatchEnv
 from pbrl_torchrl.envs.engine.task import State, Task
@@ -31,17 +29,6 @@ class ManipulationTask(Task):
     action_mode = "unit"
     action_dim: int = 0
     ctrl_decimation: int = 1
-    info_keys: ClassVar[tuple[str, ...]] = ()
-    state_keys: ClassVar[tuple[str, ...]] = ()
-    """Per-env task buffers saved by ``state_dict`` (so ``MujocoBatchEnv.env_state`` resumes them)."""
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {k: getattr(self, k).clone() for k in self.state_keys}
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        for k in self.state_keys:
-            if k in state:  # a buffer added after the checkpoint was written keeps its reset value
-                setattr(self, k, state[k].clone())
 
     def check_action_mode(self) -> None:
         if self.action_mode != "unit":
@@ -56,24 +43,18 @@ class ManipulationTask(Task):
     def post_step(self, s: State, generator: torch.Generator) -> None:
         """Updates per-env task state after the physics of one env step."""
 
-    def info(self, s: State) -> dict[str, torch.Tensor]:
-        return {}
-
 
 class ManipulationEnv(MujocoBatchEnv):
     """:class:`MujocoBatchEnv` running a :class:`ManipulationTask` (see the module docstring)."""
 
     def __init__(self, task: ManipulationTask, num_envs: int, **kwargs) -> None:
         task.check_action_mode()
-        task.num_envs = num_envs  # tasks size their per-env buffers in setup()
         super().__init__(task, num_envs, **kwargs)
 
     def _make_specs(self, obs_dim: int) -> None:
         super()._make_specs(obs_dim)
         bs, dev = self.batch_size, self.device
         self.action_spec = Bounded(-1.0, 1.0, shape=(*bs, self.task.action_dim), dtype=torch.float32, device=dev)
-        for k in self.task.info_keys:
-            self.observation_spec["info", k] = Unbounded(shape=(*bs, 1), dtype=torch.float32, device=dev)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._check_action(tensordict.get("action"))
@@ -90,13 +71,6 @@ class ManipulationEnv(MujocoBatchEnv):
         task.post_step(views, self._generator)
         return self._finish_step(action, pre, unstable)
 
-    def _output(self, obs, reward, terms, terminated, truncated, unstable) -> TensorDictBase:
-        out = super()._output(obs, reward, terms, terminated, truncated, unstable)
-        info = self.task.info(self.physics.views)
-        for k in self.task.info_keys:
-            out.set(("info", k), info[k].to(torch.float32).reshape(*self.batch_size, 1).to(out.device))
-        return out
-
     def _reset_output(self, env_ids: torch.Tensor | None) -> TensorDictBase:
         # Task observations may read per-env task buffers, so always evaluate on the full batch.
         full = self.task.observation(self.physics.views).to(torch.float32)
@@ -109,3 +83,6 @@ class ManipulationEnv(MujocoBatchEnv):
         no = torch.zeros(b, dtype=torch.bool, device=pdev)
         zero = torch.zeros(b, dtype=torch.float64, device=pdev)
         return self._output(obs, None, {k: zero for k in self.task.reward_terms}, no, no, no)
+
+
+ManipulationTask.env_class = ManipulationEnv  # what task_env_factory builds for a manipulation task
