@@ -23,15 +23,16 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--kills", type=int, default=16)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--iterations", type=int, default=200, help="long enough that every kill lands in a live run")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         reference, killed = Path(tmp) / "ref" / "run", Path(tmp) / "killed" / "run"
         start = time.perf_counter()
-        assert run_to_end(reference, resume=False).returncode == 0
-        log = kill_repeatedly(killed, args.kills, seed=args.seed)
-        result = run_to_end(killed, resume=True)
+        assert run_to_end(reference, resume=False, iterations=args.iterations).returncode == 0
+        log = kill_repeatedly(killed, args.kills, seed=args.seed, iterations=args.iterations)
+        result = run_to_end(killed, resume=True, iterations=args.iterations)
         assert result.returncode == 0, result.stderr[-3000:]
-        figures = check_nothing_lost(killed, reference)
+        figures = check_nothing_lost(killed, reference, args.iterations)
         wall = time.perf_counter() - start
     print(f"{log.kills} SIGKILLs ({log.during_startup} the moment a resumed process created its log segment; "
           f"the others {min(log.moments):.1f}-{max(log.moments):.1f} s after start), {wall:.0f} s in all")

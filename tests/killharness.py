@@ -21,25 +21,25 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-ITERATIONS = 16
+ITERATIONS = 16  # CI's run; benchmarks/soak_kills.py trains longer so that every kill lands in a live run
 OVERRIDES = [
     "env.name=halfcheetah", "env.envs_per_member=2", "population.size=4", "ppo.horizon=16", "ppo.minibatch_size=16",
     "ppo.epochs=1", "ppo.hidden=[16,16]", "population.n_start=64", "population.n_evo=64", "train.checkpoint_every=1",
     "train.log_flush_every=1", "train.progress=false", "train.rollout_view=false", "train.threads=1",
-    f"train.total_env_steps={ITERATIONS * 32}",
 ]
 EXPLOIT = re.compile(r"^member \d+ \(fitness")
 
 
-def command(run_dir: Path, resume: bool) -> list[str]:
+def command(run_dir: Path, resume: bool, iterations: int = ITERATIONS) -> list[str]:
     cli = [sys.executable, "-m", "pbrl_torchrl.cli", "train"]
     if resume:
         return cli + ["--resume", str(run_dir)]
-    return cli + [str(ROOT / "configs/ppo/pendulum.yaml"), *OVERRIDES, f"train.run_dir={run_dir.parent}", f"name={run_dir.name}"]
+    return cli + [str(ROOT / "configs/ppo/pendulum.yaml"), *OVERRIDES, f"train.total_env_steps={iterations * 32}",
+                  f"train.run_dir={run_dir.parent}", f"name={run_dir.name}"]
 
 
-def run_to_end(run_dir: Path, resume: bool) -> subprocess.CompletedProcess:
-    return subprocess.run(command(run_dir, resume), cwd=ROOT, capture_output=True, text=True, timeout=600)
+def run_to_end(run_dir: Path, resume: bool, iterations: int = ITERATIONS) -> subprocess.CompletedProcess:
+    return subprocess.run(command(run_dir, resume, iterations), cwd=ROOT, capture_output=True, text=True, timeout=900)
 
 
 @dataclass
@@ -49,7 +49,7 @@ class KillLog:
     moments: list[float] = field(default_factory=list)
 
 
-def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0) -> KillLog:
+def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = ITERATIONS) -> KillLog:
     """Starts the run, SIGKILLs it ``kills`` times (resuming after each), at random moments; every
     third kill waits for the resumed process to create its log segment and kills it right then."""
     rng = random.Random(seed)
@@ -57,7 +57,7 @@ def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0) -> KillLog:
     while log.kills < kills:
         segments_before = set(run_dir.glob("run*.rrd"))
         started = (run_dir / "config.yaml").exists()  # killed before the run folder was written: start it again
-        proc = subprocess.Popen(command(run_dir, resume=started), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(command(run_dir, started, iterations), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         t0 = time.monotonic()
         if log.kills % 3 == 2:  # resume start-up: kill as soon as the new segment exists
             while proc.poll() is None and not (set(run_dir.glob("run*.rrd")) - segments_before) and time.monotonic() - t0 < 120:
@@ -79,11 +79,11 @@ def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0) -> KillLog:
     return log
 
 
-def final_state(run_dir: Path) -> dict:
+def final_state(run_dir: Path, iterations: int = ITERATIONS) -> dict:
     from pbrl_torchrl.checkpoint import CheckpointManager
 
     entry, state = CheckpointManager(run_dir / "checkpoints").load_latest()
-    assert entry["iteration"] == ITERATIONS, entry
+    assert entry["iteration"] == iterations, entry
     return state
 
 
@@ -107,17 +107,17 @@ def assert_same_tree(a, b, where: str = "") -> None:
         assert a == b, f"{where}: {a!r} vs {b!r}"
 
 
-def check_nothing_lost(killed: Path, reference: Path) -> dict:
+def check_nothing_lost(killed: Path, reference: Path, iterations: int = ITERATIONS) -> dict:
     """Every iteration once, the lineage complete, the final state bit-identical; returns figures."""
     from pbrl_torchrl.logging import read_events, read_member_scalars
 
-    a, b = final_state(killed), final_state(reference)
+    a, b = final_state(killed, iterations), final_state(reference, iterations)
     for key in ("algorithm", "pbt", "rng", "env", "env_transforms"):
         assert_same_tree(a[key], b[key], key)
     members, ref_members = read_member_scalars(killed), read_member_scalars(reference)
     for member in range(4):
         its = members[(members.metric == "lr") & (members.member == member)].iteration.tolist()
-        assert its == list(range(1, ITERATIONS + 1)), f"member {member}: iterations {its}"
+        assert its == list(range(1, iterations + 1)), f"member {member}: iterations {its}"
     key = ["metric", "member", "iteration"]
     left = members.sort_values(key).reset_index(drop=True)
     right = ref_members.sort_values(key).reset_index(drop=True)
@@ -128,5 +128,5 @@ def check_nothing_lost(killed: Path, reference: Path) -> dict:
     assert exploits == ref_exploits and exploits, "exploit events in the .rrd differ from the uninterrupted run's"
     lineage = (killed / "lineage.jsonl").read_text().splitlines()
     assert lineage == (reference / "lineage.jsonl").read_text().splitlines()  # the same text (NaN fitness included)
-    return {"iterations": ITERATIONS, "exploit_events": len(exploits), "lineage_rows": len(lineage),
+    return {"iterations": iterations, "exploit_events": len(exploits), "lineage_rows": len(lineage),
             "segments": len(list(killed.glob("run*.rrd")))}
