@@ -115,3 +115,9 @@ def test_export_best_member_of_a_gymnasium_run(tmp_path, capsys):
     assert main(["export", str(tmp_path / "g"), "--member", "best", "--episodes", "2", "--out", str(tmp_path / "best.pt2")]) == 0
     out = capsys.readouterr().out
     assert (tmp_path / "best.pt2").stat().st_size > 0 and '"agent": "best"' in out
+
+
+def test_the_progress_bar_shows_one_labelled_rate(tmp_path, capsys):
+    assert main(["train", "ppo/pendulum", *TINY, "train.total_env_steps=256", "train.progress=true", f"train.run_dir={tmp_path}"]) == 0
+    bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+    assert "population" in bar and "env steps/s" in bar and "step/s" not in bar.replace("env steps/s", ""), bar

@@ -279,8 +279,10 @@ class _Run:
     def _progress_bar(self):
         from tqdm.auto import tqdm
 
-        return tqdm(total=self.total_iterations * self.frames_per_member, initial=self.pbt.env_steps, unit="step",
-                    desc=f"{self.run_dir.name} (env steps per member)", mininterval=2.0)
+        # one rate, labelled, in the postfix: tqdm's own rate would be a second (per-member) one
+        return tqdm(total=self.total_iterations * self.frames_per_member, initial=self.pbt.env_steps, mininterval=2.0,
+                    desc=f"{self.run_dir.name} (env steps per member)",
+                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
 
     def _update_progress(self, progress, seconds: float) -> None:
         fitness = self.pbt.fitness.fitness()
