@@ -18,7 +18,6 @@ def _warn(command: str, text: str) -> None:
 def _train(args: argparse.Namespace) -> int:
     # The config is read and checked before the seconds-long torch/TorchRL imports: a typo is
     # reported at once.
-
     if args.resume is not None:
         overrides = [a for a in [args.config, *args.overrides] if a is not None]
         from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume
