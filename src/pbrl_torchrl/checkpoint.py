@@ -143,7 +143,7 @@ class CheckpointManager:
                 target.unlink(missing_ok=True)
             kept = f"the previous checkpoint {self.directory / listed[-1]} is intact" if listed else "no earlier checkpoint exists"
             raise CheckpointError(f"could not write checkpoint {target}: {err.strerror or err}; {kept}") from None
-        self.remove_unlisted()  # no longer named by the durable manifest: safe to delete
+        self.remove_unlisted({e["file"] for e in keep})  # no longer named by the durable manifest: safe to delete
         return path
 
     def _entries_or_empty(self) -> list[dict]:
@@ -162,12 +162,13 @@ class CheckpointManager:
                 removed.append(tmp)
         return removed + self.remove_unlisted()
 
-    def remove_unlisted(self) -> list[Path]:
+    def remove_unlisted(self, listed: set[str] | None = None) -> list[Path]:
         """Deletes ``ckpt-*.pt`` files the manifest does not list (a kill between a checkpoint's
-        rename and its manifest, or pruning that a kill interrupted)."""
+        rename and its manifest, or pruning that a kill interrupted); ``listed``: the manifest's
+        files when the caller just wrote it."""
         if not self.directory.exists():
             return []
-        listed = {e["file"] for e in self.entries()}
+        listed = {e["file"] for e in self.entries()} if listed is None else listed
         removed = []
         for path in self.directory.glob("ckpt-*.pt"):
             if path.name not in listed:

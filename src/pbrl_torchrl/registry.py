@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -84,10 +84,6 @@ class Registry(Generic[T]):
 
     def meta(self, name: str, key: str, default: Any = None) -> Any:
         return self.get(name).meta.get(key, default)
-
-    def decorator(self) -> Callable[..., Any]:
-        """The ``register`` function to export under a readable name (``register_env``...)."""
-        return self.register
 
 
 # -- the package's extension points --------------------------------------------------------------

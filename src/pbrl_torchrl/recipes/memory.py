@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pbrl_torchrl.objectives.settings import OffPolicySettings
 from pbrl_torchrl.recipes.config import ConfigError, RunConfig
 
 __all__ = ["MemoryEstimate", "available_bytes", "check_env_memory", "check_population_memory", "env_bytes_per_env"]
@@ -89,7 +90,8 @@ def _mlp_params(sizes: list[int]) -> int:
 def population_estimate(cfg: RunConfig, obs_dim: int, action_dim: int) -> MemoryEstimate:
     n, k, s = cfg.population.size, cfg.env.envs_per_member, cfg.algorithm_settings
     hidden = list(s.hidden)
-    if cfg.algorithm == "ppo":
+    off_policy = isinstance(s, OffPolicySettings)  # by the section's type: plugin algorithms are sized too
+    if not off_policy:  # an actor and a state-value critic, as PPO
         params = _mlp_params([obs_dim, *hidden, action_dim]) + _mlp_params([obs_dim, *hidden, 1])
     else:
         actor = _mlp_params([obs_dim, *hidden, 2 * action_dim])
@@ -100,7 +102,7 @@ def population_estimate(cfg: RunConfig, obs_dim: int, action_dim: int) -> Memory
         "networks": n * params * 5 * 4,
         "rollout": frames * (2 * obs_dim + 3 * action_dim + 16) * 4 * 3,
     }
-    if cfg.algorithm != "ppo":
+    if off_policy:
         parts["replay"] = n * s.buffer_size * (2 * obs_dim + action_dim + 8) * 4
     return MemoryEstimate(parts)
 
