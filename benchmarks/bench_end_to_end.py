@@ -23,7 +23,7 @@ import warnings
 warnings.filterwarnings("ignore")
 
 
-def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int, threads: int) -> dict:
+def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int, threads: int, fused: bool = True) -> dict:
     import torch
 
     torch.set_num_threads(threads)
@@ -38,7 +38,8 @@ def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int,
     obs_dim = env.observation_spec["observation"].shape[-1]
     act_dim = env.full_action_spec["action"].shape[-1]
     space = ppo_hyperparameter_space()
-    settings = PPOSettings(hidden=[64, 64], activation="tanh", epochs=10, minibatch_size=64, initial_lr=3e-4, max_grad_norm=0.5)
+    settings = PPOSettings(hidden=[64, 64], activation="tanh", epochs=10, minibatch_size=64, initial_lr=3e-4, max_grad_norm=0.5,
+                           fused_update=fused)
     ppo = PopulationPPO(members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space)
     pbt = PopulationTrainer(ppo, space, PerturbMutation(), n_start=10**12, n_evo=10**12)
     frames = members * envs_per_member * horizon
@@ -146,6 +147,7 @@ def main() -> None:
     parser.add_argument("--only", choices=["pbrl", "torchrl-procs", "torchrl-single", "sb3"], default=None)
     parser.add_argument("--engine-env", default="halfcheetah", help="also run PBRL on this batched-engine task ('' to skip)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--vmapped-loss", action="store_true", help="PBRL with TorchRL's ClipPPOLoss under vmap (ppo.fused_update=false)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for pbrl and sb3 (the n TorchRL processes use 1 each)")
     args = parser.parse_args()
     if args.only == "torchrl-single":
@@ -153,10 +155,12 @@ def main() -> None:
         return
     rows = {}
     if args.only in (None, "pbrl", "pbrl-both"):
-        rows[f"PBRL-PPO n={args.members} ({args.env}, one process)"] = run_pbrl(args.env, args.members, args.iterations, args.envs_per_member, args.threads)
+        loss = ", vmapped TorchRL loss" if args.vmapped_loss else ""
+        rows[f"PBRL-PPO n={args.members} ({args.env}, one process{loss})"] = run_pbrl(
+            args.env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss)
     if args.only is None and args.engine_env:
-        rows[f"PBRL-PPO n={args.members} ({args.engine_env}: batched engine, one process)"] = run_pbrl(
-            args.engine_env, args.members, args.iterations, args.envs_per_member, args.threads)
+        rows[f"PBRL-PPO n={args.members} ({args.engine_env}: batched engine, one process{loss})"] = run_pbrl(
+            args.engine_env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss)
     if args.only in (None, "torchrl-procs"):
         rows[f"{args.members} x TorchRL PPO ({args.gym_id}), {args.members} processes"] = run_torchrl_procs(args.gym_id, args.members, args.iterations)
     if args.only in (None, "sb3"):

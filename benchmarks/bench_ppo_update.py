@@ -1,8 +1,14 @@
-"""One PPO optimisation step of a whole population vs a loop over separate TorchRL losses.
+"""One PPO optimisation step of a whole population: the fused path, the vmapped TorchRL path, a
+loop over separate TorchRL losses, and the arithmetic floor.
 
-Both sides do the same work per member: ClipPPOLoss forward + backward on one minibatch,
-gradient-norm clipping, one Adam step. The vectorized side is PopulationPPO's vmapped
-StackedLoss + PopulationAdam; the loop side is n ClipPPOLoss modules with n torch.optim.Adam.
+Every side does the same work per member: the clipped-surrogate + value + entropy loss forward and
+backward on one minibatch, per-member gradient-norm clipping, one Adam step.
+- fused: PopulationPPO's default step (objectives/fused_ppo.py + PopulationAdam);
+- vmapped: TorchRL's ClipPPOLoss under vmap (StackedLoss, ``ppo.fused_update: false``);
+- loop: n ClipPPOLoss modules with n torch.optim.Adam;
+- floor: the same arithmetic hand-written here as batched matmuls over [n, out, in] weights with
+  foreach clipping and Adam, nothing else: what the step cannot go below.
+The four are timed interleaved (round-robin blocks), so load drift hits them alike.
 
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6
 """
@@ -60,15 +66,7 @@ def main() -> None:
     data = minibatch(n, b, args.obs, args.act)
     space = ppo_hyperparameter_space()
     ppo = PopulationPPO(n, args.obs, args.act, PPOSettings(hidden=args.hidden), space.defaults(n), space=space)
-    params = ppo.optimizer.params
-
-    def population_step():
-        out = ppo.loss(data)
-        total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-        ppo.optimizer.zero_grad()
-        total.sum().backward()
-        clip_grad_norm_per_member_(params, 1.0)
-        ppo.optimizer.step()
+    population_step = population_step_of(ppo, ppo.loss, data)  # the vmapped TorchRL path
 
     losses = [
         ClipPPOLoss(
@@ -90,11 +88,94 @@ def main() -> None:
             torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
             opt.step()
 
-    t_pop = time_it(population_step, args.repeats)
-    t_loop = time_it(loop_step, args.repeats)
-    print(f"| members | minibatch/member | hidden | threads | population step (ms) | loop of {n} TorchRL losses (ms) | speed-up |")
-    print("|---|---|---|---|---|---|---|")
-    print(f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {1e3 * t_pop:.2f} | {1e3 * t_loop:.2f} | {t_loop / t_pop:.2f}x |")
+    fused = PopulationPPO(n, args.obs, args.act, PPOSettings(hidden=args.hidden), space.defaults(n), space=space)
+    fused_step = population_step_of(fused, fused.minibatch_loss, data)
+
+    floor_step = make_floor_step(n, args.obs, args.act, args.hidden, data)
+    steps = {"fused": fused_step, "vmapped": population_step, "loop": loop_step, "floor": floor_step}
+    totals = {k: 0.0 for k in steps}
+    blocks = 5
+    for _ in range(blocks):  # interleaved
+        for name, fn in steps.items():
+            totals[name] += time_it(fn, max(args.repeats // blocks, 1), warmup=2) / blocks
+    ms = {k: 1e3 * v for k, v in totals.items()}
+    print(f"| members | minibatch/member | hidden | threads | fused (ms) | vmapped TorchRL (ms) | loop of {n} TorchRL losses (ms) "
+          "| floor (ms) | fused / floor | vmapped / fused | loop / fused |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {ms['fused']:.2f} | {ms['vmapped']:.2f} | {ms['loop']:.2f} | "
+          f"{ms['floor']:.2f} | {ms['fused'] / ms['floor']:.2f}x | {ms['vmapped'] / ms['fused']:.2f}x | {ms['loop'] / ms['fused']:.2f}x |")
+
+
+def population_step_of(algo, loss, data):
+    """One optimisation step of a PopulationPPO with ``loss`` (its fused or its vmapped loss)."""
+    params = algo.optimizer.params
+
+    def step():
+        out = loss(data)
+        total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+        algo.optimizer.zero_grad()
+        total.sum().backward()
+        clip_grad_norm_per_member_(params, 1.0)
+        algo.optimizer.step()
+
+    return step
+
+
+def make_floor_step(n, obs_dim, act_dim, hidden, data, lr=5e-4, clip=1.0, eps_clip=0.2):
+    """The step's arithmetic and nothing else: stacked [n, out, in] weights, baddbmm MLPs, the PPO
+    loss in closed form, per-member norm clipping and Adam with torch._foreach ops."""
+    import math
+
+    def mlp_params(sizes):
+        ws = []
+        for i, o in zip(sizes[:-1], sizes[1:]):
+            ws += [(torch.randn(n, o, i) / math.sqrt(i)).requires_grad_(), torch.zeros(n, o, requires_grad=True)]
+        return ws
+
+    actor, critic = mlp_params([obs_dim, *hidden, act_dim]), mlp_params([obs_dim, *hidden, 1])
+    params = actor + critic
+    m = [torch.zeros_like(p) for p in params]
+    v = [torch.zeros_like(p) for p in params]
+    step = [0]
+    obs, action, prev = data["observation"], data["action"], data["action_log_prob"]
+    adv, target = data["advantage"], data["value_target"]
+    var, coeff = torch.ones(n, 1, 1), torch.full((n,), 1e-3)
+
+    def forward(ws, x):
+        for j in range(0, len(ws), 2):
+            x = torch.baddbmm(ws[j + 1].unsqueeze(1), x, ws[j].transpose(1, 2))
+            if j < len(ws) - 2:
+                x = torch.nn.functional.elu(x)
+        return x
+
+    def floor_step():
+        loc = forward(actor, obs)
+        log_prob = (-((action - loc) ** 2) / (2 * var) - 0.5 * torch.log(var) - 0.5 * math.log(2 * math.pi)).sum(-1)
+        lw = (log_prob - prev).unsqueeze(-1)
+        a = (adv - adv.mean((1, 2), keepdim=True)) / adv.std((1, 2), keepdim=True)
+        gain = torch.minimum(lw.exp() * a, lw.clamp(math.log1p(-eps_clip), math.log1p(eps_clip)).exp() * a)
+        value = forward(critic, obs)
+        entropy = act_dim * 0.5 * (1 + torch.log(2 * math.pi * var.view(-1)))
+        loss = (-gain.mean((1, 2)) + ((value - target) ** 2).mean((1, 2)) - coeff * entropy).sum()
+        for p in params:
+            p.grad = None
+        loss.backward()
+        grads = [p.grad for p in params]
+        norms = torch.stack([g.reshape(n, -1).pow(2).sum(1) for g in grads]).sum(0).sqrt()
+        scale = (clip / (norms + 1e-6)).clamp(max=1.0)
+        torch._foreach_mul_(grads, [scale.view(-1, *[1] * (g.dim() - 1)) for g in grads])
+        step[0] += 1
+        b1, b2 = 0.9, 0.999
+        torch._foreach_lerp_(m, grads, 1 - b1)
+        torch._foreach_mul_(v, b2)
+        torch._foreach_addcmul_(v, grads, grads, 1 - b2)
+        denom = torch._foreach_sqrt(v)
+        torch._foreach_div_(denom, math.sqrt(1 - b2 ** step[0]))
+        torch._foreach_add_(denom, 1e-8)
+        with torch.no_grad():
+            torch._foreach_addcdiv_(params, m, denom, -lr / (1 - b1 ** step[0]))
+
+    return floor_step
 
 
 if __name__ == "__main__":

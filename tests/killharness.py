@@ -26,6 +26,7 @@ OVERRIDES = [
     "env.name=halfcheetah", "env.envs_per_member=2", "population.size=4", "ppo.horizon=16", "ppo.minibatch_size=16",
     "ppo.epochs=1", "ppo.hidden=[16,16]", "population.n_start=64", "population.n_evo=64", "train.checkpoint_every=1",
     "train.log_flush_every=1", "train.progress=false", "train.rollout_view=false", "train.threads=1",
+    "env.kwargs={max_episode_steps: 40}",  # episodes end every few iterations: evolutions need finished ones
 ]
 EXPLOIT = re.compile(r"^member \d+ \(fitness")
 

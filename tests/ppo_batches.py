@@ -6,16 +6,16 @@ from tensordict import TensorDict
 N, OBS, ACT, K, T = 4, 3, 2, 4, 16
 
 
-def random_batch(seed, n=N):
+def random_batch(seed, n=N, obs=OBS, act=ACT):
     g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, K, T, OBS, generator=g) * 3 + 1
+    observation = torch.randn(n, K, T, obs, generator=g) * 3 + 1
     return TensorDict(
         {
-            "observation": obs,
-            "action": torch.randn(n, K, T, ACT, generator=g),
+            "observation": observation,
+            "action": torch.randn(n, K, T, act, generator=g),
             "action_log_prob": torch.randn(n, K, T, generator=g) - 2,
             "next": {
-                "observation": obs + 0.1,
+                "observation": observation + 0.1,
                 "reward": torch.randn(n, K, T, 1, generator=g),
                 "done": torch.zeros(n, K, T, 1, dtype=torch.bool),
                 "terminated": torch.zeros(n, K, T, 1, dtype=torch.bool),

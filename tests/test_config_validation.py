@@ -15,8 +15,11 @@ BAD = [
     (["population.quantile=0"], "population.quantile must be in (0, 0.5], got 0.0"),
     (["population.n_evo=0"], "population.n_evo must be > 0"),
     (["population.n_start=-1"], "population.n_start must be >= 0"),
+    (["population.n_evo=1.5"], "population.n_evo must be a whole number of env steps or a fraction in (0, 1) of train.total_env_steps, got 1.5"),
+    (["population.fitness.window=recent"], "population.fitness.window must be one of 'episodes', 'env_steps', 'evolution'; got 'recent'"),
+    (["population.fitness.last=0"], "population.fitness.last must be > 0"),
     (["population.mutation=gauss"], "population.mutation must be one of 'dexpbt', 'perturb', 'resample'; got 'gauss'"),
-    (["population.init=random"], "population.init must be one of 'sample', 'default'; got 'random'"),
+    (["population.init=random"], "population.init must be one of 'auto', 'sample', 'default'; got 'random'"),
     (["population.evolve=maybe"], "population.evolve must be true or false, got 'maybe'"),
     (["population.perturb_low=1.3"], "population.perturb_low/perturb_high need 0 < low < high"),
     (["population.dexpbt_prob=1.5"], "population.dexpbt_prob must be in [0, 1], got 1.5"),
@@ -86,3 +89,30 @@ def test_ppo_config_section_covers_every_ppo_setting():
 
     settings = {f.name for f in dataclasses.fields(PPOSettings)}
     assert settings <= {f.name for f in dataclasses.fields(PPOConfig)}
+
+
+def test_schedule_fractions_become_step_counts_of_the_budget():
+    cfg = load_config(None, ["train.total_env_steps=150000", "population.n_start=0.2", "population.n_evo=0.1"])
+    assert (cfg.population.n_start, cfg.population.n_evo) == (30000, 15000)
+    assert isinstance(cfg.population.n_start, int) and cfg.notes() == []
+    whole = load_config(None, ["population.n_start=2e5", "population.n_evo=1"])
+    assert (whole.population.n_start, whole.population.n_evo) == (200000, 1)
+
+
+def test_a_budget_that_ends_before_n_start_warns_with_the_numbers():
+    cfg = load_config(None, ["train.total_env_steps=150000", "population.n_start=200000"])
+    assert cfg.notes() == ["population.n_start 200000 >= train.total_env_steps 150000: no evolution will happen"]
+
+
+def test_initial_hyperparameters_follow_init():
+    from pbrl_torchrl.objectives.ppo import ppo_hyperparameter_space
+    from pbrl_torchrl.recipes.builders import initial_hyperparameters
+
+    space = ppo_hyperparameter_space()
+    def draw(*overrides):
+        cfg = load_config(None, ["population.size=3", *overrides])
+        return initial_hyperparameters(space, cfg.population, cfg.seed)["actor_variance"].tolist()
+    defaults = [1.0, 1.0, 1.0]
+    assert draw() != defaults and draw("population.init=default") == defaults  # auto, evolving: prior draws
+    assert draw("population.evolve=false") == defaults  # auto, baseline: the defaults
+    assert draw("population.evolve=false", "population.init=sample") == draw()  # random search: the same draws

@@ -10,6 +10,7 @@ import torch
 from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.deploy import format_table, load_exported
 from pbrl_torchrl.deploy.cli import evaluate_main, export_main
+from pbrl_torchrl.deploy.export import rank_members
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.recipes.builders import build_ppo, env_dims, env_kwargs
 from pbrl_torchrl.recipes.config import config_to_dict, load_config
@@ -120,3 +121,31 @@ def test_offpolicy_export_round_trip_matches_live_member(algorithm, tmp_path):
     live = algo.policy(deterministic=True)(TensorDict({"observation": obs.clone()}, [2, 5]))["action"]
     torch.testing.assert_close(policy(obs[1]), live[1], atol=1e-5, rtol=1e-5)
     assert not torch.allclose(policy(obs[0]), live[0], atol=1e-3)
+
+
+@pytest.mark.parametrize("env_name", ["gym:Pendulum-v1", "halfcheetah"])
+def test_best_and_worst_on_tasks_without_a_success_key_rank_by_evaluated_return(env_name, tmp_path, capsys):
+    """gymnasium and engine envs have no success key: best/worst are the argmax/argmin of the mean
+    deterministic return of the same evaluation (same seed), and the meta says so (no rates)."""
+    from pbrl_torchrl.deploy.export import evaluate_members, population_from_state, rank_members
+    from pbrl_torchrl.recipes.algorithms import build_algorithm
+
+    cfg = load_config(None, [f"env.name={env_name}", "population.size=3", "ppo.hidden=[8]", "env.envs_per_member=2",
+                             "ppo.horizon=8", "ppo.minibatch_size=16"] + (["env.kwargs={max_episode_steps: 20}"] if env_name == "halfcheetah" else []))
+    algo = build_algorithm(cfg, make_env(cfg.env.name, num_envs=1, seed=0, **env_kwargs(cfg)))
+    state = {"format": "test", "algorithm_name": "ppo", "config": config_to_dict(cfg), "algorithm": algo.state_dict()}
+    CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
+    rates, returns = evaluate_members(population_from_state(config_to_dict(cfg), state)[1], cfg, 2, seed=0)
+    assert rates is None and returns.shape == (3,) and len(set(returns.tolist())) == 3
+    assert rank_members(rates, returns) == sorted(range(3), key=lambda i: float(returns[i]))
+    for which, expected in (("best", int(returns.argmax())), ("worst", int(returns.argmin()))):
+        assert export_main([str(tmp_path), "--member", which, "--episodes", "2", "--out", str(tmp_path / f"{which}.pt2")]) == 0
+        info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert info["member"] == expected and info["sim_success_rates"] is None
+        assert info["sim_mean_returns"] == pytest.approx(returns.tolist())
+
+
+def test_rank_members_uses_success_then_return():
+    rates, returns = torch.tensor([1.0, 0.5, 1.0]), torch.tensor([3.0, 9.0, 5.0])
+    assert rank_members(rates, returns) == [1, 0, 2]
+    assert rank_members(None, returns) == [0, 2, 1]

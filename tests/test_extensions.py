@@ -20,7 +20,8 @@ def train(tmp_path, recipe, *overrides):
 
 
 def test_td3_algorithm_plugin(tmp_path):
-    assert train(tmp_path, "td3.yaml", "train.total_env_steps=400", "td3.warmup_steps=20", "population.n_start=100",
+    # Pendulum episodes end at 800 per-member steps (4 envs x 200): evolutions need finished episodes
+    assert train(tmp_path, "td3.yaml", "train.total_env_steps=1200", "td3.warmup_steps=20", "population.n_start=100",
                  "population.n_evo=100", "td3.hidden=[16]", "td3.batch_size=16") == 0
     entry = ALGORITHMS.get("td3")
     assert entry.meta["config"].__name__ == "TD3Config"
@@ -32,7 +33,7 @@ def test_td3_algorithm_plugin(tmp_path):
 
     cfg = yaml.safe_load((tmp_path / "x" / "config.yaml").read_text())
     assert cfg["algorithm"] == "td3" and cfg["td3"]["target_policy_smoothing"] is True and Path(cfg["plugins"][0]).is_absolute()
-    assert main(["train", "--resume", str(tmp_path / "x"), "train.total_env_steps=600"]) == 0  # the plugin reloads from the saved config
+    assert main(["train", "--resume", str(tmp_path / "x"), "train.total_env_steps=1400"]) == 0  # the plugin reloads from the saved config
 
 
 def test_tune_mutation_plugin(tmp_path):
@@ -62,12 +63,12 @@ def test_point_mass_task_plugin(tmp_path):
 
 def test_jsonl_logger_plugin(tmp_path):
     assert main(["train", "ppo/pendulum", f"train.run_dir={tmp_path}", "name=x", "train.progress=false", "train.logger=jsonl",
-                 f"plugins=[{EXT / 'jsonl_logger.py'}]", "train.total_env_steps=2048", "population.n_start=1024",
-                 "population.n_evo=1024"]) == 0
+                 f"plugins=[{EXT / 'jsonl_logger.py'}]", "train.total_env_steps=4096", "population.n_start=1024",
+                 "population.n_evo=1024"]) == 0  # the first Pendulum episodes end in iteration 4
     assert "jsonl" in LOGGERS.names()
     rows = pd.read_json(tmp_path / "x" / "log.jsonl", lines=True)
     lr = rows[rows.metric == "lr"]
-    assert sorted(lr.member.unique()) == [0, 1, 2, 3] and sorted(lr.iteration.unique()) == [1, 2]
+    assert sorted(lr.member.unique()) == [0, 1, 2, 3] and sorted(lr.iteration.unique()) == [1, 2, 3, 4]
     assert rows.event.dropna().str.contains("<- member").any()  # the exploit events reached it
     assert not (tmp_path / "x" / "run.rrd").exists()
 

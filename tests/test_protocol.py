@@ -17,7 +17,7 @@ def test_paper_protocol_expands_to_the_paper_runs():
     assert sizes == [
         ("ppo_baseline", 8, False, 0),
         ("pbrl_p4", 4, True, 0),
-        ("pbrl_p4", 4, True, 1),
+        ("pbrl_p4", 4, True, 1000),  # SEED_STRIDE: no two runs share a member seed
         ("pbrl_p8", 8, True, 0),
         ("pbrl_p16", 16, True, 0),
     ]
@@ -33,7 +33,7 @@ def test_small_protocol_runs_and_plots(tmp_path, capsys):
     ])
     assert code == 0
     dirs = sorted(p.name for p in tmp_path.iterdir() if (p / "run.rrd").exists())
-    assert dirs == ["pbrl_p2-s0", "pbrl_p2-s1", "pbrl_p4-s0", "ppo_baseline-s0"]
+    assert dirs == ["pbrl_p2-s0", "pbrl_p2-s1000", "pbrl_p4-s0", "ppo_baseline-s0"]
     assert (tmp_path / "plots" / "episode_return.png").stat().st_size > 1000
 
 

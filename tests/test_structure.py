@@ -36,6 +36,8 @@ def test_import_directions():
     assert not package_imports("recipes") & {"deploy", "cli"}, package_imports("recipes")
     for package in ("population", "objectives", "modules", "envs", "recipes", "logging", "data"):
         assert "deploy" not in package_imports(package), package
+    for package in ("population", "objectives", "modules", "envs", "recipes", "logging", "data", "deploy", "plotting"):
+        assert "experiments" not in package_imports(package), package  # the top layer: only the CLI uses it
     light = ["registry.py", "errors.py", "atomic.py", "objectives/settings.py", "recipes/config.py", "recipes/algorithms.py"]
     for name in light:  # checked before the framework imports: no torch at module level
         tree = ast.parse((SRC / name).read_text())

@@ -20,17 +20,31 @@ from pbrl_torchrl.atomic import write_atomic, write_text_atomic
 from pbrl_torchrl.errors import PbrlError
 
 
-def to_plain(obj: Any) -> Any:
-    """TensorDicts (and nested containers of them) as plain dicts of tensors, for ``weights_only`` loads."""
+def to_plain(obj: Any, copy: bool = True) -> Any:
+    """TensorDicts (and nested containers of them) as plain dicts of tensors, for ``weights_only`` loads.
+
+    ``copy=False`` (for large state written straight to a checkpoint, such as the replay): each
+    contiguous CPU tensor is returned as a zero-copy view whose storage is exactly its own bytes,
+    so ``torch.save`` writes them from the live memory (no transient copy) and writes no more than
+    the view (a plain slice would drag its whole storage into the file). The caller must not
+    mutate the source before the state is saved."""
     if isinstance(obj, TensorDictBase):
-        return {k: to_plain(v) for k, v in obj.items()}
+        return {k: to_plain(v, copy) for k, v in obj.items()}
     if isinstance(obj, torch.Tensor):
-        return obj.detach().cpu().clone()
+        return obj.detach().cpu().clone() if copy else _exact_view(obj.detach())
     if isinstance(obj, dict):
-        return {k: to_plain(v) for k, v in obj.items()}
+        return {k: to_plain(v, copy) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return type(obj)(to_plain(v) for v in obj)
+        return type(obj)(to_plain(v, copy) for v in obj)
     return obj
+
+
+def _exact_view(t: torch.Tensor) -> torch.Tensor:
+    """``t`` over a storage of exactly ``t.nbytes`` bytes, sharing ``t``'s memory (via numpy,
+    which wraps a buffer of the view's size); a copy only where that cannot work."""
+    if t.device.type != "cpu" or not t.is_contiguous() or t.dtype in (torch.bfloat16,) or t.numel() == 0:
+        return t.cpu().clone()
+    return torch.from_numpy(t.numpy())
 
 
 def load_plain_into_(target: TensorDictBase, plain: dict) -> None:

@@ -1,4 +1,5 @@
-"""``pbrl`` command line: ``train``, ``plot``, ``config``, ``recipes``, ``protocol``, ``export``, ``evaluate``."""
+"""``pbrl`` command line: ``train``, ``plot``, ``config``, ``recipes``, ``protocol``, ``campaign``, ``report``,
+``export``, ``evaluate``."""
 
 from __future__ import annotations
 
@@ -103,6 +104,29 @@ def _protocol(args: argparse.Namespace) -> int:
         print(summary.describe())
         dirs.append(str(summary.run_dir))
     return _plot(argparse.Namespace(runs=dirs, metric=args.metric, out=args.out, label_by_dir=False))
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.experiments.campaign import run_campaign
+    from pbrl_torchrl.recipes.catalog import resolve_config_path
+
+    protocol = resolve_config_path(args.protocol)
+    out = Path(args.out) if args.out else Path("campaigns") / Path(protocol).stem
+    runs = run_campaign(protocol, out, workers=args.workers, overrides=args.overrides, episodes=args.episodes, say=_say)
+    failed = [r.name for r in runs if r.status == "failed"]
+    if failed:
+        print(f"pbrl campaign: {len(failed)} run(s) failed: {', '.join(failed)}; run the same command again to retry them", file=sys.stderr)
+        return 1
+    _say(f"pbrl campaign: all {len(runs)} runs done; next: pbrl report {out}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.experiments.report import write_report
+
+    path = write_report(Path(args.campaign), reps=args.reps, seed=args.seed)
+    _say(f"pbrl report: wrote {path} (and its PNGs and report.rrd beside it)")
+    return 0
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -215,6 +239,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--metric", default="episode_return")
     r.add_argument("--out", default=None)
     r.set_defaults(func=_protocol)
+    cp = sub.add_parser("campaign", help="train every variant x seed of a protocol, several runs at once, resumable; then `pbrl report`")
+    cp.add_argument("protocol", help="protocol YAML, or a shipped one (`pbrl recipes`: protocols/...)")
+    cp.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
+    cp.add_argument("--out", default=None, help="campaign folder (default: campaigns/<protocol name>)")
+    cp.add_argument("--workers", type=int, default=1, help="runs trained at once, one process and one torch thread each (default 1)")
+    cp.add_argument("--episodes", type=int, default=16, help="deterministic evaluation episodes per member after training (default 16)")
+    cp.set_defaults(func=_campaign)
+    rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable) and lineage plots of a campaign")
+    rp.add_argument("campaign", help="campaign folder (holds campaign.json)")
+    rp.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    rp.set_defaults(func=_report)
     for name, (_, _, help_text) in _DELEGATED.items():
         sub.add_parser(name, help=help_text, add_help=False)  # listed in `pbrl --help`; parsed by its own module
     return parser

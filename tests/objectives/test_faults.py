@@ -1,5 +1,6 @@
 """A member whose loss, gradients or observations go non-finite is isolated, skipped and flagged."""
 
+import pytest
 import torch
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
@@ -8,13 +9,14 @@ from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 from ppo_batches import N, random_batch
 
 
-def make_ppo():
+def make_ppo(fused=True):
     space = ppo_hyperparameter_space()
-    return PopulationPPO(N, 3, 2, PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2), space.sample(N, torch.Generator().manual_seed(0)), space=space, seed=0)
+    return PopulationPPO(N, 3, 2, PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, fused_update=fused), space.sample(N, torch.Generator().manual_seed(0)), space=space, seed=0)
 
 
-def test_nan_observation_in_one_member_leaves_others_bit_identical():
-    clean, faulty = make_ppo(), make_ppo()
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
+def test_nan_observation_in_one_member_leaves_others_bit_identical(fused):
+    clean, faulty = make_ppo(fused=fused), make_ppo(fused=fused)
     batch = random_batch(0)
     bad = batch.clone()
     bad["observation"][2, 1, 3, 0] = float("nan")
@@ -34,8 +36,9 @@ def test_nan_observation_in_one_member_leaves_others_bit_identical():
     assert torch.equal(clean.normalizer.state["mean"][[0, 1, 3]], faulty.normalizer.state["mean"][[0, 1, 3]])
 
 
-def test_nan_gradient_in_one_member_is_skipped_on_that_step():
-    ppo = make_ppo()
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
+def test_nan_gradient_in_one_member_is_skipped_on_that_step(fused):
+    ppo = make_ppo(fused=fused)
     ppo.update(random_batch(0))
     before = ppo.params.clone()
     adam_before = ppo.optimizer.state.clone()
@@ -60,8 +63,9 @@ def test_nan_gradient_in_one_member_is_skipped_on_that_step():
     assert torch.equal(ppo.optimizer.state["step"][1], adam_before["step"][1])
 
 
-def test_failed_member_gets_minus_inf_fitness_and_is_replaced_next_evolution():
-    ppo = make_ppo()
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
+def test_failed_member_gets_minus_inf_fitness_and_is_replaced_next_evolution(fused):
+    ppo = make_ppo(fused=fused)
     space = ppo.space
     pbt = PopulationTrainer(ppo, space, PerturbMutation(), n_start=0, n_evo=N * 16, seed=0)
     bad = random_batch(0)

@@ -92,8 +92,6 @@ def test_space_validation_messages():
         Hyperparameter("lr", 1e-3, 1e-4, 1e-3)
     with pytest.raises(ValueError, match="log scale needs low > 0"):
         Hyperparameter("lr", 0.0, 1e-3, 1e-4, scale="log")
-    with pytest.raises(ValueError, match="target must be one of"):
-        Hyperparameter("lr", 1e-4, 1e-3, 1e-4, target="nowhere")
     with pytest.raises(ValueError, match="duplicate"):
         HyperparameterSpace([Hyperparameter("a", 0, 1, 0.5), Hyperparameter("a", 0, 1, 0.5)])
     with pytest.raises(KeyError, match="missing \\['y'\\]"):
@@ -107,3 +105,15 @@ def test_prior_sample_log_scale_matches_independent_computation():
     u = torch.rand(5, generator=torch.Generator().manual_seed(11), dtype=torch.float64)
     expected = torch.tensor([math.exp(math.log(1e-4) + ui * (math.log(1e-2) - math.log(1e-4))) for ui in u.tolist()], dtype=torch.float64)
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("mutation", [PerturbMutation(), ResampleMutation(), DexPBTMutation()], ids=["perturb", "resample", "dexpbt"])
+def test_a_frozen_hyperparameter_is_inherited_and_the_others_mutate_exactly_as_before(mutation):
+    free = HyperparameterSpace([Hyperparameter("x", 0.1, 10.0, 1.0), Hyperparameter("y", 0.1, 10.0, 1.0)])
+    frozen = HyperparameterSpace([Hyperparameter("x", 0.1, 10.0, 1.0), Hyperparameter("y", 0.1, 10.0, 1.0, mutable=False)])
+    parents = TensorDict({"x": torch.tensor([2.0, 3.0], dtype=torch.float64), "y": torch.tensor([4.0, 5.0], dtype=torch.float64)}, [2])
+    a = mutation(parents, free, torch.Generator().manual_seed(3))
+    b = mutation(parents, frozen, torch.Generator().manual_seed(3))
+    assert torch.equal(b["y"], parents["y"]) and not torch.equal(a["y"], parents["y"])
+    assert torch.equal(a["x"], b["x"])  # same draws for the mutable key
+    assert frozen.mutable_names == ["x"]

@@ -77,7 +77,7 @@ def test_exploit_copies_state_and_writes_mutated_hyperparameters():
 
 def test_member_without_finished_episode_keeps_previous_fitness():
     members = ToyMembers(4)
-    pbt = PopulationTrainer(members, SPACE, PerturbMutation(), n_start=0, n_evo=10, seed=0)
+    pbt = PopulationTrainer(members, SPACE, PerturbMutation(), n_start=0, n_evo=10, seed=0, fitness_window="evolution")
     pbt.step(batch(4, 1, 10, returns=[1.0, 2.0, 3.0, 4.0], done_at=0))
     # second window: member 3 finishes nothing, others do
     b = batch(4, 1, 10, returns=[10.0, 20.0, 30.0, 0.0], done_at=0)
@@ -90,7 +90,7 @@ def test_member_without_finished_episode_keeps_previous_fitness():
 
 def test_window_mean_over_all_episodes_since_last_evolution():
     members = ToyMembers(2)
-    pbt = PopulationTrainer(members, SPACE, PerturbMutation(), n_start=10**9, n_evo=10)
+    pbt = PopulationTrainer(members, SPACE, PerturbMutation(), n_start=10**9, n_evo=10, fitness_window="evolution")
     pbt.observe(batch(2, 1, 5, returns=[1.0, 4.0], done_at=1))
     pbt.observe(batch(2, 1, 5, returns=[3.0, 8.0], done_at=2))
     assert pbt.fitness.fitness().tolist() == [2.0, 6.0]

@@ -70,3 +70,11 @@ def test_parents_are_drawn_uniformly_from_top():
     top = counts[12:]
     assert counts[:12].sum() == 0
     assert (top / top.sum() - 0.25).abs().max() < 0.03
+
+
+def test_a_member_without_finite_fitness_is_never_a_parent():
+    g = torch.Generator().manual_seed(0)
+    assert len(plan_exploit(torch.tensor([float("nan")] * 4, dtype=torch.float64), 0.25, g)) == 0
+    plan = plan_exploit(torch.tensor([float("nan"), 1.0, float("-inf"), 3.0], dtype=torch.float64), 0.5, g)
+    assert set(plan.parents.tolist()) <= {1, 3} and len(plan) == 2
+    assert set(plan.children.tolist()) == {0, 2}

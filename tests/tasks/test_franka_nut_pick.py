@@ -10,8 +10,13 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from pbrl_torchrl.envs import make_env
-from pbrl_torchrl.envs.tasks.franka_nut_pick import NUT_HALF_HEIGHT, FrankaNutPickTask
-from pbrl_torchrl.envs.tasks.manipulation.rotations import axis_angle_to_quat, quat_mul, rotation_distance
+from pbrl_torchrl.envs.tasks.franka_nut_pick import FrankaNutPickTask
+from pbrl_torchrl.envs.tasks.manipulation.nut import NUT_HALF_HEIGHT
+from pbrl_torchrl.envs.tasks.manipulation.rotations import (
+    axis_angle_to_quat,
+    quat_mul,
+    rotation_distance,
+)
 from pbrl_torchrl.envs.tasks.manipulation.tsi import FRANKA_KD, FRANKA_KP, pose_error
 from pbrl_torchrl.envs.transforms import PLAI
 

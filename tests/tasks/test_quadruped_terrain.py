@@ -9,8 +9,9 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from pbrl_torchrl.envs import make_env
-from pbrl_torchrl.envs.tasks.quadruped_terrain import GO1_DEFAULT_POSE, curriculum_update, go1_xml_path
 from pbrl_torchrl.envs.tasks.terrain import TerrainConfig, generate_terrain
+from pbrl_torchrl.envs.tasks.terrain.curriculum import curriculum_update
+from pbrl_torchrl.envs.tasks.terrain.go1 import GO1_DEFAULT_POSE, go1_xml_path
 
 SMALL = dict(terrain=dict(num_levels=3, tile_size=2.0, border=1.0), nthread=1)
 

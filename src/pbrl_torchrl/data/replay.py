@@ -289,10 +289,12 @@ class PopulationReplayBuffer:
         }
 
     def state_dict(self, include_data: bool = False) -> dict:
-        """Plain tensors. ``include_data`` adds the stored transitions (large: ``len * bytes_per_transition`` per member)."""
+        """Plain tensors. ``include_data`` adds the stored transitions (large: ``len * bytes_per_transition``
+        per member) as zero-copy views of the live storage: a checkpoint adds no second copy of the
+        replay to memory, and writes only the filled rows. Save the state before the next ``extend``."""
         state = {"written": torch.tensor(self.written), "finals": to_plain(self.finals)}
         if include_data:
-            state["data"] = to_plain(self._data[: self.size])
+            state["data"] = to_plain(self._data[: self.size], copy=False)
         return state
 
     def load_state_dict(self, state: dict) -> None:

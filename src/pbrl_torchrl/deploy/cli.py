@@ -12,22 +12,23 @@ import torch
 def export_main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="pbrl export", description="Export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2).")
     p.add_argument("run_dir", help="run directory (holds checkpoints/)")
-    p.add_argument("--member", default="best", help="'best', 'worst' (by simulated success rate) or a member index")
+    p.add_argument("--member", default="best", help="'best', 'worst' or a member index; best/worst rank a fresh deterministic "
+                   "evaluation of every member (--episodes each): success rate where the task has one, else mean episode return")
     p.add_argument("--out", required=True, help="output file (.pt2)")
     p.add_argument("--episodes", type=int, default=16, help="episodes per member for best/worst selection")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
-    from pbrl_torchrl.deploy.export import export_member, load_run, member_module, member_success_rates, population_from_state
+    from pbrl_torchrl.deploy.export import export_member, load_run, member_module, evaluate_members, population_from_state, rank_members
 
     torch.set_num_threads(1)
     config, state = load_run(a.run_dir)
     from pbrl_torchrl.recipes.builders import env_kwargs
 
     cfg, algo = population_from_state(config, state)
-    rates = None
+    rates = returns = None
     if a.member in ("best", "worst"):
-        rates, returns = member_success_rates(algo, cfg, a.episodes, a.seed)
-        order = sorted(range(algo.num_members), key=lambda i: (float(rates[i]), float(returns[i])))
+        rates, returns = evaluate_members(algo, cfg, a.episodes, a.seed)
+        order = rank_members(rates, returns)
         member = order[-1] if a.member == "best" else order[0]
         label = a.member
     else:
@@ -39,7 +40,7 @@ def export_main(argv: list[str] | None = None) -> int:
         if cfg.population.evolve and cfg.population.size > 1 else cfg.algorithm.upper(),
         "agent": label, "member": member, "obs_dim": algo.obs_dim, "action_dim": algo.action_dim,
         "sim_success_rates": None if rates is None else rates.tolist(),
-        "sim_mean_returns": None if rates is None else returns.tolist(), "run": config.get("name"),
+        "sim_mean_returns": None if returns is None else returns.tolist(), "run": config.get("name"),
     }
     path = export_member(member_module(algo, member), a.out, meta)
     print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")}}))

@@ -46,12 +46,14 @@ def population_from_state(config: dict, state: dict):
 
 
 @torch.no_grad()
-def member_success_rates(
+def evaluate_members(
     algo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(success rate, mean episode return)`` per member: one deterministic episode in each of
-    ``episodes_per_member`` envs (the return breaks ties between equal success rates)."""
+) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """``(success rate or None, mean episode return)`` per member: one deterministic episode in
+    each of ``episodes_per_member`` envs seeded by ``seed``. The success rate is None where the
+    task declares no success key (gymnasium, dm_control, the locomotion tasks)."""
     from pbrl_torchrl.envs import make_env
+    from pbrl_torchrl.envs.registry import task_info
     from pbrl_torchrl.recipes.builders import env_kwargs as task_kwargs
 
     name = cfg.env.name
@@ -59,26 +61,35 @@ def member_success_rates(
     env = make_env(name, num_envs=n * episodes_per_member, seed=seed, **dict(task_kwargs(cfg), **(env_kwargs or {})))
     policy = algo.policy(deterministic=True)
     td = env.reset()
-    from pbrl_torchrl.envs.registry import task_info
-
     key = task_info(name).get("success_key")
-    steps = episode_step_limit(env, name)
     score = torch.zeros(n * episodes_per_member)
     ret = torch.zeros(n * episodes_per_member)
     ended = torch.zeros(n * episodes_per_member, dtype=torch.bool)
-    for _ in range(steps):
+    for _ in range(episode_step_limit(env, name)):
         td = policy(td)
         out, td = env.step_and_maybe_reset(td)
         nxt = out["next"]
-        val = nxt.get(key).flatten() if key is not None else nxt["reward"].flatten()
         done = nxt["done"].flatten() & ~ended
-        score = torch.where(done, val.float(), score)
-        if "episode_reward" in nxt.keys():
-            ret = torch.where(done, nxt["episode_reward"].flatten().float(), ret)
+        if key is not None:
+            score = torch.where(done, nxt.get(key).flatten().float(), score)
+        episode_return = nxt.get("episode_reward", None)  # every shipped env tracks it; a plugin env may not
+        if episode_return is not None:
+            ret = torch.where(done, episode_return.flatten().float(), ret)
         ended |= done
         if bool(ended.all()):
             break
-    return (score > 0).float().reshape(n, -1).mean(1), ret.reshape(n, -1).mean(1)
+    env.close()
+    rates = (score > 0).float().reshape(n, -1).mean(1) if key is not None else None
+    return rates, ret.reshape(n, -1).mean(1)
+
+
+def rank_members(rates: torch.Tensor | None, returns: torch.Tensor) -> list[int]:
+    """Members from worst to best: by success rate where the task has one (ties by mean return),
+    else by mean return: what ``--member best|worst`` picks."""
+    def key(i: int) -> tuple[float, float]:
+        return (float(rates[i]) if rates is not None else 0.0, float(returns[i]))
+
+    return sorted(range(len(returns)), key=key)
 
 
 def episode_step_limit(env, name: str, default: int = 100_000) -> int:

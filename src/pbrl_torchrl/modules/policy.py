@@ -36,6 +36,18 @@ class FixedVarianceHead(nn.Module):
         return loc, self.variance.sqrt().expand_as(loc)
 
 
+class LearnedLogStdHead(nn.Module):
+    """Appends a learned, state-independent Gaussian scale to a mean (TorchRL/SB3/CleanRL's
+    ``log_std`` parameter), initialised at ``sqrt(variance)`` in every action dimension."""
+
+    def __init__(self, action_dim: int, variance: float) -> None:
+        super().__init__()
+        self.log_std = nn.Parameter(torch.full((action_dim,), 0.5 * math.log(float(variance))))
+
+    def forward(self, loc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return loc, self.log_std.exp().expand_as(loc)
+
+
 class PopulationPolicy(TensorDictModuleBase):
     """Base of the collection policies: reads ``observation`` ``[n * k, obs]`` (member blocks) or
     ``[n, k, obs]`` and hands each member's rows, normalized with that member's statistics, to the
@@ -72,6 +84,11 @@ def gaussian_entropy(variance: torch.Tensor, action_dim: int) -> torch.Tensor:
     return action_dim * 0.5 * (1.0 + torch.log(2 * math.pi * variance))
 
 
+def log_std_entropy(log_std: torch.Tensor) -> torch.Tensor:
+    """Entropy of a diagonal Gaussian with per-dimension ``log_std`` (last dim): differentiable in it."""
+    return (0.5 * (1.0 + math.log(2 * math.pi)) + log_std).sum(-1)
+
+
 def make_mlp(in_features: int, out_features: int, hidden: Sequence[int], activation: str) -> MLP:
     return MLP(in_features=in_features, out_features=out_features, num_cells=list(hidden), activation_class=activation_class(activation))
 
@@ -92,9 +109,13 @@ class TanhOfLoc(nn.Module):
         return torch.tanh(x.chunk(2, dim=-1)[0])
 
 
-def make_gaussian_actor(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str, variance: float) -> ProbabilisticActor:
-    """``observation -> (loc, scale) -> action`` with a fixed-variance diagonal Gaussian."""
-    net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), FixedVarianceHead(variance))
+def make_gaussian_actor(
+    obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str, variance: float, learned_std: bool = False
+) -> ProbabilisticActor:
+    """``observation -> (loc, scale) -> action`` with a diagonal Gaussian whose variance is fixed
+    (the paper's, a PBT hyperparameter) or a learned log-std starting at ``variance``."""
+    head = LearnedLogStdHead(action_dim, variance) if learned_std else FixedVarianceHead(variance)
+    net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), head)
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],

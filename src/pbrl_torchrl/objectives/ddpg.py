@@ -45,10 +45,10 @@ def ddpg_hyperparameter_space(
     """The paper's PBRL-DDPG space (Table II): (low, high, baseline default) per key."""
     return HyperparameterSpace(
         [
-            Hyperparameter("actor_lr", *actor_lr, scale="linear", target="optimizer"),
-            Hyperparameter("critic_lr", *critic_lr, scale="linear", target="optimizer"),
-            Hyperparameter("sigma_min", *sigma_min, scale="linear", target="exploration"),
-            Hyperparameter("sigma_max", *sigma_max, scale="linear", target="exploration"),
+            Hyperparameter("actor_lr", *actor_lr, scale="linear"),
+            Hyperparameter("critic_lr", *critic_lr, scale="linear"),
+            Hyperparameter("sigma_min", *sigma_min, scale="linear"),
+            Hyperparameter("sigma_max", *sigma_max, scale="linear"),
         ]
     )
 

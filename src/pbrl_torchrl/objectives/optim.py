@@ -113,10 +113,11 @@ def finite_per_member(tensors: Sequence[torch.Tensor | None]) -> torch.Tensor:
 
 @torch.no_grad()
 def zero_members_(tensors: Sequence[torch.Tensor | None], members: torch.Tensor) -> None:
-    """Sets rows ``members`` (bool mask ``[n]``) of every tensor to zero, in place."""
+    """Sets rows ``members`` (bool mask ``[n]``) of every tensor to zero, in place (NaN included;
+    a masked fill, so no host sync to ask whether any row is set)."""
     for t in tensors:
-        if t is not None and members.any():
-            t[members.to(t.device)] = 0
+        if t is not None:
+            t.masked_fill_(_member_view(members.to(t.device), t), 0)
 
 
 @torch.no_grad()

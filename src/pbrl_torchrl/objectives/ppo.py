@@ -21,10 +21,13 @@ from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
-from pbrl_torchrl.modules.policy import PopulationPolicy, copy_member_params_, finite_actions, gaussian_entropy, make_gaussian_actor, make_mlp, make_value_critic
+from pbrl_torchrl.modules.policy import (
+    PopulationPolicy, copy_member_params_, finite_actions, gaussian_entropy, log_std_entropy, make_gaussian_actor, make_mlp, make_value_critic,
+)
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.faults import MemberFaults
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, zero_members_
 from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
@@ -35,25 +38,30 @@ def ppo_hyperparameter_space(
     kl_threshold: tuple[float, float, float] = (0.008, 0.016, 0.016),
     entropy_coeff: tuple[float, float, float] = (1e-4, 1e-3, 1e-3),
     actor_variance: tuple[float, float, float] = (0.3, 1.0, 1.0),
+    action_std: str = "fixed",
 ) -> HyperparameterSpace:
     """The paper's PBRL-PPO space (Table I): (low, high, baseline default) per key.
 
-    As in the paper's released code, ``actor_variance`` is the fixed (not learned) variance of
-    the Gaussian policy. With a fixed variance the policy entropy is a constant, so the entropy
-    term shifts the loss value by ``-entropy_coeff * H`` but contributes no gradient: mutating
-    ``entropy_coeff`` has no effect on learning in this setup (faithful to the reference).
+    ``action_std="fixed"`` (the paper's released code): ``actor_variance`` is the Gaussian's
+    variance, and PBT mutates it. The policy entropy is then a constant, so the entropy term
+    shifts the loss value by ``-entropy_coeff * H`` but has no gradient: ``entropy_coeff`` is drawn
+    and inherited but not mutated (``tests/objectives/test_ppo_learned_std.py`` shows it changes no
+    gradient). ``action_std="learned"``: the variance is a learned log-std that ``actor_variance``
+    only initialises (not mutated: exploit copies the parent's log-std), and ``entropy_coeff`` acts
+    and is mutated.
     """
+    learned = action_std == "learned"
     return HyperparameterSpace(
         [
-            Hyperparameter("kl_threshold", *kl_threshold, scale="linear", target="schedule"),
-            Hyperparameter("entropy_coeff", *entropy_coeff, scale="linear", target="loss"),
-            Hyperparameter("actor_variance", *actor_variance, scale="linear", target="policy"),
+            Hyperparameter("kl_threshold", *kl_threshold, scale="linear"),
+            Hyperparameter("entropy_coeff", *entropy_coeff, scale="linear", mutable=learned),
+            Hyperparameter("actor_variance", *actor_variance, scale="linear", mutable=not learned),
         ]
     )
 
 
 class PopulationGaussianPolicy(PopulationPolicy):
-    """Collection policy: per-member normalization, vmapped actor mean, fixed-variance sampling.
+    """Collection policy: per-member normalization, vmapped actor mean and scale, Gaussian sampling.
 
     Reads ``observation`` shaped ``[n, k, obs]`` or flat ``[n * k, obs]`` (member blocks) and writes
     ``action``, ``action_log_prob`` and ``loc`` in the same layout. Sampling happens outside
@@ -105,7 +113,8 @@ class PopulationPPO(MemberFaults):
         self.obs_dim = obs_dim
         self.action_dim = action_dim
         self.settings = settings
-        self.space = space or ppo_hyperparameter_space()
+        self.space = space or ppo_hyperparameter_space(action_std=settings.action_std)
+        self.learned_std = settings.action_std == "learned"
         self.space.check(hyperparameters)
         self.hyperparameters = hyperparameters.clone()
         self.device = torch.device(device)
@@ -116,7 +125,8 @@ class PopulationPPO(MemberFaults):
         self.loss = StackedLoss(losses, self._reduce_member_loss).to(self.device)
         self.params = self.loss.params
         self._actor_params_key = "actor_network_params"
-        self._variance_key = find_key(self.params, "variance", under="actor_network_params")
+        # the fixed variance (a buffer PBT rewrites) or the learned log-std (a trained parameter)
+        self._variance_key = find_key(self.params, "log_std" if self.learned_std else "variance", under="actor_network_params")
         self._actor_mean_module = self.loss.base.actor_network.module[0]
         self.gae = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=None, differentiable=False)
         self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
@@ -125,16 +135,20 @@ class PopulationPPO(MemberFaults):
         self._init_faults(num_members)  # objectives/faults.py
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
+        # the update's loss: batched matmuls over the same stacked parameters, or the reference
+        self.minibatch_loss = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std) \
+            if settings.fused_update else self.loss
         self.apply_hyperparameters()
 
     # -- construction ------------------------------------------------------------------------
     def _make_member_loss(self, variance: float) -> ClipPPOLoss:
         s = self.settings
-        actor = make_gaussian_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, variance)
+        actor = make_gaussian_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, variance, learned_std=self.learned_std)
         critic = make_value_critic(self.obs_dim, s.hidden, s.activation)
         # entropy_bonus=False: TorchRL's entropy path has a data-dependent branch (isfinite check)
-        # that vmap cannot trace; with a fixed-variance Gaussian the entropy is analytic and is
-        # added in _reduce_member_loss from the loss's own entropy_coeff buffer instead.
+        # that vmap cannot trace; a state-independent Gaussian's entropy is analytic (and, with a
+        # learned log-std, differentiable) and is added in _reduce_member_loss from the loss's own
+        # entropy_coeff buffer instead.
         return ClipPPOLoss(
             actor,
             critic,
@@ -147,7 +161,8 @@ class PopulationPPO(MemberFaults):
         )
 
     def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-        entropy = gaussian_entropy(params.get(self._variance_key), self.action_dim)
+        scale = params.get(self._variance_key)
+        entropy = log_std_entropy(scale) if self.learned_std else gaussian_entropy(scale, self.action_dim)
         return TensorDict(
             {
                 "loss_objective": out["loss_objective"].mean(),
@@ -199,8 +214,9 @@ class PopulationPPO(MemberFaults):
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
         self.params["entropy_coeff"].data.copy_(hp["entropy_coeff"].to(self.params["entropy_coeff"].dtype))
-        variance = self.params.get(self._variance_key)
-        variance.data.copy_(hp["actor_variance"].to(variance.dtype))
+        if not self.learned_std:  # a learned log-std is trained, and copied by an exploit, never written
+            variance = self.params.get(self._variance_key)
+            variance.data.copy_(hp["actor_variance"].to(variance.dtype))
 
     @property
     def learning_rate(self) -> torch.Tensor:
@@ -263,25 +279,29 @@ class PopulationPPO(MemberFaults):
         members = torch.arange(self.num_members).unsqueeze(1)
         params = self.optimizer.params
         sums: dict[str, torch.Tensor] = {}
-        grad_norm_sum = torch.zeros(self.num_members)
+        grad_norm_sum = torch.zeros(self.num_members, device=self.device)
         steps = 0
         for _ in range(s.epochs):
             order = torch.argsort(torch.rand(self.num_members, per_member, generator=self.generator), dim=1)
             for j in range(num_minibatches):
                 idx = order[:, j * mb:(j + 1) * mb]
                 minibatch = data[members, idx]
-                out = self.loss(minibatch)
+                out = self.minibatch_loss(minibatch)
                 total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 self.optimizer.zero_grad()
                 total.sum().backward()  # members share no parameters: each gets its own gradient
-                grads = [p.grad for p in params]
-                active = self._healthy_members(total, grads)
-                grad_norm_sum += clip_grad_norm_per_member_(params, s.max_grad_norm).cpu()
+                # the per-member norm clipping computes anyway is finite iff every gradient entry is:
+                # the fault check costs nothing more (parameters are checked once, after the epochs)
+                norms = clip_grad_norm_per_member_(params, s.max_grad_norm)
+                active = ~self.failed & torch.isfinite(total.detach()) & torch.isfinite(norms)
+                zero_members_([p.grad for p in params], ~active)
+                grad_norm_sum += torch.where(active, norms, 0.0)
                 self.optimizer.step(active=active)
-                self._flag_failures_(active, params)
+                self.failed.copy_(~active)
                 for key, value in out.items():
                     sums[key] = sums.get(key, 0) + value.detach()
                 steps += 1
+        self._flag_failures_(~self.failed, params)  # parameters that went non-finite
         metrics = TensorDict({k: v / steps for k, v in sums.items()}, batch_size=[self.num_members])
         metrics["grad_norm"] = grad_norm_sum / steps
         new_lr = adapt_learning_rate(

@@ -45,9 +45,9 @@ def sac_hyperparameter_space(
     """The paper's PBRL-SAC space (Table II): (low, high, baseline default) per key."""
     return HyperparameterSpace(
         [
-            Hyperparameter("actor_lr", *actor_lr, scale="linear", target="optimizer"),
-            Hyperparameter("critic_lr", *critic_lr, scale="linear", target="optimizer"),
-            Hyperparameter("target_entropy", *target_entropy, scale="linear", target="loss"),
+            Hyperparameter("actor_lr", *actor_lr, scale="linear"),
+            Hyperparameter("critic_lr", *critic_lr, scale="linear"),
+            Hyperparameter("target_entropy", *target_entropy, scale="linear"),
         ]
     )
 

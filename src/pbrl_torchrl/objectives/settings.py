@@ -18,6 +18,7 @@ from typing import Literal
 
 Activation = Literal["elu", "relu", "tanh"]
 LossType = Literal["l2", "l1", "smooth_l1"]
+ActionStd = Literal["fixed", "learned"]
 
 __all__ = ["AlgorithmSettings", "PPOSettings", "OffPolicySettings", "SACSettings", "DDPGSettings", "Activation", "LossType"]
 
@@ -97,10 +98,18 @@ class PPOSettings(AlgorithmSettings):
     min_lr: float = 1e-6
     max_lr: float = 1e-2
     normalize_advantage: bool = True
+    # the Gaussian's variance: "fixed" (the paper's: the actor_variance hyperparameter, mutated by
+    # PBT; the entropy coefficient then has no gradient and is not mutated) or "learned" (a
+    # state-independent log-std initialised from actor_variance; entropy_coeff is mutated)
+    action_std: ActionStd = "fixed"
+    # the update's loss as batched matmuls over the stacked weights (objectives/fused_ppo.py, the
+    # same arithmetic, several times faster); false: TorchRL's ClipPPOLoss under vmap, the reference
+    fused_update: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
         _choice("loss_critic_type", self.loss_critic_type, ("l2", "l1", "smooth_l1"))
+        _choice("action_std", self.action_std, ("fixed", "learned"))
         _in_range("gae_lambda", self.gae_lambda, 0, 1)
         for name in ("minibatch_size", "clip_epsilon", "max_grad_norm"):
             _positive(name, getattr(self, name))

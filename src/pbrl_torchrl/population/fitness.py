@@ -1,54 +1,151 @@
-"""Per-member fitness windows: mean return of the episodes finished since the last evolution."""
+"""Per-member fitness: "how good is this member now", as the mean return of recent episodes.
+
+Three windows (``population.fitness.window``):
+
+- ``episodes`` (default, K = ``size``): the rolling mean of the member's last K finished episodes,
+  rl_games' ``games_to_track`` (K = 100) that DexPBT and the paper's IsaacGymEnvs fork build on;
+- ``env_steps`` (W = ``size``): the mean of the episodes the member finished in its last W env steps;
+- ``evolution``: the mean of every episode since the last evolution (the paper's released code).
+  Before the first evolution this is every episode since step 0, dominated by the short early
+  episodes: the member that learnt fastest late can rank last.
+
+A member with no episode in its window keeps its previous fitness (the paper's code scored it 0,
+which ranks a slow-episode task's best member arbitrarily). Before any episode it is NaN, which
+ranks last. A failed member is -inf until an evolution replaces it. A replaced member inherits its
+parent's window, so it starts ranked where its weights came from.
+"""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
+
+FitnessWindow = Literal["episodes", "env_steps", "evolution"]
+WINDOWS: tuple[str, ...] = ("episodes", "env_steps", "evolution")
 
 
 class FitnessTracker:
-    """Accumulates finished-episode returns per member.
+    """Finished-episode returns per member, reduced to one fitness value per member.
 
-    A member that finished no episode in the window keeps its previous fitness (the paper's
-    released code scored it 0, which ranks a slow-episode task's best member arbitrarily).
-    Before any episode finishes, fitness is NaN, which ranks last.
+    Args:
+        num_members: population size.
+        window: ``episodes``, ``env_steps`` or ``evolution`` (see the module docstring).
+        size: K episodes or W per-member env steps (ignored for ``evolution``).
     """
 
-    def __init__(self, num_members: int) -> None:
+    def __init__(self, num_members: int, window: FitnessWindow = "episodes", size: int = 100) -> None:
+        if window not in WINDOWS:
+            raise ValueError(f"fitness window must be one of {', '.join(map(repr, WINDOWS))}; got {window!r}")
+        if window != "evolution" and not (isinstance(size, int) and size > 0):
+            raise ValueError(f"fitness window size must be a positive integer, got {size!r}")
         self.num_members = num_members
-        self.window_sum = torch.zeros(num_members, dtype=torch.float64)
-        self.window_count = torch.zeros(num_members, dtype=torch.long)
+        self.window = window
+        self.size = int(size)
         self.last_fitness = torch.full((num_members,), float("nan"), dtype=torch.float64)
         self.failed = torch.zeros(num_members, dtype=torch.bool)
+        self.env_steps = 0  # per member, as told by observe()
+        if window == "episodes":
+            # NaN = empty slot; the newest episode is the last column
+            self.recent = torch.full((num_members, self.size), float("nan"), dtype=torch.float64)
+        else:
+            # one row per observed batch: (per-member env step count, return sums, episode counts)
+            self.batch_steps = torch.zeros(0, dtype=torch.long)
+            self.batch_sums = torch.zeros(0, num_members, dtype=torch.float64)
+            self.batch_counts = torch.zeros(0, num_members, dtype=torch.long)
 
-    def observe(self, member: torch.Tensor, returns: torch.Tensor) -> None:
-        """Adds finished episodes: ``member[j]`` finished an episode with return ``returns[j]``."""
+    def observe(self, member: torch.Tensor, returns: torch.Tensor, env_steps: int | None = None) -> None:
+        """Adds finished episodes in chronological order: ``member[j]`` finished one with return
+        ``returns[j]``. ``env_steps`` is the per-member step count after the batch (``env_steps``
+        windows need it; by default it advances by nothing)."""
         member = member.reshape(-1).long().cpu()
         returns = returns.reshape(-1).double().cpu()
-        self.window_sum.index_add_(0, member, returns)
-        self.window_count.index_add_(0, member, torch.ones_like(member))
+        if env_steps is not None:
+            self.env_steps = int(env_steps)
+        if self.window == "episodes":
+            for m in member.unique().tolist():
+                mine = returns[member == m]
+                self.recent[m] = torch.cat([self.recent[m], mine])[-self.size:]
+            self._remember()
+            return
+        sums = torch.zeros(1, self.num_members, dtype=torch.float64).index_add_(1, member, returns.view(1, -1))
+        counts = torch.zeros(1, self.num_members, dtype=torch.long).index_add_(1, member, torch.ones_like(member).view(1, -1))
+        if self.window == "evolution" and len(self.batch_steps):  # one running sum is enough
+            self.batch_sums += sums
+            self.batch_counts += counts
+            self._remember()
+            return
+        self.batch_steps = torch.cat([self.batch_steps, torch.tensor([self.env_steps])])
+        self.batch_sums = torch.cat([self.batch_sums, sums])
+        self.batch_counts = torch.cat([self.batch_counts, counts])
+        if self.window == "env_steps":  # forget batches that left the window
+            keep = self.batch_steps > self.env_steps - self.size
+            self.batch_steps, self.batch_sums, self.batch_counts = self.batch_steps[keep], self.batch_sums[keep], self.batch_counts[keep]
+        self._remember()
+
+    def _remember(self) -> None:
+        """The window mean of members that have episodes in it becomes their fallback value."""
+        mean, has = self._window_mean()
+        self.last_fitness = torch.where(has, mean, self.last_fitness)
+
+    def _window_mean(self) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.window == "episodes":
+            filled = ~self.recent.isnan()
+            total = torch.nan_to_num(self.recent, nan=0.0).sum(1)
+            count = filled.sum(1)
+        else:
+            rows = self.batch_steps > self.env_steps - self.size if self.window == "env_steps" else slice(None)
+            total, count = self.batch_sums[rows].sum(0), self.batch_counts[rows].sum(0)
+        return total / count.clamp_min(1), count > 0
 
     def fitness(self) -> torch.Tensor:
         """Current fitness per member (window mean, else the previous value; -inf if failed)."""
-        mean = self.window_sum / self.window_count.clamp_min(1)
-        fit = torch.where(self.window_count > 0, mean, self.last_fitness)
+        mean, has = self._window_mean()
+        fit = torch.where(has, mean, self.last_fitness)
         return torch.where(self.failed, torch.tensor(float("-inf"), dtype=torch.float64), fit)
 
     def close_window(self) -> torch.Tensor:
-        """Ends the window: freezes fitness as the new 'previous' value and clears the sums."""
+        """At an evolution: returns the fitness that ranks, and remembers it as the fallback value.
+        Only the ``evolution`` window starts empty again; the rolling windows roll on."""
         fit = self.fitness()
         self.last_fitness = fit.clone()
-        self.window_sum.zero_()
-        self.window_count.zero_()
+        if self.window == "evolution":
+            self.batch_steps = self.batch_steps[:0]
+            self.batch_sums = self.batch_sums[:0]
+            self.batch_counts = self.batch_counts[:0]
         return fit
 
     def inherit(self, children: torch.Tensor, parents: torch.Tensor) -> None:
-        """A replaced member starts from its parent's fitness and is healthy again."""
+        """A replaced member starts from its parent's fitness and window, and is healthy again."""
         self.last_fitness[children] = self.last_fitness[parents]
         self.failed[children] = False
+        if self.window == "episodes":
+            self.recent[children] = self.recent[parents]
+        elif self.window == "env_steps":
+            self.batch_sums[:, children] = self.batch_sums[:, parents]
+            self.batch_counts[:, children] = self.batch_counts[:, parents]
 
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {k: getattr(self, k).clone() for k in ("window_sum", "window_count", "last_fitness", "failed")}
+    _STATE = {"episodes": ("recent",), "env_steps": ("batch_steps", "batch_sums", "batch_counts"),
+              "evolution": ("batch_steps", "batch_sums", "batch_counts")}
 
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        for k, v in state.items():
-            getattr(self, k).copy_(v)
+    def state_dict(self) -> dict:
+        state = {k: getattr(self, k).clone() for k in ("last_fitness", "failed", *self._STATE[self.window])}
+        return {**state, "window": self.window, "size": self.size, "env_steps": self.env_steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.last_fitness.copy_(state["last_fitness"])
+        self.failed.copy_(state["failed"])
+        if "window" not in state:  # a checkpoint of 0.1.0: one "since the last evolution" sum
+            if self.window == "evolution":
+                self.batch_steps = torch.zeros(1, dtype=torch.long)
+                self.batch_sums = state["window_sum"].view(1, -1).clone()
+                self.batch_counts = state["window_count"].view(1, -1).clone()
+            return  # a rolling window restarts empty; the fallback value carries the ranking
+        if state["window"] != self.window or state["size"] != self.size:
+            raise ValueError(
+                f"checkpoint's fitness window is {state['window']!r} (size {state['size']}), "
+                f"this run's is {self.window!r} (size {self.size}): resume with the run's own config"
+            )
+        self.env_steps = int(state["env_steps"])
+        for k in self._STATE[self.window]:
+            setattr(self, k, state[k].clone())

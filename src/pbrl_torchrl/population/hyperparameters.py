@@ -2,8 +2,8 @@
 
 Every member's hyperparameters live in one ``TensorDict`` of batch size ``[n]`` (one float64 scalar
 per key and member). A :class:`HyperparameterSpace` says, for each key, its prior range, its scale
-(linear or log) and where the value takes effect, so mutation operators can stay generic and the
-algorithm knows where to write a new value.
+(linear or log) and whether PBT mutates it, so mutation operators can stay generic; the algorithm
+writes each value where it takes effect (``apply_hyperparameters``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,6 @@ import torch
 from tensordict import TensorDict
 
 Scale = Literal["linear", "log"]
-Target = Literal["loss", "optimizer", "policy", "schedule", "env", "exploration"]
-_TARGETS = ("loss", "optimizer", "policy", "schedule", "env", "exploration")
 
 
 @dataclass(frozen=True)
@@ -25,8 +23,11 @@ class Hyperparameter:
     """One mutable hyperparameter.
 
     ``low``/``high`` bound the prior (initial sampling, resampling) and, when clamping is on,
-    every mutated value. ``default`` is the value a non-evolving baseline uses. ``target`` names
-    where the value takes effect (documentation and validation; the algorithm owns the write).
+    every mutated value. ``default`` is the value a non-evolving baseline uses. ``mutable=False``
+    keeps the value out of the explore step: it is drawn at the start and a replaced member
+    inherits its parent's value with the weights, but no mutation rewrites it (for a value whose
+    mutation would do nothing: PPO's entropy coefficient under a fixed variance, or an initial
+    value such as the learned log-std's starting variance).
     """
 
     name: str
@@ -34,7 +35,7 @@ class Hyperparameter:
     high: float
     default: float
     scale: Scale = "linear"
-    target: Target = "loss"
+    mutable: bool = True
 
     def __post_init__(self) -> None:
         if not self.name or not isinstance(self.name, str):
@@ -51,8 +52,6 @@ class Hyperparameter:
             raise ValueError(f"hyperparameter {self.name!r}: scale must be 'linear' or 'log', got {self.scale!r}")
         if self.scale == "log" and self.low <= 0:
             raise ValueError(f"hyperparameter {self.name!r}: log scale needs low > 0, got low={self.low}")
-        if self.target not in _TARGETS:
-            raise ValueError(f"hyperparameter {self.name!r}: target must be one of {_TARGETS}, got {self.target!r}")
 
 
 @dataclass
@@ -71,6 +70,11 @@ class HyperparameterSpace:
     @property
     def names(self) -> list[str]:
         return [s.name for s in self.specs]
+
+    @property
+    def mutable_names(self) -> list[str]:
+        """The keys the explore step rewrites."""
+        return [s.name for s in self.specs if s.mutable]
 
     def __getitem__(self, name: str) -> Hyperparameter:
         return self._by_name[name]

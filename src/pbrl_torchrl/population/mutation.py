@@ -37,7 +37,11 @@ class Mutation:
     def __call__(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
         space.check(parents)
         children = self._mutate(parents, space, generator)
-        return space.clamp(children) if self.clamp else children
+        children = space.clamp(children) if self.clamp else children
+        for spec in space:  # after _mutate, so the draws (and runs) do not depend on which keys are frozen
+            if not spec.mutable:
+                children.set(spec.name, parents.get(spec.name).clone())
+        return children
 
     def _mutate(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
         raise NotImplementedError

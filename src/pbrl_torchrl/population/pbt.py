@@ -40,6 +40,9 @@ class PopulationTrainer(TrainerHookBase):
         seed: seeds the generator that ranks ties, picks parents and mutates.
         enabled: ``False`` gives the baseline (n independent seeds, no evolution).
         on_event: optional ``(iteration, env_steps, text)`` callback, e.g. a Rerun logger.
+        fitness_window: ``episodes`` (rolling mean of the last ``fitness_size`` episodes, the
+            default), ``env_steps`` (episodes of the last ``fitness_size`` env steps) or
+            ``evolution`` (every episode since the last evolution); see :mod:`.fitness`.
     """
 
     def __init__(
@@ -56,6 +59,8 @@ class PopulationTrainer(TrainerHookBase):
         on_event: EventSink | None = None,
         episode_return_key: tuple[str, ...] = ("next", "episode_reward"),
         done_key: tuple[str, ...] = ("next", "done"),
+        fitness_window: str = "episodes",
+        fitness_size: int = 100,
     ) -> None:
         if n_start < 0:
             raise ValueError(f"n_start must be >= 0, got {n_start}")
@@ -74,7 +79,7 @@ class PopulationTrainer(TrainerHookBase):
         self.episode_return_key = episode_return_key
         self.done_key = done_key
         self.generator = torch.Generator().manual_seed(seed)
-        self.fitness = FitnessTracker(members.num_members)
+        self.fitness = FitnessTracker(members.num_members, fitness_window, fitness_size)
         self.lineage = LineageTable()
         self.env_steps = 0  # per member
         self.iteration = 0
@@ -90,6 +95,7 @@ class PopulationTrainer(TrainerHookBase):
         """Counts the batch's env steps per member and records its finished episodes."""
         batch = as_member_major(batch, self.num_members)
         self.env_steps += batch[0].numel()
+        self.fitness.env_steps = self.env_steps  # an env_steps window slides with every batch
         self.iteration += 1
         failed = getattr(self.members, "failed", None)
         if failed is not None:
@@ -101,8 +107,11 @@ class PopulationTrainer(TrainerHookBase):
         done = done.reshape(*batch.batch_size, -1).any(-1)
         returns = returns.reshape(*batch.batch_size, -1).sum(-1)
         if done.any():
-            member = torch.arange(self.num_members, device=done.device).view(-1, *[1] * (done.ndim - 1)).expand_as(done)
-            self.fitness.observe(member[done], returns[done])
+            # time (the last batch dim) second, so the episodes reach the window in the order they ended
+            order = done.movedim(-1, 1) if done.ndim > 2 else done
+            member = torch.arange(self.num_members, device=done.device).view(-1, *[1] * (done.ndim - 1)).expand_as(order)
+            chrono = returns.movedim(-1, 1) if returns.ndim > 2 else returns
+            self.fitness.observe(member[order], chrono[order], self.env_steps)
             # last finished return per member, for logging
             flat_done = done.reshape(self.num_members, -1)
             flat_ret = returns.reshape(self.num_members, -1).double().cpu()

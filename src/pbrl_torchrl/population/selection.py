@@ -4,7 +4,9 @@ Quantile sizes: ``k = floor(n * quantile)``, raised to 1 for ``n >= 2`` so that 
 still evolve (n=2: the worse member copies the better one; n=3: 1 top, 1 mid, 1 bottom).
 ``n = 1`` never evolves. Ties are broken by a random permutation drawn from the PBT generator, so
 equal fitnesses neither favour low member indices nor make a seeded run irreproducible.
-Non-finite fitness (NaN: no episode ever finished; -inf: a failed member) ranks last.
+Non-finite fitness (NaN: no episode ever finished; -inf: a failed member) ranks last, and such a
+member is never a parent: a pair whose parent has no finite fitness is dropped from the plan (an
+evolution before any episode ended copies nothing).
 """
 
 from __future__ import annotations
@@ -58,4 +60,5 @@ def plan_exploit(fitness: torch.Tensor, quantile: float, generator: torch.Genera
     top, bottom = ranking[:k], ranking[n - k:] if k else ranking[:0]
     picks = torch.randint(0, max(k, 1), (k,), generator=generator)
     parents = top[picks] if k else top
-    return ExploitPlan(ranking=ranking, top=top, bottom=bottom, children=bottom.clone(), parents=parents)
+    keep = torch.isfinite(fitness[parents])  # after the draws, so they do not depend on it
+    return ExploitPlan(ranking=ranking, top=top, bottom=bottom, children=bottom[keep].clone(), parents=parents[keep])

@@ -29,8 +29,9 @@ def build_env(cfg: RunConfig) -> EnvBase:
     kwargs = env_kwargs(cfg)
     try:
         env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed, **kwargs)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"env: {err}") from None
+    except (TypeError, ValueError) as err:  # the env refused its name's action space or a kwarg
+        given = f" with env.kwargs {cfg.env.kwargs}" if cfg.env.kwargs else ""
+        raise ConfigError(f"env.name {cfg.env.name!r}{given}: {err}") from None
     if "episode_reward" not in env.observation_spec.keys():
         env = TransformedEnv(env, Compose(RewardSum(), StepCounter()))
     return env
@@ -58,7 +59,8 @@ def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig) -> 
             specs.append(spec)
             continue
         try:
-            specs.append(Hyperparameter(spec.name, r.low, r.high, r.default, scale=r.scale, target=spec.target))
+            mutable = spec.mutable if r.mutate is None else r.mutate
+            specs.append(Hyperparameter(spec.name, r.low, r.high, r.default, scale=r.scale, mutable=mutable))
         except ValueError as err:
             raise ConfigError(f"population.hyperparameters.{spec.name}: {err}") from None
     return HyperparameterSpace(specs)
@@ -70,8 +72,9 @@ def build_mutation(pop: PopulationConfig) -> Mutation:
 
 
 def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, seed: int):
-    """Prior draws for an evolving population (Algorithm 1), the defaults for a baseline."""
-    if pop.init == "sample" and pop.evolve:
+    """Prior draws for an evolving population (Algorithm 1), the defaults for a baseline
+    (``population.init: auto``); ``sample`` / ``default`` force one or the other."""
+    if pop.init == "sample" or (pop.init == "auto" and pop.evolve):
         return space.sample(pop.size, torch.Generator().manual_seed(seed + 7919))
     return space.defaults(pop.size)
 
@@ -82,7 +85,7 @@ def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
 
 
 def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
-    space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population)
+    space = apply_space_overrides(ppo_hyperparameter_space(action_std=cfg.ppo.action_std), cfg.population)
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     # the config section is a PPOSettings (plus the horizon the loop uses)
     ppo = PopulationPPO(cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device)

@@ -17,7 +17,7 @@ import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal, Optional, get_args, get_origin
 
 import yaml
 
@@ -51,14 +51,24 @@ class HyperparameterRange:
     high: float
     default: float
     scale: Literal["linear", "log"] = "linear"
+    mutate: Optional[bool] = None  # None: as the algorithm declares (false: drawn once, inherited, never mutated)
+
+
+@dataclass
+class FitnessConfig:
+    # what ranks members: the mean return of their recent episodes (population/fitness.py)
+    window: Literal["episodes", "env_steps", "evolution"] = "episodes"  # the last K episodes, the last W env steps, or since the last evolution
+    last: int = 100  # K episodes (rl_games' games_to_track, DexPBT's rolling mean) or W env steps per member
 
 
 @dataclass
 class PopulationConfig:
     size: int = 4
     evolve: bool = True
-    n_start: int = 10_000_000  # per-member env steps (paper: 1e7; Franka nut pick 2e5)
-    n_evo: int = 2_000_000  # per-member env steps (paper: 2e6; Franka nut pick 1e5)
+    # per-member env steps; a value below 1 is a fraction of train.total_env_steps (n_start: 0.2)
+    n_start: float = 10_000_000  # paper: 1e7; Franka nut pick 2e5
+    n_evo: float = 2_000_000  # paper: 2e6; Franka nut pick 1e5
+    fitness: FitnessConfig = field(default_factory=FitnessConfig)
     quantile: float = 0.25
     mutation: str = "perturb"  # a registered mutation scheme: perturb, resample, dexpbt or your own
     clamp: bool = True
@@ -68,7 +78,9 @@ class PopulationConfig:
     dexpbt_prob: float = 0.5
     dexpbt_mu_min: float = 1.1
     dexpbt_mu_max: float = 1.5
-    init: Literal["sample", "default"] = "sample"  # initial hyperparameters: prior draw or defaults
+    # initial hyperparameters: auto = prior draws when evolving, the defaults for a baseline (the
+    # paper's); sample = prior draws either way (with evolve=false: random search without PBT)
+    init: Literal["auto", "sample", "default"] = "auto"
     hyperparameters: dict[str, HyperparameterRange] = field(default_factory=dict)  # overrides of the space
 
 
@@ -137,6 +149,16 @@ class RunConfig:
         if pop.n_start < 0:
             raise ConfigError(f"population.n_start must be >= 0 (per-member env steps), got {pop.n_start}")
         _positive("population.n_evo", pop.n_evo)
+        total = self.train.total_env_steps
+        for key in ("n_start", "n_evo"):  # fractions of the budget become step counts, once
+            value = getattr(pop, key)
+            if 0 < value < 1:
+                value = value * total
+            elif value != int(value):
+                raise ConfigError(f"population.{key} must be a whole number of env steps or a fraction in (0, 1) "
+                                  f"of train.total_env_steps, got {value!r}")
+            setattr(pop, key, max(int(value), 1) if key == "n_evo" else int(value))
+        _positive("population.fitness.last", pop.fitness.last)
         if not 0 < pop.quantile <= 0.5:
             raise ConfigError(f"population.quantile must be in (0, 0.5], got {pop.quantile}")
         if not 0 < pop.perturb_low < pop.perturb_high:
@@ -246,6 +268,8 @@ def _positive(key: str, value: float) -> None:
 # -- building dataclasses from plain data --------------------------------------------------------
 def _type_name(tp: Any) -> str:
     origin = get_origin(tp)
+    if origin is typing.Union:
+        return " or ".join("null" if a is type(None) else _type_name(a) for a in get_args(tp))
     if origin is Literal:
         return "one of " + ", ".join(repr(a) for a in get_args(tp))
     if origin in (list, dict):
@@ -272,6 +296,9 @@ def _number(value: Any, key: str, kind: str) -> float | int:
 
 def _coerce(value: Any, tp: Any, key: str) -> Any:
     origin = get_origin(tp)
+    if origin is typing.Union:  # Optional[X]
+        inner = [a for a in get_args(tp) if a is not type(None)]
+        return None if value is None else _coerce(value, inner[0], key)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{key} must be a mapping of {tp.__name__} fields, got {value!r}")

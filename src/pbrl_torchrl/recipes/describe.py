@@ -62,6 +62,8 @@ def _choices(key: str) -> str:
         return " | ".join(TASKS.names()) + " | gym:<id> | dmc:<domain>-<task>"
     if key == "env.device":
         return "cpu | cuda | cuda:<n> | mps"
+    if key in ("population.n_start", "population.n_evo"):
+        return "env steps per member, or a fraction in (0, 1) of train.total_env_steps"
     return ""
 
 

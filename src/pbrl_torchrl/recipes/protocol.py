@@ -9,6 +9,9 @@ independent seeds with evolution off (identical training, one process).
     variants:
       - {name: ppo_baseline, runs: 1, overrides: [population.size=8, population.evolve=false]}
       - {name: pbrl_p4, runs: 2, overrides: [population.size=4]}
+
+A variant may name its own ``base`` recipe (another task or algorithm in the same protocol);
+``pbrl report`` groups runs by task (``env.name``) and variant.
 """
 
 from __future__ import annotations
@@ -16,9 +19,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
+from pbrl_torchrl.recipes.config import ConfigError, RunConfig, load_config, read_yaml_mapping
 
-from pbrl_torchrl.recipes.config import ConfigError, RunConfig, load_config
+
+SEED_STRIDE = 1000
 
 
 @dataclass
@@ -26,6 +30,7 @@ class Variant:
     name: str
     runs: int = 1
     overrides: list[str] = field(default_factory=list)
+    base: str | None = None  # this variant's recipe, if not the protocol's
 
 
 @dataclass
@@ -39,35 +44,45 @@ class Protocol:
         out = []
         for v in self.variants:
             for r in range(v.runs):
-                cfg = load_config(self.base, [*self.overrides, *v.overrides, *(extra_overrides or [])])
-                cfg.seed += r
+                cfg = load_config(v.base or self.base, [*self.overrides, *v.overrides, *(extra_overrides or [])])
+                # member i of a run initialises from seed + i: runs of a variant are SEED_STRIDE apart
+                # so no two runs share a member's initial weights
+                cfg.seed += r * SEED_STRIDE
                 cfg.name = f"{v.name}-s{cfg.seed}"
                 out.append((v.name, cfg.validate()))
+        names = [cfg.name for _, cfg in out]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ConfigError(f"protocol: run names {repeated} repeat; give each variant its own name")
         return out
 
 
 def load_protocol(path: str | Path) -> Protocol:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"protocol file {str(path)!r} does not exist")
-    data = yaml.safe_load(path.read_text()) or {}
+    data = read_yaml_mapping(path, "protocol file")
     unknown = set(data) - {"base", "overrides", "variants"}
     if unknown:
         raise ConfigError(f"protocol {path}: unknown key(s) {sorted(unknown)}; valid: base, overrides, variants")
     if "base" not in data or not data.get("variants"):
         raise ConfigError(f"protocol {path}: needs 'base' (a recipe path) and a non-empty 'variants' list")
-    base = Path(data["base"])
-    if not base.is_absolute() and not base.exists():
-        base = path.parent / base
+    def recipe(value: str) -> str:
+        where = Path(value)
+        if not where.is_absolute() and not where.exists():
+            where = path.parent / where
+        if not where.is_file():
+            raise ConfigError(f"protocol {path}: recipe {value!r} does not exist (relative paths start at the protocol's folder)")
+        return str(where)
+
+    base = recipe(data["base"])
     variants = []
     for i, v in enumerate(data["variants"]):
         if not isinstance(v, dict) or "name" not in v:
             raise ConfigError(f"protocol {path}: variants[{i}] must be a mapping with a 'name'")
-        extra = set(v) - {"name", "runs", "overrides"}
+        extra = set(v) - {"name", "runs", "overrides", "base"}
         if extra:
-            raise ConfigError(f"protocol {path}: variants[{i}] has unknown key(s) {sorted(extra)}; valid: name, runs, overrides")
+            raise ConfigError(f"protocol {path}: variants[{i}] has unknown key(s) {sorted(extra)}; valid: name, runs, overrides, base")
         runs = v.get("runs", 1)
         if not isinstance(runs, int) or runs < 1:
             raise ConfigError(f"protocol {path}: variants[{i}].runs must be an integer >= 1, got {runs!r}")
-        variants.append(Variant(str(v["name"]), runs, list(v.get("overrides", []))))
-    return Protocol(str(base), list(data.get("overrides", [])), variants)
+        variants.append(Variant(str(v["name"]), runs, list(v.get("overrides", [])), recipe(v["base"]) if "base" in v else None))
+    return Protocol(base, list(data.get("overrides", [])), variants)

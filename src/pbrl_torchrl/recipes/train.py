@@ -26,9 +26,21 @@ from pbrl_torchrl.logging.metrics import env_metrics, episode_stats
 from pbrl_torchrl.logging.readback import segment_paths
 from pbrl_torchrl.population import PopulationTrainer
 from pbrl_torchrl.recipes.algorithms import build_algorithm
-from pbrl_torchrl.recipes.builders import build_env, build_mutation, env_dims, env_kwargs
-from pbrl_torchrl.recipes.config import ConfigError, RunConfig, config_to_dict, dump_config, load_config
+from pbrl_torchrl.recipes.builders import (
+    build_env,
+    build_mutation,
+    env_dims,
+)
+from pbrl_torchrl.recipes.config import (
+    ConfigError,
+    RunConfig,
+    config_to_dict,
+    dump_config,
+    load_config,
+)
+from pbrl_torchrl.recipes.hooks import LoopHook, RolloutViewHook, base_env
 from pbrl_torchrl.recipes.memory import check_env_memory, check_population_memory
+from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
 from pbrl_torchrl.recipes.run_dir import RunLock, check_writable_root, claim_run_dir
 
 CHECKPOINT_FORMAT = "pbrl_torchrl.run.v1"
@@ -84,29 +96,6 @@ def rerun_command(run_dir: Path) -> str:
         pass
     segments = [str(p) for p in segment_paths(Path(run_dir) / "run.rrd")] or [str(Path(run_dir) / "run.rrd")]
     return " ".join([viewer, *map(shlex.quote, segments)])
-
-
-# -- process-wide RNG state -------------------------------------------------------------------
-def rng_state() -> dict:
-    np_state = np.random.get_state()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
-                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
-        "python": random.getstate(),
-    }
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    n = state["numpy"]
-    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-
-
-def _base_env(env):
-    return getattr(env, "base_env", env)
 
 
 def _stateful_transforms(env) -> list:
@@ -166,6 +155,7 @@ class _Run:
             self.algo, self.algo.space, build_mutation(cfg.population),
             n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
             seed=cfg.seed, enabled=cfg.population.evolve, on_event=self._event,
+            fitness_window=cfg.population.fitness.window, fitness_size=cfg.population.fitness.last,
         )
         self.frames_per_member = k * cfg.horizon
         self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
@@ -173,6 +163,8 @@ class _Run:
         self._rng_to_restore = None
         self.num_members = n
         self.pending_warnings: list[str] = []  # found before the log is open; logged once it is
+        # between iterations, after the checkpoint: what the loop does that is not the algorithm
+        self.hooks: list[LoopHook] = [RolloutViewHook(cfg.train.view_every, cfg.train.view_steps)] if cfg.train.rollout_view else []
 
     def open(self, run_dir: Path, recording_id: str | None = None, resume_from: int | None = None) -> list[str]:
         """Attaches the run folder: the logger chosen by ``train.logger`` and the checkpoints.
@@ -188,7 +180,7 @@ class _Run:
 
     # state
     def state(self) -> dict:
-        env = _base_env(self.env)
+        env = base_env(self.env)
         return {
             "format": CHECKPOINT_FORMAT,
             "algorithm_name": self.cfg.algorithm,
@@ -212,7 +204,7 @@ class _Run:
             raise CheckpointError(f"checkpoint does not fit this run's {self.cfg.algorithm} population: {err}") from None
         self.pbt.load_state_dict(state["pbt"])
         self.timings.update(state.get("timings", {}))
-        env = _base_env(self.env)
+        env = base_env(self.env)
         if state.get("env") is not None and hasattr(env, "load_env_state"):
             env.load_env_state(state["env"])
             _load_transform_states(self.env, state.get("env_transforms") or {})
@@ -261,17 +253,17 @@ class _Run:
             last = time.perf_counter()
             if cfg.train.checkpoint_every and pbt.iteration % cfg.train.checkpoint_every == 0:
                 self.save_checkpoint()
-            if cfg.train.rollout_view and cfg.train.view_every and pbt.iteration % cfg.train.view_every == 0 \
-                    and pbt.iteration < self.total_iterations:
-                self.log_rollout_view()
+            for hook in self.hooks:
+                hook.after_iteration(self)
         collector.shutdown()
         if progress is not None:
             progress.close()
         listed = self.checkpoints.entries()
         if not listed or listed[-1]["iteration"] != pbt.iteration:
             self.save_checkpoint()
-        if cfg.train.rollout_view and remaining > 0:
-            self.log_rollout_view()
+        if remaining > 0:  # a segment that trained; a resume of a finished run adds nothing
+            for hook in self.hooks:
+                hook.at_end(self)
         self.logger.close(compact=True)  # merges the run's small chunks: several times smaller on disk
         pbt.lineage.write_jsonl(self.run_dir / "lineage.jsonl")
         return self._summary()
@@ -292,41 +284,6 @@ class _Run:
             f"population {self.num_members * self.frames_per_member / max(seconds, 1e-9):.0f} env steps/s, "
             + (f"fitness best {float(finite.max()):.1f} mean {float(finite.mean()):.1f}" if finite.numel() else "no finished episode yet")
             + f", evolutions {self.pbt.num_evolutions}", refresh=False)
-
-    def log_rollout_view(self) -> None:
-        """One episode of the current best member in a fresh single env of the task, drawn into the
-        run's ``.rrd`` under ``rollout/it<iteration>`` (robot, objects, reward and info per step).
-
-        A view never changes the run (the process RNGs are restored) and never stops it: a
-        failure is logged as a WARN event and training goes on."""
-        from pbrl_torchrl.modules.member_policy import member_module
-        from pbrl_torchrl.envs import make_env
-        from pbrl_torchrl.logging.rollout import log_rollout, supports_rollout_view
-
-        if not (self.logger.enabled and self.logger.supports_rollout_views) or not supports_rollout_view(_base_env(self.env)):
-            return
-        start = time.perf_counter()
-        fitness = torch.nan_to_num(self.pbt.fitness.fitness(), nan=float("-inf"))
-        best = int(fitness.argmax())
-        it = self.pbt.iteration
-        rng = rng_state()
-        env = None
-        try:
-            env = make_env(self.cfg.env.name, num_envs=1, seed=self.cfg.seed + 1000 + it, **{**env_kwargs(self.cfg), "nthread": 1})
-            summary = log_rollout(self.logger, member_module(self.algo, best), env, path=f"rollout/it{it}",
-                                  steps=self.cfg.train.view_steps or None, iteration=it)
-        except Exception as err:  # a view is a convenience: report it, keep training
-            self.logger.log_event(it, self.pbt.env_steps, f"rollout view failed: {type(err).__name__}: {err}", level="WARN")
-            return
-        finally:
-            set_rng_state(rng)
-            if env is not None:
-                env.close()
-        self.logger.add_rollout(summary.path)
-        info = ", ".join(f"{k} {v:.3g}" for k, v in summary.info.items())
-        self.logger.log_event(it, self.pbt.env_steps, f"rollout view of member {best} ({summary.steps} steps, return "
-                              f"{summary.episode_return:.4g}{', ' + info if info else ''}) in {summary.path}")
-        self.timings["logging"] += time.perf_counter() - start
 
     def _report_failures(self, failed_before: torch.Tensor, collector) -> None:
         algo, pbt = self.algo, self.pbt

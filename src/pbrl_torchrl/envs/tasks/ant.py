@@ -1,4 +1,8 @@
-"""Ant, numerically identical to gymnasium's Ant-v5 (same XML, defaults, terms, noise)."""
+"""Ant, numerically identical to gymnasium's Ant-v5 (same XML, defaults, terms, noise).
+
+Reward terms are named functions (:mod:`~pbrl_torchrl.envs.tasks.reward_terms`) whose weights are
+gymnasium's own keyword arguments (``forward_reward_weight``, ``ctrl_cost_weight``, ...; 0 = off).
+"""
 
 from __future__ import annotations
 
@@ -11,6 +15,34 @@ from pbrl_torchrl.envs.engine import State, Task, task_env_factory
 from pbrl_torchrl.envs.engine.task import ActionMode
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.assets import gymnasium_asset
+from pbrl_torchrl.envs.tasks.reward_terms import RewardTerms
+
+
+@dataclass(frozen=True)
+class AntStep:
+    x_velocity: torch.Tensor  # of the main body
+    healthy: torch.Tensor
+    action: torch.Tensor
+    contact_forces: torch.Tensor  # clipped cfrc_ext
+
+
+def forward(c: AntStep) -> torch.Tensor:
+    return c.x_velocity
+
+
+def ctrl(c: AntStep) -> torch.Tensor:
+    return c.action.square().sum(1)
+
+
+def contact(c: AntStep) -> torch.Tensor:
+    return c.contact_forces.square().sum((1, 2))
+
+
+def survive(c: AntStep) -> torch.Tensor:
+    return c.healthy.to(torch.float64)
+
+
+ANT_TERMS = {"forward": forward, "ctrl": ctrl, "contact": contact, "survive": survive}
 
 
 @dataclass
@@ -34,7 +66,12 @@ class AntTask(Task):
     include_cfrc_ext_in_observation: bool = True
 
     data_fields = ("xpos", "cfrc_ext")
-    reward_terms = ("forward", "ctrl", "contact", "survive")
+    reward_terms = tuple(ANT_TERMS)
+
+    def __post_init__(self) -> None:
+        weights = {"forward": self.forward_reward_weight, "ctrl": -self.ctrl_cost_weight,
+                   "contact": -self.contact_cost_weight, "survive": self.healthy_reward}
+        self.rewards = RewardTerms(ANT_TERMS, weights, split_costs=True)  # gymnasium: rewards - costs
 
     def model_source(self) -> str:
         return self.xml_file
@@ -61,13 +98,9 @@ class AntTask(Task):
         return torch.cat(parts, dim=1)
 
     def reward(self, s: State, pre: torch.Tensor, action: torch.Tensor, dt: float):
-        x_velocity = (s["xpos"][:, self._body, 0] - pre[:, 0]) / dt
-        forward = x_velocity * self.forward_reward_weight
-        survive = self.healthy_reward * self._healthy(s).to(torch.float64)
-        ctrl = self.ctrl_cost_weight * action.square().sum(1)
-        contact = self.contact_cost_weight * self._contact_forces(s).square().sum((1, 2))
-        reward = (forward + survive) - (ctrl + contact)
-        return reward, {"forward": forward, "ctrl": -ctrl, "contact": -contact, "survive": survive}
+        step = AntStep(x_velocity=(s["xpos"][:, self._body, 0] - pre[:, 0]) / dt, healthy=self._healthy(s), action=action,
+                       contact_forces=self._contact_forces(s))
+        return self.rewards(step, like=step.x_velocity)
 
     def terminated(self, s: State) -> torch.Tensor:
         if not self.terminate_when_unhealthy:

@@ -1,13 +1,9 @@
 """Franka nut pick (after Isaac Gym Factory's FrankaNutBoltPick, as modified by the PBRL paper).
 
-Robot: MuJoCo Menagerie's ``franka_emika_panda`` (from ``envpool-assets-mujoco-large``). It was
-chosen over gymnasium-robotics' kitchen Franka because it is the curated, single-robot model with
-identified link inertias, convex collision meshes, finger pads, and one tendon-coupled parallel
-gripper actuator; its seven position servos are turned into torque motors (``set_to_motor``, the
-Franka's torque limits 87/12 N m as ctrlrange) with MjSpec, so the arm is purely torque controlled.
+Robot: MuJoCo Menagerie's ``franka_emika_panda``, purely torque controlled
+(:mod:`~pbrl_torchrl.envs.tasks.manipulation.panda`).
 
-Nut: an M16-like hex nut (24 mm across flats, 13 mm thick, 16 mm hole, 30 g) built with MjSpec from
-six boxes, one per flat side (a hexagonal prism with a hole as a union of convex pieces).
+Nut: an M16-like hex nut built with MjSpec (:mod:`~pbrl_torchrl.envs.tasks.manipulation.nut`).
 
 Frames: the robot base is the origin, the table top is ``z = 0``. The paper's EE initial position
 ``N([0, -0.2, 0.2], [0.2, 0.2, 0.1])`` is Factory's table frame, whose origin is 0.5 m in front of
@@ -19,12 +15,16 @@ increment (x ``rot_action_scale`` rad), gripper command (-1 closed .. +1 open). 
 applied to the *measured* EE pose; PLAI (``pbrl_torchrl.envs.transforms.PLAI``, on by default in
 ``make_env``) turns this into integration from the previous target. Control: task-space impedance
 ``tau = J^T (Kp e - Kd J qdot) + qfrc_bias`` every ``ctrl_decimation`` physics steps.
+
+Reward: named terms with weights (``reward_scales``, see
+:mod:`~pbrl_torchrl.envs.tasks.reward_terms`); success: a lift held by both fingers
+(:mod:`~pbrl_torchrl.envs.tasks.manipulation.success`); reset poses: sampled, reached by IK
+(:mod:`~pbrl_torchrl.envs.tasks.manipulation.ik`).
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 
 import mujoco
@@ -33,58 +33,40 @@ import torch
 from pbrl_torchrl.envs.engine import State, task_env_factory
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationTask
+from pbrl_torchrl.envs.tasks.manipulation.ik import closer_gripper_twin, solve_ik
+from pbrl_torchrl.envs.tasks.manipulation.nut import (
+    NUT_HALF_HEIGHT,
+    add_hex_nut,
+    sample_nut_poses,
+)
+from pbrl_torchrl.envs.tasks.manipulation.panda import (
+    ARM_JOINTS,
+    HOME_QPOS,
+    menagerie_panda_xml,
+    torque_controlled_panda,
+)
+from pbrl_torchrl.envs.tasks.manipulation.pick_rewards import PICK_TERMS, PickStep
 from pbrl_torchrl.envs.tasks.manipulation.rotations import (
     axis_angle_to_quat,
     mat_to_quat,
     quat_from_euler_xyz,
     quat_mul,
-    quat_rotate,
-    rotation_distance,
 )
-from pbrl_torchrl.envs.tasks.manipulation.tsi import FRANKA_KD, FRANKA_KP, hinge_site_jacobian, pose_error, tsi_torque
+from pbrl_torchrl.envs.tasks.manipulation.success import update_lift_success
+from pbrl_torchrl.envs.tasks.manipulation.tsi import (
+    FRANKA_KD,
+    FRANKA_KP,
+    hinge_site_jacobian,
+    pose_error,
+    tsi_torque,
+)
+from pbrl_torchrl.envs.tasks.reward_terms import RewardTerms
 
-ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
-HOME_QPOS = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
-NUT_HALF_HEIGHT = 0.0065
-NUT_APOTHEM = 0.012  # 24 mm across flats
-NUT_HOLE_RADIUS = 0.008  # M16
-NUT_MASS = 0.03
 PAPER_EE_POS_MEAN = (0.5, -0.2, 0.2)  # the paper's N([0, -0.2, 0.2], ...) in Factory's table frame, in the base frame
 
 
-def menagerie_panda_xml() -> str:
-    import envpool_assets_mujoco_large as assets
-
-    path = os.path.join(
-        os.path.dirname(assets.__file__),
-        "mujoco", "playground", "assets", "mujoco_menagerie", "franka_emika_panda", "panda.xml",
-    )
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"Menagerie panda model not found at {path}")
-    return path
-
-
-def add_hex_nut(parent: mujoco.MjsBody, name: str = "nut", pos=(0.5, 0.0, NUT_HALF_HEIGHT)) -> mujoco.MjsBody:
-    """A free hex nut: six boxes, one per flat, spanning hole radius .. apothem (convex pieces)."""
-    body = parent.add_body(name=name, pos=list(pos))
-    body.add_freejoint(name=f"{name}_free")
-    radial = NUT_APOTHEM - NUT_HOLE_RADIUS
-    side = 2 * NUT_APOTHEM / math.sqrt(3)
-    r = (NUT_APOTHEM + NUT_HOLE_RADIUS) / 2
-    for k in range(6):
-        a = k * math.pi / 3
-        body.add_geom(
-            name=f"{name}_side{k}",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[radial / 2, side / 2, NUT_HALF_HEIGHT],
-            pos=[r * math.cos(a), r * math.sin(a), 0.0],
-            quat=[math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)],
-            mass=NUT_MASS / 6,
-            friction=[1.0, 0.005, 0.0001],
-            condim=4,
-            rgba=[0.7, 0.7, 0.75, 1.0],
-        )
-    return body
+# the reward terms' weights (the PBRL paper's Franka task); reach is a distance, so its weight is negative
+DEFAULT_REWARD_SCALES = {"reach": -1.0, "grasp": 0.1, "lift": 10.0, "action": -1e-3, "success": 10.0}
 
 
 @dataclass
@@ -124,12 +106,8 @@ class FrankaNutPickTask(ManipulationTask):
     nut_pos_mean: tuple[float, float, float] = (0.42, 0.27, 0.02)
     nut_pos_range: tuple[float, float, float] = (0.18, 0.13, 0.01)
     ik_iterations: int = 80
-    # reward
-    keypoint_scale: float = 1.0
-    grasp_bonus: float = 0.1
-    lift_scale: float = 10.0
-    action_penalty: float = 1e-3
-    success_bonus: float = 10.0
+    # reward and success
+    reward_scales: dict = field(default_factory=dict)  # term -> weight, over DEFAULT_REWARD_SCALES (0 = off)
     lift_start: float = 0.005
     success_height: float = 0.05
     # deployment variant (see pbrl_torchrl.deploy): all off for training
@@ -140,7 +118,7 @@ class FrankaNutPickTask(ManipulationTask):
 
     action_dim = 7
     data_fields = ("xanchor", "xaxis", "site_xpos", "site_xmat", "qfrc_bias", "sensordata", "xpos", "xquat")
-    reward_terms = ("reach", "grasp", "lift", "action", "success")
+    reward_terms = tuple(PICK_TERMS)
     info_keys = ("success", "both_contact", "nut_height")
     state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env",
                   "kd_env", "episode_step")
@@ -158,20 +136,15 @@ class FrankaNutPickTask(ManipulationTask):
                 "ee_pos_relative_to_nut=True reads ee_pos_mean as an offset from the nut, but ee_pos_mean is the "
                 f"paper's absolute mean {PAPER_EE_POS_MEAN}; give an offset, e.g. ee_pos_mean=(0.0, 0.0, 0.08)"
             )
+        self.rewards = RewardTerms(PICK_TERMS, DEFAULT_REWARD_SCALES, self.reward_scales)
+        self.reward_scales = self.rewards.weights
 
     def model_source(self) -> str:
         return menagerie_panda_xml()
 
     def edit_spec(self, spec: mujoco.MjSpec) -> None:
         spec.option.timestep = self.timestep
-        for act in spec.actuators:
-            if act.trntype == mujoco.mjtTrn.mjTRN_JOINT:  # the 7 arm servos -> torque motors
-                lim = float(act.forcerange[1])
-                act.set_to_motor()
-                act.ctrlrange = [-lim, lim]
-                act.ctrllimited = True
-        hand = spec.body("hand")
-        hand.add_site(name="ee", pos=[0.0, 0.0, 0.1034])  # fingertip midpoint
+        torque_controlled_panda(spec)
         spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
         add_hex_nut(spec.worldbody)
         for side in ("left", "right"):
@@ -282,20 +255,10 @@ class FrankaNutPickTask(ManipulationTask):
         bias = s["qfrc_bias"][:, self._arm_v]
         s["ctrl"][:, :7] = tsi_torque(jac, err, qvel, self.kp_env, self.kd_env, bias)
 
-    # -- success detector ---------------------------------------------------------------------
     def update_detector(self, nut_z: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> None:
-        """Success = lifted ``success_height`` above rest, both fingers touching, contact never lost.
-
-        A lift starts when the nut is off the table (``lift_start``) with both fingers on it; from
-        then on any step without both contacts marks the episode as lost (no success possible).
-        """
-        both = left & right
-        height = nut_z - NUT_HALF_HEIGHT
-        self.lifting |= both & (height > self.lift_start)
-        self.lost |= self.lifting & ~both
-        now = self.lifting & ~self.lost & both & (height > self.success_height)
-        self.new_success = now & ~self.success
-        self.success |= now
+        """Success = lifted ``success_height`` above rest, both fingers touching, contact never lost."""
+        self.lifting, self.lost, self.success, self.new_success = update_lift_success(
+            self.lifting, self.lost, self.success, nut_z - NUT_HALF_HEIGHT, left & right, self.lift_start, self.success_height)
 
     def post_step(self, s: State, generator: torch.Generator) -> None:
         left, right = self.finger_contacts(s)
@@ -319,26 +282,17 @@ class FrankaNutPickTask(ManipulationTask):
             parts.append(nut - ee)
         return torch.cat(parts, 1)
 
-    def keypoint_distance(self, ee_pos, ee_quat, nut_pos, nut_quat) -> torch.Tensor:
-        """Factory's keypoint distance: mean distance of 4 points along the gripper's and the nut's axis."""
-        z = ee_pos.new_tensor([0.0, 0.0, 1.0]).expand_as(ee_pos)
-        g_axis = -quat_rotate(ee_quat, z)  # gripper pointing down -> up, like the nut's axis
-        n_axis = quat_rotate(nut_quat, z)
-        k = self._keypoints[None, :, None]
-        kp_g = ee_pos[:, None] + k * g_axis[:, None]
-        kp_n = nut_pos[:, None] + k * n_axis[:, None]
-        return (kp_g - kp_n).norm(dim=-1).mean(1)
-
-    def reward_from(self, ee_pos, ee_quat, nut_pos, nut_quat, left, right, new_success, action):
-        both = (left & right).to(torch.float64)
-        reach = -self.keypoint_scale * self.keypoint_distance(ee_pos, ee_quat, nut_pos, nut_quat)
-        grasp = self.grasp_bonus * both
-        height = (nut_pos[:, 2] - NUT_HALF_HEIGHT).clamp(0.0, self.success_height)
-        lift = self.lift_scale * height * both
-        act = -self.action_penalty * action.square().sum(1)
-        success = self.success_bonus * new_success.to(torch.float64)
-        terms = {"reach": reach, "grasp": grasp, "lift": lift, "action": act, "success": success}
-        return reach + grasp + lift + act + success, terms
+    def reward_from(
+        self, ee_pos: torch.Tensor, ee_quat: torch.Tensor, nut_pos: torch.Tensor, nut_quat: torch.Tensor,
+        left: torch.Tensor, right: torch.Tensor, new_success: torch.Tensor, action: torch.Tensor,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Reward and terms of explicit quantities (what :meth:`reward` reads from the state)."""
+        step = PickStep(
+            ee_pos=ee_pos, ee_quat=ee_quat, nut_pos=nut_pos, nut_quat=nut_quat, keypoints=self._keypoints,
+            both=(left & right).to(torch.float64), lift_height=(nut_pos[:, 2] - NUT_HALF_HEIGHT).clamp(0.0, self.success_height),
+            new_success=new_success, action=action,
+        )
+        return self.rewards(step, like=ee_pos[:, 0])
 
     def reward(self, s: State, pre, action: torch.Tensor, dt: float):
         left, right = self.finger_contacts(s)
@@ -360,52 +314,21 @@ class FrankaNutPickTask(ManipulationTask):
         pos = mean + torch.as_tensor(self.ee_pos_std, **f64) * torch.randn(n, 3, generator=g, **f64)
         pos = pos.clamp(torch.as_tensor(self.ee_pos_low, **f64), torch.as_tensor(self.ee_pos_high, **f64))
         eul = torch.as_tensor(self.ee_rot_mean, **f64) + torch.as_tensor(self.ee_rot_std, **f64) * torch.randn(n, 3, generator=g, **f64)
-        quat = quat_from_euler_xyz(eul[:, 0], eul[:, 1], eul[:, 2])
-        # A parallel gripper is symmetric under a half turn about its axis: take the closer twin.
-        twin = quat_mul(quat, quat.new_tensor([0.0, 0.0, 0.0, 1.0]).expand_as(quat))
-        home = self._home_quat.expand_as(quat)
-        closer = rotation_distance(twin, home) < rotation_distance(quat, home)
-        return pos, torch.where(closer[:, None], twin, quat)
-
-    def solve_ik(self, physics, ids: torch.Tensor, pos: torch.Tensor, quat: torch.Tensor) -> None:
-        """Batched damped least squares on the arm joints of ``ids`` (one ``mj_forward`` per iteration)."""
-        views = physics.views
-        for _ in range(self.ik_iterations):
-            physics.forward(ids)
-            s = {k: views[k][ids] for k in ("site_xpos", "site_xmat", "xanchor", "xaxis")}
-            err = pose_error(pos, quat, self.ee_pos(s), self.ee_quat(s))
-            jac = self.jacobian(s)
-            jjt = torch.bmm(jac, jac.transpose(1, 2)) + 1e-3 * torch.eye(6, dtype=torch.float64)
-            jpinv = torch.linalg.solve(jjt, jac).transpose(1, 2)  # (n, 7, 6) damped pseudo-inverse
-            q = views["qpos"][ids][:, self._arm_q]
-            null = torch.eye(7, dtype=torch.float64) - torch.bmm(jpinv, jac)
-            pull = 0.05 * (self._home - q)  # stay near the home posture, away from joint limits
-            dq = torch.bmm(jpinv, err[:, :, None])[:, :, 0] + torch.bmm(null, pull[:, :, None])[:, :, 0]
-            q = q + dq.clamp(-0.3, 0.3)
-            q = torch.maximum(torch.minimum(q, self._jnt_high), self._jnt_low)
-            qpos = views["qpos"][ids]
-            qpos[:, self._arm_q] = q
-            views["qpos"][ids] = qpos
+        return pos, closer_gripper_twin(quat_from_euler_xyz(eul[:, 0], eul[:, 1], eul[:, 2]), self._home_quat)
 
     def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
         g, n = generator, env_ids.numel()
         f64 = dict(dtype=torch.float64, device=self.init_qpos.device)
         views = physics.views
-        # nut pose: uniform position, random yaw
-        lo = torch.as_tensor(self.nut_pos_mean, **f64) - torch.as_tensor(self.nut_pos_range, **f64)
-        span = 2 * torch.as_tensor(self.nut_pos_range, **f64)
-        nut_pos = lo + span * torch.rand(n, 3, generator=g, **f64)
-        nut_pos[:, 2] = nut_pos[:, 2].clamp_min(NUT_HALF_HEIGHT)
-        yaw = (math.pi / 3) * torch.rand(n, generator=g, **f64)
+        nut_pos, nut_quat = sample_nut_poses(n, self.nut_pos_mean, self.nut_pos_range, g, self.init_qpos.device)
         qpos = views["qpos"][env_ids]
         qpos[:, self._nut_q : self._nut_q + 3] = nut_pos
-        qpos[:, self._nut_q + 3 : self._nut_q + 7] = torch.stack(
-            (torch.cos(yaw / 2), torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2)), 1
-        )
+        qpos[:, self._nut_q + 3 : self._nut_q + 7] = nut_quat
         views["qpos"][env_ids] = qpos
         # EE pose: sampled, reached by IK from the home posture
         pos, quat = self.sample_ee_targets(n, g, nut_pos)
-        self.solve_ik(physics, env_ids, pos, quat)
+        solve_ik(physics, env_ids, pos, quat, ee_pose=lambda s: (self.ee_pos(s), self.ee_quat(s)), jacobian=self.jacobian,
+                 arm_q=self._arm_q, low=self._jnt_low, high=self._jnt_high, home=self._home, iterations=self.ik_iterations)
         physics.forward(env_ids)
         ctrl = views["ctrl"][env_ids]
         ctrl.zero_()

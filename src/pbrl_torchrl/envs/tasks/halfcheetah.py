@@ -1,4 +1,8 @@
-"""HalfCheetah, numerically identical to gymnasium's HalfCheetah-v5 (same XML, defaults, terms, noise)."""
+"""HalfCheetah, numerically identical to gymnasium's HalfCheetah-v5 (same XML, defaults, terms, noise).
+
+Reward terms are named functions (:mod:`~pbrl_torchrl.envs.tasks.reward_terms`) whose weights are
+gymnasium's own keyword arguments (``forward_reward_weight``, ``ctrl_cost_weight``; 0 = off).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,24 @@ from pbrl_torchrl.envs.engine import State, Task, task_env_factory
 from pbrl_torchrl.envs.engine.task import ActionMode
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.assets import gymnasium_asset
+from pbrl_torchrl.envs.tasks.reward_terms import RewardTerms
+
+
+@dataclass(frozen=True)
+class CheetahStep:
+    x_velocity: torch.Tensor
+    action: torch.Tensor
+
+
+def forward(c: CheetahStep) -> torch.Tensor:
+    return c.x_velocity
+
+
+def ctrl(c: CheetahStep) -> torch.Tensor:
+    return c.action.square().sum(1)
+
+
+CHEETAH_TERMS = {"forward": forward, "ctrl": ctrl}
 
 
 @dataclass
@@ -25,7 +47,11 @@ class HalfCheetahTask(Task):
     reset_noise_scale: float = 0.1
     exclude_current_positions_from_observation: bool = True
 
-    reward_terms = ("forward", "ctrl")
+    reward_terms = tuple(CHEETAH_TERMS)
+
+    def __post_init__(self) -> None:
+        weights = {"forward": self.forward_reward_weight, "ctrl": -self.ctrl_cost_weight}
+        self.rewards = RewardTerms(CHEETAH_TERMS, weights, split_costs=True)  # gymnasium: rewards - costs
 
     def model_source(self) -> str:
         return self.xml_file
@@ -38,9 +64,8 @@ class HalfCheetahTask(Task):
         return torch.cat([qpos, s["qvel"]], dim=1)
 
     def reward(self, s: State, pre: torch.Tensor, action: torch.Tensor, dt: float):
-        forward = self.forward_reward_weight * ((s["qpos"][:, 0] - pre) / dt)
-        ctrl = self.ctrl_cost_weight * action.square().sum(1)
-        return forward - ctrl, {"forward": forward, "ctrl": -ctrl}
+        step = CheetahStep(x_velocity=(s["qpos"][:, 0] - pre) / dt, action=action)
+        return self.rewards(step, like=step.x_velocity)
 
     def reset_state(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         dev, scale = self.init_qpos.device, self.reset_noise_scale

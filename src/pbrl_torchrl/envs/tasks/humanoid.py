@@ -1,4 +1,8 @@
-"""Humanoid, numerically identical to gymnasium's Humanoid-v5 (same XML, defaults, terms, noise)."""
+"""Humanoid, numerically identical to gymnasium's Humanoid-v5 (same XML, defaults, terms, noise).
+
+Reward terms are named functions (:mod:`~pbrl_torchrl.envs.tasks.reward_terms`) whose weights are
+gymnasium's own keyword arguments (``forward_reward_weight``, ``ctrl_cost_weight``, ...; 0 = off).
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,34 @@ from pbrl_torchrl.envs.engine import State, Task, task_env_factory
 from pbrl_torchrl.envs.engine.task import ActionMode
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.assets import gymnasium_asset
+from pbrl_torchrl.envs.tasks.reward_terms import RewardTerms
+
+
+@dataclass(frozen=True)
+class HumanoidStep:
+    x_velocity: torch.Tensor  # of the centre of mass
+    healthy: torch.Tensor
+    ctrl: torch.Tensor  # gymnasium's control cost reads data.ctrl, not the action
+    cfrc_ext: torch.Tensor
+
+
+def forward(c: HumanoidStep) -> torch.Tensor:
+    return c.x_velocity
+
+
+def survive(c: HumanoidStep) -> torch.Tensor:
+    return c.healthy.to(torch.float64)
+
+
+def ctrl(c: HumanoidStep) -> torch.Tensor:
+    return c.ctrl.square().sum(1)
+
+
+def contact(c: HumanoidStep) -> torch.Tensor:
+    return c.cfrc_ext.square().sum((1, 2))
+
+
+HUMANOID_TERMS = {"forward": forward, "survive": survive, "ctrl": ctrl, "contact": contact}
 
 
 @dataclass
@@ -37,7 +69,13 @@ class HumanoidTask(Task):
     include_cfrc_ext_in_observation: bool = True
 
     data_fields = ("xipos", "cinert", "cvel", "qfrc_actuator", "cfrc_ext")
-    reward_terms = ("forward", "survive", "ctrl", "contact")
+    reward_terms = tuple(HUMANOID_TERMS)
+
+    def __post_init__(self) -> None:
+        weights = {"forward": self.forward_reward_weight, "survive": self.healthy_reward,
+                   "ctrl": -self.ctrl_cost_weight, "contact": -self.contact_cost_weight}
+        lo, hi = self.contact_cost_range  # gymnasium clips the weighted contact cost; the term is its negative
+        self.rewards = RewardTerms(HUMANOID_TERMS, weights, split_costs=True, clip={"contact": (-hi, -lo)})
 
     def model_source(self) -> str:
         return self.xml_file
@@ -71,13 +109,9 @@ class HumanoidTask(Task):
         return torch.cat(parts, dim=1)
 
     def reward(self, s: State, pre: torch.Tensor, action: torch.Tensor, dt: float):
-        x_velocity = ((self._mass_center_xy(s) - pre) / dt)[:, 0]
-        forward = self.forward_reward_weight * x_velocity
-        survive = self.healthy_reward * self._healthy(s).to(torch.float64)
-        ctrl = self.ctrl_cost_weight * s["ctrl"].square().sum(1)  # gymnasium uses data.ctrl here
-        contact = (self.contact_cost_weight * s["cfrc_ext"].square().sum((1, 2))).clamp(*self.contact_cost_range)
-        reward = (forward + survive) - (ctrl + contact)
-        return reward, {"forward": forward, "survive": survive, "ctrl": -ctrl, "contact": -contact}
+        step = HumanoidStep(x_velocity=((self._mass_center_xy(s) - pre) / dt)[:, 0], healthy=self._healthy(s),
+                            ctrl=s["ctrl"], cfrc_ext=s["cfrc_ext"])
+        return self.rewards(step, like=step.x_velocity)
 
     def terminated(self, s: State) -> torch.Tensor:
         if not self.terminate_when_unhealthy:

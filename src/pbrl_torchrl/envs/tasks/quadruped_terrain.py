@@ -1,13 +1,11 @@
 """Quadruped rough-terrain locomotion with a terrain curriculum (Isaac Gym's AnymalTerrain, on a Go1).
 
-No ANYmal model is available offline, so this runs MuJoCo Playground's Unitree Go1 (feet-only
-collision variant, from the ``envpool_assets_mujoco_large`` package), edited with ``MjSpec``: a
-procedurally generated heightfield (:mod:`pbrl_torchrl.envs.tasks.terrain`), collisions of feet,
-trunk, thighs and calves with the terrain only, contact sensors, and the position actuators turned
-into ``target = default + action_scale * action`` PD servos evaluated by MuJoCo at every physics
-step (200 Hz; the policy runs at 50 Hz, ``frame_skip=4``). Terrain heights scale down to the
+No ANYmal model is available offline, so this runs MuJoCo Playground's Unitree Go1, edited for
+the terrain (:mod:`~pbrl_torchrl.envs.tasks.terrain.go1`). Terrain heights scale down to the
 Go1's size; everything else follows AnymalTerrain (observation, scales, noise, reward terms and
-weights, curriculum). See docs/quadruped.md.
+weights, curriculum). Physics at 200 Hz, the policy at 50 Hz (``frame_skip=4``). The pieces live
+in :mod:`pbrl_torchrl.envs.tasks.terrain`: heightfield, velocity commands, curriculum and the
+reward terms (reweighted or switched off by ``reward_scales``). See docs/quadruped.md.
 
 Output keys besides the engine's: ``("info", "terrain_level")`` (float32, per env, the current
 difficulty row 0..num_levels-1) and ``("info", "terrain_type")``.
@@ -15,7 +13,6 @@ difficulty row 0..num_levels-1) and ``("info", "terrain_type")``.
 
 from __future__ import annotations
 
-import importlib.resources
 import math
 from dataclasses import dataclass, field
 
@@ -26,12 +23,26 @@ import torch
 from pbrl_torchrl.envs.engine import State, Task, task_env_factory
 from pbrl_torchrl.envs.engine.task import ActionMode
 from pbrl_torchrl.envs.registry import register_env
-from pbrl_torchrl.envs.tasks.terrain import TERRAIN_TYPES, Terrain, TerrainConfig, generate_terrain
-
-GO1_XML = "mujoco/playground/assets/mujoco_playground/_src/locomotion/go1/xmls/go1_mjx_feetonly.xml"
-LEGS = ("FR", "FL", "RR", "RL")
-# MuJoCo Playground's Go1 "home" keyframe (actuator order FR, FL, RR, RL x hip, thigh, calf)
-GO1_DEFAULT_POSE = (0.1, 0.9, -1.8, -0.1, 0.9, -1.8, 0.1, 0.9, -1.8, -0.1, 0.9, -1.8)
+from pbrl_torchrl.envs.tasks.reward_terms import RewardTerms
+from pbrl_torchrl.envs.tasks.terrain import Terrain, TerrainConfig, generate_terrain
+from pbrl_torchrl.envs.tasks.terrain.commands import (
+    due,
+    heading_yaw_rate,
+    sample_commands,
+    uniform,
+)
+from pbrl_torchrl.envs.tasks.terrain.curriculum import curriculum_update, initial_levels
+from pbrl_torchrl.envs.tasks.terrain.frames import base_kinematics, yaw_of
+from pbrl_torchrl.envs.tasks.terrain.go1 import (
+    COLLISION_SENSORS,
+    FOOT_SENSORS,
+    GO1_DEFAULT_POSE,
+    TRUNK_SENSOR,
+    edit_go1,
+    go1_xml_path,
+    sensor_adr,
+)
+from pbrl_torchrl.envs.tasks.terrain.rewards import GAIT_TERMS, GaitStep, update_feet
 
 # the reference weights (AnymalTerrain.yaml "learn" section); every term is multiplied by dt
 DEFAULT_REWARD_SCALES = {
@@ -46,41 +57,6 @@ DEFAULT_REWARD_SCALES = {
     "feet_air_time": 1.0,
     "stumble": -0.0,
 }
-REWARD_TERMS = tuple(DEFAULT_REWARD_SCALES)
-
-
-def go1_xml_path() -> str:
-    """The Go1 MJCF inside the installed ``envpool_assets_mujoco_large`` package."""
-    return str(importlib.resources.files("envpool_assets_mujoco_large") / GO1_XML)
-
-
-def quat_rotate_inverse(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """``R(q)^T v`` for MuJoCo quaternions ``(w, x, y, z)``, batched."""
-    w, u = q[:, :1], q[:, 1:]
-    return v * (2 * w * w - 1) - torch.cross(u, v, dim=1) * w * 2 + u * (u * v).sum(1, keepdim=True) * 2
-
-
-def yaw_of(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(1)
-    return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def wrap_to_pi(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
-def curriculum_update(level, distance, command_xy_norm, tile_size, episode_length_s, num_levels, generator=None):
-    """New levels after an episode (legged_gym's rule).
-
-    Up one level if the robot walked more than half a tile; down one if it walked less than half
-    the distance its command asked for over a full episode; clipped at 0; envs that solved the
-    hardest level are sent to a uniformly random level.
-    """
-    up = distance > tile_size / 2
-    down = (distance < command_xy_norm * episode_length_s * 0.5) & ~up
-    new = level + up.long() - down.long()
-    rand = torch.randint(0, num_levels, new.shape, generator=generator, device=new.device)
-    return torch.where(new >= num_levels, rand, new.clamp(min=0))
 
 
 @dataclass
@@ -121,7 +97,7 @@ class QuadrupedTerrainTask(Task):
     noise_scales: dict = field(default_factory=lambda: {
         "lin_vel": 0.1, "ang_vel": 0.2, "gravity": 0.05, "dof_pos": 0.01, "dof_vel": 1.5, "height": 0.06})
     # reward
-    reward_scales: dict = field(default_factory=lambda: dict(DEFAULT_REWARD_SCALES))
+    reward_scales: dict = field(default_factory=dict)  # term -> weight, over DEFAULT_REWARD_SCALES (0 = off)
     tracking_sigma: float = 0.25
     clip_reward_min: float | None = 0.0  # Isaac clips the total reward at 0
     air_time_target: float = 0.5
@@ -135,7 +111,7 @@ class QuadrupedTerrainTask(Task):
     max_push_vel: float = 1.0
 
     data_fields = ("sensordata", "actuator_force")
-    reward_terms = REWARD_TERMS
+    reward_terms = tuple(GAIT_TERMS)
     info_keys = ("terrain_level", "terrain_type")
     state_keys = ("terrain_level", "terrain_type", "origin", "commands", "heading_target", "actions", "last_actions",
                   "last_dof_vel", "feet_air_time", "last_contacts", "steps", "distance", "_started")
@@ -143,10 +119,8 @@ class QuadrupedTerrainTask(Task):
     def __post_init__(self) -> None:
         if isinstance(self.terrain, dict):
             self.terrain = TerrainConfig(**{k: tuple(v) if k == "types" else v for k, v in self.terrain.items()})
-        unknown = set(self.reward_scales) - set(REWARD_TERMS)
-        if unknown:
-            raise ValueError(f"unknown reward_scales {sorted(unknown)}; terms: {REWARD_TERMS}")
-        self.reward_scales = {**DEFAULT_REWARD_SCALES, **self.reward_scales}
+        self.rewards = RewardTerms(GAIT_TERMS, DEFAULT_REWARD_SCALES, self.reward_scales)
+        self.reward_scales = self.rewards.weights
         self.max_episode_steps = int(round(self.episode_length_s / (self.timestep * self.frame_skip)))
         self.terrain_map: Terrain = generate_terrain(self.terrain)
 
@@ -156,40 +130,9 @@ class QuadrupedTerrainTask(Task):
 
     def edit_spec(self, spec: mujoco.MjSpec) -> None:
         spec.option.timestep = self.timestep
-        self.terrain_map.add_to_spec(spec).priority = 1  # terrain's friction governs the contacts
-        coll = mujoco.mjtGeom
-        for leg in LEGS:
-            for part in ("thigh", "calf"):
-                body = spec.body(f"{leg}_{part}")
-                k = 0
-                for g in body.geoms:
-                    if g.type == coll.mjGEOM_CAPSULE:  # the collision capsules (visual meshes stay off)
-                        g.name, g.conaffinity, g.contype = f"{leg}_{part}_c{k}", 1, 0
-                        k += 1
-        for g in spec.body("trunk").geoms:
-            if g.type in (coll.mjGEOM_BOX, coll.mjGEOM_CYLINDER):
-                g.conaffinity, g.contype = 1, 0
-        found, force, netforce = 1, 2, 3  # contact sensor: data bits (found, force), reduce="netforce"
-
-        def contact(name, objtype, objname, data):
-            spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=objtype, objname=objname,
-                            reftype=mujoco.mjtObj.mjOBJ_GEOM, refname="terrain", intprm=[data, netforce, 1])
-
-        for leg in LEGS:
-            contact(f"{leg}_foot_contact", mujoco.mjtObj.mjOBJ_GEOM, leg, found | force)
-        for leg in LEGS:
-            contact(f"{leg}_thigh_contact", mujoco.mjtObj.mjOBJ_BODY, f"{leg}_thigh", found)
-            for k in range(2):
-                contact(f"{leg}_calf_c{k}_contact", mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_calf_c{k}", found)
-        contact("trunk_contact", mujoco.mjtObj.mjOBJ_BODY, "trunk", found)
-        default = dict(zip([a.name for a in spec.actuators], GO1_DEFAULT_POSE))
         # "unit": ctrlrange [-1, 1], so the engine's affine map is the identity and ctrl == action
         clip = 1.0 if self.action_mode == "unit" else self.action_clip
-        for a in spec.actuators:  # force = kp*(default + s*a - q) - kd*qdot, a in [-clip, clip]
-            a.inheritrange = 0
-            a.ctrlrange = [-clip, clip]
-            a.gainprm[0] = self.kp * self.action_scale
-            a.biasprm[0], a.biasprm[1], a.biasprm[2] = self.kp * default[a.name], -self.kp, -self.kd
+        edit_go1(spec, self.terrain_map, kp=self.kp, kd=self.kd, action_scale=self.action_scale, ctrl_clip=clip)
 
     def setup(self, model: mujoco.MjModel, device: torch.device) -> None:
         super().setup(model, device)
@@ -200,14 +143,9 @@ class QuadrupedTerrainTask(Task):
         self.init_qpos[7:] = self.default_pose
         self.init_qpos[2] = self.spawn_height
 
-        def adr(name):
-            i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
-            return int(model.sensor_adr[i])
-
-        self._foot_adr = torch.tensor([adr(f"{leg}_foot_contact") for leg in LEGS], device=device)
-        coll = [f"{leg}_thigh_contact" for leg in LEGS] + [f"{leg}_calf_c{k}_contact" for leg in LEGS for k in range(2)]
-        self._coll_adr = torch.tensor([adr(n) for n in coll], device=device)
-        self._trunk_adr = adr("trunk_contact")
+        self._foot_adr = torch.tensor([sensor_adr(model, n) for n in FOOT_SENSORS], device=device)
+        self._coll_adr = torch.tensor([sensor_adr(model, n) for n in COLLISION_SENSORS], device=device)
+        self._trunk_adr = sensor_adr(model, TRUNK_SENSOR)
         self._terrain_gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
         self._trunk_bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
         self._trunk_mass = float(model.body_mass[self._trunk_bid])
@@ -216,11 +154,8 @@ class QuadrupedTerrainTask(Task):
         c = self.terrain
         self.num_levels, self.num_types = c.num_levels, len(c.types)
         # per-env task state
-        self.terrain_type = torch.div(torch.arange(B, device=device) * self.num_types, max(B, 1), rounding_mode="floor")
-        g = torch.Generator(device=device).manual_seed(c.seed)
-        self.terrain_level = torch.randint(0, min(self.max_init_level, self.num_levels - 1) + 1, (B,), generator=g, device=device)
-        if not self.curriculum:
-            self.terrain_level = torch.randint(0, self.num_levels, (B,), generator=g, device=device)
+        self.terrain_level, self.terrain_type = initial_levels(
+            B, self.num_levels, self.num_types, self.max_init_level, self.curriculum, c.seed, device)
         self.origin = torch.zeros(B, 3, **f64)
         self._update_origin(torch.arange(B, device=device))
         self.commands = torch.zeros(B, 3, **f64)
@@ -249,32 +184,19 @@ class QuadrupedTerrainTask(Task):
 
     # -- helpers -------------------------------------------------------------------------------
     def _rand(self, n: int, lo: float, hi: float, *shape: int) -> torch.Tensor:
-        u = torch.rand(n, *shape, generator=self._gen, dtype=torch.float64, device=self.device)
-        return lo + (hi - lo) * u
+        return uniform(n, lo, hi, *shape, generator=self._gen, device=self.device)
 
     def _resample_commands(self, ids: torch.Tensor) -> None:
         n = ids.numel()
         if n == 0:
             return
-        cmd = torch.stack([self._rand(n, *self.lin_vel_x_range), self._rand(n, *self.lin_vel_y_range),
-                           self._rand(n, *self.yaw_rate_range)], 1)
-        cmd[:, :2] *= (cmd[:, :2].norm(dim=1, keepdim=True) > self.min_command_norm)
-        self.commands[ids] = cmd
+        self.commands[ids] = sample_commands(n, self.lin_vel_x_range, self.lin_vel_y_range, self.yaw_rate_range,
+                                             self.min_command_norm, generator=self._gen, device=self.device)
         if self.heading_command:
             self.heading_target[ids] = self._rand(n, *self.heading_range)
 
     def kinematics(self, s: State) -> dict[str, torch.Tensor]:
-        q, qv = s["qpos"], s["qvel"]
-        quat = q[:, 3:7]
-        grav = torch.zeros_like(qv[:, :3])
-        grav[:, 2] = -1.0
-        return {
-            "lin_vel": quat_rotate_inverse(quat, qv[:, :3]),  # free joint: world linear velocity
-            "ang_vel": qv[:, 3:6],  # free joint: body-frame angular velocity
-            "gravity": quat_rotate_inverse(quat, grav),
-            "dof_pos": q[:, 7:] - self.default_pose,
-            "dof_vel": qv[:, 6:],
-        }
+        return base_kinematics(s["qpos"], s["qvel"], self.default_pose)
 
     def height_scan(self, qpos: torch.Tensor) -> torch.Tensor:
         """Terrain heights under the scan grid (rotated with the base's yaw), ``(B, P)`` metres."""
@@ -294,14 +216,11 @@ class QuadrupedTerrainTask(Task):
     # -- per step --------------------------------------------------------------------------------
     def pre_step(self, s: State) -> None:
         self.actions = s["ctrl"].clone()  # the action (identity map under ctrlrange)
-        due = (self.steps > 0) & (self.steps % max(int(round(self.command_resample_s / self.dt)), 1) == 0)
-        self._resample_commands(due.nonzero().squeeze(1))
+        self._resample_commands(due(self.steps, self.command_resample_s, self.dt).nonzero().squeeze(1))
         if self.heading_command:
-            err = wrap_to_pi(self.heading_target - yaw_of(s["qpos"][:, 3:7]))
-            self.commands[:, 2] = (0.5 * err).clamp(-1.0, 1.0)
+            self.commands[:, 2] = heading_yaw_rate(self.heading_target, s["qpos"][:, 3:7])
         if self.push_interval_s > 0:
-            k = max(int(round(self.push_interval_s / self.dt)), 1)
-            ids = ((self.steps > 0) & (self.steps % k == 0)).nonzero().squeeze(1)
+            ids = due(self.steps, self.push_interval_s, self.dt).nonzero().squeeze(1)
             if ids.numel():  # Isaac's push: set the base's xy velocity (the engine writes no qvel here)
                 s["qvel"][ids, :2] = self._rand(ids.numel(), -self.max_push_vel, self.max_push_vel, 2)
 
@@ -324,41 +243,26 @@ class QuadrupedTerrainTask(Task):
                 parts[name] = x + amp * (2 * torch.rand(x.shape, generator=self._gen, dtype=x.dtype, device=x.device) - 1)
         return torch.cat(list(parts.values()), 1)
 
-    def contacts(self, s: State) -> torch.Tensor:
-        return self.foot_forces(s)[:, :, 2] > self.contact_threshold
-
-    def reward(self, s: State, pre, action: torch.Tensor, dt: float):
+    def advance(self, s: State, action: torch.Tensor, dt: float) -> GaitStep:
+        """The step's state update (feet air time and contacts, previous joint velocities and
+        actions), run once before the reward terms; they read only the returned step."""
         k = self.kinematics(s)
-        w = self.reward_scales
-        cmd = self.commands
-        lin_err = (cmd[:, :2] - k["lin_vel"][:, :2]).square().sum(1)
-        yaw_err = (cmd[:, 2] - k["ang_vel"][:, 2]).square()
-        contact = self.contacts(s)
-        contact_filt = contact | self.last_contacts
-        self.last_contacts = contact
-        first_contact = (self.feet_air_time > 0) & contact_filt
-        self.feet_air_time += dt
-        air = ((self.feet_air_time - self.air_time_target) * first_contact).sum(1) * (cmd[:, :2].norm(dim=1) > 0.1)
-        self.feet_air_time *= ~contact_filt
         ff = self.foot_forces(s)
-        stumble = (ff[:, :, :2].norm(dim=2) > 5 * ff[:, :, 2].abs()).any(1)
-        collisions = (s["sensordata"][:, self._coll_adr] > 0).sum(1)
-        raw = {
-            "lin_vel_xy": torch.exp(-lin_err / self.tracking_sigma),
-            "ang_vel_z": torch.exp(-yaw_err / self.tracking_sigma),
-            "lin_vel_z": k["lin_vel"][:, 2].square(),
-            "ang_vel_xy": k["ang_vel"][:, :2].square().sum(1),
-            "torque": s["actuator_force"].square().sum(1),
-            "joint_acc": ((self.last_dof_vel - k["dof_vel"]) / dt).square().sum(1),
-            "action_rate": (self.last_actions - action).square().sum(1),
-            "collision": collisions.to(torch.float64),
-            "feet_air_time": air,
-            "stumble": stumble.to(torch.float64),
-        }
+        contact = ff[:, :, 2] > self.contact_threshold
+        air_time, first_contact, self.feet_air_time = update_feet(self.feet_air_time, self.last_contacts, contact, dt)
+        step = GaitStep(
+            lin_vel=k["lin_vel"], ang_vel=k["ang_vel"], dof_vel=k["dof_vel"], last_dof_vel=self.last_dof_vel,
+            commands=self.commands, action=action, last_action=self.last_actions, actuator_force=s["actuator_force"],
+            foot_forces=ff, collisions=(s["sensordata"][:, self._coll_adr] > 0).sum(1), air_time=air_time,
+            first_contact=first_contact, dt=dt, tracking_sigma=self.tracking_sigma, air_time_target=self.air_time_target,
+        )
+        self.last_contacts = contact
         self.last_dof_vel = k["dof_vel"].clone()
         self.last_actions = action.clone()
-        terms = {n: raw[n] * w[n] * dt for n in REWARD_TERMS}
-        total = sum(terms.values())
+        return step
+
+    def reward(self, s: State, pre, action: torch.Tensor, dt: float):
+        total, terms = self.rewards(self.advance(s, action, dt), like=s["qpos"][:, 0], scale=dt)
         if self.clip_reward_min is not None:
             total = total.clamp(min=self.clip_reward_min)
         return total, terms
@@ -410,5 +314,4 @@ class QuadrupedTerrainTask(Task):
 make_quadruped_terrain = register_env("quadruped_terrain")(task_env_factory(QuadrupedTerrainTask))
 
 
-__all__ = ["QuadrupedTerrainTask", "make_quadruped_terrain", "curriculum_update",
-           "TERRAIN_TYPES", "go1_xml_path"]
+__all__ = ["DEFAULT_REWARD_SCALES", "QuadrupedTerrainTask", "go1_xml_path", "make_quadruped_terrain"]

@@ -8,10 +8,11 @@ Control (Isaac's ``useRelativeControl=False``): actions in [-1, 1] are scaled on
 ranges and smoothed, ``target = a_ma * scaled + (1 - a_ma) * previous target``
 (``act_moving_average``, Isaac's ``actionsMovingAverage``, 1.0 in its ShadowHand.yaml).
 
-Reward (Isaac's ``compute_hand_reward``), named terms:
-``dist = -10 * |cube - palm goal position|``, ``rot = 1 / (|rot_dist| + 0.1)``,
-``action = -0.0002 * |a|^2``, ``success = +250`` when ``rot_dist < 0.1`` rad (a new random goal is
-drawn), ``fall = -50`` when the cube is more than 0.24 m from the goal position (episode ends).
+Reward (Isaac's ``compute_hand_reward``), named terms x weights (``reward_scales``, see
+:mod:`~pbrl_torchrl.envs.tasks.reward_terms`): ``dist = |cube - palm goal position|`` x -10,
+``rot = 1 / (|rot_dist| + 0.1)`` x 1, ``action = |a|^2`` x -0.0002, ``success`` x 250 when
+``rot_dist < 0.1`` rad (a new random goal is drawn), ``fall`` x -50 when the cube is more than
+0.24 m from the goal position (episode ends).
 ``("info", "consecutive_successes")``: goals reached so far in the episode (the progress measure);
 ``("info", "success")``: a goal was reached this step.
 """
@@ -28,9 +29,18 @@ import torch
 from pbrl_torchrl.envs.engine import State, task_env_factory
 from pbrl_torchrl.envs.registry import register_env
 from pbrl_torchrl.envs.tasks.manipulation.env import ManipulationTask
-from pbrl_torchrl.envs.tasks.manipulation.rotations import axis_angle_to_quat, quat_conj, quat_mul, rotation_distance
+from pbrl_torchrl.envs.tasks.manipulation.reorient_rewards import HAND_TERMS, HandStep
+from pbrl_torchrl.envs.tasks.manipulation.rotations import (
+    axis_angle_to_quat,
+    quat_conj,
+    quat_mul,
+    rotation_distance,
+)
+from pbrl_torchrl.envs.tasks.reward_terms import RewardTerms
 
 FINGERTIPS = ("ff", "mf", "rf", "lf", "th")
+# Isaac's ShadowHand.yaml scales (dist, rot, action penalty, reach-goal bonus, fall penalty)
+DEFAULT_REWARD_SCALES = {"dist": -10.0, "rot": 1.0, "action": -0.0002, "success": 250.0, "fall": -50.0}
 
 
 def hand_block_xml() -> str:
@@ -55,14 +65,10 @@ class ShadowHandTask(ManipulationTask):
     max_episode_steps: int = 600
     action_mode: str = "unit"
     act_moving_average: float = 1.0
-    dist_reward_scale: float = -10.0
-    rot_reward_scale: float = 1.0
+    reward_scales: dict = field(default_factory=dict)  # term -> weight, over DEFAULT_REWARD_SCALES (0 = off)
     rot_eps: float = 0.1
-    action_penalty_scale: float = -0.0002
     success_tolerance: float = 0.1
-    reach_goal_bonus: float = 250.0
     fall_dist: float = 0.24
-    fall_penalty: float = -50.0
     reset_position_noise: float = 0.01
     reset_dof_pos_noise: float = 0.2
     vel_obs_scale: float = 0.2
@@ -75,7 +81,7 @@ class ShadowHandTask(ManipulationTask):
 
     action_dim = 20
     data_fields = ("site_xpos",)
-    reward_terms = ("dist", "rot", "action", "success", "fall")
+    reward_terms = tuple(HAND_TERMS)
     info_keys = ("consecutive_successes", "success")
     state_keys = ("prev_targets", "prev_action", "goal_quat", "successes", "hit", "rot_dist", "goal_dist")
     num_envs: int = field(default=1, repr=False)
@@ -100,6 +106,8 @@ class ShadowHandTask(ManipulationTask):
                     f"goal_angle_range must satisfy success_tolerance ({self.success_tolerance}) <= lo <= hi <= pi, "
                     f"got {self.goal_angle_range}"
                 )
+        self.rewards = RewardTerms(HAND_TERMS, DEFAULT_REWARD_SCALES, self.reward_scales)
+        self.reward_scales = self.rewards.weights
 
     def sample_goals(self, obj_quat: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """New goal orientations for cubes at ``obj_quat`` ``(n, 4)`` (see ``goal_angle_range``)."""
@@ -188,16 +196,13 @@ class ShadowHandTask(ManipulationTask):
             1,
         )
 
-    def reward_from(self, goal_dist, rot_dist, hit, action):
-        fell = goal_dist >= self.fall_dist
-        terms = {
-            "dist": self.dist_reward_scale * goal_dist,
-            "rot": self.rot_reward_scale / (rot_dist.abs() + self.rot_eps),
-            "action": self.action_penalty_scale * action.square().sum(1),
-            "success": self.reach_goal_bonus * hit.to(torch.float64),
-            "fall": self.fall_penalty * fell.to(torch.float64),
-        }
-        return sum(terms.values()), terms
+    def reward_from(
+        self, goal_dist: torch.Tensor, rot_dist: torch.Tensor, hit: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Reward and terms of explicit quantities (what :meth:`reward` reads from the task state)."""
+        step = HandStep(goal_dist=goal_dist, rot_dist=rot_dist, hit=hit, fell=goal_dist >= self.fall_dist, action=action,
+                        rot_eps=self.rot_eps)
+        return self.rewards(step, like=goal_dist)
 
     def reward(self, s: State, pre, action: torch.Tensor, dt: float):
         return self.reward_from(self.goal_dist, self.rot_dist, self.hit, action)

@@ -1,0 +1,189 @@
+"""``pbrl campaign``: every variant x seed of a protocol, several runs at once, resumable, one folder.
+
+    DIR/campaign.json        the index: protocol, every run (variant, task, seed, folder, status)
+    DIR/protocol.yaml        the protocol as it was when the campaign started
+    DIR/configs/<run>.yaml   each run's full config (what a worker trains)
+    DIR/runs/<run>/          each run's folder (run.rrd, checkpoints/, evaluation.json, ...)
+    DIR/logs/<run>.log       each worker's output
+
+Each run trains in its own process (``python -m pbrl_torchrl.experiments.campaign CONFIG RUN_DIR``)
+with one torch thread, at most ``workers`` at a time. Run again after an interruption: finished
+runs (``evaluation.json`` written) are skipped, interrupted ones resume from their newest
+checkpoint, unstarted ones start. After training, a worker evaluates every member of its run
+deterministically (``episodes`` episodes each, the same evaluation seed for every run), which is
+what ``pbrl report`` ranks and compares.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+from pbrl_torchrl.recipes.config import ConfigError
+
+__all__ = ["CampaignRun", "EVALUATION_SEED", "plan_campaign", "run_campaign", "evaluate_run"]
+
+#: the seed of every final evaluation (far from the training seeds 0, 1, ...): the same episodes for every variant
+EVALUATION_SEED = 1_000_003
+INDEX = "campaign.json"
+
+
+@dataclass
+class CampaignRun:
+    name: str
+    variant: str
+    task: str
+    algorithm: str
+    population: int
+    evolve: bool
+    mutation: str
+    seed: int
+    status: str = "pending"  # pending, done, failed
+
+    def run_dir(self, out: Path) -> Path:
+        return out / "runs" / self.name
+
+
+def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[str] | None = None) -> list[CampaignRun]:
+    """Validates every run's config and writes the campaign folder's protocol copy and configs.
+
+    Refuses a folder that holds a campaign of another protocol (a resume must not mix two)."""
+    from pbrl_torchrl.atomic import write_text_atomic
+    from pbrl_torchrl.recipes.config import dump_config
+    from pbrl_torchrl.recipes.protocol import load_protocol
+
+    out = Path(out)
+    text = Path(protocol_path).read_text() if Path(protocol_path).is_file() else None
+    configs = load_protocol(protocol_path).configs(overrides)  # every typo fails here, before run 1
+    stored = out / "protocol.yaml"
+    if stored.is_file() and text is not None and stored.read_text() != text:
+        raise ConfigError(f"{out} holds a campaign of another protocol ({stored} differs from {protocol_path}); "
+                          "use a new --out folder")
+    (out / "configs").mkdir(parents=True, exist_ok=True)
+    (out / "runs").mkdir(exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    if text is not None and not stored.is_file():
+        write_text_atomic(stored, text)
+    runs = []
+    for variant, cfg in configs:
+        cfg.train.run_dir = str((out / "runs").absolute())
+        cfg.train.progress = False
+        path = out / "configs" / f"{cfg.name}.yaml"
+        if not path.is_file():  # a resumed campaign keeps the configs its runs started with
+            dump_config(cfg, path)
+        pop = cfg.population
+        runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
+                                pop.mutation, cfg.seed))
+    return runs
+
+
+def _write_index(out: Path, protocol_path: str | Path, runs: list[CampaignRun]) -> None:
+    from pbrl_torchrl.atomic import write_text_atomic
+
+    index = {"protocol": str(protocol_path), "evaluation_seed": EVALUATION_SEED, "runs": [asdict(r) for r in runs]}
+    write_text_atomic(out / INDEX, json.dumps(index, indent=2))
+
+
+def read_index(out: str | Path) -> dict:
+    path = Path(out) / INDEX
+    if not path.is_file():
+        raise ConfigError(f"{out} is not a campaign folder (no {INDEX}); run `pbrl campaign PROTOCOL --out {out}` first")
+    return json.loads(path.read_text())
+
+
+def run_campaign(
+    protocol_path: str | Path,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    overrides: list[str] | None = None,
+    episodes: int = 16,
+    say: Callable[[str], None] = print,
+) -> list[CampaignRun]:
+    """Trains and evaluates every run not done yet, ``workers`` processes at a time; returns the runs."""
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    out = Path(out)
+    runs = plan_campaign(protocol_path, out, overrides)
+    for run in runs:
+        run.status = "done" if (run.run_dir(out) / "evaluation.json").is_file() else "pending"
+    _write_index(out, protocol_path, runs)
+    todo = [r for r in runs if r.status != "done"]
+    say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s)")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    running: dict[str, tuple[subprocess.Popen, CampaignRun, float]] = {}
+    try:
+        while todo or running:
+            while todo and len(running) < workers:
+                run = todo.pop(0)
+                log = open(out / "logs" / f"{run.name}.log", "a")
+                cmd = [sys.executable, "-m", "pbrl_torchrl.experiments.campaign", str(out / "configs" / f"{run.name}.yaml"),
+                       str(run.run_dir(out)), str(episodes)]
+                running[run.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), run, time.time())
+                log.close()
+                say(f"  started {run.name} ({run.variant}, {run.task}, |P|={run.population}, seed {run.seed})")
+            time.sleep(0.5)
+            for name, (proc, run, start) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[name]
+                run.status = "done" if proc.returncode == 0 else "failed"
+                _write_index(out, protocol_path, runs)
+                what = "done" if proc.returncode == 0 else f"FAILED (exit {proc.returncode}; see {out / 'logs' / (name + '.log')})"
+                say(f"  {name}: {what} in {time.time() - start:.0f} s")
+    finally:  # interrupted: stop the workers; their runs resume from their checkpoints next time
+        for proc, _, _ in running.values():
+            proc.terminate()
+        for proc, _, _ in running.values():
+            proc.wait()
+    return runs
+
+
+def evaluate_run(run_dir: Path, episodes: int, seed: int = EVALUATION_SEED) -> dict:
+    """Deterministic evaluation of every member of a finished run, written to ``evaluation.json``."""
+    from pbrl_torchrl.atomic import write_text_atomic
+    from pbrl_torchrl.deploy.export import (
+        evaluate_members,
+        load_run,
+        population_from_state,
+    )
+
+    config, state = load_run(run_dir)
+    cfg, algo = population_from_state(config, state)
+    rates, returns = evaluate_members(algo, cfg, episodes, seed)
+    result = {"episodes_per_member": episodes, "seed": seed, "env_steps_per_member": int(state["pbt"]["env_steps"]) if "pbt" in state else None,
+              "mean_return": returns.tolist(), "success_rate": None if rates is None else rates.tolist()}
+    write_text_atomic(run_dir / "evaluation.json", json.dumps(result, indent=2))
+    return result
+
+
+def _worker(config_path: str, run_dir: str, episodes: int) -> int:
+    """One campaign run in this process: train (or resume, or skip if complete), then evaluate."""
+    from pbrl_torchrl.recipes.config import load_config
+    from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume, train
+
+    folder = Path(run_dir)
+    if (folder / "config.yaml").is_file():
+        try:
+            print(resume(folder).describe(), flush=True)
+        except RunAlreadyComplete as done:
+            print(done, flush=True)
+    else:
+        if folder.exists():  # killed before its config was written: it holds nothing of value
+            shutil.rmtree(folder)
+        print(train(load_config(config_path), run_dir=folder).describe(), flush=True)
+    evaluate_run(folder, episodes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_worker(sys.argv[1], sys.argv[2], int(sys.argv[3])))

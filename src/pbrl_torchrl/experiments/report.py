@@ -1,0 +1,332 @@
+"""``pbrl report DIR``: a campaign's results as ``DIR/report.md``, its PNGs and ``DIR/report.rrd``.
+
+From the campaign index (``campaign.json``), each run's ``.rrd`` segments, ``lineage.jsonl`` and
+``evaluation.json`` (the final deterministic evaluation every campaign worker writes):
+
+- ``learning_curves.png``: per task, each variant's mean episode return over its agents (all
+  members of all its runs) with a 95% bootstrap band over agents, evolutions marked;
+- a final-performance table per task (mean, IQM, best agent, each with a 95% stratified-bootstrap
+  interval, and the probability of improvement over the task's baseline: :mod:`.statistics`),
+  and a mutation-scheme table where a task's PBRL variants differ in their scheme;
+- ``hyperparameters-<run>.png`` and ``lineage-<run>.png`` for every evolving run: each member's
+  hyperparameters over time with its exploit events, and who copied whom, when. The same lineage
+  is drawn in ``report.rrd`` (one ``Arrows2D`` per run: parent -> child at the event's env step).
+
+The baselines of a task are its variants with evolution off (per algorithm): every variant gets a
+probability-of-improvement column per baseline (e.g. default hyperparameters, and the same random
+draws as the PBRL population without evolution).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from pbrl_torchrl.errors import PbrlError
+from pbrl_torchrl.experiments.statistics import (
+    aggregate_estimates,
+    improvement_probabilities,
+)
+from pbrl_torchrl.plotting import (
+    PAPER_STYLE,
+    aligned_member_curves,
+    bootstrap_ci,
+    evolution_steps,
+    load_runs,
+)
+
+__all__ = ["write_report", "load_campaign", "VariantData"]
+
+_COLORS = matplotlib.colormaps["tab10"].colors
+
+
+class ReportError(PbrlError, ValueError):
+    """The campaign folder cannot be reported (nothing finished, files missing)."""
+
+
+@dataclass
+class RunRecord:
+    name: str
+    folder: Path
+    info: dict  # the campaign index's entry
+    evaluation: dict
+    summary: dict
+    lineage: list[dict]
+    members: object  # pandas DataFrame of per-member scalars
+    events: object
+
+
+@dataclass
+class VariantData:
+    task: str
+    name: str
+    algorithm: str
+    population: int
+    evolve: bool
+    mutation: str
+    runs: list[RunRecord] = field(default_factory=list)
+
+    @property
+    def scores(self) -> np.ndarray:
+        """One score per agent: final success rate where the task has one, else mean return."""
+        out = []
+        for r in self.runs:
+            ev = r.evaluation
+            out += ev["success_rate"] if ev.get("success_rate") is not None else ev["mean_return"]
+        return np.asarray(out, dtype=np.float64)
+
+    @property
+    def score_name(self) -> str:
+        return "success rate" if self.runs and self.runs[0].evaluation.get("success_rate") is not None else "return"
+
+    def label(self) -> str:
+        algo = self.algorithm.upper()
+        agents = self.population * len(self.runs)
+        return f"{self.name} ({algo}, |P|={self.population} x {len(self.runs)}{'' if self.evolve else ', no PBT'}, {agents} agents)"
+
+
+def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
+    """The index, the variants with their finished runs (task order kept), and notes on runs left out."""
+    from pbrl_torchrl.experiments.campaign import read_index
+    from pbrl_torchrl.logging import segment_paths
+
+    index = read_index(out)
+    variants: dict[tuple[str, str], VariantData] = {}
+    notes = []
+    for info in index["runs"]:
+        folder = out / "runs" / info["name"]
+        key = (info["task"], info["variant"])
+        v = variants.setdefault(key, VariantData(info["task"], info["variant"], info["algorithm"], info["population"],
+                                                 info["evolve"], info["mutation"]))
+        if not (folder / "evaluation.json").is_file():
+            notes.append(f"{info['name']}: not finished (status {info.get('status')}), left out")
+            continue
+        runs, skipped = load_runs(segment_paths(folder / "run.rrd"))
+        notes += [f"{info['name']}: unreadable segment {p} ({why})" for p, why in skipped]
+        lineage_path = folder / "lineage.jsonl"
+        lineage = [json.loads(line) for line in lineage_path.read_text().splitlines() if line.strip()] if lineage_path.is_file() else []
+        v.runs.append(RunRecord(info["name"], folder, info, json.loads((folder / "evaluation.json").read_text()),
+                                json.loads((folder / "summary.json").read_text()), lineage,
+                                runs[0].members if runs else None, runs[0].events if runs else None))
+    done = [v for v in variants.values() if v.runs]
+    if not done:
+        raise ReportError(f"no finished run in {out}: run `pbrl campaign` to the end first (finished runs hold evaluation.json)")
+    return index, done, notes
+
+
+def _baselines(group: list[VariantData]) -> dict[str, list[VariantData]]:
+    """Per algorithm, its variants without PBT (what PBRL variants are compared against)."""
+    out: dict[str, list[VariantData]] = {}
+    for v in group:
+        if not v.evolve:
+            out.setdefault(v.algorithm, []).append(v)
+    return out
+
+
+# -- figures ----------------------------------------------------------------------------------
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    with matplotlib.rc_context(PAPER_STYLE):
+        fig.savefig(path)
+    return path
+
+
+def _variant_curve(v: VariantData, metric: str = "episode_return"):
+    series = []
+    for r in v.runs:
+        if r.members is None:
+            continue
+        df = r.members[r.members["metric"] == metric]
+        for _, g in df.groupby("member"):
+            g = g.sort_values("env_steps").drop_duplicates("env_steps", keep="last")
+            series.append((g["env_steps"].to_numpy(np.float64), g["value"].to_numpy(np.float64)))
+    grid, values = aligned_member_curves(series)
+    return grid, values
+
+
+def learning_curves(variants: list[VariantData], path: Path, seed: int = 0) -> Path:
+    tasks = list(dict.fromkeys(v.task for v in variants))
+    with matplotlib.rc_context(PAPER_STYLE):
+        fig = Figure(figsize=(6.4 * len(tasks), 4.4))
+        for t, task in enumerate(tasks):
+            ax = fig.add_subplot(1, len(tasks), t + 1)
+            for c, v in enumerate(x for x in variants if x.task == task):
+                grid, values = _variant_curve(v)
+                if not len(grid):
+                    continue
+                color = _COLORS[c % len(_COLORS)]
+                with np.errstate(all="ignore"):
+                    mean = np.nanmean(values, axis=0)
+                lo, hi = bootstrap_ci(values, axis=0, seed=seed)
+                ax.plot(grid, mean, color=color, label=v.label(), marker="o" if len(grid) == 1 else None)
+                ax.fill_between(grid, lo, hi, color=color, alpha=0.2, linewidth=0)
+                marks = np.unique(np.concatenate([evolution_steps(r.events) for r in v.runs if r.events is not None] or [np.zeros(0)]))
+                if len(marks):
+                    ax.plot(marks, np.interp(marks, grid, np.nan_to_num(mean)), "|", color=color, markersize=10, markeredgewidth=1.5)
+            ax.set_title(f"{task}: mean episode return, 95% CI over agents")
+            ax.set_xlabel("environment steps per member")
+            ax.legend(fontsize=8, loc="best")
+        fig.tight_layout()
+    return _save(fig, path)
+
+
+def hyperparameter_figure(run: RunRecord, path: Path) -> Path | None:
+    if run.members is None:
+        return None
+    df = run.members[run.members["metric"].str.startswith("hp/")]
+    keys = sorted(df["metric"].unique())
+    if not keys:
+        return None
+    with matplotlib.rc_context(PAPER_STYLE):
+        fig = Figure(figsize=(5.0 * len(keys), 3.8))
+        for i, key in enumerate(keys):
+            ax = fig.add_subplot(1, len(keys), i + 1)
+            for member, g in df[df["metric"] == key].groupby("member"):
+                g = g.sort_values("env_steps")
+                color = _COLORS[int(member) % len(_COLORS)]
+                ax.step(g["env_steps"], g["value"], where="post", color=color, label=f"member {member}")
+                for e in (e for e in run.lineage if e["child"] == member):  # the exploit that rewrote this member
+                    ax.plot([e["env_steps"]], [e["new_hyperparameters"][key[3:]]], "o", color=color, markersize=4)
+            ax.set_title(f"{key[3:]} (dots: exploit events)")
+            ax.set_xlabel("environment steps per member")
+        fig.axes[0].legend(fontsize=7)
+        fig.tight_layout()
+    return _save(fig, path)
+
+
+def lineage_figure(run: RunRecord, path: Path) -> Path | None:
+    if not run.lineage:
+        return None
+    n = run.info["population"]
+    end = run.summary.get("env_steps_per_member", max(e["env_steps"] for e in run.lineage))
+    with matplotlib.rc_context(PAPER_STYLE):
+        fig = Figure(figsize=(8.0, 0.5 * n + 1.8))
+        ax = fig.add_subplot(1, 1, 1)
+        for m in range(n):
+            ax.hlines(m, 0, end, color=_COLORS[m % len(_COLORS)], linewidth=1.5)
+        for e in run.lineage:
+            ax.annotate("", xy=(e["env_steps"], e["child"]), xytext=(e["env_steps"], e["parent"]),
+                        arrowprops={"arrowstyle": "->", "color": _COLORS[e["parent"] % len(_COLORS)], "linewidth": 1.2})
+        ax.set_yticks(range(n), [f"member {m}" for m in range(n)])
+        ax.set_xlabel("environment steps per member")
+        ax.set_title(f"{run.name}: lineage (arrow: parent -> replaced member)")
+        ax.grid(False)
+        fig.tight_layout()
+    return _save(fig, path)
+
+
+def _log_rrd(variants: list[VariantData], path: Path) -> Path:
+    """Curves per task and variant (timeline ``env_steps``) and each run's lineage as arrows."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("pbrl_report", recording_id=f"report-{path.parent.name}")
+    rec.save(str(path))
+    for v in variants:
+        grid, values = _variant_curve(v)
+        with np.errstate(all="ignore"):
+            mean = np.nanmean(values, axis=0) if len(grid) else np.zeros(0)
+        ok = np.isfinite(mean)
+        if ok.any():
+            rec.send_columns(f"curves/{v.task}/{v.name}", indexes=[rr.TimeColumn("env_steps", sequence=grid[ok].astype(np.int64))],
+                             columns=rr.Scalars.columns(scalars=mean[ok]))
+        for r in v.runs:
+            if r.lineage:
+                origins = [[e["env_steps"], e["parent"]] for e in r.lineage]
+                vectors = [[0.0, e["child"] - e["parent"]] for e in r.lineage]
+                rec.log(f"lineage/{r.name}", rr.Arrows2D(origins=origins, vectors=vectors,
+                                                          labels=[f"{e['parent']}->{e['child']}" for e in r.lineage]), static=True)
+    rec.flush()
+    rec.disconnect()
+    return path
+
+
+# -- the report -------------------------------------------------------------------------------
+def _fmt(x: float, score_name: str) -> str:
+    if not math.isfinite(x):
+        return "nan"
+    return f"{100 * x:.1f}%" if score_name == "success rate" else f"{x:.1f}"
+
+
+def _interval(est: tuple[float, float, float], score_name: str) -> str:
+    return f"{_fmt(est[0], score_name)} [{_fmt(est[1], score_name)}, {_fmt(est[2], score_name)}]"
+
+
+def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
+    """Writes ``out/report.md`` (plus PNGs and ``report.rrd``); returns its path."""
+    out = Path(out)
+    index, variants, notes = load_campaign(out)
+    lines = [f"# Campaign report: {out.name}", "",
+             f"Protocol `{index['protocol']}`; written {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} "
+             f"({platform.processor() or 'cpu'}), Python {platform.python_version()}.", ""]
+    runs = [r for v in variants for r in v.runs]
+    budget = sorted({r.summary["env_steps_per_member"] for r in runs})
+    wall = sum(r.summary.get("wall_time_s", 0.0) for r in runs)
+    ev = runs[0].evaluation
+    lines += [f"- {len(runs)} finished runs, {budget} env steps per member, {wall / 60:.1f} min of training in all.",
+              f"- Scores: every member's final deterministic evaluation, {ev['episodes_per_member']} episodes each "
+              f"(evaluation seed {ev['seed']}, the same for every run): success rate where the task has one, else mean return.",
+              f"- Intervals: 95% stratified bootstrap over agents (rliable, {reps} resamples, seed {seed}); P(> B) is the "
+              "probability that a random agent of the variant scores above a random agent of the no-PBT variant B (Mann-Whitney; "
+              "compared only at equal agent counts).",
+              "- Agents of one PBT population are not independent (they copy each other's weights), so their intervals are "
+              "optimistic compared with independent seeds.", "",
+              "![learning curves](learning_curves.png)", ""]
+    learning_curves(variants, out / "learning_curves.png", seed=seed)
+    for task in dict.fromkeys(v.task for v in variants):
+        group = [v for v in variants if v.task == task]
+        score_name = group[0].score_name
+        estimates = aggregate_estimates({v.name: v.scores for v in group}, reps=reps, seed=seed)
+        bases = [b for bs in _baselines(group).values() for b in bs]
+        probs: dict[str, dict[str, tuple[float, float, float]]] = {b.name: {} for b in bases}
+        for b in bases:
+            same = {v.name: v.scores for v in group if v.algorithm == b.algorithm and v.scores.size == b.scores.size}
+            probs[b.name] = improvement_probabilities(same, b.name, reps=reps, seed=seed)
+        head = " | ".join(f"P(> {b.name}) [95% CI]" for b in bases)
+        lines += [f"## {task} (score: final {score_name})", "",
+                  f"| variant | algorithm | \\|P\\| x runs | mutation | mean [95% CI] | IQM [95% CI] | best agent [95% CI] | {head} | evolutions per run |",
+                  "|---|---|---|---|---|---|---|" + "---|" * len(bases) + "---|"]
+        for v in group:
+            e = estimates[v.name]
+            cells = []
+            for b in bases:
+                p = probs[b.name].get(v.name)
+                cells.append("-" if v is b else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]" if p is not None else "n/a")
+            evos = sorted({r.summary.get("evolutions", 0) for r in v.runs})
+            lines.append(f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {v.mutation if v.evolve else '-'} | "
+                         f"{_interval(e['mean'], score_name)} | {_interval(e['iqm'], score_name)} | {_interval(e['best'], score_name)} | "
+                         f"{' | '.join(cells)} | {', '.join(map(str, evos))} |")
+        schemes = {v.mutation for v in group if v.evolve}
+        if len(schemes) > 1:
+            lines += ["", f"Mutation schemes on {task} (all PBRL variants of a scheme pooled):", "",
+                      "| mutation | variants | agents | mean [95% CI] | IQM [95% CI] | best agent [95% CI] |", "|---|---|---|---|---|---|"]
+            for scheme in sorted(schemes):
+                members = [v for v in group if v.evolve and v.mutation == scheme]
+                pooled = np.concatenate([v.scores for v in members])
+                est = aggregate_estimates({scheme: pooled}, reps=reps, seed=seed)[scheme]
+                lines.append(f"| {scheme} | {', '.join(v.name for v in members)} | {pooled.size} | {_interval(est['mean'], score_name)} | "
+                             f"{_interval(est['iqm'], score_name)} | {_interval(est['best'], score_name)} |")
+        lines += [""]
+        for v in group:
+            for r in v.runs:
+                figs = [f for f in (hyperparameter_figure(r, out / f"hyperparameters-{r.name}.png") if v.evolve else None,
+                                    lineage_figure(r, out / f"lineage-{r.name}.png")) if f is not None]
+                if figs:
+                    lines += [f"{r.name}: " + " ".join(f"![{f.stem}]({f.name})" for f in figs), ""]
+    _log_rrd(variants, out / "report.rrd")
+    lines += ["The curves and every run's lineage are also in `report.rrd` (`rerun report.rrd`)."]
+    if notes:
+        lines += ["", "Left out:", ""] + [f"- {n}" for n in notes]
+    from pbrl_torchrl.atomic import write_text_atomic
+
+    path = out / "report.md"
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,73 @@
+"""Final-performance statistics of a campaign, with rliable (Agarwal et al., NeurIPS 2021).
+
+Scores are one number per agent (a population member's final deterministic evaluation); a
+variant's agents are all members of all its runs (the paper's S runs x |P| members = 8 agents).
+Point estimates: mean, interquartile mean (IQM) and best agent; intervals: rliable's stratified
+bootstrap (one task per call: a plain bootstrap over agents). Probability of improvement
+P(X > Y) is the Mann-Whitney statistic divided by ``n_x * n_y`` (ties count one half), with its
+bootstrap interval. rliable is used rather than a hand-written bootstrap because it is the
+reference implementation reviewers expect for RL statistics.
+
+Caveat, also written into every report: members of one PBT population are not independent (they
+copy each other's weights at every evolution), so an interval over them is narrower than one
+over independent seeds would be.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Mapping
+
+import numpy as np
+
+__all__ = ["AGGREGATES", "aggregate_estimates", "improvement_probabilities"]
+
+#: the aggregate statistics, in table order
+AGGREGATES = ("mean", "iqm", "best")
+
+
+def _aggregate(scores: np.ndarray) -> np.ndarray:
+    from rliable import metrics
+
+    return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores), np.max(scores)])
+
+
+def _interval_estimates(score_dict, func, reps: int, seed: int, level: float):
+    """rliable's ``get_interval_estimates``, reproducible: its stratified resampling draws from
+    numpy's *global* generator (``np.random.choice``), not from ``random_state``, so the global
+    generator is seeded here (and restored afterwards)."""
+    from rliable import library as rly
+
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch deprecates RandomState; rliable still passes one
+            warnings.simplefilter("ignore", FutureWarning)
+            return rly.get_interval_estimates(score_dict, func, reps=reps, confidence_interval_size=level,
+                                              random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(saved)
+
+
+def aggregate_estimates(
+    scores: Mapping[str, np.ndarray], reps: int = 2000, seed: int = 0, level: float = 0.95
+) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """``{variant: {"mean"|"iqm"|"best": (point, lo, hi)}}`` from ``scores[variant]`` (one score per agent)."""
+    data = {k: np.asarray(v, dtype=np.float64).reshape(-1, 1) for k, v in scores.items()}
+    points, intervals = _interval_estimates(data, _aggregate, reps, seed, level)
+    return {k: {name: (float(points[k][i]), float(intervals[k][0, i]), float(intervals[k][1, i]))
+                for i, name in enumerate(AGGREGATES)} for k in data}
+
+
+def improvement_probabilities(
+    scores: Mapping[str, np.ndarray], baseline: str, reps: int = 2000, seed: int = 0, level: float = 0.95
+) -> dict[str, tuple[float, float, float]]:
+    """``{variant: (P(variant > baseline), lo, hi)}`` for every variant other than ``baseline``."""
+    from rliable import metrics
+
+    base = np.asarray(scores[baseline], dtype=np.float64).reshape(-1, 1)
+    pairs = {k: (np.asarray(v, dtype=np.float64).reshape(-1, 1), base) for k, v in scores.items() if k != baseline}
+    if not pairs:
+        return {}
+    points, intervals = _interval_estimates(pairs, metrics.probability_of_improvement, reps, seed, level)
+    return {k: (float(points[k]), float(np.ravel(intervals[k])[0]), float(np.ravel(intervals[k])[1])) for k in pairs}

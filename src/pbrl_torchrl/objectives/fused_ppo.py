@@ -1,0 +1,101 @@
+"""The PPO population loss as batched matmuls over the member-stacked weights.
+
+The same arithmetic as TorchRL's ``ClipPPOLoss`` run under ``torch.vmap`` (clipped surrogate with
+per-member advantage standardization, value loss, the Gaussian's closed-form entropy, the
+diagnostics), written as ``baddbmm`` over ``[n, out, in]`` weights: no LossModule, TensorDict or
+functional-call machinery per step, which is where the vmapped step spent most of its time
+(docs/benchmarks.md "Fused PPO step"). It reads and differentiates the very parameter tensors of
+:class:`~pbrl_torchrl.objectives.stacked.StackedLoss`, so the optimizer, clipping, exploit and
+checkpoints are the same on both paths, and ``StackedLoss`` stays the reference
+(``tests/objectives/test_fused_ppo.py`` checks the two agree). It applies only to the package's own
+MLP actor-critic (``ppo.update_path: auto`` picks it then; ``torchrl`` forces the reference).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+
+__all__ = ["FusedPPOLoss"]
+
+_ACTIVATIONS = {"elu": F.elu, "relu": F.relu, "tanh": torch.tanh}
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def _layers(params: TensorDictBase, prefix: tuple[str, ...]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """``[(weight [n, out, in], bias [n, out]), ...]`` of a torchrl ``MLP`` (Linear layers at even indices)."""
+    mlp = params.get(prefix)
+    indices = sorted(int(k) for k in mlp.keys())
+    return [(mlp.get((str(i), "weight")), mlp.get((str(i), "bias"))) for i in indices]
+
+
+def _mlp(layers: Sequence[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor, activation) -> torch.Tensor:
+    for j, (weight, bias) in enumerate(layers):
+        x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+        if j < len(layers) - 1:
+            x = activation(x)
+    return x
+
+
+class FusedPPOLoss:
+    """``loss(minibatch) -> TensorDict [n]`` with the keys of the vmapped path (``loss_objective``,
+    ``loss_critic``, ``loss_entropy``, ``entropy``, ``kl_approx``, ``clip_fraction``).
+
+    ``minibatch`` is member-major ``[n, mb]`` with ``observation`` (normalized), ``action``,
+    ``action_log_prob``, ``advantage`` and ``value_target``."""
+
+    ACTOR = ("actor_network_params", "module", "0", "module", "0")
+    CRITIC = ("critic_network_params", "module")
+
+    def __init__(self, params: TensorDictBase, settings, scale_key: tuple[str, ...], learned_std: bool) -> None:
+        self.params = params
+        self.actor = _layers(params, self.ACTOR)
+        self.critic = _layers(params, self.CRITIC)
+        self.activation = _ACTIVATIONS[settings.activation]
+        self.scale_key = scale_key
+        self.learned_std = learned_std
+        self.clip_low, self.clip_high = math.log1p(-settings.clip_epsilon), math.log1p(settings.clip_epsilon)
+        self.critic_coeff = settings.critic_coeff
+        self.normalize_advantage = settings.normalize_advantage
+        self.distance = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}[settings.loss_critic_type]
+
+    def __call__(self, minibatch: TensorDictBase) -> TensorDict:
+        obs = minibatch.get("observation")
+        action = minibatch.get("action")
+        loc = _mlp(self.actor, obs, self.activation)
+        scale_param = self.params.get(self.scale_key)
+        act = loc.shape[-1]
+        if self.learned_std:  # [n, act]
+            log_scale = scale_param.unsqueeze(1)
+            entropy = (0.5 + _LOG_SQRT_2PI + scale_param).sum(-1)
+            var = torch.exp(2 * log_scale)
+        else:  # the fixed variance [n]
+            var = scale_param.view(-1, 1, 1)
+            log_scale = 0.5 * torch.log(var)
+            entropy = act * 0.5 * (1.0 + torch.log(2 * math.pi * scale_param))
+        # torch.distributions.Normal.log_prob, summed over the action dims (IndependentNormal)
+        log_prob = (-((action - loc) ** 2) / (2 * var) - log_scale - _LOG_SQRT_2PI).sum(-1)
+        prev = minibatch.get("action_log_prob")
+        log_weight = (log_prob - prev).unsqueeze(-1)
+        advantage = minibatch.get("advantage")
+        if self.normalize_advantage and advantage.shape[1] > 1:  # per member, as the vmapped loss sees it
+            mean = advantage.mean(dim=(1, 2), keepdim=True)
+            std = advantage.std(dim=(1, 2), keepdim=True)
+            advantage = (advantage - mean) / std.clamp_min(torch.finfo(torch.float).resolution)
+        clipped = log_weight.clamp(self.clip_low, self.clip_high)
+        gain = torch.minimum(log_weight.exp() * advantage, clipped.exp() * advantage)
+        value = _mlp(self.critic, obs, self.activation)
+        loss_critic = self.critic_coeff * self.distance(minibatch.get("value_target"), value, reduction="none")
+        n = obs.shape[0]
+        return TensorDict({
+            "loss_objective": -gain.reshape(n, -1).mean(1),
+            "loss_critic": loss_critic.reshape(n, -1).mean(1),
+            "loss_entropy": -self.params.get("entropy_coeff") * entropy,
+            "entropy": entropy.detach(),
+            "kl_approx": (prev - log_prob).detach().mean(1),
+            "clip_fraction": (clipped != log_weight).to(log_weight.dtype).reshape(n, -1).mean(1).detach(),
+        }, batch_size=[n])

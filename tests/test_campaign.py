@@ -1,0 +1,114 @@
+"""`pbrl campaign` + `pbrl report` end to end on Pendulum: 2 variants x 2 seeds, 2 workers, one
+campaign killed mid-run and resumed, then the report and its statistics."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbrl_torchrl.logging import segment_paths
+from pbrl_torchrl.plotting import load_runs
+from pbrl_torchrl.experiments.campaign import EVALUATION_SEED, read_index, run_campaign
+from pbrl_torchrl.recipes.config import ConfigError
+from pbrl_torchrl.experiments.report import load_campaign, write_report
+from pbrl_torchrl.experiments.statistics import aggregate_estimates, improvement_probabilities
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["env.envs_per_member=2", "ppo.horizon=100", "ppo.minibatch_size=100", "ppo.epochs=1", "ppo.hidden=[16]",
+        "population.n_start=0.2", "population.n_evo=0.2", "train.checkpoint_every=1", "train.log_flush_every=1",
+        "train.rollout_view=false"]
+
+
+def protocol(tmp_path: Path, steps: int) -> Path:
+    import yaml
+
+    path = tmp_path / "protocol.yaml"
+    path.write_text(yaml.safe_dump({
+        "base": str(ROOT / "configs/ppo/pendulum.yaml"),
+        "overrides": [*TINY, f"train.total_env_steps={steps}"],
+        "variants": [{"name": "baseline", "runs": 2, "overrides": ["population.size=2", "population.evolve=false"]},
+                     {"name": "pbrl", "runs": 2, "overrides": ["population.size=2"]}],
+    }))
+    return path
+
+
+def test_campaign_killed_mid_run_resumes_and_reports(tmp_path):
+    proto, out = protocol(tmp_path, 6000), tmp_path / "campaign"
+    # 1. a campaign (one worker) killed while its first run trains, after its first checkpoint
+    proc = subprocess.Popen([sys.executable, "-m", "pbrl_torchrl.cli", "campaign", str(proto), "--out", str(out),
+                             "--workers", "1", "--episodes", "2"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    manifest = out / "runs" / "baseline-s0" / "checkpoints" / "manifest.json"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (manifest.is_file() and json.loads(manifest.read_text()).get("entries")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert manifest.is_file(), "the first run never wrote a checkpoint"
+    assert not (out / "runs" / "baseline-s0" / "evaluation.json").exists()
+    killed_at = json.loads(manifest.read_text())["entries"][-1]["iteration"]
+    assert killed_at < 30  # 6000 steps / 200 per iteration: it was killed mid-run
+
+    # 2. the same command again, two workers: the killed run resumes, the rest start, all finish
+    lines = []
+    runs = run_campaign(proto, out, workers=2, episodes=2, say=lines.append)
+    assert [r.status for r in runs] == ["done"] * 4
+    assert "4 runs" in lines[0] and "0 done" in lines[0]
+    index = read_index(out)
+    assert {r["name"] for r in index["runs"]} == {"baseline-s0", "baseline-s1000", "pbrl-s0", "pbrl-s1000"}
+    (run,) = load_runs(segment_paths(out / "runs" / "baseline-s0" / "run.rrd"))[0]
+    assert run.events["text"].str.contains(f"resumed from the checkpoint of iteration {killed_at}").any()
+    assert run.members["iteration"].max() == 30  # trained to its budget, the rows of both segments read back
+    assert json.loads((out / "runs" / "baseline-s0" / "summary.json").read_text())["iterations"] == 30
+    for name in ("pbrl-s0", "pbrl-s1000"):
+        summary = json.loads((out / "runs" / name / "summary.json").read_text())
+        assert summary["evolutions"] >= 3  # n_start = n_evo = 0.2 of the budget
+    # a finished campaign is skipped on a third call
+    again = []
+    run_campaign(proto, out, workers=2, episodes=2, say=again.append)
+    assert "(4 done), 0 to train" in again[0]
+
+    # 3. the report: its tables hold the statistics a direct call gives on the evaluation files
+    path = write_report(out, reps=200, seed=1)
+    text = path.read_text()
+    scores = {}
+    for variant in ("baseline", "pbrl"):
+        evals = [json.loads((out / "runs" / f"{variant}-s{s}" / "evaluation.json").read_text()) for s in (0, 1000)]
+        assert all(e["seed"] == EVALUATION_SEED and len(e["mean_return"]) == 2 for e in evals)
+        scores[variant] = np.concatenate([e["mean_return"] for e in evals])
+    est = aggregate_estimates(scores, reps=200, seed=1)
+    prob = improvement_probabilities(scores, "baseline", reps=200, seed=1)["pbrl"]
+    for variant in ("baseline", "pbrl"):
+        m = est[variant]["mean"]
+        assert f"| {m[0]:.1f} [{m[1]:.1f}, {m[2]:.1f}] |" in text
+    assert f"{prob[0]:.2f} [{prob[1]:.2f}, {prob[2]:.2f}]" in text and "P(> baseline) [95% CI]" in text
+    for png in ("learning_curves.png", "lineage-pbrl-s0.png", "hyperparameters-pbrl-s1000.png"):
+        assert (out / png).stat().st_size > 10_000, png
+    assert not (out / "lineage-baseline-s0.png").exists()  # no evolution, no lineage
+    import rerun as rr
+
+    rr.chunk.RrdReader(str(out / "report.rrd")).stream().collect()
+    _, variants, notes = load_campaign(out)
+    assert notes == [] and [v.name for v in variants] == ["baseline", "pbrl"]
+
+
+def test_campaign_refuses_a_folder_of_another_protocol(tmp_path):
+    proto = protocol(tmp_path, 200)
+    out = tmp_path / "c"
+    (out).mkdir()
+    (out / "protocol.yaml").write_text("base: something/else.yaml\n")
+    with pytest.raises(ConfigError, match="holds a campaign of another protocol"):
+        run_campaign(proto, out)
+
+
+def test_report_of_an_empty_campaign_names_the_problem(tmp_path):
+    from pbrl_torchrl.errors import PbrlError
+
+    with pytest.raises(PbrlError, match="not a campaign folder"):
+        write_report(tmp_path)
