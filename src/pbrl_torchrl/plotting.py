@@ -54,6 +54,7 @@ __all__ = [
     "plot_tasks",
     "learning_curves_figure",
     "aligned_member_curves",
+    "member_series",
     "bootstrap_ci",
     "load_runs",
     "logged_metrics",
@@ -266,7 +267,7 @@ def bootstrap_ci(
     return lo.reshape(rest), hi.reshape(rest)
 
 
-def _series(df: pd.DataFrame, x: str) -> list[tuple[np.ndarray, np.ndarray]]:
+def member_series(df: pd.DataFrame, x: str) -> list[tuple[np.ndarray, np.ndarray]]:
     """One (x, value) series per member, sorted by x, last value kept for a repeated x."""
     out = []
     for _, g in df.groupby("member", sort=True):
@@ -319,7 +320,7 @@ def _label_curve(
     evolutions: list[np.ndarray] = []
     n_runs = 0
     for r in runs:
-        s = [(xs, ys) for xs, ys in _series(r.members[r.members["metric"] == metric], x) if len(xs)]
+        s = [(xs, ys) for xs, ys in member_series(r.members[r.members["metric"] == metric], x) if len(xs)]
         if not s:
             continue
         series += s
@@ -529,10 +530,10 @@ def plot_run(
             fig, ax = _figure()
             members = sorted(sub["member"].unique())
             for m in members:
-                xs, ys = _series(sub[sub["member"] == m], x)[0]
+                xs, ys = member_series(sub[sub["member"] == m], x)[0]
                 color = _COLORS[m % len(_COLORS)]
                 ax.plot(xs, ys, color=color, linewidth=1.2, alpha=0.85, label=f"m{m:02d}")
-            grid, curves = aligned_member_curves(_series(sub, x))
+            grid, curves = aligned_member_curves(member_series(sub, x))
             if curves.size and len(members) > 1:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)

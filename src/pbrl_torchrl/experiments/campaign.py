@@ -60,16 +60,16 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
     from pbrl_torchrl.recipes.protocol import load_protocol
 
     out = Path(out)
-    text = Path(protocol_path).read_text() if Path(protocol_path).is_file() else None
     configs = load_protocol(protocol_path).configs(overrides)  # every typo fails here, before run 1
+    text = Path(protocol_path).read_text()
     stored = out / "protocol.yaml"
-    if stored.is_file() and text is not None and stored.read_text() != text:
+    if stored.is_file() and stored.read_text() != text:
         raise ConfigError(f"{out} holds a campaign of another protocol ({stored} differs from {protocol_path}); "
                           "use a new --out folder")
     (out / "configs").mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    if text is not None and not stored.is_file():
+    if not stored.is_file():
         write_text_atomic(stored, text)
     runs = []
     for variant, cfg in configs:

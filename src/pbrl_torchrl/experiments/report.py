@@ -42,6 +42,7 @@ from pbrl_torchrl.plotting import (
     bootstrap_ci,
     evolution_steps,
     load_runs,
+    member_series,
 )
 
 __all__ = ["write_report", "load_campaign", "VariantData"]
@@ -141,16 +142,9 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _variant_curve(v: VariantData, metric: str = "episode_return"):
-    series = []
-    for r in v.runs:
-        if r.members is None:
-            continue
-        df = r.members[r.members["metric"] == metric]
-        for _, g in df.groupby("member"):
-            g = g.sort_values("env_steps").drop_duplicates("env_steps", keep="last")
-            series.append((g["env_steps"].to_numpy(np.float64), g["value"].to_numpy(np.float64)))
-    grid, values = aligned_member_curves(series)
-    return grid, values
+    series = [s for r in v.runs if r.members is not None
+              for s in member_series(r.members[r.members["metric"] == metric], "env_steps")]
+    return aligned_member_curves(series)
 
 
 def learning_curves(variants: list[VariantData], path: Path, seed: int = 0) -> Path:

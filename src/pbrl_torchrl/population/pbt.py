@@ -111,7 +111,7 @@ class PopulationTrainer(TrainerHookBase):
             order = done.movedim(-1, 1) if done.ndim > 2 else done
             member = torch.arange(self.num_members, device=done.device).view(-1, *[1] * (done.ndim - 1)).expand_as(order)
             chrono = returns.movedim(-1, 1) if returns.ndim > 2 else returns
-            self.fitness.observe(member[order], chrono[order], self.env_steps)
+            self.fitness.observe(member[order], chrono[order])
             # last finished return per member, for logging
             flat_done = done.reshape(self.num_members, -1)
             flat_ret = returns.reshape(self.num_members, -1).double().cpu()
