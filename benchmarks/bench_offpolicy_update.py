@@ -150,7 +150,6 @@ def main() -> None:
             vecs.append(timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup))
             loops.append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
         vec, loop = statistics.median(vecs), statistics.median(loops)
-        del algo, agents
         print(f"| {n} | {vec:.1f} | {loop:.1f} | {vec / loop:.2f}x | {n * vec:.1f} |", flush=True)
 
 

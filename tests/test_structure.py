@@ -29,7 +29,7 @@ def package_imports(package: str) -> set[str]:
 
 
 def test_import_directions():
-    assert package_imports("population") <= {"registry", "checkpoint"}, package_imports("population")
+    assert package_imports("population") <= {"registry", "checkpoint", "errors"}, package_imports("population")
     assert not package_imports("envs") & {"objectives", "recipes", "deploy", "population"}, package_imports("envs")
     assert not package_imports("objectives") & {"recipes", "deploy", "envs"}, package_imports("objectives")
     assert not package_imports("modules") & {"objectives", "recipes", "deploy"}
@@ -69,6 +69,7 @@ def test_every_config_field_is_declared_once():
             declared.setdefault(name, []).append(cls)
     # the same word for two different keys of different sections, not one field declared twice
     declared.pop("name")  # name (the run) and env.name (the task)
+    declared.pop("seed")  # seed (the run: weights, PBT) and env.seed (the envs; null: the run's)
     for name, owners in declared.items():
         roots = [c for c in owners if not any(c is not o and issubclass(c, o) for o in owners)]
         problems.extend([f"{name!r} is declared in unrelated classes {sorted(c.__name__ for c in roots)}"] if len(roots) != 1 else [])

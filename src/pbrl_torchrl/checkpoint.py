@@ -83,6 +83,11 @@ class CheckpointError(PbrlError, RuntimeError):
     """A checkpoint is missing, corrupt, or does not match the run that tries to load it."""
 
 
+def listed_files(entries: list[dict]) -> set[str]:
+    """Every file a manifest's entries name (a distributed entry names one slice per rank)."""
+    return {e["file"] for e in entries} | {r["file"] for e in entries for r in e.get("slices", ())}
+
+
 def sha256_file(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
@@ -157,8 +162,67 @@ class CheckpointManager:
                 target.unlink(missing_ok=True)
             kept = f"the previous checkpoint {self.directory / listed[-1]} is intact" if listed else "no earlier checkpoint exists"
             raise CheckpointError(f"could not write checkpoint {target}: {err.strerror or err}; {kept}") from None
-        self.remove_unlisted({e["file"] for e in keep})  # no longer named by the durable manifest: safe to delete
+        self.remove_unlisted(listed_files(keep))  # no longer named by the durable manifest: safe to delete
         return path
+
+    # -- a population spread over processes: one slice file per rank, one manifest entry ----------
+    def save_slice(self, state: Any, *, iteration: int, rank: int, world_size: int, members: tuple[int, int]) -> dict:
+        """Writes one rank's slice of checkpoint ``iteration`` atomically; it is not listed (and so
+        does not count) until :meth:`commit_slices` writes the entry naming every slice. Returns
+        the slice's record for that entry."""
+        target = self.directory / f"ckpt-{iteration:09d}.rank{rank:03d}-of-{world_size:03d}.pt"
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            path = save_atomic(state, target)
+            return {"file": path.name, "rank": int(rank), "members": [int(members[0]), int(members[1])],
+                    "sha256": sha256_file(path), "bytes": path.stat().st_size}
+        except OSError as err:
+            target.unlink(missing_ok=True)
+            raise CheckpointError(f"rank {rank}: could not write checkpoint slice {target}: {err.strerror or err}") from None
+
+    def commit_slices(self, slices: list[dict], *, iteration: int, env_steps: int) -> dict:
+        """Lists a checkpoint made of every rank's slice (one process calls this, after all slices
+        are durable), then prunes like :meth:`save`. Returns the entry."""
+        slices = sorted(slices, key=lambda r: r["rank"])
+        entry = {
+            "file": slices[0]["file"], "iteration": int(iteration), "env_steps": int(env_steps),
+            "sha256": slices[0]["sha256"], "bytes": sum(r["bytes"] for r in slices), "written_at": _time.time(),
+            "world_size": len(slices), "slices": slices,
+        }
+        try:
+            entries = [e for e in self.entries() if e["iteration"] != entry["iteration"]] + [entry]
+            keep = entries[-self.keep_last:]
+            self._write_manifest(keep)
+        except OSError as err:
+            raise CheckpointError(f"could not list checkpoint {iteration} in {self.manifest_path}: {err.strerror or err}") from None
+        self.remove_unlisted(listed_files(keep))
+        return entry
+
+    def verify_slices(self, entry: dict) -> list[dict]:
+        """The slice records of a distributed entry after checking that each file exists with the
+        listed size and SHA-256; a missing or bad slice is named and nothing is loaded."""
+        records = entry.get("slices") or [{**entry, "rank": 0, "members": None}]
+        for record in records:
+            self._verify(record, what=f"slice of rank {record['rank']} " if "slices" in entry else "")
+        return records
+
+    def load_file(self, record: dict) -> Any:
+        """``torch.load`` of one verified file (``weights_only``)."""
+        path = self.directory / record["file"]
+        try:
+            return torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:  # weights_only refuses anything that could run code
+            raise CheckpointError(f"checkpoint {path} cannot be loaded safely: {err}") from None
+
+    def _verify(self, record: dict, what: str = "") -> None:
+        path = self.directory / record["file"]
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint {what}{path} named by the manifest is missing")
+        size = path.stat().st_size
+        if size != record["bytes"]:
+            raise CheckpointError(f"checkpoint {what}{path} is truncated or altered: {size} bytes, the manifest says {record['bytes']}")
+        if sha256_file(path) != record["sha256"]:
+            raise CheckpointError(f"checkpoint {what}{path} fails its SHA-256 check (corrupt or tampered)")
 
     def _entries_or_empty(self) -> list[dict]:
         try:
@@ -182,7 +246,7 @@ class CheckpointManager:
         files when the caller just wrote it."""
         if not self.directory.exists():
             return []
-        listed = {e["file"] for e in self.entries()} if listed is None else listed
+        listed = listed_files(self.entries()) if listed is None else listed
         removed = []
         for path in self.directory.glob("ckpt-*.pt"):
             if path.name not in listed:
@@ -191,19 +255,12 @@ class CheckpointManager:
         return removed
 
     def load(self, entry: dict) -> Any:
-        """Loads one manifest entry after checking its size and SHA-256."""
-        path = self.directory / entry["file"]
-        if not path.is_file():
-            raise CheckpointError(f"checkpoint {path} named by the manifest is missing")
-        size = path.stat().st_size
-        if size != entry["bytes"]:
-            raise CheckpointError(f"checkpoint {path} is truncated or altered: {size} bytes, the manifest says {entry['bytes']}")
-        if sha256_file(path) != entry["sha256"]:
-            raise CheckpointError(f"checkpoint {path} fails its SHA-256 check (corrupt or tampered)")
-        try:
-            return torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as err:  # weights_only refuses anything that could run code
-            raise CheckpointError(f"checkpoint {path} cannot be loaded safely: {err}") from None
+        """Loads one manifest entry after checking its size and SHA-256 (a distributed entry:
+        every slice is checked, and the result is a list of ``(record, state)`` per rank)."""
+        if "slices" in entry:
+            return [(record, self.load_file(record)) for record in self.verify_slices(entry)]
+        self._verify(entry)
+        return self.load_file(entry)
 
     def load_latest(self) -> tuple[dict, Any]:
         """The newest listed checkpoint (entry, state); raises naming the problem if there is none

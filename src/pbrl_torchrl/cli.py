@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -16,23 +17,50 @@ def _warn(command: str, text: str) -> None:
     print(f"pbrl {command}: warning: {text}", file=sys.stderr, flush=True)
 
 
+def _is_rank_zero() -> bool:
+    """Under torchrun only rank 0 prints what the run says (every rank runs this CLI)."""
+    return os.environ.get("RANK", "0") == "0"
+
+
+def _launch_ranks(args: argparse.Namespace, nproc: int, max_restarts: int) -> int:
+    """``dist.nproc=R`` outside torchrun: the same command on R local ranks via torchrun's launcher."""
+    from pbrl_torchrl.recipes.distributed import launch_local
+
+    again = (["--resume", args.resume] if args.resume is not None else []) + \
+        [a for a in [args.config, *args.overrides] if a is not None]
+    _say(f"pbrl train: launching {nproc} local ranks (torchrun --standalone --nproc-per-node {nproc})")
+    launch_local(nproc, max_restarts, again)
+    return 0
+
+
 def _train(args: argparse.Namespace) -> int:
     # The config is read and checked before the seconds-long torch/TorchRL imports: a typo is
     # reported at once.
+    under_torchrun = os.environ.get("WORLD_SIZE", "1") not in ("", "1")  # torchrun set it (no torch import yet)
     if args.resume is not None:
         overrides = [a for a in [args.config, *args.overrides] if a is not None]
+        if not under_torchrun and (Path(args.resume) / "config.yaml").is_file():
+            from pbrl_torchrl.recipes.config import load_config
+
+            saved = load_config(Path(args.resume) / "config.yaml", overrides)
+            if saved.dist.nproc > 1:
+                return _launch_ranks(args, saved.dist.nproc, saved.dist.max_restarts)
         from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume
 
         try:
             summary = resume(args.resume, overrides, on_start=lambda d: _say(f"pbrl train: resuming {d}"))
         except RunAlreadyComplete as done:
-            _say(f"pbrl train --resume: {done}")
+            if _is_rank_zero():
+                _say(f"pbrl train --resume: {done}")
             return 0
-        _say(summary.describe())
+        if _is_rank_zero():
+            _say(summary.describe())
         return 0
 
     cfg = _load(args.config, args.overrides)
-    for note in cfg.notes():
+    if cfg.dist.nproc > 1 and not under_torchrun:
+        return _launch_ranks(args, cfg.dist.nproc, cfg.dist.max_restarts)
+    for note in cfg.notes() if _is_rank_zero() else []:
         _warn("train", note)
     from pbrl_torchrl.recipes.train import train
 
@@ -40,7 +68,9 @@ def _train(args: argparse.Namespace) -> int:
         taken = f" ({Path(cfg.train.run_dir) / cfg.name} is taken)" if run_dir.name != cfg.name else ""
         _say(f"pbrl train: writing {run_dir}{taken}")
 
-    _say(train(cfg, on_start=started).describe())
+    summary = train(cfg, on_start=started)
+    if _is_rank_zero():
+        _say(summary.describe())
     return 0
 
 

@@ -26,12 +26,23 @@ def load_run(run_dir: str | Path) -> tuple[dict, dict]:
 
     if not (Path(run_dir) / "checkpoints").is_dir():
         raise CheckpointError(f"{str(run_dir)!r} is not a run directory (no checkpoints/); pass runs/<name>")
-    _, state = CheckpointManager(Path(run_dir) / "checkpoints").load_latest()
-    return state["config"], state
+    manager = CheckpointManager(Path(run_dir) / "checkpoints")
+    entry, state = manager.load_latest()
+    if "slices" not in entry:
+        return state["config"], state
+    # a run over torch.distributed ranks: one slice per rank, joined into the whole population by
+    # the algorithm's own member axes (built once here only to read them)
+    from pbrl_torchrl.recipes.distributed import load_rank_state
+
+    config = state[0][1]["config"]
+    _, algo = population_from_state(config, None)
+    merged = load_rank_state(manager, entry, None, getattr(algo, "STATE_MEMBER_AXES", {"generator": None}))
+    return config, merged
 
 
-def population_from_state(config: dict, state: dict):
-    """Rebuilds the run's population (any registered algorithm) and loads its checkpointed state."""
+def population_from_state(config: dict, state: dict | None):
+    """Rebuilds the run's population (any registered algorithm) and loads its checkpointed state
+    (``None``: the freshly built population)."""
     from pbrl_torchrl.envs import make_env
     from pbrl_torchrl.recipes.algorithms import build_algorithm
     from pbrl_torchrl.recipes.builders import env_kwargs
@@ -41,7 +52,8 @@ def population_from_state(config: dict, state: dict):
     env = make_env(cfg.env.name, num_envs=1, seed=cfg.seed, **env_kwargs(cfg))  # only for the spec sizes
     algo = build_algorithm(cfg, env)
     env.close()
-    algo.load_state_dict(state["algorithm"])
+    if state is not None:
+        algo.load_state_dict(state["algorithm"])
     return cfg, algo
 
 

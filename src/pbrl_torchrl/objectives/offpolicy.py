@@ -92,6 +92,9 @@ class OffPolicyPopulation(MemberFaults):
     Implements :class:`~pbrl_torchrl.population.PopulationAlgorithm`.
     """
 
+    #: member axis of each :meth:`state_dict` entry not on axis 0 (None: population-level); the
+    #: replay storage is time-major ``[S, n, k, ...]``
+    STATE_MEMBER_AXES = {"generator": None, "gradient_steps": None, "replay.written": None, "replay.data": 1}
     critic_key: str = "qvalue_network_params"
     loss_terms: tuple[str, ...] = ("loss_actor", "loss_qvalue")
     metric_names: tuple[str, ...] = ()

@@ -70,34 +70,44 @@ class PopulationAdam:
         live = [i for i, p in enumerate(self.params) if p.grad is not None]
         if not live:
             return
-        all_active = active is None or bool(active.all())
-        if not all_active:
-            saved = self.state.clone()
-            saved_params = [self.params[i].data.clone() for i in live]
-        step = self.state["step"]
-        step.add_(1)
-        bias1 = 1 - beta1**step
-        bias2_sqrt = (1 - beta2**step).sqrt()
-        step_size = self.lr.double() / bias1
         params = [self.params[i].data for i in live]
         grads = [self.params[i].grad for i in live]
         exp_avgs = [self.state["exp_avg", str(i)] for i in live]
         exp_avg_sqs = [self.state["exp_avg_sq", str(i)] for i in live]
+        step = self.state["step"]
+        if active is None:
+            step.add_(1)
+            step_size = self.lr.double() / (1 - beta1**step)
+            lerp = [1 - beta1] * len(live)
+            decay = [beta2] * len(live)
+        else:
+            # masked with arithmetic, not with a branch on ``active`` (no host sync on a GPU): an
+            # inactive member's moments are lerped by 0 and scaled by 1, its step count does not
+            # move and its step size is 0, so everything it has stays bit-identical (its gradient
+            # must be zero, as zero_members_ leaves it, and its moments finite)
+            on = active.to(step.device, torch.bool)
+            step.add_(on.to(step.dtype))
+            step_size = torch.where(on, self.lr.double() / (1 - beta1**step), 0.0)
+            lerp = [_member_view(on.to(p.dtype) * (1 - beta1), p).to(p.device) for p in params]
+            decay = [_member_view(torch.where(on, beta2, 1.0).to(p.dtype), p).to(p.device) for p in params]
+        bias2_sqrt = (1 - beta2**step).sqrt()
+        if active is not None:  # a member that never stepped has bias 0: keep its denominator finite
+            bias2_sqrt = torch.where(on, bias2_sqrt, 1.0)
         # the same arithmetic as torch.optim.Adam's single-tensor path, with per-member scalars
-        torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
-        torch._foreach_mul_(exp_avg_sqs, beta2)
+        if active is None:
+            torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+            torch._foreach_mul_(exp_avg_sqs, beta2)
+        else:
+            torch._foreach_lerp_(exp_avgs, grads, lerp)
+            torch._foreach_mul_(exp_avg_sqs, decay)
         torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
         denom = torch._foreach_sqrt(exp_avg_sqs)
         torch._foreach_div_(denom, [_member_view(bias2_sqrt, p).to(p.device, p.dtype) for p in params])
         torch._foreach_add_(denom, self.eps)
         # p -= step_size * m / denom, with the per-member step size folded into the denominator
+        # (a step size of 0 makes it inf: the update is exactly 0)
         torch._foreach_div_(denom, [_member_view(step_size, p).to(p.device, p.dtype) for p in params])
         torch._foreach_addcdiv_(params, exp_avgs, denom, value=-1.0)
-        if not all_active:
-            keep = ~active.bool().cpu()
-            self.state[keep] = saved[keep]
-            for p, old in zip(params, saved_params):
-                p[keep.to(p.device)] = old[keep.to(p.device)]
 
 
 @torch.no_grad()

@@ -97,6 +97,10 @@ class PopulationPPO(MemberFaults):
         seed: seeds weight initialisation (member ``i`` uses ``seed + i``) and minibatch sampling.
     """
 
+    #: member axis of each :meth:`state_dict` entry not on axis 0 (None: population-level), for
+    #: re-slicing a checkpoint over another number of processes (recipes/distributed.py)
+    STATE_MEMBER_AXES = {"generator": None}
+
     def __init__(
         self,
         num_members: int,

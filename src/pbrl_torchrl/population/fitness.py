@@ -125,6 +125,21 @@ class FitnessTracker:
             self.batch_sums[:, children] = self.batch_sums[:, parents]
             self.batch_counts[:, children] = self.batch_counts[:, parents]
 
+    def member_state(self) -> dict[str, torch.Tensor]:
+        """Member-major views of the per-member window state (``[n, ...]``, sharing memory), for an
+        exploit that copies members row by row (across processes: population/distributed.py)."""
+        state = {"last_fitness": self.last_fitness}
+        if self.window == "episodes":
+            state["recent"] = self.recent
+        else:  # one row per observed batch: every process observed the same batches
+            state["batch_sums"] = self.batch_sums.t()
+            state["batch_counts"] = self.batch_counts.t()
+        return state
+
+    #: member axis of each tensor of :meth:`state_dict` (None: population-level); re-slicing a
+    #: population over a different number of processes uses it
+    STATE_MEMBER_AXES = {"last_fitness": 0, "failed": 0, "recent": 0, "batch_sums": 1, "batch_counts": 1, "batch_steps": None}
+
     _STATE = {"episodes": ("recent",), "env_steps": ("batch_steps", "batch_sums", "batch_counts"),
               "evolution": ("batch_steps", "batch_sums", "batch_counts")}
 

@@ -135,15 +135,15 @@ class PopulationTrainer(TrainerHookBase):
 
     def evolve(self) -> ExploitPlan:
         """Ranks, exploits and explores now (regardless of the schedule)."""
-        fitness = self.fitness.close_window()
+        fitness = self._ranking_fitness(self.fitness.close_window())
         plan = plan_exploit(fitness, self.quantile, self.generator)
+        self._check_plan(plan)
         if len(plan) == 0:
             return plan
-        old = self.members.hyperparameters[plan.children].clone()
-        parents_hp = self.members.hyperparameters[plan.parents].clone()
-        new = self.mutation(parents_hp, self.space, self.generator)
-        exploit_(self.members, plan.children, plan.parents, new)
-        self.fitness.inherit(plan.children, plan.parents)
+        population_hp = self._population_hyperparameters()
+        old = population_hp[plan.children].clone()
+        new = self.mutation(population_hp[plan.parents].clone(), self.space, self.generator)
+        self._exploit(plan, new)
         self.num_evolutions += 1
         for j in range(len(plan)):
             child, parent = int(plan.children[j]), int(plan.parents[j])
@@ -161,6 +161,23 @@ class PopulationTrainer(TrainerHookBase):
             if self.on_event is not None:
                 self.on_event(self.iteration, self.env_steps, event.describe())
         return plan
+
+    # the four places where a population spread over processes differs (population/distributed.py)
+    def _ranking_fitness(self, fitness: torch.Tensor) -> torch.Tensor:
+        """The whole population's fitness, from this process's members' fitness."""
+        return fitness
+
+    def _check_plan(self, plan: ExploitPlan) -> None:
+        """Raises if processes disagree on the plan (one process: nothing to check)."""
+
+    def _population_hyperparameters(self) -> TensorDictBase:
+        """The whole population's hyperparameters ``[n]``."""
+        return self.members.hyperparameters
+
+    def _exploit(self, plan: ExploitPlan, new: TensorDictBase) -> None:
+        """Applies the plan: children become copies of parents, with the ``new`` hyperparameters."""
+        exploit_(self.members, plan.children, plan.parents, new)
+        self.fitness.inherit(plan.children, plan.parents)
 
     def step(self, batch: TensorDictBase) -> ExploitPlan | None:
         """``observe(batch)`` then evolve if due; returns the plan when an evolution happened."""

@@ -20,6 +20,8 @@ def env_kwargs(cfg: RunConfig) -> dict:
     kwargs = dict(cfg.env.kwargs)
     if not cfg.env.name.startswith(("gym:", "dmc:")):  # those two scale actions with TorchRL's ActionScaling
         kwargs.setdefault("action_mode", "unit")
+    if cfg.env.physics == "warp":  # evaluation envs (rollout view, export) simulate the training physics on the CPU engine
+        kwargs.setdefault("warp_model", True)
     return kwargs
 
 
@@ -27,8 +29,10 @@ def build_env(cfg: RunConfig) -> EnvBase:
     """The population's ``n * k`` envs with actions in [-1, 1] and episode return/length tracking."""
     n, k = cfg.population.size, cfg.env.envs_per_member
     kwargs = env_kwargs(cfg)
+    if cfg.env.physics != "mjbatch":  # the training envs only; evaluation envs run the CPU engine on the same model
+        kwargs["backend"] = cfg.env.physics
     try:
-        env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed, **kwargs)
+        env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed if cfg.env.seed is None else cfg.env.seed, **kwargs)
     except (TypeError, ValueError) as err:  # the env refused its name's action space or a kwarg
         given = f" with env.kwargs {cfg.env.kwargs}" if cfg.env.kwargs else ""
         raise ConfigError(f"env.name {cfg.env.name!r}{given}: {err}") from None

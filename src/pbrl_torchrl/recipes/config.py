@@ -43,6 +43,10 @@ class EnvConfig:
     envs_per_member: int = 8
     device: str = "cpu"
     kwargs: dict = field(default_factory=dict)
+    seed: Optional[int] = None  # seeds the envs; null: the run's seed (weights and envs from one seed)
+    # physics backend of the batched-engine tasks: CPU mujoco.batch, or MuJoCo Warp on env.device
+    # (docs/engine.md); not named "backend", which is dist.backend's
+    physics: Literal["mjbatch", "warp"] = "mjbatch"
 
 
 @dataclass
@@ -109,6 +113,16 @@ class TrainConfig:
 
 
 @dataclass
+class DistConfig:
+    # populations over processes (docs/distributed.md). torchrun sets the number of ranks; this
+    # section only chooses how they talk, and dist.nproc launches local ranks without torchrun
+    nproc: int = 1  # `pbrl train RECIPE dist.nproc=R`: R local ranks through torchrun's launcher
+    backend: Literal["auto", "gloo", "nccl"] = "auto"  # auto: nccl when env.device is cuda, else gloo
+    timeout_s: float = 300.0  # a collective waiting longer (a dead or hung rank) fails the run with a message
+    max_restarts: int = 0  # with dist.nproc: restart every rank from the last complete checkpoint this often
+
+
+@dataclass
 class RunConfig:
     name: str = "run"
     seed: int = 0
@@ -119,6 +133,7 @@ class RunConfig:
     sac: SACConfig = field(default_factory=SACConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    dist: DistConfig = field(default_factory=DistConfig)
     # modules (dotted names, or .py files relative to the recipe) imported before the rest of the
     # recipe is read, so their @register_algorithm / @register_mutation / @register_env run first
     plugins: list[str] = field(default_factory=list)
@@ -141,9 +156,14 @@ class RunConfig:
                 raise ConfigError(f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}")
         if not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
+        if self.env.seed is not None and not 0 <= self.env.seed <= MAX_SEED:
+            raise ConfigError(f"env.seed must be null or in [0, {MAX_SEED}], got {self.env.seed}")
         if not DEVICE_RE.match(self.env.device):
             raise ConfigError(f"env.device must be 'cpu', 'cuda', 'cuda:<index>' or 'mps'; got {self.env.device!r}")
         _positive("env.envs_per_member", self.env.envs_per_member)
+        if self.env.physics == "warp" and (self.env.device == "mps" or self.env.name.startswith(("gym:", "dmc:"))):
+            raise ConfigError(f"env.physics='warp' runs the batched-engine tasks on env.device 'cpu' or 'cuda[:i]'; "
+                              f"got env.name={self.env.name!r}, env.device={self.env.device!r} (use env.physics=mjbatch)")
         pop = self.population
         _positive("population.size", pop.size)
         if pop.n_start < 0:
@@ -184,6 +204,12 @@ class RunConfig:
             if getattr(t, key) < 0:
                 raise ConfigError(f"train.{key} must be >= 0, got {getattr(t, key)}")
         _positive("train.log_flush_every", t.log_flush_every)
+        _positive("dist.nproc", self.dist.nproc)
+        _positive("dist.timeout_s", self.dist.timeout_s)
+        if self.dist.max_restarts < 0:
+            raise ConfigError(f"dist.max_restarts must be >= 0, got {self.dist.max_restarts}")
+        if self.dist.nproc > pop.size:
+            raise ConfigError(f"dist.nproc ({self.dist.nproc}) must be <= population.size ({pop.size}): every rank holds at least one member")
         _positive("train.keep_checkpoints", t.keep_checkpoints)
         from pbrl_torchrl.envs.registry import check_env_name
 

@@ -1,9 +1,10 @@
-"""The physics-backend contract the env is written against (CPU ``mujoco.batch`` today, GPU later).
+"""The physics-backend contract the env is written against (CPU ``mujoco.batch``, or MuJoCo Warp).
 
 The env never calls MuJoCo directly: it writes controls into ``views["ctrl"]``, calls ``step``,
 and hands ``views`` to the task. A backend that provides the same views (as torch tensors on its
 device) and these few calls can replace :class:`~pbrl_torchrl.envs.engine.mjbatch.MjBatchBackend`
-without touching the env or any task; see docs/engine.md for a MuJoCo Warp sketch.
+without touching the env or any task, as :class:`~pbrl_torchrl.envs.engine.warp_backend.WarpBackend`
+does (docs/engine.md, "The GPU backend").
 """
 
 from __future__ import annotations

@@ -11,8 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from pbrl_torchrl.envs.engine.mjbatch import MjBatchBackend
-from pbrl_torchrl.envs.engine.model import build_model
+from pbrl_torchrl.envs.engine.backends import check_backend, make_physics
 from pbrl_torchrl.envs.engine.task import Task
 
 
@@ -44,12 +43,17 @@ class MujocoBatchEnv(EnvBase):
     Args:
         task: the :class:`~pbrl_torchrl.envs.engine.task.Task` (model, observation, reward, ...).
         num_envs: B, the number of simulations.
-        device: where outputs live (physics runs on CPU; one transfer per step otherwise).
+        device: where outputs live. ``backend="mjbatch"``: physics runs on the CPU (one transfer
+            per step otherwise); ``"warp"``: physics runs there too (``cpu`` or ``cuda[:i]``).
         seed: seeds the reset noise (same seed and actions give the same rollout); default draws
             one from torch's global RNG.
         frame_skip: physics substeps per step (default: the task's).
         nthread: simulation threads (default: every CPU this process may use).
         batch_shape: e.g. ``(n_members, envs_per_member)`` whose product is ``num_envs``.
+        backend: ``"mjbatch"`` (CPU ``mujoco.batch``, default) or ``"warp"`` (MuJoCo Warp).
+        warp_model: with ``"mjbatch"``, simulate the model as edited for MuJoCo Warp
+            (``model_changes`` lists the edits), i.e. the same physics as ``backend="warp"``.
+        physics_kwargs: extra backend options (``"warp"``: ``nconmax``, ``njmax`` per world).
 
     Output keys (under ``"next"`` after ``step``): ``observation`` float32, ``reward`` (…, 1),
     ``done``/``terminated``/``truncated`` (…, 1) bool (``truncated`` at ``task.max_episode_steps``),
@@ -73,6 +77,9 @@ class MujocoBatchEnv(EnvBase):
         frame_skip: int | None = None,
         nthread: int | None = None,
         batch_shape: Sequence[int] | None = None,
+        backend: str = "mjbatch",
+        warp_model: bool = False,
+        physics_kwargs: dict | None = None,
     ) -> None:
         shape = resolve_batch_shape(num_envs, batch_shape)
         super().__init__(device=device, batch_size=shape)
@@ -82,8 +89,9 @@ class MujocoBatchEnv(EnvBase):
         if self.frame_skip < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
         self.max_episode_steps = int(task.max_episode_steps)
-        self.mj_model = build_model(task)
-        self.physics = MjBatchBackend(self.mj_model, num_envs, nthread, task.data_fields)
+        self.backend = check_backend(backend)
+        self.mj_model, self.physics, self.model_changes = make_physics(
+            task, num_envs, self.backend, self.device, nthread, warp_model, physics_kwargs)
         pdev = self.physics.device
         task.num_envs = num_envs  # tasks size their per-env buffers in setup()
         task.setup(self.mj_model, pdev)

@@ -22,11 +22,12 @@ def load_spec(source: str | os.PathLike) -> mujoco.MjSpec:
     return mujoco.MjSpec.from_file(path)
 
 
-def build_model(task: Task) -> mujoco.MjModel:
-    """Compiles the task's model, adding the rnePost plugin when the task reads ``cfrc_ext``."""
+def build_model(task: Task, rne_plugin: bool = True) -> mujoco.MjModel:
+    """Compiles the task's model, adding the rnePost plugin when the task reads ``cfrc_ext``
+    (``rne_plugin=False``: never, for MuJoCo Warp, which computes ``cfrc_ext`` itself)."""
     spec = load_spec(task.model_source())
     task.edit_spec(spec)
-    if "cfrc_ext" in task.data_fields:
+    if rne_plugin and "cfrc_ext" in task.data_fields:
         rne_post.add_to_spec(spec)
     with warnings.catch_warnings():  # gymnasium's XML files use <compiler settotalmass>, deprecated in MuJoCo 4
         warnings.filterwarnings("ignore", message="compiler attribute 'settotalmass' is deprecated")

@@ -61,7 +61,7 @@ class ManipulationEnv(MujocoBatchEnv):
         task, views = self.task, self.physics.views
         task.apply_action(views, action)
         pre = task.pre_step(views)
-        unstable = torch.zeros(self.num_envs, dtype=torch.bool)
+        unstable = torch.zeros(self.num_envs, dtype=torch.bool, device=self.physics.device)
         done = 0
         while done < self.frame_skip:
             n = min(task.ctrl_decimation, self.frame_skip - done)
