@@ -23,7 +23,7 @@ from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
 from pbrl_torchrl.objectives.faults import MemberFaults
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.optim import PopulationAdam, _member_view, clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.settings import OffPolicySettings
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
@@ -46,17 +46,24 @@ def _first(key) -> str:
 
 
 @torch.no_grad()
-def soft_update_(pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float) -> None:
-    """``target <- (1 - tau) * target + tau * online`` on stacked tensors, in place.
+def soft_update_(pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float, members: torch.Tensor | None = None) -> None:
+    """``target <- (1 - tau) * target + tau * online`` on stacked tensors, in place (only for the
+    members with ``members[i]`` when given).
 
     TorchRL's ``SoftUpdate`` walks a *single* loss module's ``target_*`` parameters; the
     population's parameters live in the stacked TensorDict of a ``StackedLoss`` (the base loss only
     holds a template), so the same arithmetic (``lerp_`` by ``tau``) runs here over the stacked
     tensors, every member at once. Checked against ``SoftUpdate`` in tests/offpolicy.
     """
-    if pairs:
-        targets, online = zip(*pairs)
+    if not pairs:
+        return
+    targets, online = zip(*pairs)
+    if members is None:
         torch._foreach_lerp_(list(targets), list(online), tau)
+        return
+    moved = torch._foreach_lerp(list(targets), list(online), tau)  # out of place: the rest keep their values bit for bit
+    for target, new in zip(targets, moved):
+        target.copy_(torch.where(_member_view(members.to(target.device), target), new, target))
 
 
 class OffPolicyPolicy(PopulationPolicy):
@@ -250,17 +257,11 @@ class OffPolicyPopulation(MemberFaults):
         if self.settings.max_grad_norm > 0:
             for name in ("actor", "critic"):
                 metrics[f"grad_norm_{name}"] = clip_grad_norm_per_member_(self.optimizers[name].params, self.settings.max_grad_norm)
-        active = None if bool(healthy.all()) else healthy
+        # masked, not branched on ``healthy`` (no host sync): a stopped member's weights,
+        # optimizer state and targets stay exactly as they were
         for opt in self.optimizers.values():
-            opt.step(active=active)
-        if active is None:
-            soft_update_(self._target_pairs, self.settings.tau)
-        else:  # a stopped member's targets stay as they were
-            keep = ~healthy.to(self.device)
-            saved = [target[keep].clone() for target, _ in self._target_pairs]
-            soft_update_(self._target_pairs, self.settings.tau)
-            for (target, _), old in zip(self._target_pairs, saved):
-                target[keep] = old
+            opt.step(active=healthy)
+        soft_update_(self._target_pairs, self.settings.tau, members=healthy)
         params = [p for opt in self.optimizers.values() for p in opt.params]
         self._flag_failures_(healthy, params)
         self.gradient_steps += 1

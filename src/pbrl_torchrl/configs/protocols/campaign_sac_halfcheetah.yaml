@@ -1,8 +1,8 @@
-# PBRL-SAC vs its baseline on the engine's halfcheetah, CPU scale: 100k env steps per member,
+# PBRL-SAC vs its baseline on the engine's halfcheetah, CPU scale: 50k env steps per member,
 # 8 evolutions for every PBRL variant (n_start 20%, n_evo 10% of the budget). 8 agents per
 # variant: the paper's baseline (8 seeds at the default hyperparameters, no PBT), |P| = 4 (x2)
-# and |P| = 8. About 80 min with --workers 1 on a 2-core CPU (docs/results.md).
-#   pbrl campaign protocols/campaign_sac_halfcheetah --workers 1 && pbrl report campaigns/campaign_sac_halfcheetah
+# and |P| = 8. About 30 min with --workers 2 on a 2-core CPU (docs/results.md).
+#   pbrl campaign protocols/campaign_sac_halfcheetah --workers 2 && pbrl report campaigns/campaign_sac_halfcheetah
 base: ../sac/halfcheetah_cpu.yaml
 overrides: []
 variants:

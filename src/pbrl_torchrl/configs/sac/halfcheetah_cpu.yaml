@@ -2,7 +2,7 @@
 # member, one gradient step per env step of the population ([128, 128], batch 256). The paper's
 # space (Table II) for the learning rates; its target-entropy range (-20..-10) is for 17+ action
 # dims, so it is scaled to HalfCheetah's 6 (-dim is the usual default). About 700 env steps/s for
-# n = 8 on 2 cores: 100k steps per member take about 20 minutes.
+# n = 8 on 2 cores: 50k steps per member take about 10-15 minutes.
 name: halfcheetah_cpu_pbrl_sac
 seed: 0
 algorithm: sac
@@ -29,7 +29,7 @@ sac:
   tau: 0.02
   warmup_steps: 250   # per-env steps of uniform random actions (1000 transitions per member)
 train:
-  total_env_steps: 100000   # per member
-  checkpoint_every: 2500
+  total_env_steps: 50000    # per member
+  checkpoint_every: 1000
   rollout_view: false
   threads: 1
