@@ -2,6 +2,7 @@
 # One prepared GPU check of the MuJoCo Warp backend (budget: under 5 minutes on one GPU).
 #   1. the Warp oracle and mechanics tests (tests/envs/test_warp_backend.py) on device cuda;
 #   2. physics-only env steps/s of the Warp backend for Humanoid at B = 1024, 4096, 16384;
+#   3. full PBRL-PPO iterations (n = 4) with the physics and the networks on the GPU, and their time split;
 # then one table. Needs: the project installed with the [warp] extra, a CUDA torch build.
 #   bash benchmarks/gpu_check.sh            # PYTHON=.venv/bin/python bash benchmarks/gpu_check.sh
 set -uo pipefail
@@ -23,10 +24,25 @@ timeout 110 "$PY" benchmarks/bench_warp_cpu.py --device cuda --backends warp --n
   --steps 50 --warmup 5 | tee "$OUT/gpu_check_bench.txt"
 bench_rc=${PIPESTATUS[0]}
 
+echo "== full PBRL-PPO iterations, n = 4 x 1024 Humanoid envs, physics on the GPU (warp), networks there too"
+run_root=$(mktemp -d)
+timeout 80 "$PY" -m pbrl_torchrl.cli train ppo/humanoid env.name=humanoid env.physics=warp env.device=cuda \
+  env.envs_per_member=1024 population.size=4 ppo.horizon=16 ppo.minibatch_size=8192 ppo.epochs=2 \
+  population.n_start=0.3 population.n_evo=0.2 train.total_env_steps=163840 train.progress=false \
+  train.rollout_view=false train.checkpoint_every=0 "train.run_dir=$run_root" name=gpu_ppo > "$OUT/gpu_check_ppo.txt" 2>&1
+ppo_rc=$?
+"$PY" - "$run_root/gpu_ppo/summary.json" <<'PYEOF' | tee -a "$OUT/gpu_check_ppo.txt" || true
+import json, sys
+s = json.load(open(sys.argv[1]))
+split = ", ".join(f"{k} {100 * v:.0f}%" for k, v in s["time_split"].items())
+print(f"PBRL-PPO n=4 x 1024 envs: {s['env_steps_per_s']:.0f} env steps/s, {s['iterations']} iterations ({split})")
+PYEOF
+
 echo
 echo "================ gpu_check summary ================"
 printf "%-34s %s\n" "oracle tests (cuda)" "$([ "$tests_rc" = 0 ] && echo passed || echo "FAILED rc=$tests_rc") in $((t1 - t0)) s"
 printf "%-34s %s\n" "benchmark" "$([ "$bench_rc" = 0 ] && echo ok || echo "FAILED rc=$bench_rc")"
+printf "%-34s %s\n" "PBRL-PPO on the GPU" "$([ "$ppo_rc" = 0 ] && tail -n 1 "$OUT/gpu_check_ppo.txt" || echo "FAILED rc=$ppo_rc (see $OUT/gpu_check_ppo.txt)")"
 sed -n '1,10p' "$OUT/gpu_check_bench.txt" 2>/dev/null
 echo "target (issue 12): >= 100k Humanoid env steps/s at B >= 4096 on one H100-class GPU"
 [ "$tests_rc" = 0 ] && [ "$bench_rc" = 0 ]

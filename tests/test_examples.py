@@ -11,6 +11,7 @@ EXAMPLES = {
     "custom_loop.py": ["--steps", "3072"],
     "torchrl_trainer.py": ["--steps", "1024"],
     "baseline_vs_pbrl.py": ["--steps", "2048"],
+    "distributed_loop.py": ["--steps", "3072"],
 }
 
 
