@@ -10,6 +10,10 @@ batches (``[n, batch]`` n-step transitions), so the table measures the update on
     .venv/bin/python benchmarks/bench_offpolicy_update.py --algo sac --members 1 4 8 16
     .venv/bin/python benchmarks/bench_offpolicy_update.py --algo ddpg --preset paper --members 1 4 --steps 3
 
+For ``--algo ddpg`` the table has four columns: the fused step (``ddpg.fused_update``, the
+default), the vmapped ``TD3Loss`` step (the reference), the loop, and a floor written here (the
+same arithmetic and nothing else: ``TD3Floor``).
+
 Presets: ``pendulum`` (obs 3, act 1, ReLU MLP [64, 64], batch 256: configs/*/pendulum.yaml),
 ``cpu`` (obs 17, act 6, ELU MLP [256, 256], batch 256: a CPU-sized locomotion task) and ``paper``
 (Humanoid obs 348 / act 17, ELU MLP [512, 256, 128], batch 4096: Table II). Each row is the median
@@ -63,7 +67,7 @@ def make_batch(n: int, batch: int, obs: int, act: int, seed: int = 0) -> TensorD
     )
 
 
-def build(algo: str, n: int, p: dict):
+def build(algo: str, n: int, p: dict, fused: bool = True):
     if algo == "sac":
         from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
 
@@ -73,8 +77,67 @@ def build(algo: str, n: int, p: dict):
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 
     space = ddpg_hyperparameter_space()
-    settings = DDPGSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000)
+    settings = DDPGSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused)
     return PopulationDDPG(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
+
+
+class TD3Floor:
+    """The arithmetic of one PBRL-DDPG (TD3Loss) gradient step and nothing else, written out here:
+    baddbmm MLPs over [n, out, in] weights (the two critics as one [2n] batch), the losses,
+    backward, foreach Adam and the foreach soft update. No fault checks, metrics or masks."""
+
+    def __init__(self, n: int, p: dict) -> None:
+        g = torch.Generator().manual_seed(0)
+
+        def mlp(sizes, lead):
+            return [(torch.randn(*lead, b, a, generator=g) / a**0.5, torch.zeros(*lead, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+
+        self.n, self.act = n, {"elu": torch.nn.functional.elu, "relu": torch.relu}[p["activation"]]
+        self.actor = mlp([p["obs"], *p["hidden"], p["act"]], (n,))
+        self.critic = mlp([p["obs"] + p["act"], *p["hidden"], 1], (2 * n,))
+        self.t_actor = [(w.clone(), b.clone()) for w, b in self.actor]
+        self.t_critic = [(w.clone(), b.clone()) for w, b in self.critic]
+        self.params = [t.requires_grad_() for layer in self.actor + self.critic for t in layer]
+        self.m = [torch.zeros_like(t) for t in self.params]
+        self.v = [torch.zeros_like(t) for t in self.params]
+        self.step_count = 0
+
+    def _f(self, layers, x):
+        for j, (w, b) in enumerate(layers):
+            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+            if j < len(layers) - 1:
+                x = self.act(x)
+        return x
+
+    def _q(self, layers, obs, action):
+        n, batch = obs.shape[:2]
+        x = torch.cat([obs, action], -1).unsqueeze(1).expand(n, 2, batch, -1).reshape(2 * n, batch, -1)
+        return self._f(layers, x).reshape(n, 2, batch)
+
+    def __call__(self, data) -> None:
+        obs, action, nxt = data["observation"], data["action"], data["next"]
+        pi = torch.tanh(self._f(self.actor, obs))
+        detached = [(w.detach(), b.detach()) for w, b in self.critic]
+        loss_actor = -self._q(detached, obs, pi)[:, 0].mean()
+        with torch.no_grad():
+            next_q = self._q(self.t_critic, nxt["observation"], torch.tanh(self._f(self.t_actor, nxt["observation"]))).min(1).values
+            target = nxt["reward"].squeeze(-1) + 0.99 ** data["steps_to_next_obs"].squeeze(-1) * (~nxt["terminated"].squeeze(-1)) * next_q
+        current = self._q(self.critic, obs, action)
+        loss = loss_actor + (current - target.unsqueeze(1)).pow(2).sum(1).mean()
+        for t in self.params:
+            t.grad = None
+        loss.backward()
+        with torch.no_grad():
+            self.step_count += 1
+            grads = [t.grad for t in self.params]
+            torch._foreach_lerp_(self.m, grads, 0.1)
+            torch._foreach_mul_(self.v, 0.999)
+            torch._foreach_addcmul_(self.v, grads, grads, 0.001)
+            denom = torch._foreach_add(torch._foreach_sqrt(self.v), 1e-8)
+            torch._foreach_addcdiv_(self.params, self.m, denom, value=-1e-4 / (1 - 0.9**self.step_count))
+            online = [t for layer in self.actor + self.critic for t in layer]
+            targets = [t for layer in self.t_actor + self.t_critic for t in layer]
+            torch._foreach_lerp_(targets, online, 0.05)
 
 
 def build_loop(algo: str, n: int, p: dict):
@@ -139,6 +202,24 @@ def main() -> None:
     print(f"# {args.algo.upper()} gradient updates/s, preset {args.preset} {p}, torch {torch.__version__}, "
           f"{args.threads} threads, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
+    if args.algo == "ddpg":  # the fused step (the default), the vmapped TorchRL step, the loop and the floor
+        print("| members | fused (updates/s) | vmapped TD3Loss (updates/s) | loop of n TD3Loss (updates/s) | floor (updates/s) "
+              "| floor / fused | fused / vmapped | fused / loop |")
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for n in args.members:
+            batch = make_batch(n, p["batch"], p["obs"], p["act"])
+            setups = {"fused": build("ddpg", n, p, fused=True), "vmapped": build("ddpg", n, p, fused=False)}
+            agents, floor = build_loop("ddpg", n, p), TD3Floor(n, p)
+            rates: dict[str, list[float]] = {k: [] for k in ("fused", "vmapped", "loop", "floor")}
+            for _ in range(args.rounds):
+                for key, algo in setups.items():
+                    rates[key].append(timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup))
+                rates["loop"].append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
+                rates["floor"].append(timed(lambda: floor(batch), args.steps, args.warmup))
+            r = {k: statistics.median(v) for k, v in rates.items()}
+            print(f"| {n} | {r['fused']:.1f} | {r['vmapped']:.1f} | {r['loop']:.1f} | {r['floor']:.1f} | {r['floor'] / r['fused']:.2f}x "
+                  f"| {r['fused'] / r['vmapped']:.2f}x | {r['fused'] / r['loop']:.2f}x |", flush=True)
+        return
     print("| members | vectorized (updates/s) | loop of n TorchRL losses (updates/s) | speedup | member-updates/s (vectorized) |")
     print("|---:|---:|---:|---:|---:|")
     for n in args.members:

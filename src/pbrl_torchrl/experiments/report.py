@@ -7,7 +7,8 @@ From the campaign index (``campaign.json``), each run's ``.rrd`` segments, ``lin
   members of all its runs) with a 95% bootstrap band over agents, evolutions marked;
 - a final-performance table per task (mean, IQM, best agent, each with a 95% stratified-bootstrap
   interval, and the probability of improvement over the task's baseline: :mod:`.statistics`),
-  and a mutation-scheme table where a task's PBRL variants differ in their scheme;
+  and a mutation-scheme table per population size where a task's PBRL variants of that size
+  differ in their scheme;
 - ``hyperparameters-<run>.png`` and ``lineage-<run>.png`` for every evolving run: each member's
   hyperparameters over time with its exploit events, and who copied whom, when. The same lineage
   is drawn in ``report.rrd`` (one ``Arrows2D`` per run: parent -> child at the event's env step).
@@ -298,12 +299,16 @@ def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
             lines.append(f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {v.mutation if v.evolve else '-'} | "
                          f"{_interval(e['mean'], score_name)} | {_interval(e['iqm'], score_name)} | {_interval(e['best'], score_name)} | "
                          f"{' | '.join(cells)} | {', '.join(map(str, evos))} |")
-        schemes = {v.mutation for v in group if v.evolve}
-        if len(schemes) > 1:
-            lines += ["", f"Mutation schemes on {task} (all PBRL variants of a scheme pooled):", "",
+        # schemes are compared at one population size at a time: pooling |P| = 4 and 8 under one
+        # scheme would mix the effect of the size into the scheme's
+        for size in sorted({v.population for v in group if v.evolve}):
+            schemes = {v.mutation for v in group if v.evolve and v.population == size}
+            if len(schemes) < 2:
+                continue
+            lines += ["", f"Mutation schemes on {task} at |P| = {size} (the variants of a scheme pooled):", "",
                       "| mutation | variants | agents | mean [95% CI] | IQM [95% CI] | best agent [95% CI] |", "|---|---|---|---|---|---|"]
             for scheme in sorted(schemes):
-                members = [v for v in group if v.evolve and v.mutation == scheme]
+                members = [v for v in group if v.evolve and v.mutation == scheme and v.population == size]
                 pooled = np.concatenate([v.scores for v in members])
                 est = aggregate_estimates({scheme: pooled}, reps=reps, seed=seed)[scheme]
                 lines.append(f"| {scheme} | {', '.join(v.name for v in members)} | {pooled.size} | {_interval(est['mean'], score_name)} | "

@@ -30,6 +30,7 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise
 from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
+from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.settings import DDPGSettings
@@ -95,6 +96,8 @@ class PopulationDDPG(OffPolicyPopulation):
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self.noise = MixedGaussianNoise(self, num_members, generator=self.generator)
+        if settings.fused_update and settings.double_q:  # the same loss as batched matmuls (objectives/fused_td3.py)
+            self.update_loss = FusedTD3Loss(self.params, settings)
 
     def _make_member_loss(self, member: int):
         s = self.settings

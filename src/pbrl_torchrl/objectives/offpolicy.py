@@ -134,6 +134,8 @@ class OffPolicyPopulation(MemberFaults):
             losses.append(self._make_member_loss(i))
         self.loss = StackedLoss(losses, self._reduce_member_loss).to(self.device)
         self.params = self.loss.params
+        # what gradient_step differentiates: the vmapped TorchRL loss, or a subclass's fused one
+        self.update_loss = self.loss
         self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.replay = PopulationReplayBuffer(
             num_members, envs_per_member, obs_dim, action_dim, settings.buffer_size,
@@ -246,7 +248,7 @@ class OffPolicyPopulation(MemberFaults):
         A member whose loss or gradients are non-finite is not updated (weights, targets and
         optimizer state unchanged), now or later, and is flagged in :attr:`failed`.
         """
-        out = self.loss(data)
+        out = self.update_loss(data)
         total = sum(out[key] for key in self.loss_terms)
         for opt in self.optimizers.values():
             opt.zero_grad()

@@ -70,6 +70,10 @@ class AlgorithmSettings:
     max_grad_norm: float = 0.0  # 0 = no clipping (off-policy); otherwise per member
     normalize_observations: bool = True
     reward_scale: float = 1.0
+    # the update's loss as batched matmuls over the stacked weights where the algorithm has that
+    # path (PPO: objectives/fused_ppo.py; DDPG with double_q: objectives/fused_td3.py), the same
+    # arithmetic and several times faster; false, or SAC: TorchRL's loss under vmap, the reference
+    fused_update: bool = True
 
     def __post_init__(self) -> None:
         _positive("horizon", self.horizon)
@@ -102,9 +106,6 @@ class PPOSettings(AlgorithmSettings):
     # PBT; the entropy coefficient then has no gradient and is not mutated) or "learned" (a
     # state-independent log-std initialised from actor_variance; entropy_coeff is mutated)
     action_std: ActionStd = "fixed"
-    # the update's loss as batched matmuls over the stacked weights (objectives/fused_ppo.py, the
-    # same arithmetic, several times faster); false: TorchRL's ClipPPOLoss under vmap, the reference
-    fused_update: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -1,0 +1,88 @@
+"""The PBRL-DDPG population loss (TorchRL's ``TD3Loss``: two critics, the min in the target) as
+batched matmuls over the member-stacked weights.
+
+The same arithmetic as ``TD3Loss`` under ``torch.vmap`` (:mod:`~pbrl_torchrl.objectives.ddpg`):
+
+- actor: ``-Q1(s, tanh(MLP(s)))`` with the critics' weights detached, averaged over the sample;
+- critics: ``sum over the 2 critics of distance(Q_i(s, a), y)``, averaged, with
+  ``y = r + gamma ** steps_to_next_obs * (1 - terminated) * min_i Q'_i(s', a')`` and ``a'`` the target
+  actor's action, plus TD3's clipped noise when ``target_policy_smoothing`` is on (one draw from
+  torch's global RNG shared by the members, as ``vmap(randomness="same")`` draws it).
+
+It reads and differentiates the parameter tensors of the population's ``StackedLoss``, so the
+optimizers, exploit, checkpoints and the reference path are unchanged; the 2 critics of a member
+are one ``[n * 2]`` batch of matmuls. ``tests/offpolicy/test_fused_td3.py`` checks it against the
+vmapped ``TD3Loss``. Used when ``ddpg.fused_update`` is true and ``ddpg.double_q`` is true.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+
+from pbrl_torchrl.objectives.fused_ppo import _ACTIVATIONS, _layers, _mlp
+
+__all__ = ["FusedTD3Loss"]
+
+_DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}
+
+
+class FusedTD3Loss:
+    """``loss(sample) -> TensorDict [n]``: ``loss_actor``, ``loss_qvalue``, ``q_value``, ``target_value``
+    (the keys of ``PopulationDDPG``'s vmapped path). ``sample`` is member-major ``[n, B]``, prepared
+    (normalized observations, scaled rewards) with ``steps_to_next_obs`` from the n-step replay."""
+
+    ACTOR = ("actor_network_params", "module", "0")
+    TARGET_ACTOR = ("target_actor_network_params", "module", "0")
+    CRITICS = ("qvalue_network_params", "module")
+    TARGET_CRITICS = ("target_qvalue_network_params", "module")
+
+    def __init__(self, params: TensorDictBase, settings) -> None:
+        self.params = params
+        self.actor = _layers(params, self.ACTOR)
+        self.target_actor = _layers(params, self.TARGET_ACTOR)
+        self.critics = _layers(params, self.CRITICS)
+        self.target_critics = _layers(params, self.TARGET_CRITICS)
+        self.activation = _ACTIVATIONS[settings.activation]
+        self.distance = _DISTANCES[settings.loss_function]
+        self.smoothing = settings.target_policy_smoothing
+        self.policy_noise, self.noise_clip = settings.policy_noise, settings.noise_clip
+
+    def _q(self, layers, obs: torch.Tensor, action: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """Both critics of every member at once: ``[n, B] x 2 -> [n, 2, B]``."""
+        n, b = obs.shape[:2]
+        x = torch.cat([obs, action], -1).unsqueeze(1).expand(n, 2, b, -1).reshape(n * 2, b, -1)
+        flat = [(w.detach() if detach else w).reshape(n * 2, *w.shape[2:]) for w, _ in layers]
+        bias = [(c.detach() if detach else c).reshape(n * 2, *c.shape[2:]) for _, c in layers]
+        return _mlp(list(zip(flat, bias)), x, self.activation).reshape(n, 2, b)
+
+    def __call__(self, sample: TensorDictBase) -> TensorDict:
+        obs, action = sample.get("observation"), sample.get("action")
+        nxt = sample.get("next")
+        n = obs.shape[0]
+        # actor: -Q1(s, pi(s)), the critics held fixed
+        policy_action = torch.tanh(_mlp(self.actor, obs, self.activation))
+        loss_actor = -self._q(self.critics, obs, policy_action, detach=True)[:, 0].mean(1)
+        # critics: TD(0) on the n-step sample, min over the target critics
+        if self.smoothing:  # drawn before the no-grad block, as TD3Loss does (the same RNG draw)
+            noise = (torch.randn(action.shape[1:], dtype=action.dtype, device=action.device) * self.policy_noise)
+            noise = noise.clamp(-self.noise_clip, self.noise_clip)
+        with torch.no_grad():
+            next_obs = nxt.get("observation")
+            next_action = torch.tanh(_mlp(self.target_actor, next_obs, self.activation))
+            if self.smoothing:
+                next_action = (next_action + noise).clamp(-1.0, 1.0)
+            next_value = self._q(self.target_critics, next_obs, next_action).min(1).values  # [n, B]
+            gamma = self.params.get(("_value_estimator", "gamma")).view(n, 1)
+            steps = sample.get("steps_to_next_obs").reshape(n, -1).to(gamma.dtype)
+            not_terminated = (~nxt.get("terminated").reshape(n, -1).bool()).to(next_value.dtype)
+            target = nxt.get("reward").reshape(n, -1) + gamma**steps * not_terminated * next_value
+        current = self._q(self.critics, obs, action)  # [n, 2, B]
+        loss_qvalue = self.distance(current, target.unsqueeze(1).expand_as(current), reduction="none").sum(1).mean(1)
+        return TensorDict({
+            "loss_actor": loss_actor,
+            "loss_qvalue": loss_qvalue,
+            "q_value": current.detach().reshape(n, -1).mean(1),
+            "target_value": target.reshape(n, -1).mean(1),
+        }, batch_size=[n])
