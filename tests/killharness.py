@@ -50,9 +50,13 @@ class KillLog:
     moments: list[float] = field(default_factory=list)
 
 
-def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = ITERATIONS) -> KillLog:
+def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = ITERATIONS, span: float = 9.0) -> KillLog:
     """Starts the run, SIGKILLs it ``kills`` times (resuming after each), at random moments; every
-    third kill waits for the resumed process to create its log segment and kills it right then."""
+    third kill waits for the resumed process to create its log segment and kills it right then.
+
+    ``span``: seconds a whole run takes on this machine (the caller times one); the random kills
+    land in ``[0.05, 0.9] * span`` after a start, so they hit a live process on a fast machine too
+    (a fixed 0.5-9 s window let a fast machine finish the run before the second kill)."""
     rng = random.Random(seed)
     log = KillLog()
     while log.kills < kills:
@@ -64,8 +68,8 @@ def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = 
             while proc.poll() is None and not (set(run_dir.glob("run*.rrd")) - segments_before) and time.monotonic() - t0 < 120:
                 time.sleep(0.005)
             log.during_startup += 1
-        else:  # somewhere in start-up or training (this process trains ~16 iterations in a few seconds)
-            time.sleep(rng.uniform(0.5, 9.0))
+        else:  # somewhere in start-up or training
+            time.sleep(rng.uniform(0.05, 0.9) * span)
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             log.kills += 1

@@ -4,17 +4,20 @@ the final state is bit-identical to an uninterrupted run. CI runs a handful of k
 `benchmarks/soak_kills.py` runs 16 (figures in docs/reliability.md). PBRL_KILLS sets the count."""
 
 import os
+import time
 
 from killharness import check_nothing_lost, kill_repeatedly, run_to_end
 
 
 def test_repeated_sigkill_then_resume_loses_nothing(tmp_path):
     reference = tmp_path / "ref" / "run"
+    start = time.monotonic()
     result = run_to_end(reference, resume=False)
+    span = time.monotonic() - start  # how long a whole run takes here: the kills land inside it
     assert result.returncode == 0, result.stderr[-3000:]
 
     killed = tmp_path / "killed" / "run"
-    log = kill_repeatedly(killed, kills=int(os.environ.get("PBRL_KILLS", "3")), seed=1)
+    log = kill_repeatedly(killed, kills=int(os.environ.get("PBRL_KILLS", "3")), seed=1, span=span)
     assert log.kills >= 1 and log.during_startup >= 1
     result = run_to_end(killed, resume=True)
     assert result.returncode == 0, result.stderr[-3000:]
