@@ -43,3 +43,18 @@ class PhysicsBackend(Protocol):
 
     def set_const(self, env_ids: torch.Tensor | None) -> None:
         """Recomputes ``mj_setConst``-derived constants after ``model_field`` edits."""
+
+
+def load_model_fields_(backend: PhysicsBackend, saved: Mapping[str, torch.Tensor] | None) -> None:
+    """Writes saved per-env model fields back into ``backend`` (``get_state``'s ``model_fields``),
+    then recomputes the derived mass constants if a mass or inertia changed, as the
+    randomization that set them did. Shared by the backends' ``set_state``."""
+    masses_changed = False
+    for name, value in (saved or {}).items():
+        field = backend.model_field(name)
+        if field.shape != value.shape:
+            raise ValueError(f"model field {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(field.shape)}")
+        field.copy_(value)
+        masses_changed |= name in ("body_mass", "body_inertia")
+    if masses_changed:
+        backend.set_const(None)

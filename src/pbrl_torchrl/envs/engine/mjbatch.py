@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from pbrl_torchrl.envs.engine import rne_post
+from pbrl_torchrl.envs.engine.backend import load_model_fields_
 
 STATE_FIELDS = ("qpos", "qvel", "ctrl")
 # Outputs that only a step computes (via the rnePost plugin); they read zero after reset/forward,
@@ -138,15 +139,7 @@ class MjBatchBackend:
         """Writes :meth:`get_state` back: the randomized model fields, the state rows, a forward
         pass for the bound outputs, then the saved output views (states saved without them keep
         the recomputed values)."""
-        masses_changed = False
-        for name, value in (state.get("model_fields") or {}).items():
-            field = self.model_field(name)
-            if field.shape != value.shape:
-                raise ValueError(f"model field {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(field.shape)}")
-            field.copy_(value)
-            masses_changed |= name in ("body_mass", "body_inertia")
-        if masses_changed:
-            self.set_const(None)  # derived mass constants, as the randomization did
+        load_model_fields_(self, state.get("model_fields"))
         for name, value in state.items():
             if name in ("derived", "model_fields"):
                 continue

@@ -38,6 +38,7 @@ from typing import Any
 import mujoco
 import torch
 
+from pbrl_torchrl.envs.engine.backend import load_model_fields_
 from pbrl_torchrl.envs.engine.mjbatch import POST_STEP_FIELDS, STATE_FIELDS
 
 MJ_MAXVAL = 1e10  # mjMAXVAL: above it MuJoCo flags qpos/qvel/qacc as bad (mj_checkPos/Vel/Acc)
@@ -273,7 +274,10 @@ class WarpBackend:
     # -- per-world model fields ------------------------------------------------------------------
     def _expand(self, name: str) -> Any:
         """Tiles Model array ``name`` (``"opt.<name>"`` for options) to one row per world, in place."""
-        from mujoco_warp._src import types, warp_util  # the Model's array specs say which fields can be batched
+        from mujoco_warp._src import (  # the Model's array specs say which fields can be batched
+            types,
+            warp_util,
+        )
 
         owner, attr, cls = (self.m.opt, name[4:], types.Option) if name.startswith("opt.") else (self.m, name, types.Model)
         specs = {f.name: f.type for f in cls.__dataclass_fields__.values() if warp_util.is_array_spec(f.type)}
@@ -312,15 +316,7 @@ class WarpBackend:
 
     def set_state(self, state: dict[str, Any]) -> None:
         """Writes :meth:`get_state` back; the continued run is bit-identical on the same device."""
-        masses_changed = False
-        for name, value in (state.get("model_fields") or {}).items():
-            field = self.model_field(name)
-            if field.shape != value.shape:
-                raise ValueError(f"model field {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(field.shape)}")
-            field.copy_(value)
-            masses_changed |= name in ("body_mass", "body_inertia")
-        if masses_changed:
-            self.set_const(None)
+        load_model_fields_(self, state.get("model_fields"))
         arrays = self._state_arrays()
         for name, value in state.items():
             if name in ("derived", "model_fields"):
