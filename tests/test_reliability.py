@@ -181,7 +181,7 @@ train(cfg)
 def test_sigkill_at_any_point_then_resume_finishes(tmp_path, kill_mid_write):
     script = tmp_path / "killer.py"
     script.write_text(KILLER)
-    overrides = SMALL + [f"train.run_dir={tmp_path}", "name=crash", "train.total_env_steps=2048"]
+    overrides = SMALL + [f"train.run_dir={tmp_path}", "name=crash", "train.total_env_steps=4096"]
     proc = subprocess.Popen([sys.executable, str(script), str(ROOT / "configs/ppo/pendulum.yaml"), "x", "2.0" if kill_mid_write else "0.0", *overrides],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     run = tmp_path / "crash"
@@ -195,7 +195,10 @@ def test_sigkill_at_any_point_then_resume_finishes(tmp_path, kill_mid_write):
         deadline = time.time() + 120
         while not (run / "checkpoints" / "manifest.json").exists() and time.time() < deadline:
             time.sleep(0.05)
-        time.sleep(0.7 + (hash(str(tmp_path)) % 100) / 100)  # somewhere later in training
+        # somewhere later in training: a short random delay after the first checkpoint (a fixed
+        # 0.7-1.7 s let a fast machine finish the whole run first, and the resume had nothing to do)
+        time.sleep((hash(str(tmp_path)) % 100) / 200)
+    assert proc.poll() is None, "the run finished before the kill: the test would check nothing"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     partial = list((run / "checkpoints").glob(".*.tmp"))
@@ -207,9 +210,9 @@ def test_sigkill_at_any_point_then_resume_finishes(tmp_path, kill_mid_write):
     for e in entries:  # every listed checkpoint is complete and verifies
         manager.load(e)
     summary = resume(run)
-    assert summary.env_steps_per_member == 2048
+    assert summary.env_steps_per_member == 4096
     assert not list((run / "checkpoints").glob(".*.tmp"))
-    assert manager.entries()[-1]["iteration"] == 8
+    assert manager.entries()[-1]["iteration"] == 16
 
 
 def test_whole_population_failure_stops_with_last_good_checkpoint(tmp_path, monkeypatch):
