@@ -17,7 +17,7 @@ def spawn(fn, world, tmp_path, *args):
 def test_slices_are_contiguous_uneven_and_cover_the_population():
     slices = MemberSlices(7, 3)
     assert slices.all_bounds() == [(0, 3), (3, 5), (5, 7)]
-    assert [slices.owner(i) for i in range(7)] == [0, 0, 0, 1, 1, 2, 2]
+    assert [slices.owner(i) for i in range(7)] == [0, 0, 0, 1, 1, 2, 2] == slices.owners().tolist()
     assert MemberSlices(4, 1).all_bounds() == [(0, 4)]
     with pytest.raises(ValueError, match=r"population.size \(2\) must be >= the number of ranks \(3\)"):
         MemberSlices(2, 3)

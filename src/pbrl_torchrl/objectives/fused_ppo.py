@@ -23,6 +23,7 @@ from tensordict import TensorDict, TensorDictBase
 __all__ = ["FusedPPOLoss"]
 
 _ACTIVATIONS = {"elu": F.elu, "relu": F.relu, "tanh": torch.tanh}
+_DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}  # TorchRL's distance_loss names
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
 
@@ -61,7 +62,7 @@ class FusedPPOLoss:
         self.clip_low, self.clip_high = math.log1p(-settings.clip_epsilon), math.log1p(settings.clip_epsilon)
         self.critic_coeff = settings.critic_coeff
         self.normalize_advantage = settings.normalize_advantage
-        self.distance = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}[settings.loss_critic_type]
+        self.distance = _DISTANCES[settings.loss_critic_type]
 
     def __call__(self, minibatch: TensorDictBase) -> TensorDict:
         obs = minibatch.get("observation")

@@ -18,14 +18,11 @@ vmapped ``TD3Loss``. Used when ``ddpg.fused_update`` is true and ``ddpg.double_q
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_ppo import _ACTIVATIONS, _layers, _mlp
+from pbrl_torchrl.objectives.fused_ppo import _ACTIVATIONS, _DISTANCES, _layers, _mlp
 
 __all__ = ["FusedTD3Loss"]
-
-_DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}
 
 
 class FusedTD3Loss:

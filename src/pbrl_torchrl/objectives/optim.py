@@ -78,8 +78,8 @@ class PopulationAdam:
         if active is None:
             step.add_(1)
             step_size = self.lr.double() / (1 - beta1**step)
-            lerp = [1 - beta1] * len(live)
-            decay = [beta2] * len(live)
+            bias2_sqrt = (1 - beta2**step).sqrt()
+            lerp, decay = 1 - beta1, beta2
         else:
             # masked with arithmetic, not with a branch on ``active`` (no host sync on a GPU): an
             # inactive member's moments are lerped by 0 and scaled by 1, its step count does not
@@ -95,16 +95,11 @@ class PopulationAdam:
                     weights[p.device, p.dtype] = (torch.where(m, 1 - beta1, 0.0).to(p.dtype), torch.where(m, beta2, 1.0).to(p.dtype))
             lerp = [_member_view(weights[p.device, p.dtype][0], p) for p in params]
             decay = [_member_view(weights[p.device, p.dtype][1], p) for p in params]
-        bias2_sqrt = (1 - beta2**step).sqrt()
-        if active is not None:  # a member that never stepped has bias 0: keep its denominator finite
-            bias2_sqrt = torch.where(on, bias2_sqrt, 1.0)
+            # a member that never stepped has bias 0: keep its denominator finite
+            bias2_sqrt = torch.where(on, (1 - beta2**step).sqrt(), 1.0)
         # the same arithmetic as torch.optim.Adam's single-tensor path, with per-member scalars
-        if active is None:
-            torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
-            torch._foreach_mul_(exp_avg_sqs, beta2)
-        else:
-            torch._foreach_lerp_(exp_avgs, grads, lerp)
-            torch._foreach_mul_(exp_avg_sqs, decay)
+        torch._foreach_lerp_(exp_avgs, grads, lerp)
+        torch._foreach_mul_(exp_avg_sqs, decay)
         torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
         denom = torch._foreach_sqrt(exp_avg_sqs)
         torch._foreach_div_(denom, [_member_view(bias2_sqrt, p).to(p.device, p.dtype) for p in params])

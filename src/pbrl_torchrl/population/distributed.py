@@ -80,6 +80,10 @@ class MemberSlices:
     def all_bounds(self) -> list[tuple[int, int]]:
         return [self.bounds(r) for r in range(self.world_size)]
 
+    def owners(self) -> torch.Tensor:
+        """``[n]``: the rank of every member."""
+        return torch.repeat_interleave(torch.arange(self.world_size), torch.tensor([self.size(r) for r in range(self.world_size)]))
+
 
 class PopulationGroup:
     """This process's place in a distributed population, and the few collectives PBT needs.
@@ -186,7 +190,7 @@ class PopulationGroup:
         Children and parents are disjoint (the plan guarantees it), so reading parents and writing
         children never overlap, whatever order the messages arrive in."""
         children, parents = children.long().cpu(), parents.long().cpu()
-        owner = torch.tensor([self.slices.owner(int(i)) for i in range(self.slices.num_members)])
+        owner = self.slices.owners()
         local_pairs = (owner[children] == self.rank) & (owner[parents] == self.rank)
         if local_pairs.any():
             src, dst = parents[local_pairs] - self.lo, children[local_pairs] - self.lo

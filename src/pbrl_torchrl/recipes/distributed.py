@@ -86,12 +86,17 @@ def init_group(cfg: RunConfig) -> PopulationGroup | None:
     return PopulationGroup(slices, rank, device=device if backend == "nccl" else "cpu")
 
 
+def rank_seed(cfg: RunConfig, group: PopulationGroup) -> int:
+    """The seed of a rank's weights and RNG streams: ``seed + lo``, so member i starts as in a
+    one-process run (member j of an algorithm seeds ``seed + j``)."""
+    return (cfg.seed + group.lo) % (MAX_SEED + 1)
+
+
 def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
     """The recipe one rank builds: its ``n_r`` members, its device, its seed (see RANK_SEED_STRIDE)."""
     data = config_to_dict(cfg)
     data["population"]["size"] = group.num_local
-    # member i's weights start as in a one-process run (member j of an algorithm seeds seed + j)
-    data["seed"] = (cfg.seed + group.lo) % (MAX_SEED + 1)
+    data["seed"] = rank_seed(cfg, group)
     # each rank's envs get their own streams (seed + j for env j would overlap another rank's)
     env_seed = cfg.seed if cfg.env.seed is None else cfg.env.seed
     data["env"]["seed"] = (env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1)
