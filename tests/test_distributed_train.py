@@ -162,8 +162,8 @@ def test_a_killed_rank_restarts_from_the_last_complete_checkpoint(tmp_path):
     assert killed_at < 40
     summary = json.loads((run / "summary.json").read_text())
     assert summary["iterations"] == 40 and len(summary["fitness"]) == 4
-    # restarted after the kill (2 allowed: once, under heavy load, a restarted rank aborted in its
-    # first seconds, SIGABRT from C++; the cause is not found, a second restart recovers)
+    # restarted after the kill (2 restarts allowed: before train.py's _finish destroyed the process
+    # group, a rank that finished first sometimes aborted in gloo's teardown, exit -6)
     assert json.loads((run / "dist.json").read_text())["restart"] >= 1
     from pbrl_torchrl.logging.readback import read_events, run_segments
 

@@ -47,6 +47,7 @@ from pbrl_torchrl.recipes.distributed import (
     init_group,
     load_rank_state,
     rank_config,
+    rank_seed,
     restart_count,
 )
 from pbrl_torchrl.recipes.hooks import LoopHook, RolloutViewHook, base_env
@@ -452,7 +453,7 @@ def prepare_process(cfg: RunConfig, seed: int | None = None) -> None:
 
 
 def _rank_seed(cfg: RunConfig, group: PopulationGroup | None) -> int | None:
-    return None if group is None else rank_config(cfg, group).seed
+    return None if group is None else rank_seed(cfg, group)
 
 
 def _main_only(group: PopulationGroup | None, what: str, fn):
@@ -512,7 +513,18 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunS
         _write_world(run)
         if on_start is not None and run.is_main:
             on_start(claimed)
-        return run.run()
+        return _finish(group, run.run())
+
+
+def _finish(group: PopulationGroup | None, summary: RunSummary) -> RunSummary:
+    """Over ranks: wait for every rank, then destroy the process group before the interpreter
+    exits. Left to the interpreter's teardown, a rank that finished first sometimes died of a
+    C++ abort ("terminate called without an active exception", exit -6) in gloo's destructor,
+    and torchrun counted the finished run as failed."""
+    if group is not None:
+        group.barrier("finishing the run")
+        torch.distributed.destroy_process_group()
+    return summary
 
 
 def _write_world(run: "_Run") -> None:
@@ -591,7 +603,7 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=
         run._event(run.pbt.iteration + 1, run.pbt.env_steps, f"resumed from the checkpoint of iteration {run.pbt.iteration}")
         if on_start is not None and run.is_main:
             on_start(run_dir)
-        return run.run()
+        return _finish(group, run.run())
 
 
 def _check_compatible(cfg: RunConfig, saved: dict) -> None:
