@@ -10,9 +10,9 @@ batches (``[n, batch]`` n-step transitions), so the table measures the update on
     .venv/bin/python benchmarks/bench_offpolicy_update.py --algo sac --members 1 4 8 16
     .venv/bin/python benchmarks/bench_offpolicy_update.py --algo ddpg --preset paper --members 1 4 --steps 3
 
-For ``--algo ddpg`` the table has four columns: the fused step (``ddpg.fused_update``, the
-default), the vmapped ``TD3Loss`` step (the reference), the loop, and a floor written here (the
-same arithmetic and nothing else: ``TD3Floor``).
+The table has four columns per population size: the fused step (``*.fused_update``, the
+default), the vmapped TorchRL loss step (``SACLoss``/``TD3Loss``, the reference), the loop, and a
+floor written here (the same arithmetic and nothing else: ``SACFloor``, ``TD3Floor``).
 
 Presets: ``pendulum`` (obs 3, act 1, ReLU MLP [64, 64], batch 256: configs/*/pendulum.yaml),
 ``cpu`` (obs 17, act 6, ELU MLP [256, 256], batch 256: a CPU-sized locomotion task) and ``paper``
@@ -72,7 +72,7 @@ def build(algo: str, n: int, p: dict, fused: bool = True):
         from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
 
         space = sac_hyperparameter_space()
-        settings = SACSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000)
+        settings = SACSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused)
         return PopulationSAC(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 
@@ -86,16 +86,18 @@ class TD3Floor:
     baddbmm MLPs over [n, out, in] weights (the two critics as one [2n] batch), the losses,
     backward, foreach Adam and the foreach soft update. No fault checks, metrics or masks."""
 
-    def __init__(self, n: int, p: dict) -> None:
+    target_actor = True
+
+    def __init__(self, n: int, p: dict, actor_out: int | None = None) -> None:
         g = torch.Generator().manual_seed(0)
 
         def mlp(sizes, lead):
             return [(torch.randn(*lead, b, a, generator=g) / a**0.5, torch.zeros(*lead, b)) for a, b in zip(sizes[:-1], sizes[1:])]
 
         self.n, self.act = n, {"elu": torch.nn.functional.elu, "relu": torch.relu}[p["activation"]]
-        self.actor = mlp([p["obs"], *p["hidden"], p["act"]], (n,))
+        self.actor = mlp([p["obs"], *p["hidden"], actor_out or p["act"]], (n,))
         self.critic = mlp([p["obs"] + p["act"], *p["hidden"], 1], (2 * n,))
-        self.t_actor = [(w.clone(), b.clone()) for w, b in self.actor]
+        self.t_actor = [(w.clone(), b.clone()) for w, b in self.actor] if self.target_actor else []
         self.t_critic = [(w.clone(), b.clone()) for w, b in self.critic]
         self.params = [t.requires_grad_() for layer in self.actor + self.critic for t in layer]
         self.m = [torch.zeros_like(t) for t in self.params]
@@ -114,16 +116,23 @@ class TD3Floor:
         x = torch.cat([obs, action], -1).unsqueeze(1).expand(n, 2, batch, -1).reshape(2 * n, batch, -1)
         return self._f(layers, x).reshape(n, 2, batch)
 
-    def __call__(self, data) -> None:
+    def _target(self, data, next_value):
+        nxt = data["next"]
+        return nxt["reward"].squeeze(-1) + 0.99 ** data["steps_to_next_obs"].squeeze(-1) * (~nxt["terminated"].squeeze(-1)) * next_value
+
+    def loss(self, data) -> torch.Tensor:
         obs, action, nxt = data["observation"], data["action"], data["next"]
         pi = torch.tanh(self._f(self.actor, obs))
         detached = [(w.detach(), b.detach()) for w, b in self.critic]
         loss_actor = -self._q(detached, obs, pi)[:, 0].mean()
         with torch.no_grad():
             next_q = self._q(self.t_critic, nxt["observation"], torch.tanh(self._f(self.t_actor, nxt["observation"]))).min(1).values
-            target = nxt["reward"].squeeze(-1) + 0.99 ** data["steps_to_next_obs"].squeeze(-1) * (~nxt["terminated"].squeeze(-1)) * next_q
+            target = self._target(data, next_q)
         current = self._q(self.critic, obs, action)
-        loss = loss_actor + (current - target.unsqueeze(1)).pow(2).sum(1).mean()
+        return loss_actor + (current - target.unsqueeze(1)).pow(2).sum(1).mean()
+
+    def __call__(self, data) -> None:
+        loss = self.loss(data)
         for t in self.params:
             t.grad = None
         loss.backward()
@@ -135,9 +144,52 @@ class TD3Floor:
             torch._foreach_addcmul_(self.v, grads, grads, 0.001)
             denom = torch._foreach_add(torch._foreach_sqrt(self.v), 1e-8)
             torch._foreach_addcdiv_(self.params, self.m, denom, value=-1e-4 / (1 - 0.9**self.step_count))
-            online = [t for layer in self.actor + self.critic for t in layer]
+            online = [t for layer in (self.actor if self.target_actor else []) + self.critic for t in layer]
             targets = [t for layer in self.t_actor + self.t_critic for t in layer]
             torch._foreach_lerp_(targets, online, 0.05)
+
+
+class SACFloor(TD3Floor):
+    """The arithmetic of one PBRL-SAC (SACLoss v2) gradient step and nothing else: TD3Floor's
+    networks with a [loc, log_std] actor head and no target actor, two reparameterized TanhNormal
+    draws (next state, then state), the entropy-regularized target, the three losses (the
+    temperature's included), backward, foreach Adam and the soft update of the critics."""
+
+    target_actor = False
+
+    def __init__(self, n: int, p: dict) -> None:
+        super().__init__(n, p, actor_out=2 * p["act"])
+        self.log_alpha = torch.zeros(n, requires_grad=True)
+        self.params.append(self.log_alpha)
+        self.m.append(torch.zeros(n))
+        self.v.append(torch.zeros(n))
+        self.target_entropy = -float(p["act"])
+
+    def _draw(self, obs):
+        loc, raw = self._f(self.actor, obs).chunk(2, -1)
+        log_std = -5.0 + 5.0 * (torch.tanh(raw) + 1)
+        eps = torch.randn(loc.shape[1:])
+        u = loc + eps * log_std.exp()
+        log_prob = (-0.5 * eps**2 - log_std - 0.9189385 - 2.0 * (0.6931472 - u - torch.nn.functional.softplus(-2.0 * u))).sum(-1)
+        return torch.tanh(u), log_prob
+
+    def loss(self, data) -> torch.Tensor:
+        obs, action, nxt = data["observation"], data["action"], data["next"]
+        alpha = self.log_alpha.detach().exp().unsqueeze(1)
+        with torch.no_grad():
+            next_action, next_log_prob = self._draw(nxt["observation"])
+            next_q = self._q(self.t_critic, nxt["observation"], next_action)
+            target = self._target(data, (next_q - alpha.unsqueeze(1) * next_log_prob.unsqueeze(1)).min(1).values)
+        current = self._q(self.critic, obs, action)
+        pi, log_prob = self._draw(obs)
+        detached = [(w.detach(), b.detach()) for w, b in self.critic]
+        loss_actor = (alpha * log_prob - self._q(detached, obs, pi).min(1).values).mean()
+        loss_alpha = (-self.log_alpha.unsqueeze(1) * (log_prob.detach() + self.target_entropy)).mean()
+        return loss_actor + (current - target.unsqueeze(1)).pow(2).sum(1).mean() + loss_alpha
+
+
+FLOORS = {"ddpg": TD3Floor, "sac": SACFloor}
+LOSS_NAMES = {"ddpg": "TD3Loss", "sac": "SACLoss"}
 
 
 def build_loop(algo: str, n: int, p: dict):
@@ -202,37 +254,24 @@ def main() -> None:
     print(f"# {args.algo.upper()} gradient updates/s, preset {args.preset} {p}, torch {torch.__version__}, "
           f"{args.threads} threads, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
-    if args.algo == "ddpg":  # the fused step (the default), the vmapped TorchRL step, the loop and the floor
-        print("| members | fused (updates/s) | vmapped TD3Loss (updates/s) | loop of n TD3Loss (updates/s) | floor (updates/s) "
-              "| floor / fused | fused / vmapped | fused / loop |")
-        print("|---:|---:|---:|---:|---:|---:|---:|---:|")
-        for n in args.members:
-            batch = make_batch(n, p["batch"], p["obs"], p["act"])
-            setups = {"fused": build("ddpg", n, p, fused=True), "vmapped": build("ddpg", n, p, fused=False)}
-            agents, floor = build_loop("ddpg", n, p), TD3Floor(n, p)
-            rates: dict[str, list[float]] = {k: [] for k in ("fused", "vmapped", "loop", "floor")}
-            for _ in range(args.rounds):
-                for key, algo in setups.items():
-                    rates[key].append(timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup))
-                rates["loop"].append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
-                rates["floor"].append(timed(lambda: floor(batch), args.steps, args.warmup))
-            r = {k: statistics.median(v) for k, v in rates.items()}
-            print(f"| {n} | {r['fused']:.1f} | {r['vmapped']:.1f} | {r['loop']:.1f} | {r['floor']:.1f} | {r['floor'] / r['fused']:.2f}x "
-                  f"| {r['fused'] / r['vmapped']:.2f}x | {r['fused'] / r['loop']:.2f}x |", flush=True)
-        return
-    print("| members | vectorized (updates/s) | loop of n TorchRL losses (updates/s) | speedup | member-updates/s (vectorized) |")
-    print("|---:|---:|---:|---:|---:|")
+    # the fused step (the default), the vmapped TorchRL step, the loop of n TorchRL agents, the floor
+    name = LOSS_NAMES[args.algo]
+    print(f"| members | fused (updates/s) | vmapped {name} (updates/s) | loop of n {name} (updates/s) | floor (updates/s) "
+          "| fused / floor (time) | fused / vmapped | fused / loop |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.members:
         batch = make_batch(n, p["batch"], p["obs"], p["act"])
-        algo = build(args.algo, n, p)
-        agents = build_loop(args.algo, n, p)
-        vecs, loops = [], []
+        setups = {"fused": build(args.algo, n, p, fused=True), "vmapped": build(args.algo, n, p, fused=False)}
+        agents, floor = build_loop(args.algo, n, p), FLOORS[args.algo](n, p)
+        rates: dict[str, list[float]] = {k: [] for k in ("fused", "vmapped", "loop", "floor")}
         for _ in range(args.rounds):
-            vecs.append(timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup))
-            loops.append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
-        vec, loop = statistics.median(vecs), statistics.median(loops)
-        print(f"| {n} | {vec:.1f} | {loop:.1f} | {vec / loop:.2f}x | {n * vec:.1f} |", flush=True)
-
+            for key, algo in setups.items():
+                rates[key].append(timed(lambda: algo.gradient_step(batch.clone()), args.steps, args.warmup))
+            rates["loop"].append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
+            rates["floor"].append(timed(lambda: floor(batch), args.steps, args.warmup))
+        r = {k: statistics.median(v) for k, v in rates.items()}
+        print(f"| {n} | {r['fused']:.1f} | {r['vmapped']:.1f} | {r['loop']:.1f} | {r['floor']:.1f} | {r['floor'] / r['fused']:.2f}x "
+              f"| {r['fused'] / r['vmapped']:.2f}x | {r['fused'] / r['loop']:.2f}x |", flush=True)
 
 if __name__ == "__main__":
     main()

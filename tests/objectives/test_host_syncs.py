@@ -55,12 +55,12 @@ def test_host_syncs_do_not_grow_with_optimisation_steps(fused, poison):
     assert len(four) == len(one), (one, four)
 
 
-@pytest.mark.parametrize("kind", ["sac", "ddpg"])
-def test_off_policy_gradient_steps_make_no_host_sync_of_their_own(kind):
+@pytest.mark.parametrize("kind,fused", [("sac", True), ("sac", False), ("ddpg", True)])
+def test_off_policy_gradient_steps_make_no_host_sync_of_their_own(kind, fused):
     """The off-policy update's own code (losses' wiring, clipping, fault masks, Adam, targets) has
-    no sync per gradient step. Two remain per step, outside it and counted here so a new one
-    shows: the replay's truncation branch (data/replay.py, one per sample) and, for SAC,
-    TorchRL's TanhNormal construction."""
+    no sync per gradient step. What remains per step is outside it and counted here so a new one
+    shows: the replay's truncation branch (data/replay.py, one per sample) and, on SAC's TorchRL
+    path only, TorchRL's TanhNormal construction (the fused SAC step builds no distribution)."""
     import dist_workers
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
     from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
@@ -68,8 +68,8 @@ def test_off_policy_gradient_steps_make_no_host_sync_of_their_own(kind):
     def calls(epochs):
         if kind == "sac":
             space = sac_hyperparameter_space()
-            algo = PopulationSAC(N, 3, 2, 2, SACSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs),
-                                 space.defaults(N), space=space)
+            algo = PopulationSAC(N, 3, 2, 2, SACSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs,
+                                                        fused_update=fused), space.defaults(N), space=space)
         else:
             space = ddpg_hyperparameter_space()
             algo = PopulationDDPG(N, 3, 2, 2, DDPGSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs),
@@ -84,4 +84,5 @@ def test_off_policy_gradient_steps_make_no_host_sync_of_their_own(kind):
     one, three = calls(1), calls(3)
     per_step = [c for c in three if c not in one or three.count(c) != one.count(c)]
     assert not [c for c in per_step if "objectives/" in c], per_step
-    assert {c.split(" ", 1)[1].split(":")[0] for c in per_step} <= {"data/replay.py", "torchrl/modules/distributions/continuous.py"}, per_step
+    allowed = {"data/replay.py"} | ({"torchrl/modules/distributions/continuous.py"} if kind == "sac" and not fused else set())
+    assert {c.split(" ", 1)[1].split(":")[0] for c in per_step} <= allowed, per_step

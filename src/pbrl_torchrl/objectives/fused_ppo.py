@@ -14,32 +14,15 @@ MLP actor-critic (``ppo.update_path: auto`` picks it then; ``torchrl`` forces th
 from __future__ import annotations
 
 import math
-from typing import Sequence
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
+
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp
 
 __all__ = ["FusedPPOLoss"]
 
-_ACTIVATIONS = {"elu": F.elu, "relu": F.relu, "tanh": torch.tanh}
-_DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}  # TorchRL's distance_loss names
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
-
-
-def _layers(params: TensorDictBase, prefix: tuple[str, ...]) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """``[(weight [n, out, in], bias [n, out]), ...]`` of a torchrl ``MLP`` (Linear layers at even indices)."""
-    mlp = params.get(prefix)
-    indices = sorted(int(k) for k in mlp.keys())
-    return [(mlp.get((str(i), "weight")), mlp.get((str(i), "bias"))) for i in indices]
-
-
-def _mlp(layers: Sequence[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor, activation) -> torch.Tensor:
-    for j, (weight, bias) in enumerate(layers):
-        x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
-        if j < len(layers) - 1:
-            x = activation(x)
-    return x
 
 
 class FusedPPOLoss:
@@ -54,20 +37,20 @@ class FusedPPOLoss:
 
     def __init__(self, params: TensorDictBase, settings, scale_key: tuple[str, ...], learned_std: bool) -> None:
         self.params = params
-        self.actor = _layers(params, self.ACTOR)
-        self.critic = _layers(params, self.CRITIC)
-        self.activation = _ACTIVATIONS[settings.activation]
+        self.actor = stacked_layers(params, self.ACTOR)
+        self.critic = stacked_layers(params, self.CRITIC)
+        self.activation = ACTIVATIONS[settings.activation]
         self.scale_key = scale_key
         self.learned_std = learned_std
         self.clip_low, self.clip_high = math.log1p(-settings.clip_epsilon), math.log1p(settings.clip_epsilon)
         self.critic_coeff = settings.critic_coeff
         self.normalize_advantage = settings.normalize_advantage
-        self.distance = _DISTANCES[settings.loss_critic_type]
+        self.distance = DISTANCES[settings.loss_critic_type]
 
     def __call__(self, minibatch: TensorDictBase) -> TensorDict:
         obs = minibatch.get("observation")
         action = minibatch.get("action")
-        loc = _mlp(self.actor, obs, self.activation)
+        loc = stacked_mlp(self.actor, obs, self.activation)
         scale_param = self.params.get(self.scale_key)
         act = loc.shape[-1]
         if self.learned_std:  # [n, act]
@@ -89,7 +72,7 @@ class FusedPPOLoss:
             advantage = (advantage - mean) / std.clamp_min(torch.finfo(torch.float).resolution)
         clipped = log_weight.clamp(self.clip_low, self.clip_high)
         gain = torch.minimum(log_weight.exp() * advantage, clipped.exp() * advantage)
-        value = _mlp(self.critic, obs, self.activation)
+        value = stacked_mlp(self.critic, obs, self.activation)
         loss_critic = self.critic_coeff * self.distance(minibatch.get("value_target"), value, reduction="none")
         n = obs.shape[0]
         return TensorDict({

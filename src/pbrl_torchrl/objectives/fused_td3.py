@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_ppo import _ACTIVATIONS, _DISTANCES, _layers, _mlp
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp, twin_q
 
 __all__ = ["FusedTD3Loss"]
 
@@ -37,29 +37,24 @@ class FusedTD3Loss:
 
     def __init__(self, params: TensorDictBase, settings) -> None:
         self.params = params
-        self.actor = _layers(params, self.ACTOR)
-        self.target_actor = _layers(params, self.TARGET_ACTOR)
-        self.critics = _layers(params, self.CRITICS)
-        self.target_critics = _layers(params, self.TARGET_CRITICS)
-        self.activation = _ACTIVATIONS[settings.activation]
-        self.distance = _DISTANCES[settings.loss_function]
+        self.actor = stacked_layers(params, self.ACTOR)
+        self.target_actor = stacked_layers(params, self.TARGET_ACTOR)
+        self.critics = stacked_layers(params, self.CRITICS)
+        self.target_critics = stacked_layers(params, self.TARGET_CRITICS)
+        self.activation = ACTIVATIONS[settings.activation]
+        self.distance = DISTANCES[settings.loss_function]
         self.smoothing = settings.target_policy_smoothing
         self.policy_noise, self.noise_clip = settings.policy_noise, settings.noise_clip
 
     def _q(self, layers, obs: torch.Tensor, action: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        """Both critics of every member at once: ``[n, B] x 2 -> [n, 2, B]``."""
-        n, b = obs.shape[:2]
-        x = torch.cat([obs, action], -1).unsqueeze(1).expand(n, 2, b, -1).reshape(n * 2, b, -1)
-        flat = [(w.detach() if detach else w).reshape(n * 2, *w.shape[2:]) for w, _ in layers]
-        bias = [(c.detach() if detach else c).reshape(n * 2, *c.shape[2:]) for _, c in layers]
-        return _mlp(list(zip(flat, bias)), x, self.activation).reshape(n, 2, b)
+        return twin_q(layers, obs, action, self.activation, detach)
 
     def __call__(self, sample: TensorDictBase) -> TensorDict:
         obs, action = sample.get("observation"), sample.get("action")
         nxt = sample.get("next")
         n = obs.shape[0]
         # actor: -Q1(s, pi(s)), the critics held fixed
-        policy_action = torch.tanh(_mlp(self.actor, obs, self.activation))
+        policy_action = torch.tanh(stacked_mlp(self.actor, obs, self.activation))
         loss_actor = -self._q(self.critics, obs, policy_action, detach=True)[:, 0].mean(1)
         # critics: TD(0) on the n-step sample, min over the target critics
         if self.smoothing:  # drawn before the no-grad block, as TD3Loss does (the same RNG draw)
@@ -67,7 +62,7 @@ class FusedTD3Loss:
             noise = noise.clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
             next_obs = nxt.get("observation")
-            next_action = torch.tanh(_mlp(self.target_actor, next_obs, self.activation))
+            next_action = torch.tanh(stacked_mlp(self.target_actor, next_obs, self.activation))
             if self.smoothing:
                 next_action = (next_action + noise).clamp(-1.0, 1.0)
             next_value = self._q(self.target_critics, next_obs, next_action).min(1).values  # [n, B]

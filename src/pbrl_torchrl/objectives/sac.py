@@ -30,6 +30,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, ValueEstimators
 
 from pbrl_torchrl.modules.policy import TanhOfLoc, copy_member_params_, make_mlp
+from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import SACSettings
@@ -108,6 +109,8 @@ class PopulationSAC(OffPolicyPopulation):
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self._vmapped_diag = torch.vmap(self._member_diagnostics, (0, 0, 0, 0))
+        if settings.fused_update:  # the same loss as batched matmuls (objectives/fused_sac.py)
+            self.update_loss = FusedSACLoss(self.params, settings)
 
     def _make_member_loss(self, member: int) -> SACLoss:
         s = self.settings

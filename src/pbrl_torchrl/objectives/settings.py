@@ -71,8 +71,8 @@ class AlgorithmSettings:
     normalize_observations: bool = True
     reward_scale: float = 1.0
     # the update's loss as batched matmuls over the stacked weights where the algorithm has that
-    # path (PPO: objectives/fused_ppo.py; DDPG with double_q: objectives/fused_td3.py), the same
-    # arithmetic and several times faster; false, or SAC: TorchRL's loss under vmap, the reference
+    # path (PPO: objectives/fused_ppo.py; SAC: fused_sac.py; DDPG with double_q: fused_td3.py), the
+    # same arithmetic and faster; false (or single-critic DDPG): TorchRL's loss under vmap, the reference
     fused_update: bool = True
 
     def __post_init__(self) -> None:

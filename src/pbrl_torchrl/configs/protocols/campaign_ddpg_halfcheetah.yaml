@@ -1,0 +1,14 @@
+# PBRL-DDPG vs its baseline on the engine's halfcheetah, CPU scale: 50k env steps per member,
+# 8 evolutions for every PBRL variant (n_start 20%, n_evo 10% of the budget). 8 agents per
+# variant: the paper's baseline (8 seeds at the default hyperparameters, no PBT), |P| = 4 (x2),
+# |P| = 8, and random search (pbrl_p8's prior draws and initial weights, evolution off): the SAC
+# campaign showed that most of PBRL's gain over the baseline can be the prior alone, so this
+# control is part of the protocol from the start. About 25 min with --workers 2 on a 2-core CPU.
+#   pbrl campaign protocols/campaign_ddpg_halfcheetah --workers 2 && pbrl report campaigns/campaign_ddpg_halfcheetah
+base: ../ddpg/halfcheetah_cpu.yaml
+overrides: []
+variants:
+  - {name: ddpg_baseline, runs: 1, overrides: [population.size=8, population.evolve=false, population.init=default]}
+  - {name: ddpg_random, runs: 1, overrides: [population.size=8, population.evolve=false, population.init=sample]}
+  - {name: pbrl_p4, runs: 2, overrides: [population.size=4]}
+  - {name: pbrl_p8, runs: 1, overrides: [population.size=8]}

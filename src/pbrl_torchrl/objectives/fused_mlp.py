@@ -1,0 +1,49 @@
+"""The building blocks the fused population losses share: the package's MLPs evaluated as batched
+matmuls over member-stacked weights (``[n, out, in]``), and a member's twin critics as one batch.
+
+The fused losses (:mod:`fused_ppo`, :mod:`fused_td3`, :mod:`fused_sac`) read the parameter tensors
+of a :class:`~pbrl_torchrl.objectives.stacked.StackedLoss` through :func:`stacked_layers` and
+differentiate them directly, so optimizers, exploit and checkpoints are the same on every path.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDictBase
+
+__all__ = ["ACTIVATIONS", "DISTANCES", "stacked_layers", "stacked_mlp", "twin_q"]
+
+ACTIVATIONS = {"elu": F.elu, "relu": F.relu, "tanh": torch.tanh}
+DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}  # TorchRL's distance_loss names
+
+Layers = Sequence[tuple[torch.Tensor, torch.Tensor]]
+
+
+def stacked_layers(params: TensorDictBase, prefix: tuple[str, ...]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """``[(weight [n, ..., out, in], bias [n, ..., out]), ...]`` of a torchrl ``MLP`` (Linear layers
+    at even indices) under ``prefix`` of the stacked parameters."""
+    mlp = params.get(prefix)
+    indices = sorted(int(k) for k in mlp.keys())
+    return [(mlp.get((str(i), "weight")), mlp.get((str(i), "bias"))) for i in indices]
+
+
+def stacked_mlp(layers: Layers, x: torch.Tensor, activation) -> torch.Tensor:
+    """Every member's MLP on its own inputs: ``x [n, B, in] -> [n, B, out]``."""
+    for j, (weight, bias) in enumerate(layers):
+        x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+        if j < len(layers) - 1:
+            x = activation(x)
+    return x
+
+
+def twin_q(layers: Layers, obs: torch.Tensor, action: torch.Tensor, activation, detach: bool = False) -> torch.Tensor:
+    """Both critics of every member at once (weights ``[n, 2, out, in]``): ``[n, B] -> [n, 2, B]``.
+    ``detach`` holds the critics' weights fixed (the actor losses), gradients still reach ``action``."""
+    n, b = obs.shape[:2]
+    x = torch.cat([obs, action], -1).unsqueeze(1).expand(n, 2, b, -1).reshape(n * 2, b, -1)
+    flat = [((w.detach() if detach else w).reshape(n * 2, *w.shape[2:]),
+             (c.detach() if detach else c).reshape(n * 2, *c.shape[2:])) for w, c in layers]
+    return stacked_mlp(flat, x, activation).reshape(n, 2, b)

@@ -1,0 +1,106 @@
+"""The PBRL-SAC population loss (TorchRL's ``SACLoss`` v2: twin critics, the min in the target, a
+learned temperature per member) as batched matmuls over the member-stacked weights.
+
+The same arithmetic as ``SACLoss`` under ``torch.vmap`` (:mod:`~pbrl_torchrl.objectives.sac`), in
+the same order of random draws:
+
+- critics: ``y = r + gamma ** steps_to_next_obs * (1 - terminated) * min_i (Q'_i(s', a') - alpha log pi(a'|s'))``
+  with ``a'`` drawn from the *online* actor (no target actor in SAC v2), and
+  ``sum over the 2 critics of distance(Q_i(s, a), y)``, averaged over the sample;
+- actor: ``alpha log pi(a~|s) - min_i Q_i(s, a~)``, ``a~`` reparameterized, the critics' weights
+  detached, ``alpha = exp(log_alpha)`` held fixed;
+- temperature: ``-log_alpha * (log pi(a~|s) + target_entropy)``, ``log pi`` detached.
+
+A draw is TorchRL's ``TanhNormal.rsample_and_log_prob``: ``u = loc + eps * scale``, the action is
+TorchRL's own ``safetanh_noeps(u)`` (tanh clamped just inside (-1, 1), with its gradient rule), and
+the log-probability scores ``u`` itself (the Normal's density minus ``log(1 - tanh(u)^2)`` written as
+``2 (log 2 - u - softplus(-2u))``). Each ``eps`` is one ``[B, act]`` standard-normal draw from
+torch's global RNG shared by the members, exactly as ``vmap(randomness="same")`` draws it: first
+the next-state action (``SACLoss.forward`` computes the critic loss first), then the actor's.
+
+It reads and differentiates the parameters of the population's ``StackedLoss``, so optimizers,
+exploit and checkpoints are unchanged. ``tests/offpolicy/test_fused_sac.py`` checks it against the
+vmapped ``SACLoss``. Used when ``sac.fused_update`` is true (the default).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from torchrl.modules.distributions.utils import safetanh_noeps
+
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp, twin_q
+
+__all__ = ["FusedSACLoss"]
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+_LOG_2 = math.log(2.0)
+
+
+class FusedSACLoss:
+    """``loss(sample) -> TensorDict [n]``: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``
+    (the keys of ``PopulationSAC``'s vmapped path). ``sample`` is member-major ``[n, B]``, prepared
+    (normalized observations, scaled rewards) with ``steps_to_next_obs`` from the n-step replay."""
+
+    ACTOR = ("actor_network_params", "module", "0", "module", "0")  # the MLP before BoundedLogStdHead
+    CRITICS = ("qvalue_network_params", "module")
+    TARGET_CRITICS = ("target_qvalue_network_params", "module")
+
+    def __init__(self, params: TensorDictBase, settings) -> None:
+        self.params = params
+        self.actor = stacked_layers(params, self.ACTOR)
+        self.critics = stacked_layers(params, self.CRITICS)
+        self.target_critics = stacked_layers(params, self.TARGET_CRITICS)
+        self.activation = ACTIVATIONS[settings.activation]
+        self.distance = DISTANCES[settings.loss_function]
+        self.log_std_min, self.log_std_max = float(settings.log_std_min), float(settings.log_std_max)
+
+    def _draw(self, obs: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterized TanhNormal action ``[n, B, act]`` and its log-probability ``[n, B]``."""
+        loc, raw = stacked_mlp(self.actor, obs, self.activation).chunk(2, dim=-1)
+        # BoundedLogStdHead: log_std squashed into [log_std_min, log_std_max]
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
+        scale = log_std.exp()
+        u = loc + eps * scale  # Normal.rsample
+        normal_lp = -((u - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI  # Normal.log_prob
+        log_det = 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))  # TanhTransform.log_abs_det_jacobian
+        return safetanh_noeps(u), (normal_lp - log_det).sum(-1)
+
+    def _eps(self, like: torch.Tensor) -> torch.Tensor:
+        """One standard-normal draw of a member's shape ``[B, act]``, shared by the members (as
+        ``_standard_normal`` draws it under ``vmap(randomness="same")``)."""
+        return torch.empty(like.shape[1:], dtype=like.dtype, device=like.device).normal_()
+
+    def __call__(self, sample: TensorDictBase) -> TensorDict:
+        obs, action = sample.get("observation"), sample.get("action")
+        nxt = sample.get("next")
+        n = obs.shape[0]
+        log_alpha = self.params.get("log_alpha")
+        alpha = log_alpha.detach().exp().view(n, 1)
+        # critics first, as SACLoss.forward: the next-state action comes from the first draw
+        with torch.no_grad():
+            next_obs = nxt.get("observation")
+            next_action, next_log_prob = self._draw(next_obs, self._eps(action))
+            next_q = twin_q(self.target_critics, next_obs, next_action, self.activation)  # [n, 2, B]
+            next_value = (next_q - alpha.unsqueeze(1) * next_log_prob.unsqueeze(1)).min(1).values
+            gamma = self.params.get(("_value_estimator", "gamma")).view(n, 1)
+            steps = sample.get("steps_to_next_obs").reshape(n, -1).to(gamma.dtype)
+            not_terminated = (~nxt.get("terminated").reshape(n, -1).bool()).to(next_value.dtype)
+            target = nxt.get("reward").reshape(n, -1) + gamma**steps * not_terminated * next_value
+        current = twin_q(self.critics, obs, action, self.activation)
+        loss_qvalue = self.distance(current, target.unsqueeze(1).expand_as(current), reduction="none").sum(1).mean(1)
+        # actor: the second draw, critics held fixed
+        policy_action, log_prob = self._draw(obs, self._eps(action))
+        q_policy = twin_q(self.critics, obs, policy_action, self.activation, detach=True).min(1).values
+        loss_actor = (alpha * log_prob - q_policy).mean(1)
+        target_entropy = self.params.get("_target_entropy").view(n, 1)
+        loss_alpha = (-log_alpha.view(n, 1) * (log_prob.detach() + target_entropy)).mean(1)
+        return TensorDict({
+            "loss_actor": loss_actor,
+            "loss_qvalue": loss_qvalue,
+            "loss_alpha": loss_alpha,
+            "alpha": alpha.view(n),
+        }, batch_size=[n])
