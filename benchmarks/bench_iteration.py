@@ -2,6 +2,9 @@
 between collection, update, PBT (evolution) and logging, and the PBT + logging overhead fraction.
 
     python benchmarks/bench_iteration.py --env gym:Pendulum-v1 --members 1 4 8 16 --iterations 6
+    python benchmarks/bench_iteration.py --env halfcheetah --members 1 2 4 8 16 32   # the scaling curve
+After the table it prints the log-log slope of iteration time against n (0: free members, 1: no
+gain from batching) and the simulation-only rate at the largest n (what caps frames/s).
 Evolution is forced every iteration (n_start=0, n_evo=1 step) so its cost is measured at its worst.
 """
 
@@ -64,6 +67,7 @@ def main() -> None:
           f"4 epochs, minibatch {args.envs_per_member * args.horizon // 4}/member, torch threads {args.threads}\n")
     print("| members | iteration (s) | env frames/s (all members) | collect: simulation | collect: policy + TorchRL | update | PBT (evolve every iteration) | logging | PBT + logging |")
     print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
     for n in args.members:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = load_config(None, [
@@ -80,7 +84,16 @@ def main() -> None:
         sim = sim_time[0] / s.wall_time_s
         print(f"| {n} | {it:.3f} | {s.env_steps_per_s:.0f} | {100 * sim:.1f}% | {100 * (t['collect'] - sim):.1f}% | {100 * t['update']:.1f}% | "
               f"{100 * t['pbt']:.2f}% | {100 * t['logging']:.2f}% | {100 * (t['pbt'] + t['logging']):.2f}% |")
+        rows.append((n, it, s.env_steps_per_s, sim_time[0]))
         torch.set_num_threads(args.threads)
+    if len(rows) > 1:
+        import numpy as np
+
+        ns, its = np.log([r[0] for r in rows]), np.log([r[1] for r in rows])
+        slope = np.polyfit(ns, its, 1)[0]
+        n, it, fps, sim = rows[-1]
+        print(f"\nlog-log slope of iteration time vs members: {slope:.2f}; at n = {n}: {fps:.0f} frames/s overall, "
+              f"simulation alone would give {fps * it * s.iterations / sim:.0f} frames/s")
 
 
 if __name__ == "__main__":
