@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, finite_per_member
 
 
 def test_population_adam_matches_torch_adam_for_each_member():
@@ -70,3 +70,21 @@ def test_kl_adaptive_lr_rule():
     # bounds
     assert adapt_learning_rate(torch.tensor([1e-6]), torch.tensor([1.0]), torch.tensor([0.01])).item() == pytest.approx(1e-6, rel=1e-6)
     assert adapt_learning_rate(torch.tensor([1e-2]), torch.tensor([0.0]), torch.tensor([0.01])).item() == pytest.approx(1e-2, rel=1e-6)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_finite_per_member_flags_exactly_the_members_with_a_non_finite_value(bad):
+    """The float64-sum check against an elementwise isfinite, member by member."""
+    g = torch.Generator().manual_seed(0)
+    tensors = [torch.randn(6, 5, 4, generator=g), None, torch.randn(6, 3, generator=g) * 1e30, torch.randn(6, generator=g)]
+    tensors[0][1, 2, 3] = bad
+    tensors[2][4, 0] = bad
+    tensors[3][4] = -bad  # member 4: +inf and -inf (or NaN twice) in different tensors
+    expected = torch.stack([torch.isfinite(t.reshape(6, -1)).all(1) for t in tensors if t is not None]).all(0)
+    assert expected.tolist() == [True, False, True, True, False, True]
+    assert torch.equal(finite_per_member(tensors), expected)
+
+
+def test_finite_per_member_does_not_overflow_on_large_finite_values():
+    big = [torch.full((2, 1000), 3e38), torch.full((2, 10), -3e38), torch.full((2, 100_000), 6e4, dtype=torch.float16)]
+    assert finite_per_member(big).all()

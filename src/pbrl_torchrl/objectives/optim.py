@@ -112,13 +112,15 @@ class PopulationAdam:
 
 @torch.no_grad()
 def finite_per_member(tensors: Sequence[torch.Tensor | None]) -> torch.Tensor:
-    """``[n]`` bool: member ``i`` has only finite values in every ``tensors[j][i]`` (None is skipped)."""
+    """``[n]`` bool: member ``i`` has only finite values in every ``tensors[j][i]`` (None is skipped).
+
+    One float64 sum per tensor and member instead of an elementwise ``isfinite``: a NaN or inf
+    anywhere makes the sum non-finite (inf - inf is NaN), and float32/float16 values cannot
+    overflow a float64 sum, so the answer is the same with a third of the kernels."""
     present = [t for t in tensors if t is not None]
     n = present[0].shape[0]
-    ok = torch.ones(n, dtype=torch.bool, device=present[0].device)
-    for t in present:
-        ok &= torch.isfinite(t.reshape(n, -1)).all(1)
-    return ok
+    sums = [t.reshape(n, -1).sum(1, dtype=torch.float64) for t in present]
+    return torch.isfinite(sums[0] if len(sums) == 1 else torch.stack(sums).sum(0))
 
 
 @torch.no_grad()
