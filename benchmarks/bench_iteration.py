@@ -75,7 +75,7 @@ def main() -> None:
                 "population.n_start=0", "population.n_evo=1", f"ppo.horizon={args.horizon}", f"ppo.hidden={args.hidden}",
                 f"ppo.minibatch_size={args.envs_per_member * args.horizon // 4}", "ppo.epochs=4", f"ppo.reward_scale={args.reward_scale}",
                 f"train.total_env_steps={args.iterations * args.envs_per_member * args.horizon}", f"train.run_dir={tmp}",
-                "train.progress=false", "train.checkpoint_every=0", f"train.threads={args.threads}", "name=bench",
+                "train.progress=false", "train.checkpoint_every=0", "train.rollout_view=false", f"train.threads={args.threads}", "name=bench",
             ])
             sim_time[0] = 0.0
             s = train(cfg)
