@@ -102,12 +102,24 @@ class PopulationAdam:
         torch._foreach_mul_(exp_avg_sqs, decay)
         torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
         denom = torch._foreach_sqrt(exp_avg_sqs)
-        torch._foreach_div_(denom, [_member_view(bias2_sqrt, p).to(p.device, p.dtype) for p in params])
+        torch._foreach_div_(denom, _per_member(bias2_sqrt, params))
         torch._foreach_add_(denom, self.eps)
         # p -= step_size * m / denom, with the per-member step size folded into the denominator
         # (a step size of 0 makes it inf: the update is exactly 0)
-        torch._foreach_div_(denom, [_member_view(step_size, p).to(p.device, p.dtype) for p in params])
+        torch._foreach_div_(denom, _per_member(step_size, params))
         torch._foreach_addcdiv_(params, exp_avgs, denom, value=-1.0)
+
+
+def _per_member(x: torch.Tensor, params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+    """``x [n]`` as a broadcastable view per parameter, converted once per (device, dtype)."""
+    converted: dict = {}
+    out = []
+    for p in params:
+        key = (p.device, p.dtype)
+        if key not in converted:
+            converted[key] = x.to(p.device, p.dtype)
+        out.append(_member_view(converted[key], p))
+    return out
 
 
 @torch.no_grad()
