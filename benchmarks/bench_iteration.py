@@ -84,16 +84,16 @@ def main() -> None:
         sim = sim_time[0] / s.wall_time_s
         print(f"| {n} | {it:.3f} | {s.env_steps_per_s:.0f} | {100 * sim:.1f}% | {100 * (t['collect'] - sim):.1f}% | {100 * t['update']:.1f}% | "
               f"{100 * t['pbt']:.2f}% | {100 * t['logging']:.2f}% | {100 * (t['pbt'] + t['logging']):.2f}% |")
-        rows.append((n, it, s.env_steps_per_s, sim_time[0]))
+        rows.append((n, it, s.env_steps_per_s, s.env_steps_per_s * s.wall_time_s / sim_time[0]))  # last: frames / simulation seconds
         torch.set_num_threads(args.threads)
     if len(rows) > 1:
         import numpy as np
 
         ns, its = np.log([r[0] for r in rows]), np.log([r[1] for r in rows])
         slope = np.polyfit(ns, its, 1)[0]
-        n, it, fps, sim = rows[-1]
+        n, _, fps, sim_fps = rows[-1]
         print(f"\nlog-log slope of iteration time vs members: {slope:.2f}; at n = {n}: {fps:.0f} frames/s overall, "
-              f"simulation alone would give {fps * it * s.iterations / sim:.0f} frames/s")
+              f"simulation alone would give {sim_fps:.0f} frames/s")
 
 
 if __name__ == "__main__":

@@ -8,16 +8,19 @@ differentiate them directly, so optimizers, exploit and checkpoints are the same
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 
-__all__ = ["ACTIVATIONS", "DISTANCES", "stacked_layers", "stacked_mlp", "twin_q"]
+__all__ = ["ACTIVATIONS", "DISTANCES", "LOG_SQRT_2PI", "stacked_layers", "stacked_mlp", "td0_target", "twin_critic_loss", "twin_q"]
 
 ACTIVATIONS = {"elu": F.elu, "relu": F.relu, "tanh": torch.tanh}
 DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}  # TorchRL's distance_loss names
+
+LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # torch.distributions.Normal.log_prob's constant
 
 Layers = Sequence[tuple[torch.Tensor, torch.Tensor]]
 
@@ -47,3 +50,21 @@ def twin_q(layers: Layers, obs: torch.Tensor, action: torch.Tensor, activation, 
     flat = [((w.detach() if detach else w).reshape(n * 2, *w.shape[2:]),
              (c.detach() if detach else c).reshape(n * 2, *c.shape[2:])) for w, c in layers]
     return stacked_mlp(flat, x, activation).reshape(n, 2, b)
+
+
+def td0_target(params: TensorDictBase, sample: TensorDictBase, next_value: torch.Tensor) -> torch.Tensor:
+    """TorchRL's TD(0) target on an n-step sample, per member: ``r + gamma ** steps_to_next_obs *
+    (1 - terminated) * next_value`` (``[n, B]``), with each member's ``gamma`` from the stacked
+    value-estimator buffer."""
+    n = next_value.shape[0]
+    nxt = sample.get("next")
+    gamma = params.get(("_value_estimator", "gamma")).view(n, 1)
+    steps = sample.get("steps_to_next_obs").reshape(n, -1).to(gamma.dtype)
+    not_terminated = (~nxt.get("terminated").reshape(n, -1).bool()).to(next_value.dtype)
+    return nxt.get("reward").reshape(n, -1) + gamma**steps * not_terminated * next_value
+
+
+def twin_critic_loss(distance, current: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``[n]``: the distance of both critics ``current [n, 2, B]`` to ``target [n, B]``, summed over
+    the critics and averaged over the sample (TorchRL's twin-critic losses with reduction mean)."""
+    return distance(current, target.unsqueeze(1).expand_as(current), reduction="none").sum(1).mean(1)

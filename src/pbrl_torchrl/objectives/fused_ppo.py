@@ -18,11 +18,9 @@ import math
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, LOG_SQRT_2PI, stacked_layers, stacked_mlp
 
 __all__ = ["FusedPPOLoss"]
-
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
 
 class FusedPPOLoss:
@@ -55,14 +53,14 @@ class FusedPPOLoss:
         act = loc.shape[-1]
         if self.learned_std:  # [n, act]
             log_scale = scale_param.unsqueeze(1)
-            entropy = (0.5 + _LOG_SQRT_2PI + scale_param).sum(-1)
+            entropy = (0.5 + LOG_SQRT_2PI + scale_param).sum(-1)
             var = torch.exp(2 * log_scale)
         else:  # the fixed variance [n]
             var = scale_param.view(-1, 1, 1)
             log_scale = 0.5 * torch.log(var)
             entropy = act * 0.5 * (1.0 + torch.log(2 * math.pi * scale_param))
         # torch.distributions.Normal.log_prob, summed over the action dims (IndependentNormal)
-        log_prob = (-((action - loc) ** 2) / (2 * var) - log_scale - _LOG_SQRT_2PI).sum(-1)
+        log_prob = (-((action - loc) ** 2) / (2 * var) - log_scale - LOG_SQRT_2PI).sum(-1)
         prev = minibatch.get("action_log_prob")
         log_weight = (log_prob - prev).unsqueeze(-1)
         advantage = minibatch.get("advantage")

@@ -32,11 +32,19 @@ import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from torchrl.modules.distributions.utils import safetanh_noeps
 
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp, twin_q
+from pbrl_torchrl.objectives.fused_mlp import (
+    ACTIVATIONS,
+    DISTANCES,
+    LOG_SQRT_2PI,
+    stacked_layers,
+    stacked_mlp,
+    td0_target,
+    twin_critic_loss,
+    twin_q,
+)
 
 __all__ = ["FusedSACLoss"]
 
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 _LOG_2 = math.log(2.0)
 
 
@@ -65,7 +73,7 @@ class FusedSACLoss:
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
         scale = log_std.exp()
         u = loc + eps * scale  # Normal.rsample
-        normal_lp = -((u - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI  # Normal.log_prob
+        normal_lp = -((u - loc) ** 2) / (2 * scale**2) - scale.log() - LOG_SQRT_2PI  # Normal.log_prob
         log_det = 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))  # TanhTransform.log_abs_det_jacobian
         return safetanh_noeps(u), (normal_lp - log_det).sum(-1)
 
@@ -76,22 +84,18 @@ class FusedSACLoss:
 
     def __call__(self, sample: TensorDictBase) -> TensorDict:
         obs, action = sample.get("observation"), sample.get("action")
-        nxt = sample.get("next")
         n = obs.shape[0]
         log_alpha = self.params.get("log_alpha")
         alpha = log_alpha.detach().exp().view(n, 1)
         # critics first, as SACLoss.forward: the next-state action comes from the first draw
         with torch.no_grad():
-            next_obs = nxt.get("observation")
+            next_obs = sample.get(("next", "observation"))
             next_action, next_log_prob = self._draw(next_obs, self._eps(action))
             next_q = twin_q(self.target_critics, next_obs, next_action, self.activation)  # [n, 2, B]
             next_value = (next_q - alpha.unsqueeze(1) * next_log_prob.unsqueeze(1)).min(1).values
-            gamma = self.params.get(("_value_estimator", "gamma")).view(n, 1)
-            steps = sample.get("steps_to_next_obs").reshape(n, -1).to(gamma.dtype)
-            not_terminated = (~nxt.get("terminated").reshape(n, -1).bool()).to(next_value.dtype)
-            target = nxt.get("reward").reshape(n, -1) + gamma**steps * not_terminated * next_value
+            target = td0_target(self.params, sample, next_value)
         current = twin_q(self.critics, obs, action, self.activation)
-        loss_qvalue = self.distance(current, target.unsqueeze(1).expand_as(current), reduction="none").sum(1).mean(1)
+        loss_qvalue = twin_critic_loss(self.distance, current, target)
         # actor: the second draw, critics held fixed
         policy_action, log_prob = self._draw(obs, self._eps(action))
         q_policy = twin_q(self.critics, obs, policy_action, self.activation, detach=True).min(1).values

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp, twin_q
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp, td0_target, twin_critic_loss, twin_q
 
 __all__ = ["FusedTD3Loss"]
 
@@ -46,32 +46,25 @@ class FusedTD3Loss:
         self.smoothing = settings.target_policy_smoothing
         self.policy_noise, self.noise_clip = settings.policy_noise, settings.noise_clip
 
-    def _q(self, layers, obs: torch.Tensor, action: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        return twin_q(layers, obs, action, self.activation, detach)
-
     def __call__(self, sample: TensorDictBase) -> TensorDict:
         obs, action = sample.get("observation"), sample.get("action")
-        nxt = sample.get("next")
         n = obs.shape[0]
         # actor: -Q1(s, pi(s)), the critics held fixed
         policy_action = torch.tanh(stacked_mlp(self.actor, obs, self.activation))
-        loss_actor = -self._q(self.critics, obs, policy_action, detach=True)[:, 0].mean(1)
+        loss_actor = -twin_q(self.critics, obs, policy_action, self.activation, detach=True)[:, 0].mean(1)
         # critics: TD(0) on the n-step sample, min over the target critics
         if self.smoothing:  # drawn before the no-grad block, as TD3Loss does (the same RNG draw)
             noise = (torch.randn(action.shape[1:], dtype=action.dtype, device=action.device) * self.policy_noise)
             noise = noise.clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
-            next_obs = nxt.get("observation")
+            next_obs = sample.get(("next", "observation"))
             next_action = torch.tanh(stacked_mlp(self.target_actor, next_obs, self.activation))
             if self.smoothing:
                 next_action = (next_action + noise).clamp(-1.0, 1.0)
-            next_value = self._q(self.target_critics, next_obs, next_action).min(1).values  # [n, B]
-            gamma = self.params.get(("_value_estimator", "gamma")).view(n, 1)
-            steps = sample.get("steps_to_next_obs").reshape(n, -1).to(gamma.dtype)
-            not_terminated = (~nxt.get("terminated").reshape(n, -1).bool()).to(next_value.dtype)
-            target = nxt.get("reward").reshape(n, -1) + gamma**steps * not_terminated * next_value
-        current = self._q(self.critics, obs, action)  # [n, 2, B]
-        loss_qvalue = self.distance(current, target.unsqueeze(1).expand_as(current), reduction="none").sum(1).mean(1)
+            next_value = twin_q(self.target_critics, next_obs, next_action, self.activation).min(1).values  # [n, B]
+            target = td0_target(self.params, sample, next_value)
+        current = twin_q(self.critics, obs, action, self.activation)  # [n, 2, B]
+        loss_qvalue = twin_critic_loss(self.distance, current, target)
         return TensorDict({
             "loss_actor": loss_actor,
             "loss_qvalue": loss_qvalue,

@@ -88,13 +88,8 @@ class PopulationAdam:
             on = active.to(step.device, torch.bool)
             step.add_(on.to(step.dtype))
             step_size = torch.where(on, self.lr.double() / (1 - beta1**step), 0.0)
-            weights: dict = {}  # per (device, dtype), computed once and viewed per parameter
-            for p in params:
-                if (p.device, p.dtype) not in weights:
-                    m = on.to(p.device)
-                    weights[p.device, p.dtype] = (torch.where(m, 1 - beta1, 0.0).to(p.dtype), torch.where(m, beta2, 1.0).to(p.dtype))
-            lerp = [_member_view(weights[p.device, p.dtype][0], p) for p in params]
-            decay = [_member_view(weights[p.device, p.dtype][1], p) for p in params]
+            lerp = _per_member(torch.where(on, 1 - beta1, 0.0), params)
+            decay = _per_member(torch.where(on, beta2, 1.0), params)
             # a member that never stepped has bias 0: keep its denominator finite
             bias2_sqrt = torch.where(on, (1 - beta2**step).sqrt(), 1.0)
         # the same arithmetic as torch.optim.Adam's single-tensor path, with per-member scalars
