@@ -4,6 +4,7 @@
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from pbrl_torchrl.checkpoint import CheckpointManager
@@ -22,9 +23,13 @@ def final_state(run_dir: Path):
     return CheckpointManager(run_dir / "checkpoints").load_latest()[1]
 
 
-def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
-    full = train(load_config(None, OVERRIDES + ["train.total_env_steps=640", f"train.run_dir={tmp_path}", "name=full"]))
-    part = train(load_config(None, OVERRIDES + ["train.total_env_steps=256", f"train.run_dir={tmp_path}", "name=part"]))
+@pytest.mark.parametrize("source", ["training", "evaluation"])
+def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, source):
+    """With fitness from deterministic evaluations too: the evaluations' seeds and the last
+    evaluated returns continue across the resume."""
+    extra = [f"population.fitness.source={source}", "population.fitness.episodes=2"]
+    full = train(load_config(None, OVERRIDES + extra + ["train.total_env_steps=640", f"train.run_dir={tmp_path}", "name=full"]))
+    part = train(load_config(None, OVERRIDES + extra + ["train.total_env_steps=256", f"train.run_dir={tmp_path}", "name=part"]))
     assert part.iterations == 4
     resumed = resume(part.run_dir, ["train.total_env_steps=640"])
     assert resumed.iterations == full.iterations == 10
@@ -47,6 +52,18 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
         compared += 1
     assert compared > 20
     assert torch.equal(a["pbt"]["fitness"]["last_fitness"], b["pbt"]["fitness"]["last_fitness"])
+    evaluated = a["pbt"]["fitness"]["evaluated"]
+    assert torch.equal(evaluated.isnan(), b["pbt"]["fitness"]["evaluated"].isnan())
+    if source == "evaluation":
+        assert torch.equal(evaluated, b["pbt"]["fitness"]["evaluated"]) and torch.isfinite(evaluated).all()
+        # the evaluations ranked: the last evolution's parents were scored by the last evaluation,
+        # and their children inherited that score
+        events = a["pbt"]["lineage"]
+        last = [e for e in events if e["env_steps"] == events[-1]["env_steps"]]
+        for e in last:
+            assert float(evaluated[e["parent"]]) == e["parent_fitness"] == float(evaluated[e["child"]])
+    else:
+        assert evaluated.isnan().all()
     assert torch.isfinite(a["pbt"]["fitness"]["last_fitness"]).all()  # episodes of 24 steps finished
     assert json.dumps(a["pbt"]["lineage"]) == json.dumps(b["pbt"]["lineage"])  # NaN-safe comparison
     assert torch.equal(a["env"]["physics"]["qpos"], b["env"]["physics"]["qpos"])

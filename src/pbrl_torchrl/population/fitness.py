@@ -9,6 +9,15 @@ Three windows (``population.fitness.window``):
   Before the first evolution this is every episode since step 0, dominated by the short early
   episodes: the member that learnt fastest late can rank last.
 
+Two sources (``population.fitness.source``):
+
+- ``training`` (default): the window over the member's *training* episodes, which are played with
+  its exploration noise, so ranking on them selects for less noise (docs/results.md found this in
+  three campaigns);
+- ``evaluation``: at each evolution the recipe plays E deterministic episodes per member
+  (:meth:`close_window` gets their mean returns) and those rank. Between evolutions a member's
+  fitness is its last evaluation; before the first, its training window.
+
 A member with no episode in its window keeps its previous fitness (the paper's code scored it 0,
 which ranks a slow-episode task's best member arbitrarily). Before any episode it is NaN, which
 ranks last. A failed member is -inf until an evolution replaces it. A replaced member inherits its
@@ -23,6 +32,8 @@ import torch
 
 FitnessWindow = Literal["episodes", "env_steps", "evolution"]
 WINDOWS: tuple[str, ...] = ("episodes", "env_steps", "evolution")
+FitnessSource = Literal["training", "evaluation"]
+SOURCES: tuple[str, ...] = ("training", "evaluation")
 
 
 class FitnessTracker:
@@ -32,9 +43,13 @@ class FitnessTracker:
         num_members: population size.
         window: ``episodes``, ``env_steps`` or ``evolution`` (see the module docstring).
         size: K episodes or W per-member env steps (ignored for ``evolution``).
+        source: ``training`` or ``evaluation`` (see the module docstring).
     """
 
-    def __init__(self, num_members: int, window: FitnessWindow = "episodes", size: int = 100) -> None:
+    def __init__(self, num_members: int, window: FitnessWindow = "episodes", size: int = 100,
+                 source: FitnessSource = "training") -> None:
+        if source not in SOURCES:
+            raise ValueError(f"fitness source must be one of {', '.join(map(repr, SOURCES))}; got {source!r}")
         if window not in WINDOWS:
             raise ValueError(f"fitness window must be one of {', '.join(map(repr, WINDOWS))}; got {window!r}")
         if window != "evolution" and not (isinstance(size, int) and size > 0):
@@ -42,6 +57,9 @@ class FitnessTracker:
         self.num_members = num_members
         self.window = window
         self.size = int(size)
+        self.source = source
+        # the last deterministic evaluation's mean return per member (NaN: not evaluated yet)
+        self.evaluated = torch.full((num_members,), float("nan"), dtype=torch.float64)
         self.last_fitness = torch.full((num_members,), float("nan"), dtype=torch.float64)
         self.failed = torch.zeros(num_members, dtype=torch.bool)
         self.env_steps = 0  # per member, as told by observe()
@@ -99,14 +117,27 @@ class FitnessTracker:
         return total / count.clamp_min(1), count > 0
 
     def fitness(self) -> torch.Tensor:
-        """Current fitness per member (window mean, else the previous value; -inf if failed)."""
+        """Current fitness per member: the last evaluation where the source is ``evaluation`` and
+        the member has one, else the window mean, else the previous value; -inf if failed."""
         mean, has = self._window_mean()
         fit = torch.where(has, mean, self.last_fitness)
+        if self.source == "evaluation":
+            fit = torch.where(self.evaluated.isnan(), fit, self.evaluated)
         return torch.where(self.failed, torch.tensor(float("-inf"), dtype=torch.float64), fit)
 
-    def close_window(self) -> torch.Tensor:
+    def close_window(self, evaluated: torch.Tensor | None = None) -> torch.Tensor:
         """At an evolution: returns the fitness that ranks, and remembers it as the fallback value.
-        Only the ``evolution`` window starts empty again; the rolling windows roll on."""
+        ``evaluated``: this evolution's deterministic mean return per member (source
+        ``evaluation``; a NaN entry falls back to the window). Only the ``evolution`` window starts
+        empty again; the rolling windows roll on."""
+        if (evaluated is not None) != (self.source == "evaluation"):
+            raise ValueError(f"fitness source {self.source!r}: close_window needs evaluated returns exactly "
+                             "when the source is 'evaluation'")
+        if evaluated is not None:
+            evaluated = evaluated.detach().reshape(-1).double().cpu()
+            if evaluated.numel() != self.num_members:
+                raise ValueError(f"evaluated returns have {evaluated.numel()} entries, the population has {self.num_members} members")
+            self.evaluated.copy_(evaluated)
         fit = self.fitness()
         self.last_fitness = fit.clone()
         if self.window == "evolution":
@@ -118,6 +149,7 @@ class FitnessTracker:
     def inherit(self, children: torch.Tensor, parents: torch.Tensor) -> None:
         """A replaced member starts from its parent's fitness and window, and is healthy again."""
         self.last_fitness[children] = self.last_fitness[parents]
+        self.evaluated[children] = self.evaluated[parents]
         self.failed[children] = False
         if self.window == "episodes":
             self.recent[children] = self.recent[parents]
@@ -128,7 +160,7 @@ class FitnessTracker:
     def member_state(self) -> dict[str, torch.Tensor]:
         """Member-major views of the per-member window state (``[n, ...]``, sharing memory), for an
         exploit that copies members row by row (across processes: population/distributed.py)."""
-        state = {"last_fitness": self.last_fitness}
+        state = {"last_fitness": self.last_fitness, "evaluated": self.evaluated}
         if self.window == "episodes":
             state["recent"] = self.recent
         else:  # one row per observed batch: every process observed the same batches
@@ -138,18 +170,23 @@ class FitnessTracker:
 
     #: member axis of each tensor of :meth:`state_dict` (None: population-level); re-slicing a
     #: population over a different number of processes uses it
-    STATE_MEMBER_AXES = {"last_fitness": 0, "failed": 0, "recent": 0, "batch_sums": 1, "batch_counts": 1, "batch_steps": None}
+    STATE_MEMBER_AXES = {"last_fitness": 0, "evaluated": 0, "failed": 0, "recent": 0, "batch_sums": 1, "batch_counts": 1, "batch_steps": None}
 
     _STATE = {"episodes": ("recent",), "env_steps": ("batch_steps", "batch_sums", "batch_counts"),
               "evolution": ("batch_steps", "batch_sums", "batch_counts")}
 
     def state_dict(self) -> dict:
-        state = {k: getattr(self, k).clone() for k in ("last_fitness", "failed", *self._STATE[self.window])}
-        return {**state, "window": self.window, "size": self.size, "env_steps": self.env_steps}
+        state = {k: getattr(self, k).clone() for k in ("last_fitness", "evaluated", "failed", *self._STATE[self.window])}
+        return {**state, "window": self.window, "size": self.size, "source": self.source, "env_steps": self.env_steps}
 
     def load_state_dict(self, state: dict) -> None:
         self.last_fitness.copy_(state["last_fitness"])
         self.failed.copy_(state["failed"])
+        if state.get("source", "training") != self.source:
+            raise ValueError(f"checkpoint's fitness source is {state.get('source', 'training')!r}, this run's is "
+                             f"{self.source!r}: resume with the run's own config")
+        if "evaluated" in state:  # absent from checkpoints written before the evaluation source
+            self.evaluated.copy_(state["evaluated"])
         if "window" not in state:  # a checkpoint of 0.1.0: one "since the last evolution" sum
             if self.window == "evolution":
                 self.batch_steps = torch.zeros(1, dtype=torch.long)

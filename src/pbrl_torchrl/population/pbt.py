@@ -43,6 +43,10 @@ class PopulationTrainer(TrainerHookBase):
         fitness_window: ``episodes`` (rolling mean of the last ``fitness_size`` episodes, the
             default), ``env_steps`` (episodes of the last ``fitness_size`` env steps) or
             ``evolution`` (every episode since the last evolution); see :mod:`.fitness`.
+        evaluator: optional ``() -> [n] mean returns`` of this process's members, called at each
+            evolution; given, those deterministic-episode returns rank the members instead of
+            the training window (``population.fitness.source: evaluation``). It must not change
+            the training (the recipe's restores the RNG streams).
     """
 
     def __init__(
@@ -61,6 +65,7 @@ class PopulationTrainer(TrainerHookBase):
         done_key: tuple[str, ...] = ("next", "done"),
         fitness_window: str = "episodes",
         fitness_size: int = 100,
+        evaluator: Callable[[], torch.Tensor] | None = None,
     ) -> None:
         if n_start < 0:
             raise ValueError(f"n_start must be >= 0, got {n_start}")
@@ -79,7 +84,9 @@ class PopulationTrainer(TrainerHookBase):
         self.episode_return_key = episode_return_key
         self.done_key = done_key
         self.generator = torch.Generator().manual_seed(seed)
-        self.fitness = FitnessTracker(members.num_members, fitness_window, fitness_size)
+        self.evaluator = evaluator
+        self.fitness = FitnessTracker(members.num_members, fitness_window, fitness_size,
+                                      source="training" if evaluator is None else "evaluation")
         self.lineage = LineageTable()
         self.env_steps = 0  # per member
         self.iteration = 0
@@ -135,7 +142,8 @@ class PopulationTrainer(TrainerHookBase):
 
     def evolve(self) -> ExploitPlan:
         """Ranks, exploits and explores now (regardless of the schedule)."""
-        fitness = self._ranking_fitness(self.fitness.close_window())
+        evaluated = self.evaluator() if self.evaluator is not None else None
+        fitness = self._ranking_fitness(self.fitness.close_window(evaluated))
         plan = plan_exploit(fitness, self.quantile, self.generator)
         self._check_plan(plan)
         if len(plan) == 0:

@@ -63,6 +63,11 @@ class FitnessConfig:
     # what ranks members: the mean return of their recent episodes (population/fitness.py)
     window: Literal["episodes", "env_steps", "evolution"] = "episodes"  # the last K episodes, the last W env steps, or since the last evolution
     last: int = 100  # K episodes (rl_games' games_to_track, DexPBT's rolling mean) or W env steps per member
+    # training: the window over training episodes (played with exploration noise, so ranking on
+    # them favours less noise); evaluation: at each evolution every member plays `episodes`
+    # deterministic episodes (the same seeds for all, new ones each evolution) and those rank
+    source: Literal["training", "evaluation"] = "training"
+    episodes: int = 4  # deterministic episodes per member per evolution (source: evaluation)
 
 
 @dataclass
@@ -179,6 +184,7 @@ class RunConfig:
                                   f"of train.total_env_steps, got {value!r}")
             setattr(pop, key, max(int(value), 1) if key == "n_evo" else int(value))
         _positive("population.fitness.last", pop.fitness.last)
+        _positive("population.fitness.episodes", pop.fitness.episodes)
         if not 0 < pop.quantile <= 0.5:
             raise ConfigError(f"population.quantile must be in (0, 0.5], got {pop.quantile}")
         if not 0 < pop.perturb_low < pop.perturb_high:

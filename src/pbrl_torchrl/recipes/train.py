@@ -50,6 +50,7 @@ from pbrl_torchrl.recipes.distributed import (
     rank_seed,
     restart_count,
 )
+from pbrl_torchrl.recipes.fitness_evaluation import DeterministicFitness
 from pbrl_torchrl.recipes.hooks import LoopHook, RolloutViewHook, base_env
 from pbrl_torchrl.recipes.memory import check_env_memory, check_population_memory
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
@@ -180,11 +181,17 @@ class _Run:
         self.recording_id: str | None = None
         self.last_checkpoint_iteration: int | None = None
         trainer, extra = (PopulationTrainer, {}) if group is None else (DistributedPopulationTrainer, {"group": group})
+        fitness_cfg = cfg.population.fitness
+        self.fitness_evaluation = DeterministicFitness(
+            self.algo, local, fitness_cfg.episodes, env_seed=cfg.seed if cfg.env.seed is None else cfg.env.seed,
+            evolution=lambda: self.pbt.num_evolutions,
+        ) if fitness_cfg.source == "evaluation" else None
         self.pbt = trainer(
             self.algo, self.algo.space, build_mutation(cfg.population),
             n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
             seed=cfg.seed, enabled=cfg.population.evolve, on_event=self._event,
-            fitness_window=cfg.population.fitness.window, fitness_size=cfg.population.fitness.last, **extra,
+            fitness_window=fitness_cfg.window, fitness_size=fitness_cfg.last, evaluator=self._evaluate_fitness
+            if self.fitness_evaluation is not None else None, **extra,
         )
         self.frames_per_member = k * cfg.horizon
         self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
@@ -210,6 +217,16 @@ class _Run:
             self.recording_id = self.group.broadcast_object(self.recording_id, what="sharing the recording id")
         self.checkpoints = CheckpointManager(run_dir / "checkpoints", keep_last=self.cfg.train.keep_checkpoints)
         return notes
+
+    def _evaluate_fitness(self) -> torch.Tensor:
+        """The evolution's fitness from deterministic episodes, logged as an event (with its cost)."""
+        evaluation = self.fitness_evaluation
+        returns = evaluation()
+        pbt = self.pbt
+        self._event(pbt.iteration, pbt.env_steps, f"fitness evaluation: {evaluation.episodes} deterministic episode(s) per "
+                    f"member in {evaluation.last_seconds:.2f} s, mean returns"
+                    + (f" of members {self.group.lo}-{self.group.hi - 1}" if self.group is not None else "") + " " + ", ".join(f"{float(r):.4g}" for r in returns))
+        return returns
 
     def _event(self, iteration: int, env_steps: int, text: str, level: str = "INFO") -> None:
         if self.logger is not None:  # over ranks: rank 0's (every rank has the same global events)
