@@ -112,3 +112,42 @@ def test_report_of_an_empty_campaign_names_the_problem(tmp_path):
 
     with pytest.raises(PbrlError, match="not a campaign folder"):
         write_report(tmp_path)
+
+
+def test_campaign_runs_each_run_as_torch_distributed_ranks(tmp_path):
+    """`--ranks 2`: every run is one population over 2 gloo ranks (checkpoint slices), evaluated
+    as a whole afterwards; a rank count above a population's size is refused before any run.
+    Its fitness comes from deterministic evaluations, which each rank plays for its own members
+    and all ranks gather before ranking."""
+    import yaml
+
+    path = tmp_path / "protocol.yaml"
+    path.write_text(yaml.safe_dump({
+        "base": str(ROOT / "configs/ppo/pendulum.yaml"),
+        "overrides": [*TINY, "train.total_env_steps=1000", "population.size=2", "population.fitness.source=evaluation",
+                      "population.fitness.episodes=1"],
+        "variants": [{"name": "pbrl", "runs": 1, "overrides": []}],
+    }))
+    out = tmp_path / "campaign"
+    with pytest.raises(ConfigError, match="--ranks 3 > population.size 2 of run pbrl-s0"):
+        run_campaign(path, out, ranks=3)
+    lines = []
+    runs = run_campaign(path, out, episodes=2, ranks=2, say=lines.append)
+    assert [r.status for r in runs] == ["done"], (out / "logs" / "pbrl-s0.log").read_text()[-3000:]
+    assert "1 to train with 1 worker(s), 2 rank(s) each" in lines[0]
+    assert read_index(out)["runs"][0]["ranks"] == 2
+    manifest = json.loads((out / "runs" / "pbrl-s0" / "checkpoints" / "manifest.json").read_text())
+    latest = manifest["entries"][-1]
+    assert latest["world_size"] == 2 and len(latest["slices"]) == 2
+    evaluation = json.loads((out / "runs" / "pbrl-s0" / "evaluation.json").read_text())
+    assert len(evaluation["mean_return"]) == 2 and all(np.isfinite(evaluation["mean_return"]))
+    summary = json.loads((out / "runs" / "pbrl-s0" / "summary.json").read_text())
+    assert summary["evolutions"] >= 3
+    from pbrl_torchrl.deploy.export import load_run
+
+    _, state = load_run(out / "runs" / "pbrl-s0")  # the two slices joined
+    evaluated = state["pbt"]["fitness"]["evaluated"]
+    assert evaluated.shape == (2,) and np.isfinite(evaluated.numpy()).all()
+    last = json.loads((out / "runs" / "pbrl-s0" / "lineage.jsonl").read_text().splitlines()[-1])
+    # the last exploit ranked the gathered evaluations; the child inherited its parent's
+    assert float(evaluated[last["parent"]]) == last["parent_fitness"] == float(evaluated[last["child"]])

@@ -142,7 +142,8 @@ def _campaign(args: argparse.Namespace) -> int:
 
     protocol = resolve_config_path(args.protocol)
     out = Path(args.out) if args.out else Path("campaigns") / Path(protocol).stem
-    runs = run_campaign(protocol, out, workers=args.workers, overrides=args.overrides, episodes=args.episodes, say=_say)
+    runs = run_campaign(protocol, out, workers=args.workers, overrides=args.overrides, episodes=args.episodes,
+                        ranks=args.ranks, say=_say)
     failed = [r.name for r in runs if r.status == "failed"]
     if failed:
         print(f"pbrl campaign: {len(failed)} run(s) failed: {', '.join(failed)}; run the same command again to retry them", file=sys.stderr)
@@ -275,6 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--out", default=None, help="campaign folder (default: campaigns/<protocol name>)")
     cp.add_argument("--workers", type=int, default=1, help="runs trained at once, one process and one torch thread each (default 1)")
     cp.add_argument("--episodes", type=int, default=16, help="deterministic evaluation episodes per member after training (default 16)")
+    cp.add_argument("--ranks", type=int, default=None,
+                    help="torch.distributed ranks per run (dist.nproc; default: each config's, 1): --workers x --ranks processes at once")
     cp.set_defaults(func=_campaign)
     rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable) and lineage plots of a campaign")
     rp.add_argument("campaign", help="campaign folder (holds campaign.json)")

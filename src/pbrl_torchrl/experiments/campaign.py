@@ -7,7 +7,9 @@
     DIR/logs/<run>.log       each worker's output
 
 Each run trains in its own process (``python -m pbrl_torchrl.experiments.campaign CONFIG RUN_DIR``)
-with one torch thread, at most ``workers`` at a time. Run again after an interruption: finished
+with one torch thread, at most ``workers`` at a time. With ``ranks`` R > 1 each run is one
+population over R torch.distributed ranks (``dist.nproc=R``: torchrun's launcher, gloo on CPU,
+docs/distributed.md), so ``workers`` x R processes train at once. Run again after an interruption: finished
 runs (``evaluation.json`` written) are skipped, interrupted ones resume from their newest
 checkpoint, unstarted ones start. After training, a worker evaluates every member of its run
 deterministically (``episodes`` episodes each, the same evaluation seed for every run), which is
@@ -46,15 +48,18 @@ class CampaignRun:
     mutation: str
     seed: int
     status: str = "pending"  # pending, done, failed
+    ranks: int = 1  # torch.distributed ranks the run trains on
 
     def run_dir(self, out: Path) -> Path:
         return out / "runs" / self.name
 
 
-def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[str] | None = None) -> list[CampaignRun]:
+def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[str] | None = None,
+                  ranks: int | None = None) -> list[CampaignRun]:
     """Validates every run's config and writes the campaign folder's protocol copy and configs.
 
-    Refuses a folder that holds a campaign of another protocol (a resume must not mix two)."""
+    ``ranks``: torch.distributed ranks per run (None: each config's ``dist.nproc``). Refuses a
+    folder that holds a campaign of another protocol (a resume must not mix two)."""
     from pbrl_torchrl.atomic import write_text_atomic
     from pbrl_torchrl.recipes.config import dump_config
     from pbrl_torchrl.recipes.protocol import load_protocol
@@ -73,6 +78,10 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
         write_text_atomic(stored, text)
     runs = []
     for variant, cfg in configs:
+        nproc = cfg.dist.nproc if ranks is None else ranks
+        if nproc > cfg.population.size:
+            raise ConfigError(f"--ranks {nproc} > population.size {cfg.population.size} of run {cfg.name} (variant "
+                              f"{variant}): every rank holds at least one member; use --ranks <= the smallest population")
         cfg.train.run_dir = str((out / "runs").absolute())
         cfg.train.progress = False
         path = out / "configs" / f"{cfg.name}.yaml"
@@ -80,7 +89,7 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
             dump_config(cfg, path)
         pop = cfg.population
         runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
-                                pop.mutation, cfg.seed))
+                                pop.mutation, cfg.seed, ranks=nproc))
     return runs
 
 
@@ -105,20 +114,26 @@ def run_campaign(
     workers: int = 1,
     overrides: list[str] | None = None,
     episodes: int = 16,
+    ranks: int | None = None,
     say: Callable[[str], None] = print,
 ) -> list[CampaignRun]:
-    """Trains and evaluates every run not done yet, ``workers`` processes at a time; returns the runs."""
+    """Trains and evaluates every run not done yet, ``workers`` runs at a time, each on ``ranks``
+    torch.distributed ranks (None: as its config's ``dist.nproc`` says); returns the runs."""
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if ranks is not None and ranks < 1:
+        raise ConfigError(f"--ranks must be >= 1, got {ranks}")
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     out = Path(out)
-    runs = plan_campaign(protocol_path, out, overrides)
+    runs = plan_campaign(protocol_path, out, overrides, ranks)
     for run in runs:
         run.status = "done" if (run.run_dir(out) / "evaluation.json").is_file() else "pending"
     _write_index(out, protocol_path, runs)
     todo = [r for r in runs if r.status != "done"]
-    say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s)")
+    per_run = {r.ranks for r in todo}
+    on_ranks = f", {'/'.join(map(str, sorted(per_run)))} rank(s) each" if per_run - {1} else ""
+    say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s){on_ranks}")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     running: dict[str, tuple[subprocess.Popen, CampaignRun, float]] = {}
     try:
@@ -127,7 +142,7 @@ def run_campaign(
                 run = todo.pop(0)
                 log = open(out / "logs" / f"{run.name}.log", "a")
                 cmd = [sys.executable, "-m", "pbrl_torchrl.experiments.campaign", str(out / "configs" / f"{run.name}.yaml"),
-                       str(run.run_dir(out)), str(episodes)]
+                       str(run.run_dir(out)), str(episodes), str(run.ranks)]
                 running[run.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), run, time.time())
                 log.close()
                 say(f"  started {run.name} ({run.variant}, {run.task}, |P|={run.population}, seed {run.seed})")
@@ -166,12 +181,28 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int = EVALUATION_SEED) -> d
     return result
 
 
-def _worker(config_path: str, run_dir: str, episodes: int) -> int:
-    """One campaign run in this process: train (or resume, or skip if complete), then evaluate."""
+def _worker(config_path: str, run_dir: str, episodes: int, ranks: int = 1) -> int:
+    """One campaign run in this process: train (or resume, or skip if complete), then evaluate.
+    With ``ranks`` > 1 the training runs on that many local torch.distributed ranks (this process
+    is their torchrun launcher) and the evaluation here reads their checkpoint slices."""
     from pbrl_torchrl.recipes.config import load_config
     from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume, train
 
     folder = Path(run_dir)
+    if ranks > 1:
+        from pbrl_torchrl.recipes.distributed import launch_local
+
+        cfg = load_config(config_path)
+        if (folder / "config.yaml").is_file():
+            args = ["--resume", str(folder), f"dist.nproc={ranks}"]
+        else:
+            if folder.exists():
+                shutil.rmtree(folder)
+            args = [config_path, f"dist.nproc={ranks}"]
+        # the ranks write <train.run_dir>/<name>, which is this run's folder (plan_campaign set both)
+        launch_local(ranks, cfg.dist.max_restarts, args)
+        evaluate_run(folder, episodes)
+        return 0
     if (folder / "config.yaml").is_file():
         try:
             print(resume(folder).describe(), flush=True)
@@ -186,4 +217,4 @@ def _worker(config_path: str, run_dir: str, episodes: int) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_worker(sys.argv[1], sys.argv[2], int(sys.argv[3])))
+    sys.exit(_worker(sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) > 4 else 1))

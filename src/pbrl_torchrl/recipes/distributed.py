@@ -96,6 +96,9 @@ def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
     """The recipe one rank builds: its ``n_r`` members, its device, its seed (see RANK_SEED_STRIDE)."""
     data = config_to_dict(cfg)
     data["population"]["size"] = group.num_local
+    # the rank's own share is one process: the whole run's dist.nproc may exceed its member count
+    # (dist.nproc=2 with population.size=2 leaves one member per rank)
+    data["dist"]["nproc"] = 1
     data["seed"] = rank_seed(cfg, group)
     # each rank's envs get their own streams (seed + j for env j would overlap another rank's)
     env_seed = cfg.seed if cfg.env.seed is None else cfg.env.seed
