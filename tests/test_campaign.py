@@ -151,3 +151,19 @@ def test_campaign_runs_each_run_as_torch_distributed_ranks(tmp_path):
     last = json.loads((out / "runs" / "pbrl-s0" / "lineage.jsonl").read_text().splitlines()[-1])
     # the last exploit ranked the gathered evaluations; the child inherited its parent's
     assert float(evaluated[last["parent"]]) == last["parent_fitness"] == float(evaluated[last["child"]])
+
+
+def test_mutation_schemes_are_compared_at_one_size_and_fitness_source():
+    from pbrl_torchrl.experiments.report import VariantData, scheme_comparisons
+
+    def v(name, size, mutation, fitness="training", evolve=True):
+        return VariantData("halfcheetah", name, "ppo", size, evolve, mutation, fitness)
+
+    group = [v("base", 8, "perturb", evolve=False), v("p8", 8, "perturb"), v("p8_res", 8, "resample"),
+             v("p8_dex", 8, "dexpbt"), v("p8_eval", 8, "perturb", "evaluation"), v("p4", 4, "perturb"),
+             v("p8_eval_res", 8, "resample", "evaluation")]
+    found = {key: {m: [x.name for x in vs] for m, vs in schemes.items()} for key, schemes in scheme_comparisons(group).items()}
+    assert found == {
+        (8, "evaluation"): {"perturb": ["p8_eval"], "resample": ["p8_eval_res"]},
+        (8, "training"): {"dexpbt": ["p8_dex"], "perturb": ["p8"], "resample": ["p8_res"]},
+    }  # |P| = 4 has one scheme only; the baseline never enters

@@ -10,7 +10,7 @@ from pbrl_torchrl.population import FitnessTracker
 from pbrl_torchrl.recipes.algorithms import build_algorithm
 from pbrl_torchrl.recipes.builders import env_kwargs
 from pbrl_torchrl.recipes.config import ConfigError, load_config
-from pbrl_torchrl.recipes.fitness_evaluation import DeterministicFitness, fitness_seed
+from pbrl_torchrl.recipes.evaluation import DeterministicFitness, fitness_seed
 from pbrl_torchrl.recipes.rng import rng_state
 
 

@@ -19,6 +19,7 @@ import torch
 
 from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.modules.member_policy import ExportedPolicy, member_module  # noqa: F401  (the export API)
+from pbrl_torchrl.recipes.evaluation import episode_step_limit, evaluate_members  # noqa: F401  (the export API)
 
 def load_run(run_dir: str | Path) -> tuple[dict, dict]:
     """``(config dict, checkpoint state)`` of a run's newest verified checkpoint."""
@@ -57,44 +58,6 @@ def population_from_state(config: dict, state: dict | None):
     return cfg, algo
 
 
-@torch.no_grad()
-def evaluate_members(
-    algo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None
-) -> tuple[torch.Tensor | None, torch.Tensor]:
-    """``(success rate or None, mean episode return)`` per member: one deterministic episode in
-    each of ``episodes_per_member`` envs seeded by ``seed``. The success rate is None where the
-    task declares no success key (gymnasium, dm_control, the locomotion tasks)."""
-    from pbrl_torchrl.envs import make_env
-    from pbrl_torchrl.envs.registry import task_info
-    from pbrl_torchrl.recipes.builders import env_kwargs as task_kwargs
-
-    name = cfg.env.name
-    n = algo.num_members
-    env = make_env(name, num_envs=n * episodes_per_member, seed=seed, **dict(task_kwargs(cfg), **(env_kwargs or {})))
-    policy = algo.policy(deterministic=True)
-    td = env.reset()
-    key = task_info(name).get("success_key")
-    score = torch.zeros(n * episodes_per_member)
-    ret = torch.zeros(n * episodes_per_member)
-    ended = torch.zeros(n * episodes_per_member, dtype=torch.bool)
-    for _ in range(episode_step_limit(env, name)):
-        td = policy(td)
-        out, td = env.step_and_maybe_reset(td)
-        nxt = out["next"]
-        done = nxt["done"].flatten() & ~ended
-        if key is not None:
-            score = torch.where(done, nxt.get(key).flatten().float(), score)
-        episode_return = nxt.get("episode_reward", None)  # every shipped env tracks it; a plugin env may not
-        if episode_return is not None:
-            ret = torch.where(done, episode_return.flatten().float(), ret)
-        ended |= done
-        if bool(ended.all()):
-            break
-    env.close()
-    rates = (score > 0).float().reshape(n, -1).mean(1) if key is not None else None
-    return rates, ret.reshape(n, -1).mean(1)
-
-
 def rank_members(rates: torch.Tensor | None, returns: torch.Tensor) -> list[int]:
     """Members from worst to best: by success rate where the task has one (ties by mean return),
     else by mean return: what ``--member best|worst`` picks."""
@@ -102,20 +65,6 @@ def rank_members(rates: torch.Tensor | None, returns: torch.Tensor) -> list[int]
         return (float(rates[i]) if rates is not None else 0.0, float(returns[i]))
 
     return sorted(range(len(returns)), key=key)
-
-
-def episode_step_limit(env, name: str, default: int = 100_000) -> int:
-    """Steps after which every episode of ``env`` has ended: the engine's time limit, the
-    gymnasium spec's ``max_episode_steps``, else ``default`` (loops stop once all episodes end)."""
-    base = getattr(env, "base_env", env)
-    limit = getattr(base, "max_episode_steps", None)
-    if isinstance(limit, int):
-        return limit
-    if name.startswith("gym:"):
-        import gymnasium as gym
-
-        return gym.spec(name[4:]).max_episode_steps or default
-    return default
 
 
 def export_member(module: ExportedPolicy, path: str | Path, meta: dict) -> Path:

@@ -49,6 +49,7 @@ class CampaignRun:
     seed: int
     status: str = "pending"  # pending, done, failed
     ranks: int = 1  # torch.distributed ranks the run trains on
+    fitness: str = "training"  # population.fitness.source: what ranked its members
 
     def run_dir(self, out: Path) -> Path:
         return out / "runs" / self.name
@@ -89,7 +90,7 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
             dump_config(cfg, path)
         pop = cfg.population
         runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
-                                pop.mutation, cfg.seed, ranks=nproc))
+                                pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source))
     return runs
 
 

@@ -75,6 +75,7 @@ class VariantData:
     population: int
     evolve: bool
     mutation: str
+    fitness: str = "training"  # population.fitness.source of its runs
     runs: list[RunRecord] = field(default_factory=list)
 
     @property
@@ -108,7 +109,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
         folder = out / "runs" / info["name"]
         key = (info["task"], info["variant"])
         v = variants.setdefault(key, VariantData(info["task"], info["variant"], info["algorithm"], info["population"],
-                                                 info["evolve"], info["mutation"]))
+                                                 info["evolve"], info["mutation"], info.get("fitness", "training")))
         if not (folder / "evaluation.json").is_file():
             notes.append(f"{info['name']}: not finished (status {info.get('status')}), left out")
             continue
@@ -255,6 +256,20 @@ def _interval(est: tuple[float, float, float], score_name: str) -> str:
     return f"{_fmt(est[0], score_name)} [{_fmt(est[1], score_name)}, {_fmt(est[2], score_name)}]"
 
 
+def scheme_comparisons(group: list[VariantData]) -> dict[tuple[int, str], dict[str, list[VariantData]]]:
+    """The PBRL variants of one task, by (population size, fitness source), then by mutation scheme:
+    only where two or more schemes meet. Schemes are compared at one size and one fitness source at
+    a time: pooling |P| = 4 with 8 (or two fitness sources) under one scheme would mix their effect
+    into the scheme's."""
+    out: dict[tuple[int, str], dict[str, list[VariantData]]] = {}
+    for key in sorted({(v.population, v.fitness) for v in group if v.evolve}):
+        alike = [v for v in group if v.evolve and (v.population, v.fitness) == key]
+        schemes = {m: [v for v in alike if v.mutation == m] for m in sorted({v.mutation for v in alike})}
+        if len(schemes) >= 2:
+            out[key] = schemes
+    return out
+
+
 def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
     """Writes ``out/report.md`` (plus PNGs and ``report.rrd``); returns its path."""
     out = Path(out)
@@ -287,8 +302,8 @@ def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
             probs[b.name] = improvement_probabilities(same, b.name, reps=reps, seed=seed)
         head = " | ".join(f"P(> {b.name}) [95% CI]" for b in bases)
         lines += [f"## {task} (score: final {score_name})", "",
-                  f"| variant | algorithm | \\|P\\| x runs | mutation | mean [95% CI] | IQM [95% CI] | best agent [95% CI] | {head} | evolutions per run |",
-                  "|---|---|---|---|---|---|---|" + "---|" * len(bases) + "---|"]
+                  f"| variant | algorithm | \\|P\\| x runs | mutation | fitness | mean [95% CI] | IQM [95% CI] | best agent [95% CI] | {head} | evolutions per run |",
+                  "|---|---|---|---|---|---|---|---|" + "---|" * len(bases) + "---|"]
         for v in group:
             e = estimates[v.name]
             cells = []
@@ -297,18 +312,14 @@ def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
                 cells.append("-" if v is b else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]" if p is not None else "n/a")
             evos = sorted({r.summary.get("evolutions", 0) for r in v.runs})
             lines.append(f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {v.mutation if v.evolve else '-'} | "
+                         f"{v.fitness if v.evolve else '-'} | "
                          f"{_interval(e['mean'], score_name)} | {_interval(e['iqm'], score_name)} | {_interval(e['best'], score_name)} | "
                          f"{' | '.join(cells)} | {', '.join(map(str, evos))} |")
-        # schemes are compared at one population size at a time: pooling |P| = 4 and 8 under one
-        # scheme would mix the effect of the size into the scheme's
-        for size in sorted({v.population for v in group if v.evolve}):
-            schemes = {v.mutation for v in group if v.evolve and v.population == size}
-            if len(schemes) < 2:
-                continue
-            lines += ["", f"Mutation schemes on {task} at |P| = {size} (the variants of a scheme pooled):", "",
+        for (size, source), schemes in scheme_comparisons(group).items():
+            where = f"|P| = {size}" + (f", fitness from {source} episodes" if source != "training" else "")
+            lines += ["", f"Mutation schemes on {task} at {where} (the variants of a scheme pooled):", "",
                       "| mutation | variants | agents | mean [95% CI] | IQM [95% CI] | best agent [95% CI] |", "|---|---|---|---|---|---|"]
-            for scheme in sorted(schemes):
-                members = [v for v in group if v.evolve and v.mutation == scheme and v.population == size]
+            for scheme, members in schemes.items():
                 pooled = np.concatenate([v.scores for v in members])
                 est = aggregate_estimates({scheme: pooled}, reps=reps, seed=seed)[scheme]
                 lines.append(f"| {scheme} | {', '.join(v.name for v in members)} | {pooled.size} | {_interval(est['mean'], score_name)} | "

@@ -50,7 +50,7 @@ from pbrl_torchrl.recipes.distributed import (
     rank_seed,
     restart_count,
 )
-from pbrl_torchrl.recipes.fitness_evaluation import DeterministicFitness
+from pbrl_torchrl.recipes.evaluation import DeterministicFitness
 from pbrl_torchrl.recipes.hooks import LoopHook, RolloutViewHook, base_env
 from pbrl_torchrl.recipes.memory import check_env_memory, check_population_memory
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
