@@ -97,6 +97,18 @@ class VariantData:
         return f"{self.name} ({algo}, |P|={self.population} x {len(self.runs)}{'' if self.evolve else ', no PBT'}, {agents} agents)"
 
 
+def _fitness_source(folder: Path, info: dict) -> str:
+    """What ranked the run's members: its config.yaml says (an index written before the field
+    existed does not), else the index, else the default."""
+    import yaml
+
+    config = folder / "config.yaml"
+    if config.is_file():
+        data = yaml.safe_load(config.read_text()) or {}
+        return str(((data.get("population") or {}).get("fitness") or {}).get("source", "training"))
+    return info.get("fitness", "training")
+
+
 def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
     """The index, the variants with their finished runs (task order kept), and notes on runs left out."""
     from pbrl_torchrl.experiments.campaign import read_index
@@ -109,7 +121,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
         folder = out / "runs" / info["name"]
         key = (info["task"], info["variant"])
         v = variants.setdefault(key, VariantData(info["task"], info["variant"], info["algorithm"], info["population"],
-                                                 info["evolve"], info["mutation"], info.get("fitness", "training")))
+                                                 info["evolve"], info["mutation"], _fitness_source(folder, info)))
         if not (folder / "evaluation.json").is_file():
             notes.append(f"{info['name']}: not finished (status {info.get('status')}), left out")
             continue
