@@ -167,3 +167,24 @@ def test_mutation_schemes_are_compared_at_one_size_and_fitness_source():
         (8, "evaluation"): {"perturb": ["p8_eval"], "resample": ["p8_eval_res"]},
         (8, "training"): {"dexpbt": ["p8_dex"], "perturb": ["p8"], "resample": ["p8_res"]},
     }  # |P| = 4 has one scheme only; the baseline never enters
+
+
+def test_a_campaign_stopped_with_sigterm_stops_its_workers(tmp_path):
+    """`kill PID` (or a scheduler's stop) of `pbrl campaign` must not leave its workers training on,
+    orphaned and holding their runs' locks."""
+    proto, out = protocol(tmp_path, 60_000), tmp_path / "campaign"
+    proc = subprocess.Popen([sys.executable, "-m", "pbrl_torchrl.cli", "campaign", str(proto), "--out", str(out),
+                             "--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    config = out / "runs" / "baseline-s0" / "config.yaml"  # written once the worker is training
+    deadline = time.time() + 120
+    while time.time() < deadline and not config.is_file():
+        time.sleep(0.2)
+    assert config.is_file(), "the worker never started its run"
+    workers = subprocess.run(["pgrep", "-f", f"experiments.campaign {out}"], capture_output=True, text=True).stdout.split()
+    assert len(workers) == 1
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    deadline = time.time() + 30
+    while time.time() < deadline and Path(f"/proc/{workers[0]}").exists():
+        time.sleep(0.2)
+    assert not Path(f"/proc/{workers[0]}").exists(), "the worker outlived its campaign"

@@ -21,8 +21,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -137,6 +139,7 @@ def run_campaign(
     say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s){on_ranks}")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     running: dict[str, tuple[subprocess.Popen, CampaignRun, float]] = {}
+    previous_handler = _stop_on_sigterm()
     try:
         while todo or running:
             while todo and len(running) < workers:
@@ -161,7 +164,25 @@ def run_campaign(
             proc.terminate()
         for proc, _, _ in running.values():
             proc.wait()
+        if previous_handler is not None:
+            signal.signal(signal.SIGTERM, previous_handler)
     return runs
+
+
+def _stop_on_sigterm():
+    """Makes SIGTERM (``kill``, a job scheduler's stop) end the campaign as Ctrl-C does, through the
+    ``finally`` that stops its workers. Python's default would exit at once and leave the workers
+    training on, orphaned, holding their runs' locks. Returns the previous handler (None off the
+    main thread, where signals cannot be handled)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, stop)
+    return previous
 
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int = EVALUATION_SEED) -> dict:
