@@ -20,6 +20,7 @@ The RNG streams are restored afterwards: an evaluation changes nothing in the tr
 
 from __future__ import annotations
 
+import time
 from typing import Any, Callable
 
 import torch
@@ -111,8 +112,6 @@ class DeterministicFitness:
         self.last_seconds = 0.0
 
     def __call__(self) -> torch.Tensor:
-        import time
-
         start = time.perf_counter()
         saved = rng_state()
         try:
