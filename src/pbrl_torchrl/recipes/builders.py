@@ -32,7 +32,7 @@ def build_env(cfg: RunConfig) -> EnvBase:
     if cfg.env.physics != "mjbatch":  # the training envs only; evaluation envs run the CPU engine on the same model
         kwargs["backend"] = cfg.env.physics
     try:
-        env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.seed if cfg.env.seed is None else cfg.env.seed, **kwargs)
+        env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.env_seed, **kwargs)
     except (TypeError, ValueError) as err:  # the env refused its name's action space or a kwarg
         given = f" with env.kwargs {cfg.env.kwargs}" if cfg.env.kwargs else ""
         raise ConfigError(f"env.name {cfg.env.name!r}{given}: {err}") from None

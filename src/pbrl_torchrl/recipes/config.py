@@ -146,6 +146,11 @@ class RunConfig:
     # in YAML they sit at the top level like ``ppo:``
     plugin_sections: dict = field(default_factory=dict)
 
+    @property
+    def env_seed(self) -> int:
+        """The seed of the run's envs: ``env.seed``, else the run's ``seed``."""
+        return self.seed if self.env.seed is None else self.env.seed
+
     def validate(self) -> "RunConfig":
         """Checks across keys that the sections cannot make alone; raises :class:`ConfigError`.
 

@@ -101,8 +101,7 @@ def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
     data["dist"]["nproc"] = 1
     data["seed"] = rank_seed(cfg, group)
     # each rank's envs get their own streams (seed + j for env j would overlap another rank's)
-    env_seed = cfg.seed if cfg.env.seed is None else cfg.env.seed
-    data["env"]["seed"] = (env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1)
+    data["env"]["seed"] = (cfg.env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1)
     data["env"]["device"] = rank_device(cfg, int(os.environ.get("LOCAL_RANK", "0")))
     local_ranks = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
     if local_ranks > 1 and not cfg.env.name.startswith(("gym:", "dmc:")) and "nthread" not in cfg.env.kwargs:

@@ -183,7 +183,7 @@ class _Run:
         trainer, extra = (PopulationTrainer, {}) if group is None else (DistributedPopulationTrainer, {"group": group})
         fitness_cfg = cfg.population.fitness
         self.fitness_evaluation = DeterministicFitness(
-            self.algo, local, fitness_cfg.episodes, env_seed=cfg.seed if cfg.env.seed is None else cfg.env.seed,
+            self.algo, local, fitness_cfg.episodes, env_seed=cfg.env_seed,
             evolution=lambda: self.pbt.num_evolutions,
         ) if fitness_cfg.source == "evaluation" else None
         self.pbt = trainer(
@@ -223,9 +223,10 @@ class _Run:
         evaluation = self.fitness_evaluation
         returns = evaluation()
         pbt = self.pbt
+        whose = f" of members {self.group.lo}-{self.group.hi - 1}" if self.group is not None else ""
+        scores = ", ".join(f"{float(r):.4g}" for r in returns)
         self._event(pbt.iteration, pbt.env_steps, f"fitness evaluation: {evaluation.episodes} deterministic episode(s) per "
-                    f"member in {evaluation.last_seconds:.2f} s, mean returns"
-                    + (f" of members {self.group.lo}-{self.group.hi - 1}" if self.group is not None else "") + " " + ", ".join(f"{float(r):.4g}" for r in returns))
+                    f"member in {evaluation.last_seconds:.2f} s, mean returns{whose} {scores}")
         return returns
 
     def _event(self, iteration: int, env_steps: int, text: str, level: str = "INFO") -> None:
