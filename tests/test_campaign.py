@@ -131,6 +131,7 @@ def test_campaign_runs_each_run_as_torch_distributed_ranks(tmp_path):
     out = tmp_path / "campaign"
     with pytest.raises(ConfigError, match="--ranks 3 > population.size 2 of run pbrl-s0"):
         run_campaign(path, out, ranks=3)
+    assert not out.exists()  # refused before the campaign folder is made
     lines = []
     runs = run_campaign(path, out, episodes=2, ranks=2, say=lines.append)
     assert [r.status for r in runs] == ["done"], (out / "logs" / "pbrl-s0.log").read_text()[-3000:]

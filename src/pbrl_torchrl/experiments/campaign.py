@@ -69,6 +69,11 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
 
     out = Path(out)
     configs = load_protocol(protocol_path).configs(overrides)  # every typo fails here, before run 1
+    nprocs = [cfg.dist.nproc if ranks is None else ranks for _, cfg in configs]
+    for (variant, cfg), nproc in zip(configs, nprocs):  # before the folder is made
+        if nproc > cfg.population.size:
+            raise ConfigError(f"--ranks {nproc} > population.size {cfg.population.size} of run {cfg.name} (variant "
+                              f"{variant}): every rank holds at least one member; use --ranks <= the smallest population")
     text = Path(protocol_path).read_text()
     stored = out / "protocol.yaml"
     if stored.is_file() and stored.read_text() != text:
@@ -80,11 +85,7 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
     if not stored.is_file():
         write_text_atomic(stored, text)
     runs = []
-    for variant, cfg in configs:
-        nproc = cfg.dist.nproc if ranks is None else ranks
-        if nproc > cfg.population.size:
-            raise ConfigError(f"--ranks {nproc} > population.size {cfg.population.size} of run {cfg.name} (variant "
-                              f"{variant}): every rank holds at least one member; use --ranks <= the smallest population")
+    for (variant, cfg), nproc in zip(configs, nprocs):
         cfg.train.run_dir = str((out / "runs").absolute())
         cfg.train.progress = False
         path = out / "configs" / f"{cfg.name}.yaml"
