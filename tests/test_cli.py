@@ -33,7 +33,9 @@ def test_train_then_plot(tmp_path, capsys):
         assert metric in set(members.metric), metric
     events = read_events(run / "run.rrd")
     lineage = [json.loads(line) for line in (run / "lineage.jsonl").read_text().splitlines()]
-    assert len(events) == len(lineage) == 3  # one replaced member per evolution at n = 4
+    # each evolution logs its fitness evaluation (the default source) and its one exploit at n = 4
+    evaluations = events[events.text.str.startswith("fitness evaluation")]
+    assert len(lineage) == len(evaluations) == 3 and len(events) == 6
     # the logged hyperparameter of a replaced member changes right at its evolution
     first = lineage[0]
     hp = members[(members.metric == "hp/kl_threshold") & (members.member == first["child"])].set_index("iteration").value

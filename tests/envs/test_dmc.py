@@ -13,11 +13,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from dm_control import suite
 
+import pbrl_torchrl.envs.dmc  # noqa: F401  (first: it chooses dm_control's headless GL backend)
+from dm_control import suite  # noqa: E402
 from pbrl_torchrl.envs import check_env_name, make_env
 
 SEED = 7
+
+
+def test_dm_control_is_imported_headless_without_a_warning():
+    """Where no display exists and MUJOCO_GL is unset, dm_control loads with rendering off: no GLFW
+    warning that a headless user cannot act on (a subprocess, so that the import is a first one)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
+    code = "from pbrl_torchrl.envs import make_env; make_env('dmc:cartpole-balance', num_envs=1, seed=0).reset(); import os; print(os.environ['MUJOCO_GL'])"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "disable" and "GLFW" not in result.stderr and "DISPLAY" not in result.stderr, result.stderr
 CASES = [  # (task, envs, steps, task kwargs, episode length)
     # past dm_control's own 1000-step time limit: 6-8 s on the shared 2-core machine, hence slow (CI runs it)
     pytest.param("cheetah-run", 1, 1010, {}, 1000, id="cheetah-run", marks=pytest.mark.slow),

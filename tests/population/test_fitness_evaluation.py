@@ -122,3 +122,34 @@ def test_each_evolution_draws_new_episode_seeds_and_every_rank_the_same():
     assert torch.equal(a, b) and not torch.equal(a, c)
     rates, returns = evaluate_members(algo, cfg, 2, seed=fitness_seed(0, 0))
     assert rates is None and torch.allclose(returns.double(), a)
+
+
+@pytest.mark.parametrize("physics", ["mjbatch", "warp"])
+def test_the_evaluation_envs_are_built_on_the_training_device_and_physics(physics, monkeypatch):
+    """A GPU run's evaluation steps its own device and physics, not a fresh CPU engine: the
+    evaluation's env gets the training envs' device and backend (checked here on the CPU; with
+    ``warp`` the spy stops before MuJoCo Warp would be needed)."""
+    import pbrl_torchrl.envs
+
+    cfg, algo = small_population()
+    cfg.env.physics = physics
+    real, calls = pbrl_torchrl.envs.make_env, []
+
+    class Stop(Exception):
+        pass
+
+    def spy(name, **kwargs):
+        calls.append(kwargs)
+        if physics == "warp":
+            raise Stop
+        return real(name, **kwargs)
+
+    monkeypatch.setattr(pbrl_torchrl.envs, "make_env", spy)
+    try:
+        rates, returns = evaluate_members(algo, cfg, 2, seed=3)
+    except Stop:
+        rates, returns = None, None
+    assert calls[0]["device"] == cfg.env.device and calls[0]["num_envs"] == 3 * 2 and calls[0]["seed"] == 3
+    assert calls[0].get("backend", "mjbatch") == physics
+    if physics == "mjbatch":
+        assert returns.device.type == "cpu" and returns.dtype == torch.float64 and returns.shape == (3,)

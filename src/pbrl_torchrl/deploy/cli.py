@@ -55,17 +55,24 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-deployment", action="store_true", help="evaluate in the training variant instead")
     p.add_argument("--view", metavar="DIR", default=None, help="also save one rollout per policy as DIR/<policy>.rrd (Rerun)")
     a = p.parse_args(argv)
-    from pbrl_torchrl.deploy.evaluate import evaluate_policy, format_table
+    from pbrl_torchrl.deploy.evaluate import deployment_variant, evaluate_policy, format_table, table_row
     from pbrl_torchrl.deploy.export import load_exported
+    from pbrl_torchrl.envs import is_engine_task
 
     torch.set_num_threads(1)
     rows = []
     for path in a.policies:
         policy, meta = load_exported(path)
-        score = evaluate_policy(policy, meta["env"], a.trials, a.seed, deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
-        ok = int((score > 0).sum())
-        rows.append({"algorithm": meta.get("algorithm", "?"), "agent": meta.get("agent", path), "successes": ok, "trials": a.trials})
-        if a.view:
+        env_name = meta["env"]
+        results = evaluate_policy(policy, env_name, a.trials, a.seed, deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
+        variant = "deployment variant" if deployment_variant(env_name) and not a.no_deployment else "training variant"
+        measure = "success rate" if results.success is not None else "mean episode return (the task has no success key)"
+        print(f"{path}: {env_name}, {variant}, {a.trials} trials: {measure}")
+        rows.append(table_row(meta.get("algorithm", "?"), meta.get("agent", path), results))
+        if a.view and not is_engine_task(env_name):
+            print(f"pbrl evaluate: warning: --view draws the registered (batched-engine) tasks only; {env_name} has no "
+                  "rollout view", file=sys.stderr)
+        elif a.view:
             from pathlib import Path
 
             from pbrl_torchrl.deploy.view import log_policy_rollout

@@ -23,11 +23,24 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+import os
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # torchrl is imported where envs are built: checking a dmc name imports no torch
     from torchrl.envs import EnvBase, Transform
+
+
+def _choose_headless_gl() -> None:
+    """dm_control picks an OpenGL backend when it is first imported; its default, GLFW, warns
+    ("The DISPLAY environment variable is missing") wherever no display exists. Nothing in this
+    package renders (rollouts are drawn into Rerun from the geometry), so where the user chose no
+    backend (``MUJOCO_GL``) and there is no display, rendering is turned off before the import."""
+    if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ["MUJOCO_GL"] = "disable"
+
+
+_choose_headless_gl()
 
 # dm_control's lqr tasks declare their actions bounded by +-1e10, i.e. unbounded: a policy acting in
 # [-1, 1] cannot be mapped onto that range, so such tasks are refused.

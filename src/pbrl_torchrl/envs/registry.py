@@ -17,6 +17,13 @@ if TYPE_CHECKING:  # torchrl is imported by the factories, not here: checking a 
     from torchrl.envs import EnvBase
 
 
+def is_engine_task(name: str) -> bool:
+    """Whether ``name`` is a registered task (the batched engine's, or a plugin's) rather than a
+    ``gym:`` or ``dmc:`` env: registered tasks act in [-1, 1] themselves, may run on MuJoCo Warp,
+    declare their success key and deployment variant, and are drawn in rollout views."""
+    return not name.startswith(("gym:", "dmc:"))
+
+
 class EnvFactory(Protocol):
     def __call__(self, *, num_envs: int, device: str = "cpu", seed: int | None = None, **kwargs) -> EnvBase: ...
 
@@ -38,9 +45,7 @@ def register_env(name: str, *, success_key: tuple[str, ...] | None = None,
 def task_info(name: str) -> dict:
     """What the task ``name`` declared when it registered (``success_key``, ``deployment``);
     empty for the ``gym:`` and ``dmc:`` families."""
-    if name.startswith(("gym:", "dmc:")):
-        return {}
-    return dict(TASKS.get(name).meta)
+    return dict(TASKS.get(name).meta) if is_engine_task(name) else {}
 
 
 def registered_envs() -> list[str]:

@@ -11,12 +11,13 @@ Three windows (``population.fitness.window``):
 
 Two sources (``population.fitness.source``):
 
-- ``training`` (default): the window over the member's *training* episodes, which are played with
-  its exploration noise, so ranking on them selects for less noise (docs/results.md found this in
-  three campaigns);
-- ``evaluation``: at each evolution the recipe plays E deterministic episodes per member
-  (:meth:`close_window` gets their mean returns) and those rank. Between evolutions a member's
-  fitness is its last evaluation; before the first, its training window.
+- ``evaluation`` (the recipes' default): at each evolution the recipe plays E deterministic
+  episodes per member (:meth:`close_window` gets their mean returns) and those rank. Between
+  evolutions a member's fitness is its last evaluation; before the first, its training window.
+- ``training`` (the paper's choice, and this class's default: a :class:`PopulationTrainer` given no
+  evaluator has nothing else): the window over the member's *training* episodes, which are played
+  with its exploration noise, so ranking on them selects for less noise (docs/results.md found
+  this in three campaigns).
 
 A member with no episode in its window keeps its previous fitness (the paper's code scored it 0,
 which ranks a slow-episode task's best member arbitrarily). Before any episode it is NaN, which

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
-from pbrl_torchrl.envs import make_env
+from pbrl_torchrl.envs import is_engine_task, make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, ppo_hyperparameter_space
 from pbrl_torchrl.population import HyperparameterSpace, Mutation
 from pbrl_torchrl.population.hyperparameters import Hyperparameter
@@ -18,21 +18,29 @@ def env_kwargs(cfg: RunConfig) -> dict:
     """``make_env`` options of the run's task: the config's ``env.kwargs``, with batched-engine
     tasks acting in [-1, 1] (``action_mode="unit"``) as the policies do."""
     kwargs = dict(cfg.env.kwargs)
-    if not cfg.env.name.startswith(("gym:", "dmc:")):  # those two scale actions with TorchRL's ActionScaling
+    if is_engine_task(cfg.env.name):  # gym: and dmc: envs scale actions with TorchRL's ActionScaling
         kwargs.setdefault("action_mode", "unit")
     if cfg.env.physics == "warp":  # evaluation envs (rollout view, export) simulate the training physics on the CPU engine
         kwargs.setdefault("warp_model", True)
     return kwargs
 
 
+def training_env_kwargs(cfg: RunConfig) -> dict:
+    """``make_env`` options that simulate the task as the run trains it: :func:`env_kwargs` on the
+    training device (``env.device``) and physics backend (``env.physics``). The training envs and the
+    fitness evaluation's envs use them, so a GPU run evaluates on its GPU; the rollout view and
+    ``pbrl evaluate`` run the CPU engine on the same model (:func:`env_kwargs` alone)."""
+    kwargs = env_kwargs(cfg)
+    if cfg.env.physics != "mjbatch":
+        kwargs["backend"] = cfg.env.physics
+    return {"device": cfg.env.device, **kwargs}
+
+
 def build_env(cfg: RunConfig) -> EnvBase:
     """The population's ``n * k`` envs with actions in [-1, 1] and episode return/length tracking."""
     n, k = cfg.population.size, cfg.env.envs_per_member
-    kwargs = env_kwargs(cfg)
-    if cfg.env.physics != "mjbatch":  # the training envs only; evaluation envs run the CPU engine on the same model
-        kwargs["backend"] = cfg.env.physics
     try:
-        env = make_env(cfg.env.name, num_envs=n * k, device=cfg.env.device, seed=cfg.env_seed, **kwargs)
+        env = make_env(cfg.env.name, num_envs=n * k, seed=cfg.env_seed, **training_env_kwargs(cfg))
     except (TypeError, ValueError) as err:  # the env refused its name's action space or a kwarg
         given = f" with env.kwargs {cfg.env.kwargs}" if cfg.env.kwargs else ""
         raise ConfigError(f"env.name {cfg.env.name!r}{given}: {err}") from None

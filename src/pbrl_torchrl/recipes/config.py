@@ -21,6 +21,7 @@ from typing import Any, Literal, Optional, get_args, get_origin
 
 import yaml
 
+from pbrl_torchrl.envs.registry import is_engine_task
 from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.objectives.settings import AlgorithmSettings, DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
 from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS
@@ -63,10 +64,11 @@ class FitnessConfig:
     # what ranks members: the mean return of their recent episodes (population/fitness.py)
     window: Literal["episodes", "env_steps", "evolution"] = "episodes"  # the last K episodes, the last W env steps, or since the last evolution
     last: int = 100  # K episodes (rl_games' games_to_track, DexPBT's rolling mean) or W env steps per member
-    # training: the window over training episodes (played with exploration noise, so ranking on
-    # them favours less noise); evaluation: at each evolution every member plays `episodes`
-    # deterministic episodes (the same seeds for all, new ones each evolution) and those rank
-    source: Literal["training", "evaluation"] = "training"
+    # evaluation (default): at each evolution every member plays `episodes` deterministic episodes
+    # (the same seeds for all, new ones each evolution) and those rank; training: the window over
+    # training episodes, the paper's choice (played with exploration noise, so ranking on them
+    # favours the least noisy member; docs/results.md)
+    source: Literal["training", "evaluation"] = "evaluation"
     episodes: int = 4  # deterministic episodes per member per evolution (source: evaluation)
 
 
@@ -171,7 +173,7 @@ class RunConfig:
         if not DEVICE_RE.match(self.env.device):
             raise ConfigError(f"env.device must be 'cpu', 'cuda', 'cuda:<index>' or 'mps'; got {self.env.device!r}")
         _positive("env.envs_per_member", self.env.envs_per_member)
-        if self.env.physics == "warp" and (self.env.device == "mps" or self.env.name.startswith(("gym:", "dmc:"))):
+        if self.env.physics == "warp" and (self.env.device == "mps" or not is_engine_task(self.env.name)):
             raise ConfigError(f"env.physics='warp' runs the batched-engine tasks on env.device 'cpu' or 'cuda[:i]'; "
                               f"got env.name={self.env.name!r}, env.device={self.env.device!r} (use env.physics=mjbatch)")
         pop = self.population

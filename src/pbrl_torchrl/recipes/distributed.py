@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 import torch
 
+from pbrl_torchrl.envs.registry import is_engine_task
 from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.population.distributed import MemberSlices, PopulationGroup
 from pbrl_torchrl.population.fitness import FitnessTracker
@@ -104,7 +105,7 @@ def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
     data["env"]["seed"] = (cfg.env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1)
     data["env"]["device"] = rank_device(cfg, int(os.environ.get("LOCAL_RANK", "0")))
     local_ranks = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
-    if local_ranks > 1 and not cfg.env.name.startswith(("gym:", "dmc:")) and "nthread" not in cfg.env.kwargs:
+    if local_ranks > 1 and is_engine_task(cfg.env.name) and "nthread" not in cfg.env.kwargs:
         # the batched engine uses every CPU it may by default: R ranks on one machine share them
         data["env"]["kwargs"]["nthread"] = max(1, len(os.sched_getaffinity(0)) // local_ranks)
     return config_from_dict(data)

@@ -2,7 +2,8 @@
 evaluation``), what ``pbrl export --member best`` picks and what a campaign finally scores.
 
 ``evaluate_members`` plays one deterministic episode per env, ``episodes_per_member`` envs per
-member, all in one batched env. The rest of this module is the fitness source built on it.
+member, all in one batched env (``play_episodes``, which ``pbrl evaluate`` plays too). The rest of
+this module is the fitness source built on it.
 
 Training episodes are played with each member's exploration noise (PPO's Gaussian, DDPG's
 action noise, SAC's sampling), so a fitness measured on them favours the member with the least
@@ -27,45 +28,60 @@ import torch
 
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
 
-__all__ = ["FITNESS_EVALUATION_SEED", "DeterministicFitness", "episode_step_limit", "evaluate_members", "fitness_seed"]
+__all__ = ["FITNESS_EVALUATION_SEED", "DeterministicFitness", "episode_step_limit", "evaluate_members", "fitness_seed", "play_episodes"]
 
 
 @torch.no_grad()
 def evaluate_members(
     algo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None
 ) -> tuple[torch.Tensor | None, torch.Tensor]:
-    """``(success rate or None, mean episode return)`` per member: one deterministic episode in
-    each of ``episodes_per_member`` envs seeded by ``seed``. The success rate is None where the
-    task declares no success key (gymnasium, dm_control, the locomotion tasks)."""
+    """``(success rate or None, mean episode return in float64)`` per member (on the CPU): one deterministic
+    episode in each of ``episodes_per_member`` envs seeded by ``seed``. The success rate is None
+    where the task declares no success key (gymnasium, dm_control, the locomotion tasks).
+
+    The envs are fresh ones on the run's training device and physics (``env.device``,
+    ``env.physics``), where the population's weights already are: a GPU run evaluates on its GPU
+    instead of stepping ``n * episodes_per_member`` CPU simulations at every evolution."""
     from pbrl_torchrl.envs import make_env
     from pbrl_torchrl.envs.registry import task_info
-    from pbrl_torchrl.recipes.builders import env_kwargs as task_kwargs
+    from pbrl_torchrl.recipes.builders import training_env_kwargs
 
     name = cfg.env.name
-    n = algo.num_members
-    env = make_env(name, num_envs=n * episodes_per_member, seed=seed, **dict(task_kwargs(cfg), **(env_kwargs or {})))
-    policy = algo.policy(deterministic=True)
+    env = make_env(name, num_envs=algo.num_members * episodes_per_member, seed=seed,
+                   **dict(training_env_kwargs(cfg), **(env_kwargs or {})))
+    try:
+        success, returns = play_episodes(env, algo.policy(deterministic=True), task_info(name).get("success_key"),
+                                         episode_step_limit(env, name))
+    finally:
+        env.close()
+    per_member = algo.num_members, episodes_per_member
+    rates = (success > 0).float().reshape(per_member).mean(1) if success is not None else None
+    return rates, returns.reshape(per_member).mean(1)
+
+
+@torch.no_grad()
+def play_episodes(env, act: Callable, success_key: str | None, max_steps: int) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """One episode in each env of ``env``, actions from ``act`` (a TensorDict module: ``td`` ->
+    ``td`` with ``"action"``): per env, on the CPU, the value of ``success_key`` at the episode's
+    end (None without a key) and the episode's return, summed in float64 from ``next/reward`` so
+    any env works, including a plugin's without ``episode_reward``. Envs whose episode has ended
+    keep stepping (auto-reset) until all have, or until ``max_steps``."""
     td = env.reset()
-    key = task_info(name).get("success_key")
-    score = torch.zeros(n * episodes_per_member)
-    ret = torch.zeros(n * episodes_per_member)
-    ended = torch.zeros(n * episodes_per_member, dtype=torch.bool)
-    for _ in range(episode_step_limit(env, name)):
-        td = policy(td)
-        out, td = env.step_and_maybe_reset(td)
+    num_envs, device = td.batch_size.numel(), env.device
+    score = torch.zeros(num_envs, device=device)
+    returns = torch.zeros(num_envs, dtype=torch.float64, device=device)
+    ended = torch.zeros(num_envs, dtype=torch.bool, device=device)
+    for _ in range(max_steps):
+        out, td = env.step_and_maybe_reset(act(td))
         nxt = out["next"]
+        returns += torch.where(ended, 0.0, nxt["reward"].flatten().double())
         done = nxt["done"].flatten() & ~ended
-        if key is not None:
-            score = torch.where(done, nxt.get(key).flatten().float(), score)
-        episode_return = nxt.get("episode_reward", None)  # every shipped env tracks it; a plugin env may not
-        if episode_return is not None:
-            ret = torch.where(done, episode_return.flatten().float(), ret)
+        if success_key is not None:
+            score = torch.where(done, nxt.get(success_key).flatten().float(), score)
         ended |= done
         if bool(ended.all()):
             break
-    env.close()
-    rates = (score > 0).float().reshape(n, -1).mean(1) if key is not None else None
-    return rates, ret.reshape(n, -1).mean(1)
+    return (score.cpu() if success_key is not None else None), returns.cpu()
 
 
 def episode_step_limit(env, name: str, default: int = 100_000) -> int:

@@ -5,8 +5,10 @@
 # campaign showed that most of PBRL's gain over the baseline can be the prior alone, so this
 # control is part of the protocol from the start. About 25 min with --workers 2 on a 2-core CPU.
 #   pbrl campaign protocols/campaign_ddpg_halfcheetah --workers 2 && pbrl report campaigns/campaign_ddpg_halfcheetah
+# Fitness from training episodes (population.fitness.source=training), as the results in docs/results.md were
+# measured; drop that override for the package's default, ranking by deterministic episodes.
 base: ../ddpg/halfcheetah_cpu.yaml
-overrides: []
+overrides: [population.fitness.source=training]
 variants:
   - {name: ddpg_baseline, runs: 1, overrides: [population.size=8, population.evolve=false, population.init=default]}
   - {name: ddpg_random, runs: 1, overrides: [population.size=8, population.evolve=false, population.init=sample]}

@@ -4,8 +4,10 @@
 # draws and seeds as pbrl_p8, evolution off: what PBT adds over random search). The three mutation
 # schemes at |P| = 8. About 45 min with --workers 2 on a 2-core CPU (docs/results.md).
 #   pbrl campaign protocols/campaign_ppo_halfcheetah --workers 2 && pbrl report campaigns/campaign_ppo_halfcheetah
+# Fitness from training episodes (population.fitness.source=training), as the results in docs/results.md were
+# measured; drop that override for the package's default, ranking by deterministic episodes.
 base: ../ppo/halfcheetah.yaml
-overrides: [env.name=halfcheetah, train.total_env_steps=300000, population.n_start=0.2, population.n_evo=0.1,
+overrides: [population.fitness.source=training, env.name=halfcheetah, train.total_env_steps=300000, population.n_start=0.2, population.n_evo=0.1,
             train.rollout_view=false, train.checkpoint_every=25]
 variants:
   - {name: ppo_baseline, runs: 1, overrides: [population.size=8, population.evolve=false, population.init=default]}

@@ -7,8 +7,10 @@
 #   returns collapse the population?
 # Same recipe, budget, evaluation and seeds otherwise.
 #   pbrl campaign protocols/followup_ddpg_halfcheetah_p8 --workers 2
+# Fitness from training episodes (population.fitness.source=training), as the results in docs/results.md were
+# measured; drop that override for the package's default, ranking by deterministic episodes.
 base: ../ddpg/halfcheetah_cpu.yaml
-overrides: []
+overrides: [population.fitness.source=training]
 variants:
   - {name: pbrl_p8_rerun, runs: 1, overrides: [population.size=8, seed=1000]}
   - {name: pbrl_p8_late, runs: 1, overrides: [population.size=8, population.n_start=0.4]}
