@@ -103,6 +103,11 @@ def test_warmup_actions_are_uniform_then_the_actor_takes_over():
         ddpg.update(step.unsqueeze(-1))
     assert not ddpg.in_warmup
     det = ddpg.policy(deterministic=True)(obs.clone())["action"]
+    state = ddpg.generator.get_state()
     noisy = policy(obs.clone())["action"]
-    assert (noisy - det).abs().max() < 5 * 1.0 + 1e-6 and not torch.equal(noisy, det)
+    ddpg.generator.set_state(state)
+    eps = torch.randn(N, K, ACT, generator=ddpg.generator)  # the actor's action plus each env's noise, not a uniform draw
+    expected = (det.reshape(N, K, ACT) + ddpg.noise_sigmas().float().unsqueeze(-1) * eps).clamp(-1, 1)
+    torch.testing.assert_close(noisy, expected.reshape(N * K, ACT))
+    assert not torch.equal(noisy, det)
     torch.testing.assert_close(ddpg.policy(deterministic=True)(obs.clone())["action"], det)
