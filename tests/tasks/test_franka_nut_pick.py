@@ -313,8 +313,8 @@ def test_env_state_round_trip_includes_task_state():
     run.first = False
     ref = run()
     env.load_env_state(state)
-    torch.testing.assert_close(env.task.target_pos, state["task"]["target_pos"])
+    assert torch.equal(env.task.target_pos, state["task"]["target_pos"])
     run.first = True
-    # load_env_state recomputes kinematics with mj_forward; the controller reads kinematics that
-    # lag qpos by one substep in an uninterrupted run, so the continuation differs slightly
-    torch.testing.assert_close(run(), ref, atol=1e-3, rtol=0)
+    # the env state keeps the output views (site_xpos, ...) as the last step left them, one substep
+    # behind qpos like the controller reads them in an uninterrupted run: the continuation is bit-identical
+    assert torch.equal(run(), ref)
