@@ -49,6 +49,10 @@ BAD = [
     (["train.total_env_steps=0"], "train.total_env_steps must be > 0"),
     (["train.keep_checkpoints=0"], "train.keep_checkpoints must be > 0"),
     (["train.checkpoint_every=-5"], "train.checkpoint_every must be >= 0"),
+    (["train.logger=nope"], "train.logger must be one of 'csv', 'rerun'; got 'nope'"),
+    (["dist.backend=mpi"], "dist.backend must be one of 'auto', 'gloo', 'nccl'; got 'mpi'"),
+    (["dist.timeout_s=0"], "dist.timeout_s must be > 0, got 0.0"),
+    (["env.seed=-1"], "env.seed must be null or in [0, 2147483647], got -1"),
     (["seed=1.5"], "seed must be an integer, got 1.5"),
     (["env=gym:Pendulum-v1"], "env must be a mapping of EnvConfig fields"),
     (["ppo.epochs"], "override 'ppo.epochs' must look like key.sub=value"),
@@ -62,8 +66,18 @@ def test_bad_config_is_rejected_with_a_clear_message(overrides, message):
     assert message in str(err.value)
 
 
-def test_there_are_at_least_twenty_cases():
-    assert len(BAD) >= 20
+def test_the_cases_cover_every_config_section_once_each():
+    """Each section of the config (and the top-level keys) is exercised, and no case is listed twice."""
+    import dataclasses
+
+    from pbrl_torchrl.recipes.config import RunConfig
+
+    sections = {f.name for f in dataclasses.fields(RunConfig) if dataclasses.is_dataclass(f.default_factory)}
+    assert {"env", "population", "ppo", "train", "dist"} <= sections
+    sections |= {"algorithm", "seed"}
+    covered = {o.split("=")[0].split(".")[0] for overrides, _ in BAD for o in overrides}
+    assert sections <= covered, sorted(sections - covered)
+    assert len({tuple(o) for o, _ in BAD}) == len(BAD) >= 20
 
 
 def test_missing_config_file_is_named(tmp_path):
