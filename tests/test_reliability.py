@@ -25,21 +25,34 @@ def small_run(tmp_path, steps, *extra, name="r"):
     return load_config(ROOT / "configs/ppo/pendulum.yaml", SMALL + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}", f"name={name}", *extra])
 
 
-def test_checkpoints_rotate_and_resume_continues_the_same_recording(tmp_path):
+def test_checkpoints_rotate_and_resume_continues_the_same_recording(tmp_path, monkeypatch):
     first = train(small_run(tmp_path, 1024))
     run = first.run_dir
     manager = CheckpointManager(run / "checkpoints")
     assert [e["iteration"] for e in manager.entries()] == [2, 3, 4]  # newest 3 of 4 kept
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["ckpt-000000002.pt", "ckpt-000000003.pt", "ckpt-000000004.pt", "manifest.json"]
     _, state = manager.load_latest()
-    saved_params = {k: v.clone() for k, v in state["algorithm"]["params"]["actor_network_params"]["module"]["0"]["module"]["0"]["0"].items()}
+    saved = state["algorithm"]["params"]
+    loaded = {}
+    original = PopulationPPO.load_state_dict
 
+    def spy(self, saved_state):
+        original(self, saved_state)
+        loaded["params"] = self.params.clone()
+
+    monkeypatch.setattr(PopulationPPO, "load_state_dict", spy)
     second = resume(run, ["train.total_env_steps=2048"])
     assert second.iterations == 8 and second.env_steps_per_member == 2048
     assert (run / "run.1.rrd").exists() and recording_id(run / "run.rrd") == recording_id(run / "run.1.rrd")
     df = read_member_scalars([run / "run.rrd", run / "run.1.rrd"])
     assert sorted(df[df.metric == "lr"].iteration.unique().tolist()) == list(range(1, 9))
-    assert saved_params["weight"].shape[0] == 4  # stacked over members
+    # the resumed population starts from the newest checkpoint's values (not a fresh init, not an older one)
+    weight = ("actor_network_params", "module", "0", "module", "0", "0", "weight")
+    node = saved
+    for part in weight:
+        node = node[part]
+    assert node.shape[0] == 4 and torch.equal(loaded["params"][weight], node)  # stacked over members
+    assert [e["iteration"] for e in manager.entries()] == [6, 7, 8]  # the resume rotates too
 
 
 def test_resume_restores_population_state_exactly(tmp_path, monkeypatch):
