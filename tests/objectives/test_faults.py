@@ -38,11 +38,13 @@ def test_nan_observation_in_one_member_leaves_others_bit_identical(fused):
 
 @pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
 def test_nan_gradient_in_one_member_is_skipped_on_that_step(fused):
-    ppo = make_ppo(fused=fused)
+    """docs/reliability.md: the failed member's update is dropped (parameters, Adam moments and step
+    count stay), the others' are bit-identical to a run without the fault (an unpoisoned twin)."""
+    ppo, twin = make_ppo(fused=fused), make_ppo(fused=fused)
     ppo.update(random_batch(0))
+    twin.update(random_batch(0))
     before = ppo.params.clone()
     adam_before = ppo.optimizer.state.clone()
-    hook = None
     first = ppo.optimizer.params[0]
 
     def poison(grad):
@@ -55,13 +57,17 @@ def test_nan_gradient_in_one_member_is_skipped_on_that_step(fused):
         ppo.update(random_batch(1))
     finally:
         hook.remove()
-    assert ppo.failed.tolist() == [False, True, False, False]
+    twin.update(random_batch(1))
+    assert ppo.failed.tolist() == [False, True, False, False] and not twin.failed.any()
+    healthy = [0, 2, 3]
     for key, p in ppo.params.items(True, True):
-        if p.requires_grad:
-            assert torch.equal(p[1], before.get(key)[1]), f"failed member 1 was updated: {key}"
-            assert not torch.equal(p[0], before.get(key)[0]), f"healthy member 0 was not updated: {key}"
-    assert torch.equal(ppo.optimizer.state["step"][1], adam_before["step"][1])
-
+        assert torch.equal(p[1], before.get(key)[1]), f"failed member 1 was updated: {key}"
+        assert torch.equal(p[healthy], twin.params.get(key)[healthy]), f"healthy members differ from the unpoisoned run: {key}"
+    changed = [key for key, p in twin.params.items(True, True) if p.requires_grad and not torch.equal(p[1], before.get(key)[1])]
+    assert changed, "the unpoisoned twin's member 1 did not move: the step would prove nothing"
+    for key, s in ppo.optimizer.state.items(True, True):
+        assert torch.equal(s[1], adam_before.get(key)[1]), f"failed member 1's optimizer state {key} changed"
+        assert torch.equal(s[healthy], twin.optimizer.state.get(key)[healthy]), f"healthy optimizer state {key} differs"
 
 @pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
 def test_failed_member_gets_minus_inf_fitness_and_is_replaced_next_evolution(fused):
