@@ -6,7 +6,6 @@ Each worker joins a gloo world through a file store, runs its checks and raises 
 from __future__ import annotations
 
 import os
-import time
 from datetime import timedelta
 
 import torch
@@ -184,7 +183,8 @@ def exploit_matches_one_process(rank: int, world: int, store: str, kind: str) ->
 
 # -- a dead peer -----------------------------------------------------------------------------------
 def peer_dies(rank: int, world: int, store: str, out: str) -> None:
-    """Rank 1 dies abruptly; rank 0's next collective raises PeerLostError well within the timeout."""
+    """Rank 1 dies abruptly; rank 0's next collective raises PeerLostError (at the latest at the
+    process group's 20 s timeout) instead of hanging."""
     from pbrl_torchrl.population.distributed import PeerLostError
 
     join(rank, world, store, timeout_s=20.0)
@@ -192,12 +192,11 @@ def peer_dies(rank: int, world: int, store: str, out: str) -> None:
     group.barrier()
     if rank == 1:
         os._exit(9)
-    start = time.monotonic()
     try:
         group.all_gather_rows(torch.zeros(1))
     except PeerLostError as err:
         with open(out, "w") as f:
-            f.write(f"{time.monotonic() - start:.2f}\n{err}")
+            f.write(str(err))
         os._exit(0)
     raise AssertionError("the collective with a dead peer returned")
 

@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -170,11 +169,9 @@ def test_a_run_name_is_one_path_component(tmp_path, capsys, name):
 def test_config_typos_are_reported_before_torch_is_imported(tmp_path):
     code = ("import sys; from pbrl_torchrl.cli import main; rc = main(['train', 'ppo.epoch=3']); "
             "print('torch' in sys.modules, 'torchrl' in sys.modules); sys.exit(rc)")
-    start = time.perf_counter()
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "did you mean 'ppo.epochs'" in result.stderr
-    assert result.stdout.split() == ["False", "False"]
-    assert time.perf_counter() - start < 30  # seconds of torch imports avoided (timing itself is benchmarked, not tested)
+    assert result.stdout.split() == ["False", "False"]  # the seconds of torch imports never happened (timed in benchmarks)
 
 
 def test_counts_accept_integral_floats_and_scientific_notation():
@@ -199,13 +196,21 @@ def test_a_build_failure_leaves_no_run_folder(tmp_path, capsys):
     assert code == 0 and (tmp_path / "cp" / "run.rrd").exists() and not (tmp_path / "cp-1").exists()
 
 
-def test_population_too_large_for_memory_is_refused_with_the_estimate(tmp_path, capsys):
-    start = time.perf_counter()
+def test_population_too_large_for_memory_is_refused_with_the_estimate(tmp_path, capsys, monkeypatch):
+    import pbrl_torchrl.recipes.train as train_module
+
+    def never(*args, **kwargs):
+        raise AssertionError("built before the memory check")  # main reports it as an internal error, exit 1
+
+    monkeypatch.setattr(train_module, "build_algorithm", never)  # refused before the population is allocated
+    monkeypatch.setattr(train_module, "build_env", never)
     code, err = run_cli(["train", PENDULUM, "population.size=10000000", f"train.run_dir={tmp_path}"], capsys)
-    assert code == 2 and "needs about" in err and "GiB" in err and "available" in err and "population.size" in err
+    assert code == 2 and "needs about" in err and "GiB" in err and "available" in err and "population.size" in err, err
+    monkeypatch.undo()
+    monkeypatch.setattr(train_module, "build_algorithm", never)  # the replay's estimate needs the env's sizes
     code, err = run_cli(["train", "configs/sac/pendulum.yaml", "sac.buffer_size=100000000000", f"train.run_dir={tmp_path}"], capsys)
-    assert code == 2 and "replay" in err
-    assert time.perf_counter() - start < 60 and not any(tmp_path.iterdir())
+    assert code == 2 and "replay" in err, err
+    assert not any(tmp_path.iterdir())
 
 
 def test_cuda_on_a_cpu_only_torch_is_refused(tmp_path, capsys):

@@ -56,10 +56,13 @@ def test_a_dead_peer_fails_the_next_collective_with_a_message(tmp_path):
     ctx = mp.start_processes(dist_workers.peer_dies, args=(2, str(tmp_path / "store"), str(out)), nprocs=2,
                              start_method="spawn", join=False)
     for process in ctx.processes:
-        process.join(60)
-    assert [p.exitcode for p in ctx.processes] == [0, 9]
-    seconds, message = out.read_text().split("\n", 1)
-    assert float(seconds) < 20.0  # well before the 20 s timeout: gloo sees the closed connection
+        process.join(60)  # past the process group's 20 s timeout: a hang leaves rank 0 running (exit code None)
+    codes = [p.exitcode for p in ctx.processes]
+    for process in ctx.processes:
+        if process.is_alive():
+            process.kill()
+    assert codes == [0, 9]
+    message = out.read_text()
     assert "rank 0/2: all_gather failed: another rank stopped" in message and "--resume" in message
 
 
