@@ -9,6 +9,7 @@ resume start-up alike.
 
 from __future__ import annotations
 
+import json
 import random
 import re
 import signal
@@ -45,18 +46,31 @@ def run_to_end(run_dir: Path, resume: bool, iterations: int = ITERATIONS) -> sub
 
 @dataclass
 class KillLog:
-    kills: int = 0
-    during_startup: int = 0  # killed the moment a new log segment appeared
-    moments: list[float] = field(default_factory=list)
+    kills: int = 0  # SIGKILLs that landed: the process died of the signal
+    during_startup: int = 0  # ... of them, the moment a new log segment appeared
+    moments: list[float] = field(default_factory=list)  # seconds after its start each other kill landed
+
+
+def newest_checkpoint(run_dir: Path) -> int:
+    """The newest iteration the run's manifest lists (0: none yet, or being replaced right now)."""
+    try:
+        entries = json.loads((run_dir / "checkpoints" / "manifest.json").read_text())["entries"]
+        return int(entries[-1]["iteration"]) if entries else 0
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return 0
 
 
 def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = ITERATIONS, span: float = 9.0) -> KillLog:
     """Starts the run, SIGKILLs it ``kills`` times (resuming after each), at random moments; every
     third kill waits for the resumed process to create its log segment and kills it right then.
+    A kill counts once the process is known to have died of it; a run that finishes first ends
+    the loop with fewer kills (the caller checks the count).
 
     ``span``: seconds a whole run takes on this machine (the caller times one); the random kills
-    land in ``[0.05, 0.9] * span`` after a start, so they hit a live process on a fast machine too
-    (a fixed 0.5-9 s window let a fast machine finish the run before the second kill)."""
+    land in ``[0.05, 0.9] * span`` after a start, or as soon as the manifest lists the second-last
+    iteration, whichever is first, so they hit a live process on a fast machine too and a resume
+    that has little left to do (a fixed 0.5-9 s window let a fast machine finish the run before
+    the second kill)."""
     rng = random.Random(seed)
     log = KillLog()
     while log.kills < kills:
@@ -64,23 +78,31 @@ def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = 
         started = (run_dir / "config.yaml").exists()  # killed before the run folder was written: start it again
         proc = subprocess.Popen(command(run_dir, started, iterations), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         t0 = time.monotonic()
-        if log.kills % 3 == 2:  # resume start-up: kill as soon as the new segment exists
+        at_startup = log.kills % 3 == 2
+        if at_startup:  # resume start-up: kill as soon as the new segment exists
             while proc.poll() is None and not (set(run_dir.glob("run*.rrd")) - segments_before) and time.monotonic() - t0 < 120:
                 time.sleep(0.005)
-            log.during_startup += 1
+            at_startup = bool(set(run_dir.glob("run*.rrd")) - segments_before)
         else:  # somewhere in start-up or training
-            time.sleep(rng.uniform(0.05, 0.9) * span)
+            deadline = t0 + rng.uniform(0.05, 0.9) * span
+            while proc.poll() is None and time.monotonic() < deadline and newest_checkpoint(run_dir) < iterations - 1:
+                time.sleep(0.005)
+        moment = time.monotonic() - t0
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
-            log.kills += 1
-            log.moments.append(time.monotonic() - t0)
         proc.wait()
         stderr = proc.stderr.read().decode()
         proc.stderr.close()
-        if proc.returncode not in (0, -signal.SIGKILL):
-            raise AssertionError(f"the process failed by itself (rc {proc.returncode}):\n{stderr[-3000:]}")
-        if proc.returncode == 0:  # it finished before the kill: the rest of the kills have nothing to hit
+        if proc.returncode == -signal.SIGKILL:  # landed (a process that exited between poll and kill did not)
+            log.kills += 1
+            if at_startup:
+                log.during_startup += 1
+            else:
+                log.moments.append(moment)
+        elif proc.returncode == 0:  # it finished before the kill: the rest of the kills have nothing to hit
             break
+        else:
+            raise AssertionError(f"the process failed by itself (rc {proc.returncode}):\n{stderr[-3000:]}")
     return log
 
 
