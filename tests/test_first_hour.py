@@ -98,10 +98,13 @@ def test_readback_of_a_resumed_run_reads_every_segment(tmp_path):
 
 
 def test_the_wheel_ships_the_recipes_and_the_license(tmp_path):
+    """Built with the backend the test extra installs (setuptools, pyproject.toml): no index needed,
+    and a missing backend is a failure that names it, not a skip."""
+    import importlib.util
+
+    assert importlib.util.find_spec("setuptools") is not None, "setuptools is missing: pip install -e .[test] installs it"
     result = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(ROOT)],
                             capture_output=True, text=True, timeout=300)
-    if result.returncode != 0 and "No module named" in result.stderr:
-        pytest.skip(f"cannot build a wheel here: {result.stderr[-300:]}")
     assert result.returncode == 0, result.stderr[-2000:]
     (wheel,) = tmp_path.glob("pbrl_torchrl-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
