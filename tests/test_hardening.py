@@ -96,10 +96,11 @@ def test_a_killed_segment_gets_its_footer_at_resume(tmp_path):
     assert not has_footer(run / "run.rrd")
     resume(run, ["train.total_env_steps=512"])
     assert has_footer(run / "run.rrd") and has_footer(run / "run.1.rrd")
-    rerun = Path(sys.executable).parent / "rerun"
-    if rerun.exists():
-        verify = subprocess.run([str(rerun), "rrd", "verify", str(run / "run.rrd")], capture_output=True, text=True, timeout=120)
-        assert verify.returncode == 0, verify.stderr[-2000:]
+    rerun = Path(sys.executable).parent / "rerun"  # the CLI rerun-sdk installs
+    if not rerun.exists():
+        pytest.skip(f"the footers are written, but `rerun rrd verify` was not run: no rerun CLI at {rerun}")
+    verify = subprocess.run([str(rerun), "rrd", "verify", str(run / "run.rrd")], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr[-2000:]
 
 
 def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path):

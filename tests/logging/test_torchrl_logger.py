@@ -111,9 +111,10 @@ def test_scalars_text_media_round_trip(tmp_path):
     assert hist["BarChart:abscissa"][0]["buffer"] == pytest.approx([0.25, 0.75])
     assert hist["BarChart:widths"] == pytest.approx([0.5, 0.5])
 
-    if _rerun_cli() is not None:  # the viewer's own loader accepts every chunk
-        res = subprocess.run([_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
-        assert res.returncode == 0, res.stdout + res.stderr
+    if _rerun_cli() is None:
+        pytest.skip("the rows read back, but `rerun rrd verify` was not run: no rerun CLI next to python or on PATH")
+    res = subprocess.run([_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)  # the viewer's own loader
+    assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_wraps_a_run_logger_without_closing_it(tmp_path):
