@@ -172,7 +172,7 @@ def test_config_typos_are_reported_before_torch_is_imported(tmp_path):
             "print('torch' in sys.modules, 'torchrl' in sys.modules); sys.exit(rc)")
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "did you mean 'ppo.epochs'" in result.stderr
-    assert result.stdout.split() == ["False", "False"]  # the seconds of torch imports never happened (timed in benchmarks)
+    assert result.stdout.split() == ["False", "False"]  # the seconds of torch imports never happen
 
 
 def test_counts_accept_integral_floats_and_scientific_notation():
