@@ -12,3 +12,12 @@ def _limit_threads():
     # CI and dev machines have 2 cores; keep each test single-process and deterministic.
     torch.set_num_threads(1)
     yield
+
+
+@pytest.fixture(autouse=True)
+def _private_plugin_record(tmp_path_factory, monkeypatch):
+    # runs record the plugin files they import in $XDG_STATE_HOME/pbrl (recipes/plugins.py): each
+    # test gets its own, and none writes to the home folder of whoever runs the tests
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path_factory.mktemp("state")))
+    monkeypatch.delenv("PBRL_TRUST_PLUGINS", raising=False)
+    yield

@@ -132,7 +132,7 @@ def test_the_light_modules_import_no_framework_at_import_time():
     algorithm registry config.py reads) are checked before the framework imports: nothing they
     import at import time, transitively with the packages' __init__ files, imports torch."""
     light = ["pbrl_torchrl.registry", "pbrl_torchrl.errors", "pbrl_torchrl.atomic", "pbrl_torchrl.objectives.settings",
-             "pbrl_torchrl.recipes.config", "pbrl_torchrl.recipes.algorithms"]
+             "pbrl_torchrl.recipes.config", "pbrl_torchrl.recipes.algorithms", "pbrl_torchrl.recipes.plugins"]
     seen, todo = set(), list(light)
     while todo:
         module = todo.pop()

@@ -236,6 +236,12 @@ def _label(run: Path) -> str:
     return f"PBRL-{algo} |P|={size}"
 
 
+def _trust_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trust-plugins", action="store_true",
+                        help="import plugin files from anywhere (default: only beside the config, in the current "
+                             "directory, in installed packages, or ones your own runs imported; docs/security.md)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pbrl_torchrl import __version__
 
@@ -247,6 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("overrides", nargs="*", help="key.sub=value overrides, e.g. population.size=8")
     t.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue RUN_DIR from its newest verified checkpoint (only train.* keys may be overridden)")
+    _trust_flag(t)
     t.set_defaults(func=_train)
     p = sub.add_parser("plot", help="write PNG learning curves from run directories")
     p.add_argument("runs", nargs="+", help="run directories (runs/<name>)")
@@ -259,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("overrides", nargs="*", help="key.sub=value overrides")
     c.add_argument("--yaml", action="store_true", help="print the resolved config as YAML (a recipe you can train)")
     c.add_argument("--changed", action="store_true", help="only the keys that differ from the defaults")
+    _trust_flag(c)
     c.set_defaults(func=_config)
     rc = sub.add_parser("recipes", help="list the recipes shipped with the package, or print one")
     rc.add_argument("action", nargs="?", choices=["list", "show"], default="list")
@@ -269,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
     r.add_argument("--metric", default="episode_return")
     r.add_argument("--out", default=None)
+    _trust_flag(r)
     r.set_defaults(func=_protocol)
     cp = sub.add_parser("campaign", help="train every variant x seed of a protocol, several runs at once, resumable; then `pbrl report`")
     cp.add_argument("protocol", help="protocol YAML, or a shipped one (`pbrl recipes`: protocols/...)")
@@ -278,6 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--episodes", type=int, default=16, help="deterministic evaluation episodes per member after training (default 16)")
     cp.add_argument("--ranks", type=int, default=None,
                     help="torch.distributed ranks per run (dist.nproc; default: each config's, 1): --workers x --ranks processes at once")
+    _trust_flag(cp)
     cp.set_defaults(func=_campaign)
     rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable) and lineage plots of a campaign")
     rp.add_argument("campaign", help="campaign folder (holds campaign.json)")
@@ -303,6 +313,11 @@ def _dispatch(argv: list[str]) -> int:
         module, func, _ = _DELEGATED[argv[0]]
         return getattr(importlib.import_module(module), func)(argv[1:])
     args = build_parser().parse_args(argv)
+    if getattr(args, "trust_plugins", False):
+        from pbrl_torchrl.recipes.plugins import trusting_plugins
+
+        with trusting_plugins():  # PBRL_TRUST_PLUGINS=1: torchrun's ranks and campaign workers inherit it
+            return args.func(args)
     return args.func(args)
 
 

@@ -17,14 +17,17 @@ def export_main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="output file (.pt2)")
     p.add_argument("--episodes", type=int, default=16, help="episodes per member for best/worst selection")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trust-plugins", action="store_true", help="import the run's plugin files from anywhere (docs/security.md)")
     a = p.parse_args(argv)
     from pbrl_torchrl.deploy.export import export_member, load_run, member_module, evaluate_members, population_from_state, rank_members
+    from pbrl_torchrl.recipes.plugins import trusting_plugins
 
     torch.set_num_threads(1)
-    config, state = load_run(a.run_dir)
-    from pbrl_torchrl.recipes.builders import env_kwargs
+    with trusting_plugins(a.trust_plugins):  # the run's config is the only part that imports plugins
+        config, state = load_run(a.run_dir)
+        from pbrl_torchrl.recipes.builders import env_kwargs
 
-    cfg, algo = population_from_state(config, state)
+        cfg, algo = population_from_state(config, state)
     rates = returns = None
     if a.member in ("best", "worst"):
         rates, returns = evaluate_members(algo, cfg, a.episodes, a.seed)

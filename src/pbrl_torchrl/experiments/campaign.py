@@ -65,10 +65,13 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
     folder that holds a campaign of another protocol (a resume must not mix two)."""
     from pbrl_torchrl.atomic import write_text_atomic
     from pbrl_torchrl.recipes.config import dump_config
+    from pbrl_torchrl.recipes.plugins import remember
     from pbrl_torchrl.recipes.protocol import load_protocol
 
     out = Path(out)
     configs = load_protocol(protocol_path).configs(overrides)  # every typo fails here, before run 1
+    remember(p for _, cfg in configs for p in cfg.plugins)  # the workers import them from DIR/configs/
+    _check_saved_plugins(out)
     nprocs = [cfg.dist.nproc if ranks is None else ranks for _, cfg in configs]
     for (variant, cfg), nproc in zip(configs, nprocs):  # before the folder is made
         if nproc > cfg.population.size:
@@ -95,6 +98,22 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
         runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
                                 pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source))
     return runs
+
+
+def _check_saved_plugins(out: Path) -> None:
+    """The configs a resumed campaign's workers will read (``configs/``, ``runs/*/config.yaml``)
+    name only plugins the rule of recipes/plugins.py allows, checked here without importing: a
+    campaign folder from elsewhere is refused before any worker starts."""
+    from pbrl_torchrl.recipes.config import read_yaml_mapping
+    from pbrl_torchrl.recipes.plugins import check_plugins
+
+    for path in sorted((out / "configs").glob("*.yaml")) + sorted((out / "runs").glob("*/config.yaml")):
+        data = read_yaml_mapping(path, "campaign run config")
+        if "plugins" in data:
+            try:
+                check_plugins(data["plugins"], path.parent)
+            except ConfigError as err:
+                raise ConfigError(f"{path}: {err}") from None
 
 
 def _write_index(out: Path, protocol_path: str | Path, runs: list[CampaignRun]) -> None:

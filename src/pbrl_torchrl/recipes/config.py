@@ -142,7 +142,8 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     dist: DistConfig = field(default_factory=DistConfig)
     # modules (dotted names, or .py files relative to the recipe) imported before the rest of the
-    # recipe is read, so their @register_algorithm / @register_mutation / @register_env run first
+    # recipe is read, so their @register_algorithm / @register_mutation / @register_env run first;
+    # which files may be imported: recipes/plugins.py (docs/security.md)
     plugins: list[str] = field(default_factory=list)
     # sections of registered algorithms that are not built in (``td3:`` for ``algorithm: td3``);
     # in YAML they sit at the top level like ``ppo:``
@@ -459,36 +460,12 @@ def read_yaml_mapping(path: str | Path, what: str = "config file") -> dict:
 
 
 def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
-    """Imports each plugin: a dotted module name, or a ``.py`` file (relative to ``base``).
-    Returns them with files made absolute (a run's saved config then finds them from anywhere)."""
-    import importlib
-    import importlib.util
-    import sys
+    """Imports each plugin: a dotted module name, or a ``.py`` file (relative to ``base``), if
+    :mod:`pbrl_torchrl.recipes.plugins` allows it (else :class:`ConfigError`), announcing each
+    on stderr. Returns them with files resolved (a run's saved config then finds them from anywhere)."""
+    from pbrl_torchrl.recipes.plugins import import_plugins as _import_plugins
 
-    if not isinstance(plugins, list) or not all(isinstance(p, str) and p for p in plugins):
-        raise ConfigError(f"plugins must be a list of module names or .py files, got {plugins!r}")
-    resolved = []
-    for plugin in plugins:
-        try:
-            if plugin.endswith(".py"):
-                path = (Path(plugin) if Path(plugin).is_absolute() or base is None else base / plugin).absolute()
-                resolved.append(str(path))
-                if not path.is_file():
-                    raise ConfigError(f"plugins: file {str(path)!r} does not exist")
-                name = f"pbrl_plugin_{path.stem}"
-                if name not in sys.modules:
-                    spec = importlib.util.spec_from_file_location(name, path)
-                    module = importlib.util.module_from_spec(spec)
-                    sys.modules[name] = module
-                    spec.loader.exec_module(module)
-            else:
-                resolved.append(plugin)
-                importlib.import_module(plugin)
-        except ConfigError:
-            raise
-        except Exception as err:  # the plugin's own error, named with the plugin
-            raise ConfigError(f"plugins: importing {plugin!r} failed: {type(err).__name__}: {err}") from None
-    return resolved
+    return _import_plugins(plugins, base)
 
 
 def config_from_dict(data: dict, base: Path | None = None) -> RunConfig:

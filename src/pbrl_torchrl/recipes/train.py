@@ -53,6 +53,7 @@ from pbrl_torchrl.recipes.distributed import (
 from pbrl_torchrl.recipes.evaluation import DeterministicFitness
 from pbrl_torchrl.recipes.hooks import LoopHook, RolloutViewHook, base_env
 from pbrl_torchrl.recipes.memory import check_env_memory, check_population_memory
+from pbrl_torchrl.recipes.plugins import remember as remember_plugins
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
 from pbrl_torchrl.recipes.run_dir import RunLock, check_writable_root, claim_run_dir
 
@@ -519,6 +520,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunS
                 claimed, lock = claim_run_dir(cfg.train.run_dir, cfg.name)
                 stack.enter_context(lock)
             dump_config(cfg, claimed / "config.yaml")
+            remember_plugins(cfg.plugins)  # the run's own plugins: its resume needs no flag
             if marker is not None:
                 from pbrl_torchrl.atomic import write_text_atomic
 
