@@ -1,15 +1,19 @@
 """What runs code (docs/security.md): plugins are announced and, when nobody chose them, refused
-before anything is imported."""
+before anything is imported; a crafted ``.pt2`` is refused before torch reads it."""
 
+import io
 import json
 import os
+import pickle
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
+import torch
 
-from pbrl_torchrl.checkpoint import CheckpointManager
+from pbrl_torchrl.checkpoint import CheckpointError, CheckpointManager
 from pbrl_torchrl.cli import main
 from pbrl_torchrl.recipes.config import ConfigError, load_config
 from pbrl_torchrl.recipes.plugins import PluginRefused, record_path, remember, remembered
@@ -219,3 +223,146 @@ def test_a_campaign_of_your_protocol_trusts_its_plugins_and_refuses_a_swapped_co
     with pytest.raises(ConfigError, match="refusing to import") as err:
         plan_campaign(protocol, out)  # a resumed campaign's saved configs are checked before any worker starts
     assert str(stored) in str(err.value) and not marker.exists()
+
+
+# -- exported policies ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> Path:
+    from pbrl_torchrl.deploy.export import export_member
+    from pbrl_torchrl.modules.member_policy import ExportedPolicy
+
+    actor = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1))
+    policy = ExportedPolicy(actor, torch.zeros(3), torch.ones(3), 5.0).eval()
+    path = tmp_path_factory.mktemp("pt2") / "policy.pt2"
+    export_member(policy, path, {"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "agent": "member 0"})
+    return path
+
+
+class _Payload:
+    """Unpickling it creates the file ``marker``: code from the file would have run."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return open, (self.marker, "w")
+
+
+def _rewrite(src: Path, dst: Path, change) -> Path:
+    """A copy of the archive ``src`` with ``change(entries)`` applied to ``{name below the top folder: bytes}``."""
+    with zipfile.ZipFile(src) as z:
+        top = z.namelist()[0].split("/", 1)[0]
+        entries = {i.filename.split("/", 1)[1]: z.read(i) for i in z.infolist()}
+    change(entries)
+    with zipfile.ZipFile(dst, "w") as z:
+        for name, blob in entries.items():
+            z.writestr(f"{top}/{name}", blob)
+    return dst
+
+
+def _graph_edit(edit):
+    def change(entries):
+        graph = json.loads(entries["models/model.json"])
+        edit(graph)
+        entries["models/model.json"] = json.dumps(graph).encode()
+    return change
+
+
+def _meta(value):
+    def change(entries):
+        entries["extra/meta.json"] = value if isinstance(value, bytes) else json.dumps(value).encode()
+    return change
+
+
+def _pickled_weight(marker):
+    def change(entries):
+        config = json.loads(entries["data/weights/model_weights_config.json"])
+        first = next(iter(config["config"].values()))
+        first["use_pickle"] = True
+        entries["data/weights/model_weights_config.json"] = json.dumps(config).encode()
+        buffer = io.BytesIO()
+        torch.save(_Payload(marker), buffer)
+        entries[f"data/weights/{first['path_name']}"] = buffer.getvalue()
+    return change
+
+
+def _pickled_inputs(marker):
+    def change(entries):
+        buffer = io.BytesIO()
+        torch.save(_Payload(marker), buffer)
+        entries["data/sample_inputs/model.pt"] = buffer.getvalue()
+    return change
+
+
+def _first_node(key, value):
+    def edit(graph):
+        graph["graph_module"]["graph"]["nodes"][0][key] = value
+    return edit
+
+
+def _symbolic(marker):
+    def edit(graph):
+        sizes = graph["graph_module"]["graph"]["tensor_values"]["obs"]["sizes"]
+        sizes[0]["as_expr"]["expr_str"] = f"__import__('pathlib').Path({str(marker)!r}).touch()"
+    return edit
+
+
+def _defaultdict_spec(graph):
+    sig = graph["graph_module"]["module_call_graph"][0]["signature"]
+    sig["in_spec"] = json.dumps([1, {"type": "collections.defaultdict", "context": json.dumps(
+        {"default_factory_module": "os", "default_factory_name": "getcwd", "dict_context": []}), "children_spec": []}])
+
+
+CRAFTED = {
+    "a zip of something else": (lambda entries: entries.update({"hello.txt": b"hi"}), "unexpected entry"),
+    "meta.json not JSON": (_meta(b"{not json"), "meta.json is not JSON"),
+    "meta.json huge": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "pad": "x" * 100_000}), "meta.json is"),
+    "meta.json not an object": (_meta([1, 2]), "not an object"),
+    "meta.json without env": (_meta({"obs_dim": 3, "action_dim": 1}), "is not a task name"),
+    "env imports a module": (_meta({"env": "gym:evil_module:Evil-v0", "obs_dim": 3, "action_dim": 1}), "is not a task name"),
+    "env is a plugin's task": (_meta({"env": "point_mass", "obs_dim": 3, "action_dim": 1}), "imports no plugins"),
+    "env_kwargs not plain": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "env_kwargs": [1]}), "env_kwargs"),
+    "wrong action size": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 4}), "not to (4,) actions"),
+    "no meta.json": (lambda entries: entries.pop("extra/meta.json"), "no pbrl_torchrl metadata"),
+    "pickled weight": (_pickled_weight, "is pickled"),
+    "pickled sample inputs": (_pickled_inputs, "sample inputs are not plain tensors"),
+    "a node calls os.system": (_graph_edit(_first_node("target", "torch.os.system")), "is not a tensor operation"),
+    "a node reads a file": (_graph_edit(_first_node("target", "torch.ops.aten.from_file.default")), "is not a tensor operation"),
+    "guards_code": (_graph_edit(lambda g: g.update(guards_code=["__import__('os')"])), "guards_code"),
+    "an evaluated shape": (lambda m: _graph_edit(_symbolic(m)), "symbolic shape"),
+    "a pytree type to import": (_graph_edit(_defaultdict_spec), "pytree spec names type"),
+    "an enum to import": (_graph_edit(lambda g: g.update(extra={"__enum__": True, "fqn": "os:sep", "name": "x"})), "enum"),
+    "an AOTInductor library": (lambda entries: entries.update({"data/aotinductor/model/model.so": b"\x7fELF"}), "unexpected entry"),
+}
+
+
+@pytest.mark.parametrize("case", CRAFTED)
+def test_a_crafted_pt2_is_refused_before_torch_reads_it(case, exported, tmp_path, capsys):
+    from pbrl_torchrl.deploy import load_exported
+
+    change, expected = CRAFTED[case]
+    marker = tmp_path / "ran_pt2"
+    if case in ("pickled weight", "pickled sample inputs", "an evaluated shape"):
+        change = change(marker)
+    crafted = _rewrite(exported, tmp_path / "crafted.pt2", change)
+    with pytest.raises(CheckpointError, match="crafted.pt2") as err:
+        load_exported(crafted)
+    assert expected in str(err.value), str(err.value)
+    assert main(["evaluate", str(crafted), "--trials", "1"]) == 2
+    assert one_line_error(capsys).startswith("pbrl evaluate: error: ")
+    assert not marker.exists()
+
+
+def test_files_that_are_not_zip_archives_or_are_pickles_are_refused(exported, tmp_path):
+    from pbrl_torchrl.deploy import load_exported
+
+    marker = tmp_path / "ran_pickle"
+    (tmp_path / "noise.pt2").write_bytes(os.urandom(4096))
+    torch.save({"weights": _Payload(marker)}, tmp_path / "pickle.pt2")  # torch.save's own zip
+    (tmp_path / "raw.pt2").write_bytes(pickle.dumps(_Payload(marker)))
+    for name, expected in (("noise", "not a zip archive"), ("pickle", "unexpected entry"), ("raw", "not a zip archive")):
+        with pytest.raises(CheckpointError, match=expected):
+            load_exported(tmp_path / f"{name}.pt2")
+    assert not marker.exists()
+    policy, meta = load_exported(exported)  # and the real one still loads
+    assert meta["agent"] == "member 0" and policy(torch.zeros(4, 3)).shape == (4, 1)

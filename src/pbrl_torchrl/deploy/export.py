@@ -78,8 +78,12 @@ def export_member(module: ExportedPolicy, path: str | Path, meta: dict) -> Path:
 
 
 def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
-    """``(callable obs -> action, metadata)`` of an exported policy (plain ``torch.export.load``)."""
+    """``(callable obs -> action, metadata)`` of an exported policy. The file is checked first
+    (:func:`pbrl_torchrl.deploy.pt2.checked_archive`): ``torch.export.load`` alone would run code
+    from a crafted file, and ``pbrl evaluate`` is meant for policies received from others."""
     from pbrl_torchrl.checkpoint import CheckpointError
+    from pbrl_torchrl.deploy.pt2 import checked_archive
+    from pbrl_torchrl.envs.registry import check_env_name
 
     import logging
 
@@ -88,18 +92,25 @@ def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
         raise CheckpointError(f"exported policy {str(path)!r} does not exist (make one with `pbrl export RUN --out FILE.pt2`)")
     if not path.is_file():
         raise CheckpointError(f"exported policy {str(path)!r} is not a file (pass the .pt2 that `pbrl export` wrote)")
-    extra = {"meta.json": ""}
+    archive, meta = checked_archive(path)
+    try:
+        check_env_name(meta["env"])  # a name only: nothing is imported for it but the package's own tasks
+    except ValueError as err:
+        raise CheckpointError(f"{str(path)!r}: its task cannot be built here (pbrl evaluate imports no plugins): {err}") from None
     export_log = logging.getLogger("torch.export")
     level = export_log.level
     export_log.setLevel(logging.CRITICAL)  # torch.export logs a traceback at WARNING before it raises
     try:
-        program = torch.export.load(str(path), extra_files=extra)
-        meta = json.loads(extra["meta.json"] or "{}")
-    except Exception as err:  # torch.export raises zipfile/runtime errors of several kinds on a foreign file
+        module = torch.export.load(archive).module()
+        with torch.no_grad():
+            action = module(torch.zeros(1, meta["obs_dim"]))
+    except Exception as err:  # torch.export raises runtime errors of several kinds on a foreign graph
         first = str(err).splitlines()[0] if str(err) else ""
         raise CheckpointError(f"{str(path)!r} is not an exported policy (.pt2 from `pbrl export`): {type(err).__name__}: {first}") from None
     finally:
         export_log.setLevel(level)
-    if "env" not in meta:
-        raise CheckpointError(f"{str(path)!r} has no pbrl_torchrl metadata (meta.json): export it with `pbrl export`")
-    return program.module(), meta
+    if not isinstance(action, torch.Tensor) or tuple(action.shape) != (1, meta["action_dim"]):
+        shape = tuple(action.shape) if isinstance(action, torch.Tensor) else type(action).__name__
+        raise CheckpointError(f"{str(path)!r}: the policy maps an observation of {meta['obs_dim']} to {shape}, "
+                              f"not to ({meta['action_dim']},) actions as its meta.json says")
+    return module, meta
