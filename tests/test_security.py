@@ -366,3 +366,23 @@ def test_files_that_are_not_zip_archives_or_are_pickles_are_refused(exported, tm
     assert not marker.exists()
     policy, meta = load_exported(exported)  # and the real one still loads
     assert meta["agent"] == "member 0" and policy(torch.zeros(4, 3)).shape == (4, 1)
+
+
+# -- what listens ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("own", [None, "eth7"])
+def test_local_ranks_talk_over_loopback_unless_you_chose_an_interface(own, monkeypatch):
+    """gloo listens on the address the host name resolves to; the ranks of `dist.nproc` are on one
+    machine, so the launcher points them at the loopback interface (yours is kept)."""
+    import torch.distributed.run
+
+    from pbrl_torchrl.recipes.distributed import launch_local, loopback_interface
+
+    seen = {}
+    monkeypatch.setattr(torch.distributed.run, "run", lambda args: seen.update(ifname=os.environ.get("GLOO_SOCKET_IFNAME")))
+    if own is None:
+        monkeypatch.delenv("GLOO_SOCKET_IFNAME", raising=False)
+    else:
+        monkeypatch.setenv("GLOO_SOCKET_IFNAME", own)
+    launch_local(2, 0, ["ppo/pendulum"])
+    assert seen["ifname"] == (own or loopback_interface()) and loopback_interface() in ("lo", "lo0")
+    assert os.environ.get("GLOO_SOCKET_IFNAME") == own  # the launcher's own environment is left as it was

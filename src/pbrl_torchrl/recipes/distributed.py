@@ -223,11 +223,28 @@ def launch_local(nproc: int, max_restarts: int, train_args: list[str]) -> None:
         "--standalone", f"--nproc-per-node={nproc}", f"--max-restarts={max_restarts}",
         "-m", "pbrl_torchrl.cli", "train", *train_args,
     ])
+    # gloo listens on the address the host name resolves to, which may face the network; the ranks
+    # of one machine talk over loopback (a GLOO_SOCKET_IFNAME of the user's own is kept)
+    loopback = None if "GLOO_SOCKET_IFNAME" in os.environ else loopback_interface()
+    if loopback is not None:
+        os.environ["GLOO_SOCKET_IFNAME"] = loopback
     try:
         run(args)
     except ChildFailedError as err:
         failures = "; ".join(f"rank {rank} exited with {f.exitcode}" for rank, f in sorted(err.failures.items()))
         raise LaunchError(f"the distributed run failed ({failures}); each rank's own error is printed above") from None
+    finally:
+        if loopback is not None:
+            os.environ.pop("GLOO_SOCKET_IFNAME", None)
+
+
+def loopback_interface() -> str | None:
+    """The loopback interface's name (``lo`` on Linux, ``lo0`` on macOS), None if there is none."""
+    try:
+        names = {name for _, name in socket.if_nameindex()}
+    except (OSError, AttributeError):  # no if_nameindex on this platform
+        return None
+    return next((name for name in ("lo", "lo0") if name in names), None)
 
 
 def replace_dist(cfg: RunConfig, **changes: Any) -> RunConfig:
