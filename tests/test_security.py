@@ -182,6 +182,7 @@ def test_a_received_run_folder_naming_an_outside_plugin(tmp_path, monkeypatch, c
 
     assert main(["train", "--resume", str(run), "--trust-plugins", "train.total_env_steps=192"]) == 0
     assert marker.exists() and f"importing plugin {evil}" in capsys.readouterr().err
+    assert str(evil) in remembered()  # trusted once: the next resume of this run needs no flag
 
 
 def test_a_run_made_from_a_recipe_with_a_plugin_beside_it_resumes_from_anywhere(tmp_path, monkeypatch):
@@ -194,7 +195,7 @@ def test_a_run_made_from_a_recipe_with_a_plugin_beside_it_resumes_from_anywhere(
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(cmd, cwd=elsewhere, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert f"importing plugin {mine.resolve()} (a run you started imported it" in done.stderr
+    assert f"importing plugin {mine.resolve()} (a run of yours imported it" in done.stderr
     # the record is what allowed it: without it the same resume is refused, before torch is imported
     fresh = {**env, "XDG_STATE_HOME": str(_empty(tmp_path / "fresh_state"))}
     refused = subprocess.run(cmd, cwd=elsewhere, env=fresh, capture_output=True, text=True, timeout=120)

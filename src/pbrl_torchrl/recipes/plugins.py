@@ -7,9 +7,9 @@ imported without asking when, with symlinks and ``..`` resolved, it lies
   resumes from its ``config.yaml``),
 - inside the current directory,
 - inside an installed package (``site-packages``),
-- or when a run or campaign you started imported it before (the record ``trusted-plugins`` in
-  ``$XDG_STATE_HOME/pbrl``, by default ``~/.local/state/pbrl``): your own runs resume from
-  anywhere.
+- or when a run or campaign you started or resumed imported it before (the record
+  ``trusted-plugins`` in ``$XDG_STATE_HOME/pbrl``, by default ``~/.local/state/pbrl``): your own
+  runs resume from anywhere.
 
 A folder that holds everything (``/`` or your home folder) counts only for the files directly in
 it. Anything else is refused with a :class:`PluginRefused` naming the file, unless
@@ -35,7 +35,7 @@ from pbrl_torchrl.recipes.config import ConfigError
 
 #: the environment variable that trusts every plugin (campaigns, schedulers, scripts)
 TRUST_ENV = "PBRL_TRUST_PLUGINS"
-#: the file of plugin paths that runs you started imported (one resolved path a line)
+#: the file of plugin paths that runs of yours imported (one resolved path a line)
 RECORD_NAME = "trusted-plugins"
 MODULE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 HOW_TO_TRUST = f"pass --trust-plugins (or set {TRUST_ENV}=1) to import it"
@@ -46,7 +46,7 @@ _IMPORTED: dict[str, str] = {}
 
 class PluginRefused(ConfigError):
     """A plugin file that nobody chose: outside the config's folder, the current directory and the
-    installed packages, and not imported by a run you started."""
+    installed packages, and not imported by a run of yours."""
 
 
 def trust_requested() -> bool:
@@ -79,7 +79,7 @@ def record_path() -> Path:
 
 
 def remembered() -> set[str]:
-    """The plugin files runs you started imported (empty when the record is missing or unreadable)."""
+    """The plugin files runs of yours imported (empty when the record is missing or unreadable)."""
     try:
         text = record_path().read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError):
@@ -146,13 +146,13 @@ def check_plugin_file(plugin: str, base: Path | None = None) -> tuple[Path, str 
     if any(_inside(resolved, root) for root in _installed_roots()):
         return resolved, "in an installed package"
     if str(resolved) in remembered():
-        return resolved, f"a run you started imported it (recorded in {record_path()})"
+        return resolved, f"a run of yours imported it (recorded in {record_path()})"
     if trust_requested():
         return resolved, f"trusted by --trust-plugins / {TRUST_ENV}"
     where = f"its config's folder {str(Path(base).resolve())!r}, " if base is not None else ""
     shown = repr(str(resolved)) + (f" (named as {plugin!r})" if plugin != str(resolved) else "")
     raise PluginRefused(f"plugins: refusing to import {shown}: it is outside {where}the current directory and "
-                        f"the installed packages, and no run you started imported it; read it, then {HOW_TO_TRUST}")
+                        f"the installed packages, and no run of yours imported it; read it, then {HOW_TO_TRUST}")
 
 
 def check_plugins(plugins: Any, base: Path | None = None) -> list[str]:

@@ -611,6 +611,7 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=
             check_writable_root(run_dir)
             manager.remove_partial_files()
             dump_config(cfg, run_dir / "config.yaml")
+            remember_plugins(cfg.plugins)  # allowed by the rule or by --trust-plugins: the next resume needs no flag
 
         _main_only(group, "preparing the run folder", prepare_folder)
         notes = run.open(run_dir, recording_id=state.get("recording_id") if state is not None else None,
