@@ -146,6 +146,20 @@ def test_the_record_holds_only_files_this_process_imported(tmp_path, monkeypatch
     assert (record_path().stat().st_mode & 0o777) == 0o600 and (record_path().parent.stat().st_mode & 0o777) == 0o700
 
 
+def test_a_protocol_variant_follows_the_same_rule(tmp_path, monkeypatch):
+    from pbrl_torchrl.recipes.protocol import load_protocol
+
+    monkeypatch.chdir(_empty(tmp_path / "work"))
+    marker = tmp_path / "ran_variant"
+    evil = plugin(tmp_path / "elsewhere", "sec_variant", marker)
+    recipe(tmp_path / "proj", [])
+    protocol = tmp_path / "proj" / "protocol.yaml"
+    protocol.write_text(f"base: recipe.yaml\nvariants:\n  - {{name: a, overrides: ['plugins=[{evil}]']}}\n")
+    with pytest.raises(PluginRefused, match="refusing to import"):
+        load_protocol(protocol).configs()
+    assert not marker.exists()
+
+
 # -- run folders: resume, plot, export, readback ---------------------------------------------------
 def _train_small(tmp_path, *args) -> Path:
     assert main(["train", *args, *SMALL, "train.total_env_steps=128", f"train.run_dir={tmp_path / 'runs'}", "name=r"]) == 0
