@@ -8,3 +8,7 @@ showing a traceback.
 
 class PbrlError(Exception):
     """An error whose message is for the user; the CLI prints it as one line."""
+
+
+class ConfigError(PbrlError, ValueError):
+    """A configuration key or value is invalid; the message names it and what is allowed."""

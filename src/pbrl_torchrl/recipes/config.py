@@ -22,13 +22,9 @@ from typing import Any, Literal, Optional, get_args, get_origin
 import yaml
 
 from pbrl_torchrl.envs.registry import is_engine_task
-from pbrl_torchrl.errors import PbrlError
+from pbrl_torchrl.errors import ConfigError, PbrlError  # ConfigError lives in errors.py: plugins.py raises it too
 from pbrl_torchrl.objectives.settings import AlgorithmSettings, DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
 from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS
-
-
-class ConfigError(PbrlError, ValueError):
-    """A configuration key or value is invalid; the message names it and what is allowed."""
 
 
 #: a run name is one path component: it names ``<train.run_dir>/<name>`` and nothing else

@@ -31,7 +31,7 @@ import sysconfig
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from pbrl_torchrl.recipes.config import ConfigError
+from pbrl_torchrl.errors import ConfigError
 
 #: the environment variable that trusts every plugin (campaigns, schedulers, scripts)
 TRUST_ENV = "PBRL_TRUST_PLUGINS"
