@@ -149,12 +149,9 @@ def test_the_light_modules_import_no_framework_at_import_time():
     assert {"pbrl_torchrl", "pbrl_torchrl.objectives", "pbrl_torchrl.recipes.config"} <= seen
 
 
-# Import cycles there are today, each to be removed by the planned restructuring ("One population,
-# one process group": one module for the file-level operations of a run's .rrd segments, used by
-# the writer and the reader). A new cycle fails; so does one of these once it is gone (drop it here).
-KNOWN_CYCLES = [
-    {"pbrl_torchrl.logging.rerun_logger", "pbrl_torchrl.logging.segments"},
-]
+# Import cycles there are today, each to be removed by a planned restructuring. A new cycle fails;
+# so does one of these once it is gone (drop it here).
+KNOWN_CYCLES: list[set[str]] = []
 
 
 def import_cycles() -> list[set[str]]:

@@ -11,11 +11,11 @@ from .readback import (
     run_segments,
     segment_paths,
 )
-from .base import RunLog, open_run_log, register_logger
+from .base import RolloutViewLog, RunLog, open_run_log, register_logger
 from .blueprint import make_blueprint
 from .paths import APPLICATION_ID
-from .rerun_logger import RunLogger, compact_rrd, member_name
-from .segments import next_segment_path
+from .rerun_logger import RunLogger, member_name
+from .segments import compact_rrd, next_segment_path
 
 
 def __getattr__(name: str):
@@ -30,6 +30,7 @@ def __getattr__(name: str):
 __all__ = [
     "APPLICATION_ID",
     "RunLog",
+    "RolloutViewLog",
     "RunLogger",
     "open_run_log",
     "register_logger",

@@ -13,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from pbrl_torchrl.registry import LOGGERS
 
-__all__ = ["RunLog", "open_run_log", "register_logger"]
+__all__ = ["RunLog", "RolloutViewLog", "open_run_log", "register_logger"]
 
 
 @runtime_checkable
@@ -27,7 +27,8 @@ class RunLog(Protocol):
 
     recording_id: str
     enabled: bool
-    #: True if the loop may draw rollout views into this log (``log_rollout`` needs a Rerun stream)
+    #: True if the loop may draw rollout views into this log: the logger then is a
+    #: :class:`RolloutViewLog` too (``log_rollout`` needs a Rerun stream); False for a log without one
     supports_rollout_views: bool
 
     def log_member_scalars(self, iteration: int, env_steps: int, metrics: Mapping[str, Any]) -> None: ...
@@ -39,6 +40,20 @@ class RunLog(Protocol):
     def sync(self) -> None: ...
 
     def close(self, compact: bool = False) -> None: ...
+
+
+@runtime_checkable
+class RolloutViewLog(RunLog, Protocol):
+    """A log the loop can draw rollout views into (``supports_rollout_views = True``), as the
+    ``rollout_view`` hook does: it writes one episode into :attr:`recording` with
+    :func:`~pbrl_torchrl.logging.rollout.log_rollout`, then calls :meth:`add_rollout` so the
+    viewer layout shows it. A log without a Rerun stream sets ``supports_rollout_views = False``
+    and needs neither."""
+
+    @property
+    def recording(self) -> Any: ...  # a rerun.RecordingStream (typed Any: this module stays free of rerun)
+
+    def add_rollout(self, entity_path: str) -> None: ...
 
 
 def register_logger(name: str):

@@ -1,16 +1,21 @@
 """The Rerun viewer layout of a run: one time-series panel per member metric (all members overlaid,
-one stable color each), the population panel, the PBT event log and a tab per rollout view."""
+one stable color each), the population panel, the PBT event log and a tab per rollout view.
+
+Its upkeep lives here too: :class:`BlueprintTracker` tells the writer when what it has logged
+needs a new layout, and :func:`blueprint_for_store` rebuilds the layout of a file from its entity
+paths (when a file is rewritten)."""
 
 from __future__ import annotations
 
 import colorsys
+from collections.abc import Iterable
 from typing import Any
 
 import rerun.blueprint as rrb
 
-from pbrl_torchrl.logging.paths import EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT
+from pbrl_torchrl.logging.paths import EVENTS_PATH, MEMBER_LEAF, MEMBERS_ROOT, POPULATION_ROOT, ROLLOUT_PREFIX
 
-__all__ = ["make_blueprint", "member_colors"]
+__all__ = ["make_blueprint", "member_colors", "BlueprintTracker", "blueprint_for_store", "rollout_paths_in"]
 
 
 def member_colors(n: int) -> list[tuple[int, int, int]]:
@@ -63,3 +68,46 @@ def make_blueprint(
     return rrb.Blueprint(root, rrb.TimePanel(timeline="env_steps"), auto_views=False)
 
 
+class BlueprintTracker:
+    """Which layout a file was last sent, so a writer sends a new one only when a member metric,
+    the population panel or a rollout view appears (the viewer shows the last one sent)."""
+
+    def __init__(self, member_names: list[str]) -> None:
+        self.member_names = member_names
+        self._sent: tuple | None = None
+
+    def update(self, member_metrics: Iterable[str], has_population: bool, rollouts: list[str]) -> rrb.Blueprint | None:
+        """The layout to send for what is logged now, or None if the last one sent still covers it
+        (or no member metric is logged yet: the file's default layout stands)."""
+        key = (tuple(member_metrics), bool(has_population), tuple(rollouts))
+        if key == self._sent or not key[0]:
+            return None
+        self._sent = key
+        return make_blueprint(list(key[0]), self.member_names, key[1], list(key[2]))
+
+
+def rollout_paths_in(store: Any) -> list[str]:
+    """Entity paths of the rollout views (``/rollout/it<k>``) in a chunk store, in file order."""
+    found: dict[str, None] = {}
+    for chunk in store.stream():
+        e = chunk.entity_path
+        if e.startswith(ROLLOUT_PREFIX + "/") and "/robot/" in e:
+            found.setdefault(e[: e.index("/robot/")], None)
+    return list(found)
+
+
+def blueprint_for_store(store: Any) -> rrb.Blueprint:
+    """The layout of a file rebuilt from its entity paths: its member metrics and members, whether
+    it has population scalars, and its rollout views."""
+    metrics: dict[str, None] = {}
+    members: dict[str, None] = {}
+    has_pop = False
+    for chunk in store.stream():
+        e = chunk.entity_path
+        if e.startswith(MEMBERS_ROOT + "/"):
+            metric, _, leaf = e[len(MEMBERS_ROOT) + 1 :].rpartition("/")
+            if metric and MEMBER_LEAF.match(leaf):
+                metrics.setdefault(metric, None)
+                members.setdefault(leaf, None)
+        has_pop = has_pop or e.startswith(POPULATION_ROOT + "/")
+    return make_blueprint(list(metrics), sorted(members), has_pop, rollout_paths_in(store))

@@ -15,18 +15,17 @@ that happened. ``overlap="keep"`` concatenates everything as is.
 
 from __future__ import annotations
 
-import re
-import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import rerun as rr
 
-from .paths import EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT
+from .paths import EVENTS_PATH, MEMBER_LEAF, MEMBERS_ROOT, POPULATION_ROOT
+# the segment listing lives with the other file-level operations; named here too, as before
+from .segments import group_segments, open_reader, readable_segments, recording_id, run_segments, segment_paths
 
 __all__ = [
     "read_member_scalars",
@@ -46,42 +45,6 @@ Overlap = Literal["truncate", "keep"]
 _MEMBER_COLUMNS = ["iteration", "env_steps", "metric", "member", "value"]
 _POP_COLUMNS = ["iteration", "env_steps", "metric", "value"]
 _EVENT_COLUMNS = ["iteration", "env_steps", "text", "level"]
-_MEMBER_LEAF = re.compile(r"^m(\d+)$")
-
-
-def run_segments(path: str | Path) -> list[Path]:
-    """Every readable segment of one run, in order, from a run folder (``runs/<name>``) or its
-    first file (``runs/<name>/run.rrd``); empty or unreadable segments are skipped with a warning."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "run.rrd"
-        if not path.exists() and not segment_paths(path):
-            raise FileNotFoundError(f"{path.parent} holds no run.rrd (is it a run folder?)")
-    elif not path.exists():
-        raise FileNotFoundError(f"{path} does not exist")
-    segments = segment_paths(path)
-    return readable_segments(segments if segments and segments[0] == path else [path])
-
-
-def readable_segments(paths: Iterable[str | Path]) -> list[Path]:
-    """``paths`` without the files that hold no recording: a 0-byte or header-only segment left by
-    a process killed as it started, or a file that is not an ``.rrd``. Each one skipped is named in
-    a warning; nothing is raised, so one bad segment never hides the rest of a run."""
-    out = []
-    for p in map(Path, paths):
-        try:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message="RRD file has no footer")
-                recs = rr.chunk.RrdReader(str(p)).recordings()
-        except Exception as err:  # rerun's reader raises RuntimeError/ValueError on short or foreign files
-            warnings.warn(f"{p}: skipped, not a readable .rrd ({str(err).splitlines()[0] if str(err) else type(err).__name__})",
-                          RuntimeWarning, stacklevel=2)
-            continue
-        if not recs:
-            warnings.warn(f"{p}: skipped, it holds no recording (an empty segment of a killed run?)", RuntimeWarning, stacklevel=2)
-            continue
-        out.append(p)
-    return out
 
 
 def _as_paths(paths: PathsLike) -> list[Path]:
@@ -93,28 +56,6 @@ def _as_paths(paths: PathsLike) -> list[Path]:
     if not out:
         raise ValueError("no paths given")
     return readable_segments(out)
-
-
-def recording_id(path: str | Path) -> str:
-    """Recording id of the (first) recording in an ``.rrd`` file."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="RRD file has no footer")
-        recs = rr.chunk.RrdReader(str(path)).recordings()
-    if not recs:
-        raise ValueError(f"{path}: no recording in file")
-    return recs[0].recording_id
-
-
-def segment_paths(path: str | Path) -> list[Path]:
-    """``run.rrd`` -> ``[run.rrd, run.1.rrd, run.2.rrd, ...]`` (those that exist, in order)."""
-    path = Path(path)
-    out = [path] if path.exists() else []
-    stem, suffix = path.stem, path.suffix or ".rrd"
-    pat = re.compile(rf"^{re.escape(stem)}\.(\d+){re.escape(suffix)}$")
-    numbered = sorted(
-        (int(m.group(1)), p) for p in path.parent.glob(f"{stem}.*{suffix}") if (m := pat.match(p.name))
-    )
-    return out + [p for _, p in numbered]
 
 
 def _flat(col: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
@@ -137,11 +78,8 @@ def _read_file(path: Path) -> dict[str, pd.DataFrame]:
     mem: dict[str, list] = {k: [] for k in ("iteration", "env_steps", "metric", "member", "value")}
     pop: dict[str, list] = {k: [] for k in ("iteration", "env_steps", "metric", "value")}
     ev: dict[str, list] = {k: [] for k in ("iteration", "env_steps", "text", "level")}
-    with warnings.catch_warnings():
-        # a live or killed writer's file has no footer yet: stream() reads up to the last
-        # complete message, which is what we want; do not warn on every read
-        warnings.filterwarnings("ignore", message="RRD file has no footer")
-        reader = rr.chunk.RrdReader(str(path))
+    # a live or killed writer's file has no footer yet: stream() reads up to the last complete message
+    reader = open_reader(path)
     store = reader.stream().filter(is_static=False, has_timeline="iteration").collect()
     for chunk in store.stream():
         entity = chunk.entity_path
@@ -167,7 +105,7 @@ def _read_file(path: Path) -> dict[str, pd.DataFrame]:
             k = len(vals)
             if kind == "member":
                 metric, _, leaf = entity[len(MEMBERS_ROOT) + 1 :].rpartition("/")
-                m = _MEMBER_LEAF.match(leaf)
+                m = MEMBER_LEAF.match(leaf)
                 if not metric or m is None:
                     continue
                 mem["member"].append(np.full(k, int(m.group(1)), dtype=np.int64))
@@ -271,12 +209,3 @@ def read_population_scalars(paths: PathsLike, overlap: Overlap = "truncate") -> 
 def read_events(paths: PathsLike, overlap: Overlap = "truncate") -> pd.DataFrame:
     """PBT events in logging order: iteration, env_steps, text, level."""
     return read_run(paths, overlap)["events"]
-
-
-def group_segments(paths: Iterable[str | Path]) -> dict[str, list[Path]]:
-    """Group paths by recording id (segments of one run share it), keeping the given order;
-    unreadable segments are skipped with a warning."""
-    groups: dict[str, list[Path]] = {}
-    for p in readable_segments(paths):
-        groups.setdefault(recording_id(p), []).append(Path(p))
-    return groups

@@ -29,7 +29,8 @@ about 1 ms per iteration at ``flush_every=10`` (one send_columns per series: abo
 ~35 kB per iteration for 240 series; :func:`compact_rrd` / ``close(compact=True)``
 merges them afterwards (~5x smaller).
 
-The viewer layout is :mod:`.blueprint`; the segments of a resumed run are :mod:`.segments`.
+The viewer layout and its upkeep are :mod:`.blueprint`; the file-level operations on a run's
+segments (naming the next one, compaction, repair at resume) are :mod:`.segments`.
 
 Blueprint: the file is opened with a minimal default blueprint (population
 view + event log). Member metrics are only known once they are logged, so
@@ -61,15 +62,15 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pbrl_torchrl.logging.base import register_logger
-from pbrl_torchrl.logging.blueprint import make_blueprint, member_colors
-from pbrl_torchrl.logging.paths import APPLICATION_ID, EVENTS_PATH, MEMBERS_ROOT, POPULATION_ROOT, ROLLOUT_PREFIX
-from pbrl_torchrl.logging.segments import _rollout_paths
+from pbrl_torchrl.logging.blueprint import BlueprintTracker, make_blueprint, member_colors
+from pbrl_torchrl.logging.paths import APPLICATION_ID, EVENTS_PATH, MEMBER_LEAF, MEMBERS_ROOT, POPULATION_ROOT, ROLLOUT_PREFIX
+from pbrl_torchrl.logging.segments import compact_rrd, next_segment_path, recording_id as read_recording_id, repair_segments, \
+    rollout_paths, segment_paths
 
-__all__ = ["RunLogger", "member_name", "compact_rrd"]
+__all__ = ["RunLogger", "member_name", "compact_rrd"]  # compact_rrd: from .segments, named here as before
 
 # Metric names become entity-path parts: keep them to a safe alphabet ("/" nests).
 _METRIC_RE = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
-_MEMBER_RE = re.compile(r"^m\d+$")
 _LEVELS = {"TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL"}
 
 
@@ -106,50 +107,9 @@ def _check_metric(name: str) -> str:
         raise ValueError(
             f"metric name {name!r} must match {_METRIC_RE.pattern} (letters, digits, _ . -, '/' to nest)"
         )
-    if any(_MEMBER_RE.match(part) for part in name.split("/")):
+    if any(MEMBER_LEAF.match(part) for part in name.split("/")):
         raise ValueError(f"metric name {name!r} has a part that looks like a member name (m<digits>)")
     return name
-
-
-def compact_rrd(path: str | Path, out: str | Path | None = None) -> Path:
-    """Rewrite a RunLogger file with its many small chunks merged (same recording id).
-
-    A batched writer emits one chunk per series per flush (~1.4 kB each); merging
-    shrinks a file ~5x and speeds up reading. The blueprint is rebuilt from the
-    entity paths. ``out=None`` replaces ``path`` atomically. Works on a killed
-    writer's file too (it then gains a footer).
-    """
-    path = Path(path)
-    target = Path(out) if out is not None else path
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="RRD file has no footer")
-        reader = rr.chunk.RrdReader(str(path))
-        recs = reader.recordings()
-    if not recs:
-        raise ValueError(f"{path}: no recording in file")
-    store = reader.stream(store=recs[0]).collect()
-    metrics: dict[str, None] = {}
-    members: dict[str, None] = {}
-    has_pop = False
-    rollouts = _rollout_paths(store)
-    for chunk in store.stream():
-        e = chunk.entity_path
-        if e.startswith(MEMBERS_ROOT + "/"):
-            metric, _, leaf = e[len(MEMBERS_ROOT) + 1 :].rpartition("/")
-            if metric and _MEMBER_RE.match(leaf):
-                metrics.setdefault(metric, None)
-                members.setdefault(leaf, None)
-        has_pop = has_pop or e.startswith(POPULATION_ROOT + "/")
-    tmp = target.with_name(target.name + ".compacting")
-    rec = rr.RecordingStream(application_id=recs[0].application_id, recording_id=recs[0].recording_id)
-    if not rr.is_enabled(recording=rec):
-        raise RuntimeError("Rerun is disabled (RERUN env var): cannot rewrite the file")
-    rec.save(str(tmp), default_blueprint=make_blueprint(list(metrics), sorted(members), has_pop, rollouts))
-    rr.send_chunks(store, recording=rec)
-    rec.flush()
-    rec.disconnect()
-    tmp.replace(target)
-    return target
 
 
 @register_logger("rerun")
@@ -180,14 +140,10 @@ class RunLogger:
         """The log of a new run (``run_dir/run.rrd``) or of a resumed one: the next free segment
         ``run.<k>.rrd`` with the run's recording id, after repairing what a killed process left
         (:func:`~pbrl_torchrl.logging.segments.repair_segments`); earlier rollout views stay in the layout."""
-        from pbrl_torchrl.logging.readback import recording_id as read_id
-        from pbrl_torchrl.logging.readback import segment_paths
-        from pbrl_torchrl.logging.segments import next_segment_path, repair_segments, rollout_paths
-
         notes = repair_segments(run_dir) if resume_from is not None else []
         earlier = segment_paths(run_dir / "run.rrd")
         if recording_id is None and earlier:
-            recording_id = read_id(earlier[0])
+            recording_id = read_recording_id(earlier[0])
         logger = cls(next_segment_path(run_dir / "run.rrd"), num_members, recording_id=recording_id, flush_every=flush_every)
         for segment in earlier:
             for path in rollout_paths(segment):
@@ -225,7 +181,7 @@ class RunLogger:
         self._iters_since_flush: set[int] = set()
         self._styled: set[str] = set()  # entity paths whose static SeriesLines style was sent
         self._fields: dict[str, pa.Field] = {}
-        self._blueprint_metrics: tuple | None = None
+        self._blueprints = BlueprintTracker(self.member_names)
         self.rollouts: list[str] = []  # rollout views logged into this file (entity paths)
         self.num_flushes = 0
         self._closed = False
@@ -505,15 +461,9 @@ class RunLogger:
             self._maybe_send_blueprint()
 
     def _maybe_send_blueprint(self) -> None:
-        key = (tuple(self.metrics_seen), bool(self.population_metrics_seen), tuple(self.rollouts))
-        if key == self._blueprint_metrics or not key[0]:
-            return
-        self._rec.send_blueprint(
-            self._make_blueprint(list(key[0]), key[1]),
-            make_active=True,
-            make_default=True,
-        )
-        self._blueprint_metrics = key
+        blueprint = self._blueprints.update(self.metrics_seen, bool(self.population_metrics_seen), self.rollouts)
+        if blueprint is not None:
+            self._rec.send_blueprint(blueprint, make_active=True, make_default=True)
 
     # ------------------------------------------------------------------ lifecycle
 

@@ -75,7 +75,7 @@ class RolloutViewHook:
             set_rng_state(rng)
             if env is not None:
                 env.close()
-        logger.add_rollout(summary.path)
+        logger.add_rollout(summary.path)  # supports_rollout_views: a RolloutViewLog (logging/base.py)
         info = ", ".join(f"{k} {v:.3g}" for k, v in summary.info.items())
         logger.log_event(it, pbt.env_steps, f"rollout view of member {best} ({summary.steps} steps, return "
                          f"{summary.episode_return:.4g}{', ' + info if info else ''}) in {summary.path}")
