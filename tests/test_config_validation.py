@@ -29,6 +29,9 @@ BAD = [
     (["population.hyperparameters={entropy_coeff: {low: 0.1, high: 0.2, default: 0.1, scale: exp}}"], "scale must be one of 'linear', 'log'; got 'exp'"),
     (["population.hyperparameters={entropy_coeff: {low: 0.1}}"], "population.hyperparameters.entropy_coeff: "),
     (["env.envs_per_member=0"], "env.envs_per_member must be > 0"),
+    (["env.kwargs=[terrain]"], "env.kwargs must be a mapping, got ['terrain']"),
+    (["env.kwargs={1: flat}"], "env.kwargs keys must be option names (strings such as action_mode), got 1"),
+    (["env.kwargs={seed: 3}"], "env.kwargs may not set 'seed': the run sets it (env.seed)"),
     (["env.name=humanoids"], "env.name: unknown env 'humanoids' (did you mean 'humanoid'?); registered: ["),
     (["env.name=gym:NoSuchEnv-v9"], "env.name: unknown gymnasium env id 'NoSuchEnv-v9'"),
     (["ppo.horizon=0"], "ppo.horizon must be > 0"),
@@ -130,3 +133,38 @@ def test_initial_hyperparameters_follow_init():
     assert draw() != defaults and draw("population.init=default") == defaults  # auto, evolving: prior draws
     assert draw("population.evolve=false") == defaults  # auto, baseline: the defaults
     assert draw("population.evolve=false", "population.init=sample") == draw()  # random search: the same draws
+
+
+def test_validate_changes_nothing_and_resolving_is_a_separate_step():
+    """validate() may run any number of times; the fractions become step counts in resolved()."""
+    from pbrl_torchrl.recipes.config import RunConfig
+
+    cfg = RunConfig()
+    cfg.train.total_env_steps, cfg.population.n_start, cfg.population.n_evo = 1000, 0.2, 0.1
+    before = repr(cfg)
+    assert cfg.validate() is cfg and cfg.validate() is cfg and repr(cfg) == before
+    resolved = cfg.resolved()
+    assert (resolved.population.n_start, resolved.population.n_evo) == (200, 100) and repr(cfg) == before
+    assert repr(resolved.resolved()) == repr(resolved)
+
+
+def test_env_kwargs_are_checked_before_torch_is_imported():
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom pbrl_torchrl.recipes.config import ConfigError, load_config\n"
+            "try:\n    load_config(None, ['env.kwargs={2: x}'])\nexcept ConfigError as err:\n    print(err)\n"
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[:2] == ["env.kwargs keys must be option names (strings such as action_mode), got 2", "False"]
+
+
+def test_a_section_changed_after_loading_is_checked_again_by_validate():
+    cfg = load_config(None)
+    cfg.population.fitness.last = 0
+    with pytest.raises(ConfigError, match=r"population\.fitness\.last must be > 0, got 0"):
+        cfg.validate()
+    cfg = load_config(None)
+    cfg.ppo.activation = "gelu"
+    with pytest.raises(ConfigError, match="ppo.activation must be one of 'elu', 'relu', 'tanh'; got 'gelu'"):
+        cfg.validate()

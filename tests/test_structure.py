@@ -128,11 +128,12 @@ def test_import_directions():
 
 
 def test_the_light_modules_import_no_framework_at_import_time():
-    """registry.py, errors.py, atomic.py, objectives/settings.py and recipes/config.py (and the
-    algorithm registry config.py reads) are checked before the framework imports: nothing they
+    """registry.py, errors.py, atomic.py, checks.py, objectives/settings.py, recipes/config.py and
+    its loader recipes/yaml_loader.py (and the algorithm registry config.py reads) are checked before the framework imports: nothing they
     import at import time, transitively with the packages' __init__ files, imports torch."""
     light = ["pbrl_torchrl.registry", "pbrl_torchrl.errors", "pbrl_torchrl.atomic", "pbrl_torchrl.objectives.settings",
-             "pbrl_torchrl.recipes.config", "pbrl_torchrl.recipes.algorithms", "pbrl_torchrl.recipes.plugins"]
+             "pbrl_torchrl.recipes.config", "pbrl_torchrl.recipes.algorithms", "pbrl_torchrl.recipes.plugins",
+             "pbrl_torchrl.recipes.yaml_loader", "pbrl_torchrl.checks"]
     seen, todo = set(), list(light)
     while todo:
         module = todo.pop()

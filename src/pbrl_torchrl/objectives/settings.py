@@ -12,9 +12,14 @@ prefixes the section name (``ppo.clip_epsilon must be > 0, got inf``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
+
+from pbrl_torchrl.checks import check_literals
+from pbrl_torchrl.checks import finite as _finite
+from pbrl_torchrl.checks import in_range as _in_range
+from pbrl_torchrl.checks import non_negative as _non_negative
+from pbrl_torchrl.checks import positive as _positive
 
 Activation = Literal["elu", "relu", "tanh"]
 LossType = Literal["l2", "l1", "smooth_l1"]
@@ -23,38 +28,9 @@ ActionStd = Literal["fixed", "learned"]
 __all__ = ["AlgorithmSettings", "PPOSettings", "OffPolicySettings", "SACSettings", "DDPGSettings", "Activation", "LossType"]
 
 
-def _finite(name: str, value: float) -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-
-
-def _positive(name: str, value: float) -> None:
-    _finite(name, value)
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-
-
-def _non_negative(name: str, value: float) -> None:
-    _finite(name, value)
-    if not value >= 0:
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
-
-
-def _in_range(name: str, value: float, low: float, high: float, *, low_open: bool = False) -> None:
-    _finite(name, value)
-    ok = (low < value if low_open else low <= value) and value <= high
-    if not ok:
-        raise ValueError(f"{name} must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
-
-
 def _hidden(name: str, hidden: list[int]) -> None:
     if not hidden or any(not isinstance(h, int) or h < 1 for h in hidden):
         raise ValueError(f"{name} must be a non-empty list of positive layer widths, got {hidden!r}")
-
-
-def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}; got {value!r}")
 
 
 @dataclass
@@ -79,7 +55,7 @@ class AlgorithmSettings:
         _positive("horizon", self.horizon)
         _positive("epochs", self.epochs)
         _hidden("hidden", self.hidden)
-        _choice("activation", self.activation, ("elu", "relu", "tanh"))
+        check_literals(self)  # activation, loss types, action_std: the values their Literal types allow
         _in_range("gamma", self.gamma, 0, 1, low_open=True)
         _non_negative("max_grad_norm", self.max_grad_norm)
         _positive("reward_scale", self.reward_scale)
@@ -109,8 +85,6 @@ class PPOSettings(AlgorithmSettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _choice("loss_critic_type", self.loss_critic_type, ("l2", "l1", "smooth_l1"))
-        _choice("action_std", self.action_std, ("fixed", "learned"))
         _in_range("gae_lambda", self.gae_lambda, 0, 1)
         for name in ("minibatch_size", "clip_epsilon", "max_grad_norm"):
             _positive(name, getattr(self, name))
@@ -140,7 +114,6 @@ class OffPolicySettings(AlgorithmSettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _choice("loss_function", self.loss_function, ("l2", "l1", "smooth_l1"))
         for name in ("batch_size", "buffer_size", "n_step", "metrics_batch"):
             _positive(name, getattr(self, name))
         _in_range("tau", self.tau, 0, 1, low_open=True)

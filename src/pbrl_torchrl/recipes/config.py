@@ -1,8 +1,12 @@
 """Typed run configuration: YAML recipes plus ``key.sub=value`` overrides, checked before any work.
 
-Every section is a dataclass; loading walks the dataclasses, so an unknown key fails with the
+Every section is a dataclass that checks its own values in ``__post_init__`` (and again in
+:meth:`RunConfig.validate`, for a config changed after it was built); the loader
+(:mod:`pbrl_torchrl.recipes.yaml_loader`) walks the dataclasses, so an unknown key fails with the
 closest valid name and a value of the wrong type or out of range fails naming the key and what is
-allowed. The algorithm sections *are* the algorithms' settings dataclasses
+allowed. :meth:`RunConfig.validate` adds the checks across sections; :meth:`RunConfig.resolved`
+turns the derived values (a fractional ``population.n_start``) into what the run uses, once, where
+a config is loaded. The algorithm sections *are* the algorithms' settings dataclasses
 (:mod:`pbrl_torchrl.objectives.settings`) plus the rollout horizon, so each field is declared and
 checked in one place. Nothing here imports torch or TorchRL: a recipe is checked in well under a
 second, before the framework imports.
@@ -11,18 +15,18 @@ second, before the framework imports.
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 import re
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, get_args, get_origin
+from typing import Any, Literal, Optional
 
 import yaml
 
+from pbrl_torchrl.checks import check_literals, non_negative, positive
 from pbrl_torchrl.envs.registry import is_engine_task
 from pbrl_torchrl.errors import ConfigError, PbrlError  # ConfigError lives in errors.py: plugins.py raises it too
+# the loader's public names stay importable from here, as before
+from pbrl_torchrl.recipes.yaml_loader import build, coerce, parse_overrides, read_yaml_mapping, set_dotted
 from pbrl_torchrl.objectives.settings import AlgorithmSettings, DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
 from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS
 
@@ -32,10 +36,39 @@ RUN_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+=-]{0,127}$")
 #: devices a config may name (the availability of CUDA is checked when the run starts)
 DEVICE_RE = re.compile(r"^(cpu|cuda|cuda:\d+|mps)$")
 MAX_SEED = 2**31 - 1  # numpy's seed range is [0, 2**32); members and envs add offsets to the seed
+#: make_env arguments the run sets itself (env.envs_per_member, env.seed): env.kwargs may not name them
+RESERVED_ENV_KWARGS = ("num_envs", "seed")
+
+
+class _Section:
+    """A config section checks its own values: :meth:`check` raises ``ValueError("<field> ...")``
+    (the loader and :meth:`RunConfig.validate` prefix the section's key), at construction and
+    whenever the whole config is validated."""
+
+    def __post_init__(self) -> None:
+        self.check()
+
+    def check(self) -> None:
+        check_literals(self)
+
+
+def _nested(prefix: str, check) -> None:
+    """Runs a nested section's check, naming the field it sits in (``fitness.last must be > 0``)."""
+    try:
+        check()
+    except ValueError as err:
+        raise ValueError(f"{prefix}.{err}") from None
+
+
+def _section_error(key: str, section: _Section) -> None:
+    try:
+        section.check()
+    except ValueError as err:
+        raise ConfigError(f"{key}.{err}") from None
 
 
 @dataclass
-class EnvConfig:
+class EnvConfig(_Section):
     name: str = "gym:Pendulum-v1"
     envs_per_member: int = 8
     device: str = "cpu"
@@ -45,9 +78,28 @@ class EnvConfig:
     # (docs/engine.md); not named "backend", which is dist.backend's
     physics: Literal["mjbatch", "warp"] = "mjbatch"
 
+    def check(self) -> None:
+        super().check()
+        positive("envs_per_member", self.envs_per_member)
+        if not isinstance(self.device, str) or not DEVICE_RE.match(self.device):
+            raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:<index>' or 'mps'; got {self.device!r}")
+        if self.seed is not None and not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be null or in [0, {MAX_SEED}], got {self.seed}")
+        if not isinstance(self.kwargs, dict):
+            raise ValueError(f"kwargs must be a mapping of make_env options, got {self.kwargs!r}")
+        for key in self.kwargs:
+            if not isinstance(key, str):
+                raise ValueError(f"kwargs keys must be option names (strings such as action_mode), got {key!r}")
+            if key in RESERVED_ENV_KWARGS:
+                raise ValueError(f"kwargs may not set {key!r}: the run sets it "
+                                 f"({'env.envs_per_member' if key == 'num_envs' else 'env.seed'})")
+        if self.physics == "warp" and (self.device == "mps" or not is_engine_task(self.name)):
+            raise ValueError(f"physics='warp' runs the batched-engine tasks on env.device 'cpu' or 'cuda[:i]'; "
+                             f"got env.name={self.name!r}, env.device={self.device!r} (use env.physics=mjbatch)")
+
 
 @dataclass
-class HyperparameterRange:
+class HyperparameterRange(_Section):
     low: float
     high: float
     default: float
@@ -56,7 +108,7 @@ class HyperparameterRange:
 
 
 @dataclass
-class FitnessConfig:
+class FitnessConfig(_Section):
     # what ranks members: the mean return of their recent episodes (population/fitness.py)
     window: Literal["episodes", "env_steps", "evolution"] = "episodes"  # the last K episodes, the last W env steps, or since the last evolution
     last: int = 100  # K episodes (rl_games' games_to_track, DexPBT's rolling mean) or W env steps per member
@@ -67,9 +119,14 @@ class FitnessConfig:
     source: Literal["training", "evaluation"] = "evaluation"
     episodes: int = 4  # deterministic episodes per member per evolution (source: evaluation)
 
+    def check(self) -> None:
+        super().check()
+        positive("last", self.last)
+        positive("episodes", self.episodes)
+
 
 @dataclass
-class PopulationConfig:
+class PopulationConfig(_Section):
     size: int = 4
     evolve: bool = True
     # per-member env steps; a value below 1 is a fraction of train.total_env_steps (n_start: 0.2)
@@ -90,6 +147,48 @@ class PopulationConfig:
     init: Literal["auto", "sample", "default"] = "auto"
     hyperparameters: dict[str, HyperparameterRange] = field(default_factory=dict)  # overrides of the space
 
+    def check(self) -> None:
+        super().check()
+        positive("size", self.size)
+        if self.n_start < 0:
+            raise ValueError(f"n_start must be >= 0 (per-member env steps), got {self.n_start}")
+        positive("n_evo", self.n_evo)
+        for key in ("n_start", "n_evo"):
+            value = getattr(self, key)
+            if not 0 < value < 1 and value != int(value):
+                raise ValueError(f"{key} must be a whole number of env steps or a fraction in (0, 1) "
+                                 f"of train.total_env_steps, got {value!r}")
+        _nested("fitness", self.fitness.check)
+        if not 0 < self.quantile <= 0.5:
+            raise ValueError(f"quantile must be in (0, 0.5], got {self.quantile}")
+        if not 0 < self.perturb_low < self.perturb_high:
+            raise ValueError(f"perturb_low/perturb_high need 0 < low < high, got {self.perturb_low}, {self.perturb_high}")
+        if not 0 <= self.dexpbt_prob <= 1:
+            raise ValueError(f"dexpbt_prob must be in [0, 1], got {self.dexpbt_prob}")
+        if not 1 <= self.dexpbt_mu_min < self.dexpbt_mu_max:
+            raise ValueError("dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max, "
+                             f"got {self.dexpbt_mu_min}, {self.dexpbt_mu_max}")
+        for key, r in self.hyperparameters.items():
+            _nested(f"hyperparameters.{key}", r.check)
+            if not r.low < r.high:
+                raise ValueError(f"hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
+            if not r.low <= r.default <= r.high:
+                raise ValueError(f"hyperparameters.{key}: default ({r.default}) must lie in [low, high] = [{r.low}, {r.high}]")
+            if r.scale == "log" and r.low <= 0:
+                raise ValueError(f"hyperparameters.{key}: log scale needs low > 0, got {r.low}")
+
+    def resolved(self, total_env_steps: int) -> "PopulationConfig":
+        """This section with ``n_start``/``n_evo`` as whole env-step counts: a fraction in (0, 1)
+        of ``total_env_steps`` becomes that many steps (``n_evo`` at least 1). A copy; a resolved
+        section resolves to itself."""
+        steps = {}
+        for key in ("n_start", "n_evo"):
+            value = getattr(self, key)
+            if 0 < value < 1:
+                value = value * total_env_steps
+            steps[key] = max(int(value), 1) if key == "n_evo" else int(value)
+        return dataclasses.replace(self, **steps)
+
 
 # The algorithm sections are the algorithms' settings (one declaration per field; the names below
 # are what recipes and plugins have called them).
@@ -97,7 +196,7 @@ PPOConfig, SACConfig, DDPGConfig = PPOSettings, SACSettings, DDPGSettings
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(_Section):
     total_env_steps: int = 100_000  # per member
     run_dir: str = "runs"
     log_flush_every: int = 25  # iterations buffered per Rerun write (fewer, larger chunks)
@@ -114,15 +213,31 @@ class TrainConfig:
     view_steps: int = 0  # steps per view; 0 = one full episode
     logger: str = "rerun"  # a registered run logger: rerun (.rrd, the viewer, rollout views) or csv
 
+    def check(self) -> None:
+        super().check()
+        positive("total_env_steps", self.total_env_steps)
+        if not self.run_dir:
+            raise ValueError("run_dir must be a folder path, got an empty string")
+        for key in ("checkpoint_every", "threads", "view_every", "view_steps"):
+            non_negative(key, getattr(self, key))
+        positive("log_flush_every", self.log_flush_every)
+        positive("keep_checkpoints", self.keep_checkpoints)
+
 
 @dataclass
-class DistConfig:
+class DistConfig(_Section):
     # populations over processes (docs/distributed.md). torchrun sets the number of ranks; this
     # section only chooses how they talk, and dist.nproc launches local ranks without torchrun
     nproc: int = 1  # `pbrl train RECIPE dist.nproc=R`: R local ranks through torchrun's launcher
     backend: Literal["auto", "gloo", "nccl"] = "auto"  # auto: nccl when env.device is cuda, else gloo
     timeout_s: float = 300.0  # a collective waiting longer (a dead or hung rank) fails the run with a message
     max_restarts: int = 0  # with dist.nproc: restart every rank from the last complete checkpoint this often
+
+    def check(self) -> None:
+        super().check()
+        positive("nproc", self.nproc)
+        positive("timeout_s", self.timeout_s)
+        non_negative("max_restarts", self.max_restarts)
 
 
 @dataclass
@@ -151,7 +266,9 @@ class RunConfig:
         return self.seed if self.env.seed is None else self.env.seed
 
     def validate(self) -> "RunConfig":
-        """Checks across keys that the sections cannot make alone; raises :class:`ConfigError`.
+        """Checks every section again (a config may have been changed since it was built) and
+        what no section can check alone; raises :class:`ConfigError`. Changes nothing: call it as
+        often as you like.
 
         The env name is checked last: it may import the task registry (torch, MuJoCo)."""
         if not RUN_NAME_RE.match(self.name) or ".." in self.name:
@@ -165,62 +282,12 @@ class RunConfig:
                 raise ConfigError(f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}")
         if not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
-        if self.env.seed is not None and not 0 <= self.env.seed <= MAX_SEED:
-            raise ConfigError(f"env.seed must be null or in [0, {MAX_SEED}], got {self.env.seed}")
-        if not DEVICE_RE.match(self.env.device):
-            raise ConfigError(f"env.device must be 'cpu', 'cuda', 'cuda:<index>' or 'mps'; got {self.env.device!r}")
-        _positive("env.envs_per_member", self.env.envs_per_member)
-        if self.env.physics == "warp" and (self.env.device == "mps" or not is_engine_task(self.env.name)):
-            raise ConfigError(f"env.physics='warp' runs the batched-engine tasks on env.device 'cpu' or 'cuda[:i]'; "
-                              f"got env.name={self.env.name!r}, env.device={self.env.device!r} (use env.physics=mjbatch)")
-        pop = self.population
-        _positive("population.size", pop.size)
-        if pop.n_start < 0:
-            raise ConfigError(f"population.n_start must be >= 0 (per-member env steps), got {pop.n_start}")
-        _positive("population.n_evo", pop.n_evo)
-        total = self.train.total_env_steps
-        for key in ("n_start", "n_evo"):  # fractions of the budget become step counts, once
-            value = getattr(pop, key)
-            if 0 < value < 1:
-                value = value * total
-            elif value != int(value):
-                raise ConfigError(f"population.{key} must be a whole number of env steps or a fraction in (0, 1) "
-                                  f"of train.total_env_steps, got {value!r}")
-            setattr(pop, key, max(int(value), 1) if key == "n_evo" else int(value))
-        _positive("population.fitness.last", pop.fitness.last)
-        _positive("population.fitness.episodes", pop.fitness.episodes)
-        if not 0 < pop.quantile <= 0.5:
-            raise ConfigError(f"population.quantile must be in (0, 0.5], got {pop.quantile}")
-        if not 0 < pop.perturb_low < pop.perturb_high:
-            raise ConfigError(f"population.perturb_low/perturb_high need 0 < low < high, got {pop.perturb_low}, {pop.perturb_high}")
-        if not 0 <= pop.dexpbt_prob <= 1:
-            raise ConfigError(f"population.dexpbt_prob must be in [0, 1], got {pop.dexpbt_prob}")
-        if not 1 <= pop.dexpbt_mu_min < pop.dexpbt_mu_max:
-            raise ConfigError("population.dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max, "
-                              f"got {pop.dexpbt_mu_min}, {pop.dexpbt_mu_max}")
-        for key, r in pop.hyperparameters.items():
-            if not r.low < r.high:
-                raise ConfigError(f"population.hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
-            if not r.low <= r.default <= r.high:
-                raise ConfigError(f"population.hyperparameters.{key}: default ({r.default}) must lie in [low, high] = [{r.low}, {r.high}]")
-            if r.scale == "log" and r.low <= 0:
-                raise ConfigError(f"population.hyperparameters.{key}: log scale needs low > 0, got {r.low}")
+        for key in ("env", "population", "train", "dist"):
+            _section_error(key, getattr(self, key))
         self._validate_algorithm()
-        t = self.train
-        _positive("train.total_env_steps", t.total_env_steps)
-        if not t.run_dir:
-            raise ConfigError("train.run_dir must be a folder path, got an empty string")
-        for key in ("checkpoint_every", "threads", "view_every", "view_steps"):
-            if getattr(t, key) < 0:
-                raise ConfigError(f"train.{key} must be >= 0, got {getattr(t, key)}")
-        _positive("train.log_flush_every", t.log_flush_every)
-        _positive("dist.nproc", self.dist.nproc)
-        _positive("dist.timeout_s", self.dist.timeout_s)
-        if self.dist.max_restarts < 0:
-            raise ConfigError(f"dist.max_restarts must be >= 0, got {self.dist.max_restarts}")
-        if self.dist.nproc > pop.size:
-            raise ConfigError(f"dist.nproc ({self.dist.nproc}) must be <= population.size ({pop.size}): every rank holds at least one member")
-        _positive("train.keep_checkpoints", t.keep_checkpoints)
+        if self.dist.nproc > self.population.size:
+            raise ConfigError(f"dist.nproc ({self.dist.nproc}) must be <= population.size ({self.population.size}): "
+                              "every rank holds at least one member")
         from pbrl_torchrl.envs.registry import check_env_name
 
         try:
@@ -228,6 +295,13 @@ class RunConfig:
         except ValueError as err:
             raise ConfigError(f"env.name: {err}") from None
         return self
+
+    def resolved(self) -> "RunConfig":
+        """The config the run uses: derived values made explicit (a fractional
+        ``population.n_start``/``n_evo`` becomes that fraction of ``train.total_env_steps``, as a
+        whole number of env steps). A copy; resolving a resolved config changes nothing. Called
+        once where a config is loaded (:func:`config_from_dict`) and by :func:`~pbrl_torchrl.recipes.train.train`."""
+        return dataclasses.replace(self, population=self.population.resolved(self.train.total_env_steps))
 
     def __getattr__(self, name: str) -> Any:
         """``cfg.td3`` for the section of a registered plugin algorithm, like ``cfg.ppo``."""
@@ -256,6 +330,10 @@ class RunConfig:
         if not isinstance(c, AlgorithmSettings):
             raise ConfigError(f"{self.algorithm}: its config class {type(c).__name__} must subclass AlgorithmSettings "
                               "(pbrl_torchrl.objectives.settings), which gives the loop its horizon")
+        try:  # the section's own checks, again: the config may have been changed since it was built
+            c.__post_init__()
+        except ValueError as err:
+            raise ConfigError(f"{self.algorithm}.{err}") from None
         if isinstance(c, PPOSettings):
             p = c
             frames = k * p.horizon
@@ -296,165 +374,6 @@ class RunConfig:
 BUILTIN_SECTIONS = ("ppo", "sac", "ddpg")
 
 
-def _positive(key: str, value: float) -> None:
-    if not value > 0:
-        raise ConfigError(f"{key} must be > 0, got {value!r}")
-
-
-# -- building dataclasses from plain data --------------------------------------------------------
-def _type_name(tp: Any) -> str:
-    origin = get_origin(tp)
-    if origin is typing.Union:
-        return " or ".join("null" if a is type(None) else _type_name(a) for a in get_args(tp))
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in get_args(tp))
-    if origin in (list, dict):
-        return str(tp).replace("typing.", "")
-    return getattr(tp, "__name__", str(tp))
-
-
-_NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
-
-
-def _number(value: Any, key: str, kind: str) -> float | int:
-    """A YAML number, or a string YAML 1.1 left unparsed (``1e5``, ``3e-4``), as int or float."""
-    if isinstance(value, bool):
-        raise ConfigError(f"{key} must be {kind}, got {value!r}")
-    if isinstance(value, str) and _NUMBER_RE.match(value.strip()):
-        text = value.strip()
-        value = int(text) if re.fullmatch(r"[+-]?\d+", text) else float(text)
-    if not isinstance(value, (int, float)):
-        raise ConfigError(f"{key} must be {kind}, got {value!r}")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{key} must be a finite number, got {value!r}")
-    return value
-
-
-def _coerce(value: Any, tp: Any, key: str) -> Any:
-    origin = get_origin(tp)
-    if origin is typing.Union:  # Optional[X]
-        inner = [a for a in get_args(tp) if a is not type(None)]
-        return None if value is None else _coerce(value, inner[0], key)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ConfigError(f"{key} must be a mapping of {tp.__name__} fields, got {value!r}")
-        return _build(tp, value, key)
-    if origin is Literal:
-        if value not in get_args(tp):
-            raise ConfigError(f"{key} must be {_type_name(tp)}; got {value!r}")
-        return value
-    if origin is list:
-        (item,) = get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} must be a list of {_type_name(item)}, got {value!r}")
-        return [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
-    if origin is dict or tp is dict:
-        args = get_args(tp)
-        if not isinstance(value, dict):
-            raise ConfigError(f"{key} must be a mapping, got {value!r}")
-        if not args:
-            return dict(value)
-        return {str(k): _coerce(v, args[1], f"{key}.{k}") for k, v in value.items()}
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        number = _number(value, key, "an integer")
-        if isinstance(number, float) and not number.is_integer():
-            raise ConfigError(f"{key} must be an integer, got {value!r}")
-        return int(number)
-    if tp is float:
-        return float(_number(value, key, "a number"))
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {value!r}")
-        return value
-    return value
-
-
-def _build(cls: type, data: dict, prefix: str = "") -> Any:
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    kwargs = {}
-    for key, value in data.items():
-        full = f"{prefix}.{key}" if prefix else str(key)
-        if cls is RunConfig and key not in names and isinstance(key, str) and key in ALGORITHMS \
-                and ALGORITHMS.get(key).meta.get("config") is not None:  # a plugin algorithm's section
-            kwargs.setdefault("plugin_sections", {})[key] = _coerce(value, ALGORITHMS.meta(key, "config"), key)
-            continue
-        if key == "plugin_sections":
-            raise ConfigError("plugin_sections is filled from the registered algorithms' sections; write `<algorithm>:` instead")
-        if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1)
-            hint = f"; did you mean {(prefix + '.' if prefix else '') + close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown config key {full!r}{hint} Valid keys here: {', '.join(names)}")
-        kwargs[key] = _coerce(value, hints[key], full)
-    try:
-        return cls(**kwargs)
-    except TypeError as err:
-        raise ConfigError(f"{prefix or 'config'}: {err}") from None
-    except ValueError as err:  # a settings dataclass's own check: "<field> must be ..."
-        raise ConfigError(f"{prefix + '.' if prefix else ''}{err}") from None
-
-
-def _set_dotted(data: dict, dotted: str, value: Any) -> None:
-    keys = dotted.split(".")
-    if not all(keys):
-        raise ConfigError(f"override key {dotted!r} must look like section.key (no empty parts)")
-    node = data
-    for k in keys[:-1]:
-        node = node.setdefault(k, {})
-        if not isinstance(node, dict):
-            raise ConfigError(f"override {dotted!r}: {k!r} is not a section")
-    node[keys[-1]] = value
-
-
-def parse_overrides(overrides: list[str]) -> list[tuple[str, Any]]:
-    """``["ppo.epochs=8", "env.name=gym:Hopper-v5"]`` -> ``[("ppo.epochs", 8), ...]`` (YAML-typed values)."""
-    parsed = []
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} must look like key.sub=value")
-        key, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError as err:
-            raise ConfigError(f"override {item!r}: the value is not valid YAML ({_yaml_problem(err)})") from None
-        parsed.append((key.strip(), value))
-    return parsed
-
-
-def _yaml_problem(err: yaml.YAMLError) -> str:
-    mark = getattr(err, "problem_mark", None)
-    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-    return where + str(getattr(err, "problem", None) or err).strip().splitlines()[0]
-
-
-def read_yaml_mapping(path: str | Path, what: str = "config file") -> dict:
-    """A YAML file that must hold a non-empty mapping; every failure is a :class:`ConfigError` naming the file."""
-    path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"{what} {str(path)!r} does not exist")
-    if path.is_dir():
-        raise ConfigError(f"{what} {str(path)!r} is a directory; pass a YAML file (e.g. configs/ppo/pendulum.yaml)")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ConfigError(f"{what} {str(path)!r} is not UTF-8 text (a binary file?)") from None
-    except OSError as err:
-        raise ConfigError(f"{what} {str(path)!r} cannot be read: {err.strerror or err}") from None
-    try:
-        loaded = yaml.safe_load(text)  # safe_load: tags such as !!python/object are refused, never run
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{what} {str(path)!r} is not valid YAML: {_yaml_problem(err)}") from None
-    if loaded is None:
-        raise ConfigError(f"{what} {str(path)!r} is empty; a recipe needs at least one section (see configs/)")
-    if not isinstance(loaded, dict):
-        raise ConfigError(f"{what} {str(path)!r} must hold a mapping at top level, got {type(loaded).__name__}")
-    return loaded
-
-
 def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
     """Imports each plugin: a dotted module name, or a ``.py`` file (relative to ``base``), if
     :mod:`pbrl_torchrl.recipes.plugins` allows it (else :class:`ConfigError`), announcing each
@@ -464,18 +383,33 @@ def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
     return _import_plugins(plugins, base)
 
 
+def _build_run_config(data: dict) -> RunConfig:
+    """A :class:`RunConfig` from plain data: the loader, plus the sections of registered plugin
+    algorithms (``td3:`` at the top level, like ``ppo:``)."""
+    names = {f.name for f in dataclasses.fields(RunConfig)}
+    if "plugin_sections" in data:
+        raise ConfigError("plugin_sections is filled from the registered algorithms' sections; write `<algorithm>:` instead")
+    plugin_sections, rest = {}, {}
+    for key, value in data.items():
+        if key not in names and isinstance(key, str) and key in ALGORITHMS and ALGORITHMS.get(key).meta.get("config") is not None:
+            plugin_sections[key] = coerce(value, ALGORITHMS.meta(key, "config"), key)
+        else:
+            rest[key] = value
+    return build(RunConfig, rest, extra={"plugin_sections": plugin_sections} if plugin_sections else None)
+
+
 def config_from_dict(data: dict, base: Path | None = None) -> RunConfig:
-    """A validated :class:`RunConfig` from plain data (a recipe's YAML, a checkpoint's config)."""
+    """A validated and resolved :class:`RunConfig` from plain data (a recipe's YAML, a checkpoint's config)."""
     if "plugins" in data:
         data = {**data, "plugins": import_plugins(data["plugins"], base)}
-    return _build(RunConfig, data).validate()
+    return _build_run_config(data).validate().resolved()
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
     """Reads a recipe YAML (or the defaults when ``path`` is None) and applies overrides."""
     data: dict = read_yaml_mapping(path) if path is not None else {}
     for key, value in parse_overrides(overrides or []):
-        _set_dotted(data, key, value)
+        set_dotted(data, key, value)
     return config_from_dict(data, Path(path).parent if path is not None else None)
 
 
@@ -487,6 +421,7 @@ def config_to_dict(cfg: RunConfig) -> dict:
 
 
 def dump_config(cfg: RunConfig, path: str | Path) -> None:
+    """Writes ``cfg`` as a recipe (atomically): a run's ``config.yaml``, read back by a resume."""
     from pbrl_torchrl.atomic import write_text_atomic
 
     write_text_atomic(Path(path), yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

@@ -500,7 +500,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunS
     the population is built; ``on_start(run_dir)`` is called then (the CLI says where the run goes).
     Launched by torchrun with several ranks, each trains its slice (recipes/distributed.py); a
     restarted torchrun attempt (``--max-restarts``) resumes the run its first attempt started."""
-    cfg.validate()
+    cfg = cfg.validate().resolved()  # a config built in code may still hold a fractional n_start
     group = init_group(cfg)
     marker = elastic_marker(cfg.train.run_dir) if run_dir is None else None
     if marker is not None and restart_count() > 0 and marker.is_file():
