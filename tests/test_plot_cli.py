@@ -138,23 +138,38 @@ def test_labels_say_each_count_once(tmp_path, capsys):
 
 
 # -- the band ---------------------------------------------------------------------------------------
-def test_bootstrap_ci_matches_direct_numpy():
+def _rliable_ci(values, reps=1000, seed=0, level=0.95):
+    """rliable's stratified percentile bootstrap of the mean over axis 0, called directly."""
+    import warnings
+
+    from rliable import library as rly
+
+    np.random.seed(seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        _, intervals = rly.get_interval_estimates({"m": values}, lambda s: np.mean(s, axis=0), reps=reps,
+                                                  confidence_interval_size=level, random_state=np.random.RandomState(seed))
+    return intervals["m"][0], intervals["m"][1]
+
+
+def test_bootstrap_ci_is_rliables_bootstrap():
+    """The band's bootstrap is rliable's (the one the report's statistics use), seeded."""
     values = np.random.default_rng(3).normal(size=(5, 7))
-    idx = np.random.default_rng(0).integers(0, 5, size=(1000, 5))
-    lo, hi = np.percentile(values[idx].mean(axis=1), [2.5, 97.5], axis=0)
+    lo, hi = _rliable_ci(values)
     got = bootstrap_ci(values, axis=0, n_boot=1000, seed=0, level=0.95)
     np.testing.assert_allclose(got, (lo, hi), rtol=1e-12)
     np.testing.assert_allclose(bootstrap_ci(values.T, axis=1), (lo, hi), rtol=1e-12)  # axis is honoured
+    assert (lo < values.mean(axis=0)).all() and (values.mean(axis=0) < hi).all()
     # another level and seed
-    idx = np.random.default_rng(7).integers(0, 5, size=(300, 5))
-    expected = np.percentile(values[idx].mean(axis=1), [10, 90], axis=0)
-    np.testing.assert_allclose(bootstrap_ci(values, n_boot=300, seed=7, level=0.8), expected, rtol=1e-12)
-    # a run that has not reached an x (NaN) is left out of each resample's mean there
+    np.testing.assert_allclose(bootstrap_ci(values, n_boot=300, seed=7, level=0.8), _rliable_ci(values, 300, 7, 0.8), rtol=1e-12)
+    # a run that has not reached an x (NaN) is left out there: only the runs defined at a point are resampled
     values[1, 3] = np.nan
-    idx = np.random.default_rng(0).integers(0, 5, size=(1000, 5))
-    with np.errstate(invalid="ignore"):
-        expected = np.nanpercentile(np.nanmean(values[idx], axis=1), [2.5, 97.5], axis=0)
-    np.testing.assert_allclose(bootstrap_ci(values), expected, rtol=1e-12)
+    got_lo, got_hi = bootstrap_ci(values)
+    defined = np.delete(np.arange(7), 3)
+    np.testing.assert_allclose((got_lo[defined], got_hi[defined]), _rliable_ci(values[:, defined]), rtol=1e-12)
+    np.testing.assert_allclose((got_lo[3], got_hi[3]), np.ravel(_rliable_ci(np.delete(values[:, [3]], 1, axis=0))), rtol=1e-12)
+    values[:, 5] = np.nan  # no run there: no band
+    assert np.isnan(bootstrap_ci(values)[0][5])
     with pytest.raises(ValueError):
         bootstrap_ci(values, level=1.0)
 
@@ -168,8 +183,7 @@ def test_band_across_three_runs_is_the_ci_over_runs_not_members(tmp_path):
     xs, lo, hi = _band(ax)
     np.testing.assert_array_equal(xs, 100.0 * np.arange(10))
     run_means = np.arange(10)[None, :] + np.asarray(OFFSETS)[:, None]  # [runs, grid]
-    idx = np.random.default_rng(0).integers(0, 3, size=(1000, 3))
-    exp_lo, exp_hi = np.percentile(run_means[idx].mean(axis=1), [10, 90], axis=0)
+    exp_lo, exp_hi = _rliable_ci(run_means, level=0.8)
     np.testing.assert_allclose(lo, exp_lo)
     np.testing.assert_allclose(hi, exp_hi)
     # not the member spread (min member .. max member), which is wider on both sides

@@ -166,7 +166,8 @@ def _plot(args: argparse.Namespace) -> int:
     import difflib
 
     from pbrl_torchrl.logging import segment_paths
-    from pbrl_torchrl.plotting import RunData, load_runs, logged_metrics, plot_run, plot_tasks
+    from pbrl_torchrl.logging.readback import RunData, load_runs, logged_metrics
+    from pbrl_torchrl.plotting import plot_run, plot_tasks
 
     runs = [Path(r) for r in args.runs]
     not_dirs = [str(r) for r in runs if not r.is_dir()]

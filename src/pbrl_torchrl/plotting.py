@@ -1,12 +1,8 @@
 """Paper-style learning-curve plots (matplotlib, Agg canvas) from the ``.rrd`` files written by :class:`~pbrl_torchrl.logging.RunLogger`.
 
-Alignment: members log at their own iterations (a member with no finished
-episode has NaN, i.e. no row). Every member series is put on a common x grid
-(``grid_points`` evenly spaced values between the smallest first x and the
-largest last x of the label's series) by **forward fill**: the value at grid
-point x is the member's last logged value at or before x. A series is NaN
-before its first and after its last logged x (it is never extended flat past
-its end), and the mean/band at a grid point use the series defined there.
+This module draws. Reading runs back (grouping segments by recording id, leaving unreadable ones
+out) is :func:`pbrl_torchrl.logging.readback.load_runs`; the curves and their bands are computed
+by :mod:`pbrl_torchrl.curves` (forward-fill alignment on a common grid, rliable's bootstrap).
 
 Curves and bands (:func:`plot_runs`, :func:`plot_tasks`): a label maps to the
 paths of one or more runs (one run = the paths with the same recording id,
@@ -14,7 +10,7 @@ i.e. its segments). Each run contributes its **population mean** (mean over
 its members at each grid point); the curve is the mean of those over runs.
 
 * several runs: the band is a 95% percentile-bootstrap confidence interval of
-  that mean **across runs** (:func:`bootstrap_ci`), because seeds/runs are the
+  that mean **across runs** (:func:`~pbrl_torchrl.curves.bootstrap_ci`), because seeds/runs are the
   independent replicates; the members of one PBT population are not (they
   copy each other's weights at every evolution).
 * one run: there is nothing to resample, so the band is the spread over that
@@ -30,13 +26,9 @@ with a :class:`SkippedSegmentWarning` instead of failing the whole figure.
 
 from __future__ import annotations
 
-import re
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
-from typing import Literal
 
 import matplotlib
 import numpy as np
@@ -46,8 +38,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from .logging.readback import read_run, recording_id
+from .curves import Band, Curve, aligned_member_curves, bootstrap_ci, label_curve, member_series
+from .logging.readback import RunData, evolution_steps, load_runs, logged_metrics
 
+# load_runs, RunData, logged_metrics, evolution_steps (logging.readback) and member_series,
+# aligned_member_curves, bootstrap_ci (curves) are named here too, where they were
 __all__ = [
     "plot_runs",
     "plot_run",
@@ -64,8 +59,6 @@ __all__ = [
     "EVOLUTION_GID",
     "PAPER_STYLE",
 ]
-
-Band = Literal["minmax", "std"]
 
 PAPER_STYLE = {
     "figure.dpi": 110,
@@ -92,23 +85,10 @@ _X_LABELS = {"env_steps": "environment steps per member", "iteration": "iteratio
 #: ``gid`` of the marker lines drawn at evolutions (lets tests and callers find them).
 EVOLUTION_GID = "evolution"
 _EVOLUTION_MARKER = {"linestyle": "none", "marker": "|", "markersize": 11, "markeredgewidth": 1.6}
-# The exploit event text of LineageEvent.describe(): "member 3 (fitness 1.2) <- member 0 (fitness 4.5); lr: ..."
-# One such line per replaced member; one evolution = all of them at one step.
-_EXPLOIT_EVENT = re.compile(r"^member \d+ \(fitness [^)]*\) <- member \d+ ")
 
 
 class SkippedSegmentWarning(UserWarning):
     """A ``.rrd`` segment could not be read and was left out of a plot."""
-
-
-@dataclass(frozen=True)
-class RunData:
-    """One run (one recording id): its readable segments, in order, and their tables."""
-
-    recording_id: str
-    paths: tuple[Path, ...]
-    members: pd.DataFrame
-    events: pd.DataFrame
 
 
 def _figure(panels: int | None = None):
@@ -130,225 +110,11 @@ def _file_stem(metric: str) -> str:
     return metric.replace("/", "__")
 
 
-def _paths(p: Path | str | Sequence[Path | str]) -> list[Path]:
-    return [Path(p)] if isinstance(p, (str, Path)) else [Path(q) for q in p]
-
-
-# -- reading ----------------------------------------------------------------------------------
-def _signature(paths: Sequence[Path]) -> tuple[tuple[str, int, int], ...]:
-    """Cache key of a read: a file that grew or was rewritten (a live run) is read again."""
-    out = []
-    for p in paths:
-        st = p.stat()
-        out.append((str(p.resolve()), st.st_mtime_ns, st.st_size))
-    return tuple(out)
-
-
-@lru_cache(maxsize=64)
-def _read_signature(sig: tuple[tuple[str, int, int], ...]) -> dict[str, pd.DataFrame]:
-    return read_run([Path(s[0]) for s in sig])
-
-
-def _read(paths: Sequence[Path]) -> dict[str, pd.DataFrame]:
-    """``read_run`` with a small cache: ``pbrl plot`` checks the metric, draws per-run figures
-    and the comparison figure from the same files, and each ``.rrd`` should be decoded once.
-    Callers must not modify the returned frames."""
-    return _read_signature(_signature(paths))
-
-
-def _reason(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
-def load_runs(paths: Path | str | Sequence[Path | str]) -> tuple[list[RunData], list[tuple[Path, str]]]:
-    """Group ``paths`` into runs by recording id and read each; returns ``(runs, skipped)``.
-
-    ``skipped`` lists ``(path, reason)`` for segments that could not be read (empty or
-    cut-off files, a missing file): a plot of what was logged beats no plot, and the
-    caller decides how to report them (``pbrl plot`` prints one line each).
-    """
-    skipped: list[tuple[Path, str]] = []
-    groups: dict[str, list[Path]] = {}
-    for p in _paths(paths):
-        try:
-            rid = recording_id(p)
-        except Exception as err:  # any unreadable segment is reported and left out, never fatal
-            skipped.append((p, _reason(err)))
-            continue
-        groups.setdefault(rid, []).append(p)
-    runs: list[RunData] = []
-    for rid, segs in groups.items():
-        try:
-            tables = _read(segs)
-        except Exception:
-            # find the bad segment(s): read one by one, keep the rest in order
-            good = []
-            for s in segs:
-                try:
-                    _read([s])
-                    good.append(s)
-                except Exception as err:
-                    skipped.append((s, _reason(err)))
-            if not good:
-                continue
-            try:
-                tables = _read(good)
-            except Exception as err:
-                skipped += [(s, _reason(err)) for s in good]
-                continue
-            segs = good
-        runs.append(RunData(rid, tuple(segs), tables["members"], tables["events"]))
-    return runs, skipped
-
-
 def _load_warn(paths: Path | str | Sequence[Path | str]) -> list[RunData]:
     runs, skipped = load_runs(paths)
     for p, why in skipped:
         warnings.warn(f"skipping unreadable segment {p}: {why}", SkippedSegmentWarning, stacklevel=3)
     return runs
-
-
-def logged_metrics(runs: Sequence[RunData]) -> list[str]:
-    """Sorted names of the per-member metrics logged in ``runs`` (what ``metric=`` can be)."""
-    names: set[str] = set()
-    for r in runs:
-        names.update(r.members["metric"].unique().tolist())
-    return sorted(names)
-
-
-def evolution_steps(events: pd.DataFrame, x: str = "env_steps") -> np.ndarray:
-    """The ``x`` values (``env_steps`` or ``iteration``) of each evolution in an events table.
-
-    An evolution logs one exploit line per replaced member, all at the same step; other
-    events (resume, rollout view, member failure) are not evolutions.
-    """
-    if events is None or len(events) == 0 or x not in events:
-        return np.zeros(0)
-    is_exploit = events["text"].astype(str).str.match(_EXPLOIT_EVENT)
-    return np.unique(events.loc[is_exploit, x].to_numpy(dtype=np.float64))
-
-
-# -- statistics -------------------------------------------------------------------------------
-def bootstrap_ci(
-    values: np.ndarray, axis: int = 0, n_boot: int = 1000, seed: int = 0, level: float = 0.95
-) -> tuple[np.ndarray, np.ndarray]:
-    """Percentile-bootstrap confidence interval of the mean of ``values`` along ``axis``.
-
-    Resamples the ``n`` entries along ``axis`` (runs) with replacement ``n_boot`` times,
-    with ``np.random.default_rng(seed).integers(0, n, size=(n_boot, n))`` as the draws, so
-    the interval is reproducible and can be checked by hand. NaN entries (a run that has
-    not reached that x) are left out of each resample's mean. Returns ``(lo, hi)``, the
-    ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the resampled means, with
-    ``axis`` removed. numpy only, so plots need no extra statistics package.
-    """
-    if not 0.0 < level < 1.0:
-        raise ValueError("level must be in (0, 1)")
-    if n_boot < 1:
-        raise ValueError("n_boot must be >= 1")
-    v = np.moveaxis(np.asarray(values, dtype=np.float64), axis, 0)
-    n = v.shape[0]
-    if n == 0:
-        raise ValueError("bootstrap_ci needs at least one value along axis")
-    rest = v.shape[1:]
-    flat = v.reshape(n, -1)
-    idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
-    # counts[b, i] = how often entry i is in resample b: the resampled means are a matrix
-    # product, without materialising the [n_boot, n, ...] resampled array
-    counts = np.zeros((n_boot, n))
-    np.add.at(counts, (np.arange(n_boot)[:, None], idx), 1.0)
-    finite = np.isfinite(flat)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        means = (counts @ np.where(finite, flat, 0.0)) / (counts @ finite.astype(np.float64))
-    alpha = (1.0 - level) / 2.0
-    with warnings.catch_warnings():  # an x where no run is defined stays NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        lo, hi = np.nanpercentile(means, [100.0 * alpha, 100.0 * (1.0 - alpha)], axis=0)
-    return lo.reshape(rest), hi.reshape(rest)
-
-
-def member_series(df: pd.DataFrame, x: str) -> list[tuple[np.ndarray, np.ndarray]]:
-    """One (x, value) series per member, sorted by x, last value kept for a repeated x."""
-    out = []
-    for _, g in df.groupby("member", sort=True):
-        g = g.sort_values([x, "iteration"], kind="stable").drop_duplicates(subset=[x], keep="last")
-        out.append((g[x].to_numpy(dtype=np.float64), g["value"].to_numpy(dtype=np.float64)))
-    return out
-
-
-def _ffill_on_grid(xs: np.ndarray, ys: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    idx = np.searchsorted(xs, grid, side="right") - 1
-    out = np.where(idx >= 0, ys[np.clip(idx, 0, None)], np.nan)
-    out[grid > xs[-1]] = np.nan  # never extend a series past its last point
-    return out
-
-
-def aligned_member_curves(
-    series: Sequence[tuple[np.ndarray, np.ndarray]], grid_points: int = 200
-) -> tuple[np.ndarray, np.ndarray]:
-    """Forward-fill member series onto a common grid -> (grid [G], values [S, G], NaN where undefined)."""
-    series = [(xs, ys) for xs, ys in series if len(xs)]
-    if not series:
-        return np.zeros(0), np.zeros((0, 0))
-    lo = min(xs[0] for xs, _ in series)
-    hi = max(xs[-1] for xs, _ in series)
-    grid = np.linspace(lo, hi, grid_points) if hi > lo else np.array([lo])
-    # keep every series' exact last point on the grid so its end is not cut by rounding
-    grid = np.unique(np.concatenate([grid, [xs[-1] for xs, _ in series]]))
-    return grid, np.stack([_ffill_on_grid(xs, ys, grid) for xs, ys in series])
-
-
-@dataclass(frozen=True)
-class _Curve:
-    """What one label draws: mean curve, band, how many runs, and the band's description."""
-
-    grid: np.ndarray
-    mean: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    n_runs: int
-    band_text: str
-    evolutions: np.ndarray
-
-
-def _label_curve(
-    runs: Sequence[RunData], metric: str, x: str, band: Band, grid_points: int, ci_level: float, n_boot: int
-) -> _Curve | None:
-    """Mean over runs of each run's population mean; CI across runs, or the member spread of one run."""
-    series: list[tuple[np.ndarray, np.ndarray]] = []
-    owner: list[int] = []
-    evolutions: list[np.ndarray] = []
-    n_runs = 0
-    for r in runs:
-        s = [(xs, ys) for xs, ys in member_series(r.members[r.members["metric"] == metric], x) if len(xs)]
-        if not s:
-            continue
-        series += s
-        owner += [n_runs] * len(s)
-        evolutions.append(evolution_steps(r.events, x))
-        n_runs += 1
-    grid, curves = aligned_member_curves(series, grid_points)
-    if curves.size == 0:
-        return None
-    owner_arr = np.asarray(owner)
-    with warnings.catch_warnings():  # grid points where no series is defined stay NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        if n_runs > 1:
-            run_means = np.stack([np.nanmean(curves[owner_arr == i], axis=0) for i in range(n_runs)])
-            mean = np.nanmean(run_means, axis=0)
-            lo, hi = bootstrap_ci(run_means, axis=0, n_boot=n_boot, seed=0, level=ci_level)
-            band_text = f"{ci_level:.0%} CI over runs"
-        else:
-            mean = np.nanmean(curves, axis=0)
-            if band == "minmax":
-                lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
-                band_text = "min-max over members"
-            else:
-                sd = np.nanstd(curves, axis=0)
-                lo, hi = mean - sd, mean + sd
-                band_text = "±1 std over members"
-    evo = np.unique(np.concatenate(evolutions)) if evolutions else np.zeros(0)
-    return _Curve(grid, mean, lo, hi, n_runs, band_text, evo)
 
 
 def _mark_evolutions(ax: Axes, xs: np.ndarray, grid: np.ndarray, curve: np.ndarray, color) -> bool:
@@ -398,10 +164,10 @@ def _draw_runs(
     The legend names each label once, with ``, N runs`` when it averages several runs;
     when the panel's curves do not all have the same kind of band, each entry says its own.
     """
-    drawn: list[tuple[Line2D, str, _Curve]] = []
+    drawn: list[tuple[Line2D, str, Curve]] = []
     any_evolution = False
     for i, (label, paths) in enumerate(runs.items()):
-        curve = _label_curve(_load_warn(paths), metric, x, band, grid_points, ci_level, n_boot)
+        curve = label_curve(_load_warn(paths), metric, x, band, grid_points, ci_level, n_boot)
         if curve is None:
             continue
         color = _COLORS[i % len(_COLORS)]

@@ -37,14 +37,9 @@ from pbrl_torchrl.experiments.statistics import (
     aggregate_estimates,
     improvement_probabilities,
 )
-from pbrl_torchrl.plotting import (
-    PAPER_STYLE,
-    aligned_member_curves,
-    bootstrap_ci,
-    evolution_steps,
-    load_runs,
-    member_series,
-)
+from pbrl_torchrl.curves import aligned_member_curves, bootstrap_ci, member_series
+from pbrl_torchrl.logging.readback import evolution_steps, load_runs
+from pbrl_torchrl.plotting import PAPER_STYLE
 
 __all__ = ["write_report", "load_campaign", "VariantData"]
 

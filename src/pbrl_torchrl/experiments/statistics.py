@@ -6,7 +6,8 @@ Point estimates: mean, interquartile mean (IQM) and best agent; intervals: rliab
 bootstrap (one task per call: a plain bootstrap over agents). Probability of improvement
 P(X > Y) is the Mann-Whitney statistic divided by ``n_x * n_y`` (ties count one half), with its
 bootstrap interval. rliable is used rather than a hand-written bootstrap because it is the
-reference implementation reviewers expect for RL statistics.
+reference implementation reviewers expect for RL statistics; the seeded call is
+:func:`pbrl_torchrl.curves.interval_estimates`, which the learning-curve bands use too.
 
 Caveat, also written into every report: members of one PBT population are not independent (they
 copy each other's weights at every evolution), so an interval over them is narrower than one
@@ -15,10 +16,12 @@ over independent seeds would be.
 
 from __future__ import annotations
 
-import warnings
 from typing import Mapping
 
 import numpy as np
+
+# the one bootstrap of the package: learning-curve bands resample through it too
+from pbrl_torchrl.curves import interval_estimates as _interval_estimates
 
 __all__ = ["AGGREGATES", "aggregate_estimates", "improvement_probabilities"]
 
@@ -30,23 +33,6 @@ def _aggregate(scores: np.ndarray) -> np.ndarray:
     from rliable import metrics
 
     return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores), np.max(scores)])
-
-
-def _interval_estimates(score_dict, func, reps: int, seed: int, level: float):
-    """rliable's ``get_interval_estimates``, reproducible: its stratified resampling draws from
-    numpy's *global* generator (``np.random.choice``), not from ``random_state``, so the global
-    generator is seeded here (and restored afterwards)."""
-    from rliable import library as rly
-
-    saved = np.random.get_state()
-    np.random.seed(seed)
-    try:
-        with warnings.catch_warnings():  # arch deprecates RandomState; rliable still passes one
-            warnings.simplefilter("ignore", FutureWarning)
-            return rly.get_interval_estimates(score_dict, func, reps=reps, confidence_interval_size=level,
-                                              random_state=np.random.RandomState(seed))
-    finally:
-        np.random.set_state(saved)
 
 
 def aggregate_estimates(

@@ -15,7 +15,10 @@ that happened. ``overlap="keep"`` concatenates everything as is.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
@@ -37,6 +40,10 @@ __all__ = [
     "run_segments",
     "readable_segments",
     "group_segments",
+    "RunData",
+    "load_runs",
+    "logged_metrics",
+    "evolution_steps",
 ]
 
 PathsLike = str | Path | Sequence[str | Path]
@@ -209,3 +216,106 @@ def read_population_scalars(paths: PathsLike, overlap: Overlap = "truncate") -> 
 def read_events(paths: PathsLike, overlap: Overlap = "truncate") -> pd.DataFrame:
     """PBT events in logging order: iteration, env_steps, text, level."""
     return read_run(paths, overlap)["events"]
+
+
+# -- runs for plots and reports: grouped by recording id, bad segments left out -------------------
+@dataclass(frozen=True)
+class RunData:
+    """One run (one recording id): its readable segments, in order, and their tables."""
+
+    recording_id: str
+    paths: tuple[Path, ...]
+    members: pd.DataFrame
+    events: pd.DataFrame
+
+
+def _signature(paths: Sequence[Path]) -> tuple[tuple[str, int, int], ...]:
+    """Cache key of a read: a file that grew or was rewritten (a live run) is read again."""
+    out = []
+    for p in paths:
+        st = p.stat()
+        out.append((str(p.resolve()), st.st_mtime_ns, st.st_size))
+    return tuple(out)
+
+
+@lru_cache(maxsize=64)
+def _read_signature(sig: tuple[tuple[str, int, int], ...]) -> dict[str, pd.DataFrame]:
+    return read_run([Path(s[0]) for s in sig])
+
+
+def _read_cached(paths: Sequence[Path]) -> dict[str, pd.DataFrame]:
+    """``read_run`` with a small cache: ``pbrl plot`` checks the metric, draws per-run figures
+    and the comparison figure from the same files, and each ``.rrd`` should be decoded once.
+    Callers must not modify the returned frames."""
+    return _read_signature(_signature(paths))
+
+
+def _reason(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def load_runs(paths: Path | str | Sequence[Path | str]) -> tuple[list[RunData], list[tuple[Path, str]]]:
+    """Group ``paths`` into runs by recording id and read each; returns ``(runs, skipped)``.
+
+    ``skipped`` lists ``(path, reason)`` for segments that could not be read (empty or
+    cut-off files, a missing file): a plot of what was logged beats no plot, and the
+    caller decides how to report them (``pbrl plot`` prints one line each).
+    """
+    skipped: list[tuple[Path, str]] = []
+    groups: dict[str, list[Path]] = {}
+    for p in ([Path(paths)] if isinstance(paths, (str, Path)) else [Path(q) for q in paths]):
+        try:
+            rid = recording_id(p)
+        except Exception as err:  # any unreadable segment is reported and left out, never fatal
+            skipped.append((p, _reason(err)))
+            continue
+        groups.setdefault(rid, []).append(p)
+    runs: list[RunData] = []
+    for rid, segs in groups.items():
+        try:
+            tables = _read_cached(segs)
+        except Exception:
+            # find the bad segment(s): read one by one, keep the rest in order
+            good = []
+            for s in segs:
+                try:
+                    _read_cached([s])
+                    good.append(s)
+                except Exception as err:
+                    skipped.append((s, _reason(err)))
+            if not good:
+                continue
+            try:
+                tables = _read_cached(good)
+            except Exception as err:
+                skipped += [(s, _reason(err)) for s in good]
+                continue
+            segs = good
+        runs.append(RunData(rid, tuple(segs), tables["members"], tables["events"]))
+    return runs, skipped
+
+
+def logged_metrics(runs: Sequence[RunData]) -> list[str]:
+    """Sorted names of the per-member metrics logged in ``runs`` (what ``metric=`` can be)."""
+    names: set[str] = set()
+    for r in runs:
+        names.update(r.members["metric"].unique().tolist())
+    return sorted(names)
+
+
+# The exploit event text of LineageEvent.describe(): "member 3 (fitness 1.2) <- member 0 (fitness 4.5); lr: ..."
+# One such line per replaced member; one evolution = all of them at one step.
+_EXPLOIT_EVENT = re.compile(r"^member \d+ \(fitness [^)]*\) <- member \d+ ")
+
+
+def evolution_steps(events: pd.DataFrame, x: str = "env_steps") -> np.ndarray:
+    """The ``x`` values (``env_steps`` or ``iteration``) of each evolution in an events table.
+
+    An evolution logs one exploit line per replaced member, all at the same step; other
+    events (resume, rollout view, member failure) are not evolutions.
+    """
+    if events is None or len(events) == 0 or x not in events:
+        return np.zeros(0)
+    is_exploit = events["text"].astype(str).str.match(_EXPLOIT_EVENT)
+    return np.unique(events.loc[is_exploit, x].to_numpy(dtype=np.float64))
