@@ -1,4 +1,4 @@
-"""Per-iteration cost of RunLogger.log_member_scalars (not a test; run by hand).
+"""Per-iteration cost of RerunRunLog.log_member_scalars (not a test; run by hand).
 
     .venv/bin/python benchmarks/bench_logging_cost.py [iterations] [flush_every]
 
@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from pbrl_torchrl.logging import RunLogger, read_member_scalars
+from pbrl_torchrl.logging import RerunRunLog, read_member_scalars
 
 N, M = 16, 15
 NAMES = [
@@ -32,7 +32,7 @@ def run(iters: int, flush_every: int) -> None:
     data[:, 0][torch.rand(iters, N) < 0.5] = float("nan")  # sparse episode returns
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "bench.rrd")
-        lg = RunLogger(path, N, flush_every=flush_every)
+        lg = RerunRunLog(path, N, flush_every=flush_every)
         per = np.empty(iters)
         t0 = time.perf_counter()
         for it in range(iters):
@@ -51,7 +51,7 @@ def run(iters: int, flush_every: int) -> None:
         t_read = time.perf_counter() - s
     per *= 1e3
     print(
-        f"RunLogger: {total / iters * 1e3:.3f} ms/iteration (incl. amortized flush) | "
+        f"RerunRunLog: {total / iters * 1e3:.3f} ms/iteration (incl. amortized flush) | "
         f"median call {np.median(per):.3f} ms, flush call max {per.max():.1f} ms | close {t_close * 1e3:.0f} ms | "
         f"file {size / 1e6:.1f} MB ({size / iters / 1e3:.1f} kB/it) | read {rows} rows in {t_read:.2f} s"
     )

@@ -1,4 +1,4 @@
-"""Paper-style learning-curve plots (matplotlib, Agg canvas) from the ``.rrd`` files written by :class:`~pbrl_torchrl.logging.RunLogger`.
+"""Paper-style learning-curve plots (matplotlib, Agg canvas) from the ``.rrd`` files written by :class:`~pbrl_torchrl.logging.RerunRunLog`.
 
 This module draws. Reading runs back (grouping segments by recording id, leaving unreadable ones
 out) is :func:`pbrl_torchrl.logging.readback.load_runs`; the curves and their bands are computed

@@ -113,8 +113,9 @@ MUTATIONS: Registry = Registry("mutation scheme", builtin={
     "dexpbt": "pbrl_torchrl.population.mutation",
 })
 
-#: run loggers: ``logger_cls(run_dir, num_members, recording_id=..., flush_every=...)`` implementing
-#: :class:`pbrl_torchrl.logging.base.RunLog`
+#: run loggers (``train.logger``): classes implementing :class:`pbrl_torchrl.logging.base.RunLog` with a
+#: classmethod ``open_run(run_dir, num_members, *, flush_every, resume_from, recording_id=None)``
+#: returning ``(logger, notes)`` (see :func:`pbrl_torchrl.logging.base.register_logger`)
 LOGGERS: Registry = Registry("logger", builtin={
     "rerun": "pbrl_torchrl.logging.rerun_logger",
     "csv": "pbrl_torchrl.logging.csv_logger",

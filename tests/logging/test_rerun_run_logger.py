@@ -299,3 +299,19 @@ def test_rerun_cli_verifies_the_file(tmp_path):
     res = subprocess.run([_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "verified without error" in res.stdout + res.stderr
+
+
+def test_the_old_class_names_still_import_with_a_deprecation_warning():
+    import importlib
+
+    import pbrl_torchrl.logging as logging_pkg
+    from pbrl_torchrl.logging.csv_logger import CsvRunLog
+    from pbrl_torchrl.logging.rerun_logger import RerunRunLog
+    from pbrl_torchrl.objectives.settings import PPOSettings
+
+    for module, old, new in [(logging_pkg, "RunLogger", RerunRunLog),
+                             (importlib.import_module("pbrl_torchrl.logging.rerun_logger"), "RunLogger", RerunRunLog),
+                             (importlib.import_module("pbrl_torchrl.logging.csv_logger"), "CsvRunLogger", CsvRunLog),
+                             (importlib.import_module("pbrl_torchrl.recipes.config"), "PPOConfig", PPOSettings)]:
+        with pytest.warns(DeprecationWarning, match=f"{old} is deprecated: use .*{new.__name__}"):
+            assert getattr(module, old) is new

@@ -14,16 +14,28 @@ from .readback import (
 from .base import RolloutViewLog, RunLog, open_run_log, register_logger
 from .blueprint import make_blueprint
 from .paths import APPLICATION_ID
-from .rerun_logger import RunLogger, member_name
+from .rerun_logger import RerunRunLog, member_name
 from .segments import compact_rrd, next_segment_path
 
 
-def __getattr__(name: str):
-    # RerunLogger imports torchrl (seconds): load it on first use so readback / plotting stay torch-free.
-    if name == "RerunLogger":
-        from .torchrl_logger import RerunLogger
+#: deprecated names, kept for one release: the old name -> the new one
+_DEPRECATED = {"RunLogger": "RerunRunLog", "RerunLogger": "TorchRLRerunLogger"}
 
-        return RerunLogger
+
+def __getattr__(name: str):
+    if name in _DEPRECATED:
+        import warnings
+
+        warnings.warn(f"pbrl_torchrl.logging.{name} is deprecated: use pbrl_torchrl.logging.{_DEPRECATED[name]} "
+                      "(the same class)", DeprecationWarning, stacklevel=2)
+        name = _DEPRECATED[name]
+        if name == "RerunRunLog":
+            return RerunRunLog
+    # TorchRLRerunLogger imports torchrl (seconds): load it on first use so readback / plotting stay torch-free.
+    if name == "TorchRLRerunLogger":
+        from .torchrl_logger import TorchRLRerunLogger
+
+        return TorchRLRerunLogger
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -31,10 +43,10 @@ __all__ = [
     "APPLICATION_ID",
     "RunLog",
     "RolloutViewLog",
-    "RunLogger",
+    "RerunRunLog",
     "open_run_log",
     "register_logger",
-    "RerunLogger",
+    "TorchRLRerunLogger",
     "member_name",
     "make_blueprint",
     "compact_rrd",

@@ -58,7 +58,7 @@ class RolloutViewLog(RunLog, Protocol):
 
 def register_logger(name: str):
     """Class decorator registering a logger as ``train.logger: <name>``. The class implements
-    :class:`RunLog` and a classmethod ``open_run(run_dir, num_members, *, flush_every, resume_from)``
+    :class:`RunLog` and a classmethod ``open_run(run_dir, num_members, *, flush_every, resume_from, recording_id=None)``
     (``resume_from``: the iteration the run resumes after, or None for a new run) that returns
     ``(logger, notes)``, notes being warnings about repaired files to log as events."""
     return LOGGERS.register(name)

@@ -19,7 +19,7 @@ from typing import Any
 
 from pbrl_torchrl.logging.base import register_logger
 
-__all__ = ["CsvRunLogger"]
+__all__ = ["CsvRunLog"]
 
 _FILES = {"members": ["iteration", "env_steps", "metric", "member", "value"],
           "population": ["iteration", "env_steps", "metric", "value"],
@@ -27,7 +27,7 @@ _FILES = {"members": ["iteration", "env_steps", "metric", "member", "value"],
 
 
 @register_logger("csv")
-class CsvRunLogger:
+class CsvRunLog:
     supports_rollout_views = False
 
     def __init__(self, run_dir: str | Path, num_members: int, recording_id: str | None = None, flush_every: int = 25) -> None:
@@ -48,7 +48,7 @@ class CsvRunLogger:
 
     @classmethod
     def open_run(cls, run_dir: Path, num_members: int, *, flush_every: int, resume_from: int | None,
-                 recording_id: str | None = None) -> tuple["CsvRunLogger", list[str]]:
+                 recording_id: str | None = None) -> tuple["CsvRunLog", list[str]]:
         notes = []
         if resume_from is not None:  # rows a killed process wrote past the checkpoint did not happen
             for name in _FILES:
@@ -89,3 +89,13 @@ class CsvRunLogger:
             for f in self._files.values():
                 f.close()
             self._closed = True
+
+
+def __getattr__(name: str):
+    """``CsvRunLogger``: the deprecated name of :class:`CsvRunLog`, kept for one release."""
+    if name == "CsvRunLogger":
+        import warnings
+
+        warnings.warn("pbrl_torchrl.logging.csv_logger.CsvRunLogger is deprecated: use pbrl_torchrl.logging.csv_logger.CsvRunLog (the same class)", DeprecationWarning, stacklevel=2)
+        return CsvRunLog
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -5,7 +5,7 @@
 ...     view.log_step(t, qpos)
 
 ``rec`` is a :class:`rerun.RecordingStream` or anything with a ``.rec`` / ``.recording`` attribute
-holding one (e.g. :class:`pbrl_torchrl.logging.RunLogger`). Joint values are read from ``qpos``
+holding one (e.g. :class:`pbrl_torchrl.logging.RerunRunLog`). Joint values are read from ``qpos``
 through the compiled model's ``jnt_qposadr`` (free joints take position + quaternion, as in MuJoCo).
 The MJCF must be a file path (meshes resolve relative to it); an XML string is written to a
 temporary file first (in ``asset_dir`` if given, else the system temp dir: then its mesh and
@@ -50,7 +50,7 @@ class MjcfRolloutLogger:
     """Logs an MJCF model's geometry once, then its joint transforms at each :meth:`log_step`.
 
     Args:
-        rec: a RecordingStream (or a RunLogger-like object holding one as ``.rec``).
+        rec: a RecordingStream (or a RerunRunLog-like object holding one as ``.rec``).
         model_xml_or_path: MJCF file path, or an XML string (written under ``asset_dir``).
         prefix: entity path prefix for the robot (several robots: different prefixes).
         timeline: name of the sequence timeline ``log_step`` writes on.

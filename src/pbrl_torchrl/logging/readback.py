@@ -1,4 +1,4 @@
-"""Read the ``.rrd`` files written by :class:`~pbrl_torchrl.logging.RunLogger` back into pandas.
+"""Read the ``.rrd`` files written by :class:`~pbrl_torchrl.logging.RerunRunLog` back into pandas.
 
 Files are read chunk by chunk with ``rr.chunk.RrdReader(path).stream()``, which
 also works on a file whose writer was killed (no footer: it reads up to the

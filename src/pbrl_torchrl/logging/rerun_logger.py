@@ -12,7 +12,7 @@ Layout of the recording::
 
 Every temporal row carries two sequence timelines, ``iteration`` and
 ``env_steps``. Rows are buffered in memory and written every ``flush_every``
-iterations (and on :meth:`RunLogger.flush` / :meth:`RunLogger.close`), one
+iterations (and on :meth:`RerunRunLog.flush` / :meth:`RerunRunLog.close`), one
 chunk per entity per flush: population scalars and events with
 ``send_columns``; member scalars (n x metrics series) as one Arrow record
 batch turned into one chunk per entity by ``rr.chunk.Chunk.from_record_batch``
@@ -41,7 +41,7 @@ for the population scalars, and a ``TextLogView`` of ``/events``) is sent with
 opened in the viewer, the last blueprint sent wins (it is both the active and
 the default one), so the layout always covers every metric in the file.
 
-With Rerun disabled (env ``RERUN=off``), a RunLogger warns once, writes no
+With Rerun disabled (env ``RERUN=off``), a RerunRunLog warns once, writes no
 file and drops its buffers at each flush.
 """
 
@@ -67,7 +67,7 @@ from pbrl_torchrl.logging.paths import APPLICATION_ID, EVENTS_PATH, MEMBER_LEAF,
 from pbrl_torchrl.logging.segments import compact_rrd, next_segment_path, recording_id as read_recording_id, repair_segments, \
     rollout_paths, segment_paths
 
-__all__ = ["RunLogger", "member_name", "compact_rrd"]  # compact_rrd: from .segments, named here as before
+__all__ = ["RerunRunLog", "member_name", "compact_rrd"]  # compact_rrd: from .segments, named here as before
 
 # Metric names become entity-path parts: keep them to a safe alphabet ("/" nests).
 _METRIC_RE = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
@@ -113,7 +113,7 @@ def _check_metric(name: str) -> str:
 
 
 @register_logger("rerun")
-class RunLogger:
+class RerunRunLog:
     """Batched Rerun logger for one PBT run (one ``.rrd`` file).
 
     Parameters
@@ -136,7 +136,7 @@ class RunLogger:
 
     @classmethod
     def open_run(cls, run_dir: Path, num_members: int, *, flush_every: int, resume_from: int | None,
-                 recording_id: str | None = None) -> tuple["RunLogger", list[str]]:
+                 recording_id: str | None = None) -> tuple["RerunRunLog", list[str]]:
         """The log of a new run (``run_dir/run.rrd``) or of a resumed one: the next free segment
         ``run.<k>.rrd`` with the run's recording id, after repairing what a killed process left
         (:func:`~pbrl_torchrl.logging.segments.repair_segments`); earlier rollout views stay in the layout."""
@@ -194,7 +194,7 @@ class RunLogger:
             self._rec.save(str(self.path), default_blueprint=self._make_blueprint([], True))
         else:
             warnings.warn(
-                f"Rerun is disabled (RERUN env var): RunLogger writes nothing to {self.path}",
+                f"Rerun is disabled (RERUN env var): RerunRunLog writes nothing to {self.path}",
                 RuntimeWarning,
                 stacklevel=2,
             )
@@ -469,7 +469,7 @@ class RunLogger:
 
     def _check_open(self) -> None:
         if self._closed:
-            raise RuntimeError("RunLogger is closed")
+            raise RuntimeError("RerunRunLog is closed")
 
     @property
     def closed(self) -> bool:
@@ -491,7 +491,7 @@ class RunLogger:
         if compact and self.enabled:
             compact_rrd(self.path)
 
-    def __enter__(self) -> RunLogger:
+    def __enter__(self) -> RerunRunLog:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -506,6 +506,16 @@ class RunLogger:
 
     def __repr__(self) -> str:
         return (
-            f"RunLogger(path={str(self.path)!r}, num_members={self.num_members}, "
+            f"RerunRunLog(path={str(self.path)!r}, num_members={self.num_members}, "
             f"recording_id={self.recording_id!r}, metrics={list(self.metrics_seen)})"
         )
+
+
+def __getattr__(name: str):
+    """``RunLogger``: the deprecated name of :class:`RerunRunLog`, kept for one release."""
+    if name == "RunLogger":
+        import warnings
+
+        warnings.warn("pbrl_torchrl.logging.RunLogger is deprecated: use pbrl_torchrl.logging.RerunRunLog (the same class)", DeprecationWarning, stacklevel=2)
+        return RerunRunLog
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

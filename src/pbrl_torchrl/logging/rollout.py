@@ -66,7 +66,7 @@ def log_rollout(
     """Runs ``env`` (all its envs) with ``policy`` (raw observation ``[B, obs]`` -> action) for one
     episode of env ``env_index`` (or ``steps`` steps) and logs that env under ``path``.
 
-    ``rec``: a ``rerun.RecordingStream`` or an object holding one (a :class:`RunLogger`). With
+    ``rec``: a ``rerun.RecordingStream`` or an object holding one (a :class:`RerunRunLog`). With
     ``iteration`` set, the rows also carry the run's ``iteration`` timeline (the view appears at the
     training iteration it shows). Returns the rollout's return, length and final task info.
     """

@@ -1,4 +1,4 @@
-"""A TorchRL :class:`~torchrl.record.loggers.Logger` that writes to a :class:`RunLogger` ``.rrd`` file.
+"""A TorchRL :class:`~torchrl.record.loggers.Logger` that writes to a :class:`RerunRunLog` ``.rrd`` file.
 
 TorchRL's ``Trainer``, its hooks (``LogScalar``, ``LogValidationReward``, ...) and
 ``VideoRecorder`` only talk to a ``torchrl.record.loggers.Logger``; this adapter lets
@@ -24,13 +24,13 @@ the number of earlier calls with that name (as ``CSVLogger`` does).
 
 Names: Rerun entity paths need a safe alphabet, so a name is rewritten once (runs of other
 characters become ``_``, a part that looks like a member leaf ``m<digits>`` gets a trailing
-``_``); :attr:`RerunLogger.metric_names` maps every logged name to its stored one.
+``_``); :attr:`TorchRLRerunLogger.metric_names` maps every logged name to its stored one.
 
 Videos are written as raw frames (``rr.Image``), not encoded: it needs no codec
 dependency and reads back exactly, at the cost of file size (keep clips short and small).
 Each clip gets its own entity, so clips logged at different steps do not overlap on the
 extra ``video_time`` timeline (duration, frame / fps), which plays a clip at its frame rate.
-The RunLogger blueprint has no view of images, videos, histograms or hparams: add one in the
+The RerunRunLog blueprint has no view of images, videos, histograms or hparams: add one in the
 viewer (the entities are in the streams panel).
 """
 
@@ -47,9 +47,9 @@ import torch
 from torch import Tensor
 from torchrl.record.loggers import Logger
 
-from .rerun_logger import RunLogger
+from .rerun_logger import RerunRunLog
 
-__all__ = ["RerunLogger", "HPARAMS_PATH", "IMAGES_ROOT", "VIDEOS_ROOT", "HISTOGRAMS_ROOT"]
+__all__ = ["TorchRLRerunLogger", "HPARAMS_PATH", "IMAGES_ROOT", "VIDEOS_ROOT", "HISTOGRAMS_ROOT"]
 
 HPARAMS_PATH = "/hparams"
 IMAGES_ROOT = "/images"
@@ -68,7 +68,7 @@ def _identity_step_map(step: int) -> tuple[int, int]:
 
 
 def _safe_name(name: str) -> str:
-    """TorchRL names (``"r_training"``, ``"('next', 'reward')"``, ``"eval/return"``) -> a RunLogger metric name."""
+    """TorchRL names (``"r_training"``, ``"('next', 'reward')"``, ``"eval/return"``) -> a RerunRunLog metric name."""
     parts = []
     for part in str(name).split("/"):
         clean = _BAD_CHARS.sub("_", part)
@@ -102,27 +102,27 @@ def _flatten_cfg(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-class RerunLogger(Logger):
-    """TorchRL logger writing a Rerun ``.rrd`` file through a :class:`RunLogger` (see module docs).
+class TorchRLRerunLogger(Logger):
+    """TorchRL logger writing a Rerun ``.rrd`` file through a :class:`RerunRunLog` (see module docs).
 
     Args:
         exp_name: experiment name; the file is ``<log_dir>/<exp_name>.rrd``.
         log_dir: folder of the file (created). Defaults to ``"rerun_logs"``.
 
     Keyword Args:
-        num_members: population size of the wrapped RunLogger; a scalar with this many
+        num_members: population size of the wrapped RerunRunLog; a scalar with this many
             values (> 1) is logged per member. Defaults to 1 (everything is a population scalar).
         recording_id: Rerun recording id (random when ``None``).
-        flush_every: the RunLogger's batching (rows are written every this many iterations).
+        flush_every: the RerunRunLog's batching (rows are written every this many iterations).
         step_map: ``step -> (iteration, env_steps)``; defaults to ``(step, step)``.
         video_fps: frame rate of the ``video_time`` timeline when ``log_video`` gets no ``fps``.
-        run_logger: log into this existing RunLogger instead of opening a file (prefer
+        run_logger: log into this existing RerunRunLog instead of opening a file (prefer
             :meth:`from_run_logger`); it is then flushed, not closed, by :meth:`close`.
-        close_run_logger: whether :meth:`close` closes the RunLogger (finalizing the file).
+        close_run_logger: whether :meth:`close` closes the RerunRunLog (finalizing the file).
             Defaults to ``True`` for a file this logger opened, ``False`` for a wrapped one.
     """
 
-    experiment: RunLogger
+    experiment: RerunRunLog
 
     def __init__(
         self,
@@ -134,7 +134,7 @@ class RerunLogger(Logger):
         flush_every: int = 10,
         step_map: StepMap | None = None,
         video_fps: float = 30.0,
-        run_logger: RunLogger | None = None,
+        run_logger: RerunRunLog | None = None,
         close_run_logger: bool | None = None,
     ) -> None:
         if log_dir is None:
@@ -153,14 +153,14 @@ class RerunLogger(Logger):
     @classmethod
     def from_run_logger(
         cls,
-        run_logger: RunLogger,
+        run_logger: RerunRunLog,
         exp_name: str | None = None,
         *,
         step_map: StepMap | None = None,
         video_fps: float = 30.0,
         close_run_logger: bool = False,
-    ) -> RerunLogger:
-        """Log into the file of an existing run (e.g. the population run's RunLogger).
+    ) -> TorchRLRerunLogger:
+        """Log into the file of an existing run (e.g. the population run's RerunRunLog).
 
         The run keeps ownership: :meth:`close` only flushes unless ``close_run_logger``.
         """
@@ -173,16 +173,16 @@ class RerunLogger(Logger):
             close_run_logger=close_run_logger,
         )
 
-    def _create_experiment(self) -> RunLogger:
+    def _create_experiment(self) -> RerunRunLog:
         if self._given_run_logger is not None:
             return self._given_run_logger
-        return RunLogger(Path(self.log_dir) / f"{self.exp_name}.rrd", **self._run_logger_kwargs)
+        return RerunRunLog(Path(self.log_dir) / f"{self.exp_name}.rrd", **self._run_logger_kwargs)
 
     # ------------------------------------------------------------------ helpers
 
     @property
-    def run_logger(self) -> RunLogger:
-        """The wrapped RunLogger (also ``self.experiment``)."""
+    def run_logger(self) -> RerunRunLog:
+        """The wrapped RerunRunLog (also ``self.experiment``)."""
         return self.experiment
 
     @property
@@ -207,7 +207,7 @@ class RerunLogger(Logger):
     def _recording(self) -> rr.RecordingStream | None:
         """The stream for media rows, or ``None`` when Rerun is disabled (nothing is written)."""
         if self.experiment.closed:
-            raise RuntimeError("RerunLogger is closed")
+            raise RuntimeError("TorchRLRerunLogger is closed")
         return self.experiment.recording if self.experiment.enabled else None
 
     @staticmethod
@@ -222,7 +222,7 @@ class RerunLogger(Logger):
         rec: rr.RecordingStream, entity: str, frames: np.ndarray, indexes: list[rr.TimeColumn]
     ) -> None:
         """``frames [T, H, W, C]`` -> T ``rr.Image`` rows in one ``send_columns`` (no time context touched:
-        the RunLogger's stream is shared)."""
+        the RerunRunLog's stream is shared)."""
         t, h, w, c = frames.shape
         if c not in _COLOR_MODELS:
             raise ValueError(f"images need 1, 3 or 4 channels, got {c}")
@@ -351,7 +351,7 @@ class RerunLogger(Logger):
             self.experiment.flush()
 
     def shutdown(self, timeout: float | None = None) -> None:
-        """Flush; close the RunLogger (which finalizes the file) if this logger owns it."""
+        """Flush; close the RerunRunLog (which finalizes the file) if this logger owns it."""
         del timeout
         if self._service_shutdown:
             return
@@ -369,5 +369,14 @@ class RerunLogger(Logger):
         self._clips = set(state_dict.get("clips", ()))
 
     def __repr__(self) -> str:
-        return f"RerunLogger(exp_name={self.exp_name!r}, experiment={self.experiment!r})"
+        return f"TorchRLRerunLogger(exp_name={self.exp_name!r}, experiment={self.experiment!r})"
 
+
+def __getattr__(name: str):
+    """``RerunLogger``: the deprecated name of :class:`TorchRLRerunLogger`, kept for one release."""
+    if name == "RerunLogger":
+        import warnings
+
+        warnings.warn("pbrl_torchrl.logging.RerunLogger is deprecated: use pbrl_torchrl.logging.TorchRLRerunLogger (the same class)", DeprecationWarning, stacklevel=2)
+        return TorchRLRerunLogger
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

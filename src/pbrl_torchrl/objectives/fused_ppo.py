@@ -8,7 +8,7 @@ functional-call machinery per step, which is where the vmapped step spent most o
 :class:`~pbrl_torchrl.objectives.stacked.StackedLoss`, so the optimizer, clipping, exploit and
 checkpoints are the same on both paths, and ``StackedLoss`` stays the reference
 (``tests/objectives/test_fused_ppo.py`` checks the two agree). It applies only to the package's own
-MLP actor-critic (``ppo.update_path: auto`` picks it then; ``torchrl`` forces the reference).
+MLP actor-critic (``ppo.fused_update: true``, the default, picks it; ``false`` runs the reference).
 """
 
 from __future__ import annotations

@@ -7,10 +7,11 @@ from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEn
 
 from pbrl_torchrl.envs import is_engine_task, make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.population import HyperparameterSpace, Mutation
 from pbrl_torchrl.population.hyperparameters import Hyperparameter
 from pbrl_torchrl.recipes.algorithms import register_algorithm
-from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, PPOConfig, RunConfig
+from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig
 from pbrl_torchrl.registry import MUTATIONS
 
 
@@ -91,7 +92,7 @@ def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, s
     return space.defaults(pop.size)
 
 
-@register_algorithm("ppo", config=PPOConfig)
+@register_algorithm("ppo", config=PPOSettings)
 def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
     return build_ppo(cfg, *env_dims(env))[0]
 

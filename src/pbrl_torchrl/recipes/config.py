@@ -190,9 +190,21 @@ class PopulationConfig(_Section):
         return dataclasses.replace(self, **steps)
 
 
-# The algorithm sections are the algorithms' settings (one declaration per field; the names below
-# are what recipes and plugins have called them).
-PPOConfig, SACConfig, DDPGConfig = PPOSettings, SACSettings, DDPGSettings
+# The algorithm sections are the algorithms' settings (one declaration per field).
+_DEPRECATED = {"PPOConfig": PPOSettings, "SACConfig": SACSettings, "DDPGConfig": DDPGSettings}
+
+
+def __getattr__(name: str) -> Any:
+    """``PPOConfig``/``SACConfig``/``DDPGConfig``: deprecated names of the algorithms' settings
+    classes (``PPOSettings``...), kept for one release."""
+    if name in _DEPRECATED:
+        import warnings
+
+        new = _DEPRECATED[name].__name__
+        warnings.warn(f"pbrl_torchrl.recipes.config.{name} is deprecated: use pbrl_torchrl.objectives.settings.{new} "
+                      "(the same class)", DeprecationWarning, stacklevel=2)
+        return _DEPRECATED[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
@@ -247,9 +259,9 @@ class RunConfig:
     algorithm: str = "ppo"  # a registered algorithm: ppo, sac, ddpg or your own (see plugins)
     env: EnvConfig = field(default_factory=EnvConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    sac: SACConfig = field(default_factory=SACConfig)
-    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    ppo: PPOSettings = field(default_factory=PPOSettings)
+    sac: SACSettings = field(default_factory=SACSettings)
+    ddpg: DDPGSettings = field(default_factory=DDPGSettings)
     train: TrainConfig = field(default_factory=TrainConfig)
     dist: DistConfig = field(default_factory=DistConfig)
     # modules (dotted names, or .py files relative to the recipe) imported before the rest of the
