@@ -187,6 +187,9 @@ def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
             if item.endswith(".py"):
                 _import_file(plugin, base)
             elif item not in sys.modules:
+                if _find_spec(item) is None:  # before the announcement: a missing module is one line, not two
+                    raise ConfigError(f"plugins: importing {plugin!r} failed: ModuleNotFoundError: No module named {item!r} "
+                                      "(a module name must be importable from sys.path; a file must end in .py)")
                 _announce(f"importing plugin module {item} (a module name, found on sys.path)")
                 importlib.import_module(item)
         except ConfigError:
@@ -194,6 +197,14 @@ def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
         except Exception as err:  # the plugin's own error, named with the plugin
             raise ConfigError(f"plugins: importing {plugin!r} failed: {type(err).__name__}: {err}") from None
     return resolved
+
+
+def _find_spec(name: str):
+    """``importlib.util.find_spec``, None where the module or a parent package is missing."""
+    try:
+        return importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
 
 
 def _import_file(plugin: str, base: Path | None) -> None:
