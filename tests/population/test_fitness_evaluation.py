@@ -153,3 +153,15 @@ def test_the_evaluation_envs_are_built_on_the_training_device_and_physics(physic
     assert calls[0].get("backend", "mjbatch") == physics
     if physics == "mjbatch":
         assert returns.device.type == "cpu" and returns.dtype == torch.float64 and returns.shape == (3,)
+
+
+def test_every_shipped_recipe_ranks_by_deterministic_episodes():
+    """The package's default and every recipe's: fitness from deterministic episodes, with the
+    episode count the recipe chose from the measured cost (docs/benchmarks.md)."""
+    from pbrl_torchrl.recipes.catalog import recipe_names, recipe_path
+
+    names = [n for n in recipe_names() if not n.startswith("protocols/")]
+    assert len(names) >= 28 and load_config(None).population.fitness.source == "evaluation"
+    for name in names:
+        fitness = load_config(recipe_path(name)).population.fitness
+        assert fitness.source == "evaluation" and 1 <= fitness.episodes <= 16, (name, fitness)

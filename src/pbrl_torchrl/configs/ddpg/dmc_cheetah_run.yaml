@@ -12,6 +12,7 @@ population:
   evolve: true
   n_start: 40000     # per-member env steps before the first evolution (40 episodes per member)
   n_evo: 20000       # per-member env steps between evolutions
+  fitness: {source: evaluation, episodes: 1}  # deterministic episodes per member per evolution; about 4% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
   hyperparameters:
     actor_lr: {low: 0.0001, high: 0.001, default: 0.0003}

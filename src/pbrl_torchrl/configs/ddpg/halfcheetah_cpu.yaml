@@ -15,6 +15,7 @@ population:
   evolve: true
   n_start: 0.2        # fractions of train.total_env_steps: 8 evolutions
   n_evo: 0.1
+  fitness: {source: evaluation, episodes: 2}  # deterministic episodes per member per evolution; about 3.5% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 ddpg:
   horizon: 1

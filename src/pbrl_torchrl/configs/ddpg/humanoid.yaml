@@ -16,6 +16,7 @@ population:
   evolve: true
   n_start: 10000000
   n_evo: 2000000
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; unmeasured on a GPU (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 ddpg:
   horizon: 1

@@ -11,6 +11,7 @@ population:
   evolve: true
   n_start: 10000
   n_evo: 5000
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; about 3.5% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
   hyperparameters:
     actor_lr: {low: 0.0003, high: 0.003, default: 0.001}

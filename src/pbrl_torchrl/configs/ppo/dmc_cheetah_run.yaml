@@ -12,6 +12,7 @@ population:
   evolve: true
   n_start: 100000    # per-member env steps before the first evolution (100 episodes per member)
   n_evo: 50000       # per-member env steps between evolutions
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; about 3.5% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 ppo:
   horizon: 256       # 4 envs x 256 steps = 1024 frames per member per iteration

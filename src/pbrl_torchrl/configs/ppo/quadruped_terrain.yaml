@@ -17,6 +17,7 @@ population:
   size: 4
   n_start: 10000000
   n_evo: 2000000
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; unmeasured on a GPU (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
 ppo:
   horizon: 32
   hidden: [512, 256, 128]

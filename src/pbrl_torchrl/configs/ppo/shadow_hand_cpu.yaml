@@ -16,6 +16,7 @@ population:
   size: 2
   n_start: 100000
   n_evo: 50000
+  fitness: {source: evaluation, episodes: 3}  # deterministic episodes per member per evolution; about 5% of the training between evolutions, worst case (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   hyperparameters:
     actor_variance: {low: 0.2, high: 0.4, default: 0.3}
 ppo:

@@ -11,6 +11,7 @@ population:
   evolve: true
   n_start: 10000000
   n_evo: 2000000
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; unmeasured on a GPU (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
   hyperparameters:   # 7 action dims: the paper's target-entropy range (-20..-10) is for 17+ dims
     target_entropy: {low: -14.0, high: -3.5, default: -7.0}

@@ -14,6 +14,7 @@ population:
   evolve: true
   n_start: 0.2        # fractions of train.total_env_steps: 8 evolutions
   n_evo: 0.1
+  fitness: {source: evaluation, episodes: 3}  # deterministic episodes per member per evolution; about 4.5% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
   hyperparameters:
     target_entropy: {low: -9.0, high: -3.0, default: -6.0}

@@ -17,6 +17,7 @@ population:
   evolve: true
   n_start: 10000000   # per-member env steps (paper: 1e7)
   n_evo: 2000000      # per-member env steps (paper: 2e6)
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; unmeasured on a GPU (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 sac:
   horizon: 1

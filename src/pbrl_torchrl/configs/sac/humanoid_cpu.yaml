@@ -13,6 +13,7 @@ population:
   evolve: true
   n_start: 1000000
   n_evo: 200000
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; estimated under 2% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 sac:
   horizon: 1

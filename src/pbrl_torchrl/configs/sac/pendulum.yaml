@@ -11,6 +11,7 @@ population:
   evolve: true
   n_start: 10000     # per-member env steps before the first evolution
   n_evo: 5000        # per-member env steps between evolutions
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; about 2% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
   hyperparameters:   # Pendulum has 1 action dim: the paper's target entropy (-20..-10) is for 17+
     actor_lr: {low: 0.0003, high: 0.003, default: 0.001}

@@ -15,6 +15,7 @@ population:
   evolve: true
   n_start: 20000
   n_evo: 10000
+  fitness: {source: evaluation, episodes: 2}  # deterministic episodes per member per evolution; about 5% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 sac:
   horizon: 1
