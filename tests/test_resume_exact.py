@@ -88,3 +88,20 @@ def test_resume_mid_episode_keeps_plai_targets(tmp_path):
     a, b = final_state(full.run_dir), final_state(part.run_dir)
     assert torch.equal(a["env"]["physics"]["qpos"], b["env"]["physics"]["qpos"])  # 48 steps, no episode ended
     assert torch.equal(a["env_transforms"]["0:PLAI"]["target_pos"], b["env_transforms"]["0:PLAI"]["target_pos"])
+
+
+def test_a_run_saved_before_the_fitness_source_existed_resumes_ranking_by_training_episodes(tmp_path):
+    """Runs before 0.2.0 ranked by training episodes and saved no population.fitness.source: a
+    resume keeps their ranking, whatever today's default (evaluation) is; a saved source wins."""
+    import yaml
+
+    from pbrl_torchrl.recipes.config import dump_config, load_config, load_run_config
+
+    path = tmp_path / "config.yaml"
+    dump_config(load_config(None), path)
+    assert load_run_config(path).population.fitness.source == "evaluation"  # saved: kept
+    data = yaml.safe_load(path.read_text())
+    del data["population"]["fitness"]["source"]
+    path.write_text(yaml.safe_dump(data))
+    assert load_config(path).population.fitness.source == "evaluation"  # a recipe gets today's default
+    assert load_run_config(path, ["train.total_env_steps=5000"]).population.fitness.source == "training"

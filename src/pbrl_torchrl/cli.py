@@ -40,9 +40,9 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume is not None:
         overrides = [a for a in [args.config, *args.overrides] if a is not None]
         if not under_torchrun and (Path(args.resume) / "config.yaml").is_file():
-            from pbrl_torchrl.recipes.config import load_config
+            from pbrl_torchrl.recipes.config import load_run_config
 
-            saved = load_config(Path(args.resume) / "config.yaml", overrides)
+            saved = load_run_config(Path(args.resume) / "config.yaml", overrides)
             if saved.dist.nproc > 1:
                 return _launch_ranks(args, saved.dist.nproc, saved.dist.max_restarts)
         from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume

@@ -425,6 +425,29 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     return config_from_dict(data, Path(path).parent if path is not None else None)
 
 
+#: keys a run's saved config.yaml may lack because it was written before they existed, with the
+#: value such a run had: runs before 0.2.0 ranked members by training episodes
+KEYS_OLDER_RUNS_LACK = {("population", "fitness", "source"): "training"}
+
+
+def load_run_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:
+    """A run's saved ``config.yaml`` (a resume): :func:`load_config`, with each key of
+    :data:`KEYS_OLDER_RUNS_LACK` that the file lacks set to the value the run had, not today's
+    default, so an older run continues as it started."""
+    data: dict = read_yaml_mapping(path)
+    for keys, value in KEYS_OLDER_RUNS_LACK.items():
+        section = data
+        for key in keys[:-1]:
+            if not isinstance(section.get(key, {}), dict):
+                break  # a malformed section: config_from_dict names it
+            section = section.setdefault(key, {})
+        else:
+            section.setdefault(keys[-1], value)
+    for key, value in parse_overrides(overrides or []):
+        set_dotted(data, key, value)
+    return config_from_dict(data, Path(path).parent)
+
+
 def config_to_dict(cfg: RunConfig) -> dict:
     """Plain data of ``cfg`` in recipe layout (plugin sections at the top level, like ``ppo:``)."""
     data = dataclasses.asdict(cfg)

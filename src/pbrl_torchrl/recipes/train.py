@@ -37,7 +37,7 @@ from pbrl_torchrl.recipes.config import (
     RunConfig,
     config_to_dict,
     dump_config,
-    load_config,
+    load_run_config,
 )
 from pbrl_torchrl.recipes.distributed import (
     assign_population_hyperparameters,
@@ -583,7 +583,7 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=
         key = item.split("=", 1)[0].strip()
         if key not in RESUMABLE_KEYS:
             raise ConfigError(f"cannot change {key!r} when resuming; allowed: {', '.join(RESUMABLE_KEYS)}")
-    cfg = load_config(run_dir / "config.yaml", overrides)
+    cfg = load_run_config(run_dir / "config.yaml", overrides)
     group = group if group is not None else init_group(cfg)
     with contextlib.ExitStack() as stack:
         _main_only(group, "locking the run folder", lambda: stack.enter_context(RunLock(run_dir)) and None)
