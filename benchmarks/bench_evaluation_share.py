@@ -7,10 +7,10 @@ For every recipe, in one process with one torch thread:
 - training: the recipe trained (evolution off, nothing logged) for two budgets; the difference of
   their wall times over the difference of their env steps is the steady rate, free of start-up and
   of the off-policy warm-up. One evolution interval is ``n_evo`` steps per member at that rate.
-- evaluation, worst case: the run's deterministic policy steps ``n * episodes`` fresh envs of the
-  task (on the training device and physics, as the fitness evaluation does) for ``--probe`` steps,
-  scaled to the task's full episode length (every episode lasting to its time limit, as a trained
-  locomotion policy's do).
+- evaluation, worst case: ``n * episodes`` fresh envs of the task are built (on the training device
+  and physics, as the fitness evaluation does at every evolution) and the run's deterministic
+  policy steps them for ``--probe`` steps, scaled to the task's full episode length (every episode
+  lasting to its time limit, as a trained locomotion policy's do); the building is counted once.
 
 It prints the share ``evaluation / (evaluation + interval)`` and the most episodes that keep it
 under ``--target``. The GPU-sized recipes (thousands of envs per member) are not run here.
@@ -70,18 +70,19 @@ def evaluation_seconds(cfg, episodes: int, probe: int) -> tuple[float, int]:
     train_env = build_env(cfg)
     algo = build_algorithm(cfg, train_env)
     train_env.close()
-    env = make_env(cfg.env.name, num_envs=cfg.population.size * episodes, seed=1, **training_env_kwargs(cfg))
-    length = episode_step_limit(env, cfg.env.name, default=1000)
-    steps = min(probe, length)
     policy = algo.policy(deterministic=True)
     with torch.no_grad():
-        start = time.perf_counter()
+        start = time.perf_counter()  # each evolution builds its envs afresh: a fixed cost, timed once
+        env = make_env(cfg.env.name, num_envs=cfg.population.size * episodes, seed=1, **training_env_kwargs(cfg))
         td = env.reset()
+        built = time.perf_counter()
+        length = episode_step_limit(env, cfg.env.name, default=1000)
+        steps = min(probe, length)
         for _ in range(steps):
             _, td = env.step_and_maybe_reset(policy(td))
-        seconds = time.perf_counter() - start
-    env.close()
-    return seconds * length / steps, length
+        stepping = time.perf_counter() - built
+        env.close()
+    return built - start + stepping * length / steps, length
 
 
 def main() -> None:

@@ -24,7 +24,7 @@ population:
   size: 2
   n_start: 100000
   n_evo: 50000
-  fitness: {source: evaluation, episodes: 2}  # deterministic episodes per member per evolution; about 4% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; about 3.5% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   hyperparameters:
     actor_variance: {low: 0.01, high: 0.1, default: 0.03}
 ppo:

@@ -10,7 +10,7 @@ population:
   evolve: true
   n_start: 40000     # per-member env steps before the first evolution
   n_evo: 20000       # per-member env steps between evolutions
-  fitness: {source: evaluation, episodes: 3}  # deterministic episodes per member per evolution; about 4% of the training between evolutions (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
+  fitness: {source: evaluation, episodes: 2}  # deterministic episodes per member per evolution; 5.3% of the quick start's run time, measured (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   mutation: perturb
 ppo:
   horizon: 64

@@ -29,7 +29,7 @@ population:
   size: 2
   n_start: 200000
   n_evo: 100000
-  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; about 5% of the training between evolutions, worst case (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
+  fitness: {source: evaluation, episodes: 4}  # deterministic episodes per member per evolution; about 4-5% of the training between evolutions, worst case (docs/benchmarks.md, 'Fitness from deterministic episodes: the cost per recipe')
   hyperparameters:
     actor_variance: {low: 0.02, high: 0.2, default: 0.1}
 ppo:
