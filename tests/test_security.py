@@ -335,7 +335,8 @@ CRAFTED = {
     "meta.json not an object": (_meta([1, 2]), "not an object"),
     "meta.json without env": (_meta({"obs_dim": 3, "action_dim": 1}), "is not a task name"),
     "env imports a module": (_meta({"env": "gym:evil_module:Evil-v0", "obs_dim": 3, "action_dim": 1}), "is not a task name"),
-    "env is a plugin's task": (_meta({"env": "point_mass", "obs_dim": 3, "action_dim": 1}), "imports no plugins"),
+    # a task no test registers (point_mass is registered in-process by the command-matrix tests)
+    "env is a plugin's task": (_meta({"env": "someones_plugin_task", "obs_dim": 3, "action_dim": 1}), "imports no plugins"),
     "env_kwargs not plain": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "env_kwargs": [1]}), "env_kwargs"),
     "wrong action size": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 4}), "not to (4,) actions"),
     "no meta.json": (lambda entries: entries.pop("extra/meta.json"), "no pbrl_torchrl metadata"),
