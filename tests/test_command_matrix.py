@@ -9,7 +9,10 @@ command is one line in ENV_KINDS, ALGORITHMS or COMMANDS.
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -98,12 +101,28 @@ def export_member(cell: Cell, tmp: Path, capsys) -> None:
     assert _last_json(capsys.readouterr().out)["member"] == 1
 
 
+def _evaluate_fresh(policy: Path, plugin: Path, tmp: Path) -> str:
+    """``pbrl evaluate`` in a new process, where no plugin is registered yet: refused with a hint
+    naming the run's plugin, then evaluated with ``--plugin``. Returns the second call's stdout."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "XDG_STATE_HOME": str(tmp / "state")}
+    command = [sys.executable, "-m", "pbrl_torchrl.cli", "evaluate", str(policy), "--trials", "2"]
+    refused = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp, timeout=300)
+    assert refused.returncode == 2 and "--plugin FILE" in refused.stderr and str(plugin) in refused.stderr, refused.stderr
+    done = subprocess.run([*command, "--plugin", str(plugin)], capture_output=True, text=True, env=env, cwd=tmp, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"pbrl: importing plugin {plugin}" in done.stderr  # announced, as every import of a plugin is
+    return done.stdout
+
+
 def evaluate(cell: Cell, tmp: Path, capsys) -> None:
     policy = tmp / "m0.pt2"
     assert main(["export", str(cell.run), "--member", "0", "--out", str(policy)]) == 0
     capsys.readouterr()
-    assert main(["evaluate", str(policy), "--trials", "2"]) == 0
-    out = capsys.readouterr().out
+    if cell.kind == "plugin":  # this process registered the task while training; a user's fresh one has not
+        out = _evaluate_fresh(policy, (ROOT / "examples/extensions/point_mass.py").resolve(), tmp)
+    else:
+        assert main(["evaluate", str(policy), "--trials", "2"]) == 0
+        out = capsys.readouterr().out
     assert "mean episode return (the task has no success key)" in out
     assert "| Algorithm" in out and "Mean return +- std" in out and "Success rate" not in out
     row = [line for line in out.splitlines() if "member 0" in line]

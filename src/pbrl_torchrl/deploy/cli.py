@@ -44,6 +44,7 @@ def export_main(argv: list[str] | None = None) -> int:
         "agent": label, "member": member, "obs_dim": algo.obs_dim, "action_dim": algo.action_dim,
         "sim_success_rates": None if rates is None else rates.tolist(),
         "sim_mean_returns": None if returns is None else returns.tolist(), "run": config.get("name"),
+        "plugins": list(cfg.plugins),  # a hint for `pbrl evaluate --plugin`; evaluate never imports from it
     }
     path = export_member(member_module(algo, member), a.out, meta)
     print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")}}))
@@ -57,12 +58,19 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-deployment", action="store_true", help="evaluate in the training variant instead")
     p.add_argument("--view", metavar="DIR", default=None, help="also save one rollout per policy as DIR/<policy>.rrd (Rerun)")
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE_OR_MODULE",
+                   help="import this plugin first (repeatable): the policy's task is one a plugin registers. You name it, "
+                   "so it is imported wherever it lies (announced on stderr); nothing in a .pt2 is ever imported")
     a = p.parse_args(argv)
     from pbrl_torchrl.deploy.evaluate import deployment_variant, evaluate_policy, format_table, table_row
     from pbrl_torchrl.deploy.export import load_exported
     from pbrl_torchrl.envs import is_engine_task
+    from pbrl_torchrl.recipes.plugins import import_plugins, trusting_plugins
 
     torch.set_num_threads(1)
+    if a.plugin:
+        with trusting_plugins():  # named on this command line by the user, not read from a file
+            import_plugins(a.plugin)
     rows = []
     for path in a.policies:
         policy, meta = load_exported(path)

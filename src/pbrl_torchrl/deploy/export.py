@@ -96,7 +96,11 @@ def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
     try:
         check_env_name(meta["env"])  # a name only: nothing is imported for it but the package's own tasks
     except ValueError as err:
-        raise CheckpointError(f"{str(path)!r}: its task cannot be built here (pbrl evaluate imports no plugins): {err}") from None
+        plugins = meta.get("plugins") if isinstance(meta.get("plugins"), list) else []
+        named = ", ".join(repr(p[:200]) for p in plugins[:4] if isinstance(p, str)) or "the plugin that registers it"
+        raise CheckpointError(f"{str(path)!r}: its task cannot be built here: {err}. If a plugin registers it (the run "
+                              f"that made this policy imported {named}), read that file and pass it with "
+                              "--plugin FILE; nothing is imported from the policy file itself") from None
     export_log = logging.getLogger("torch.export")
     level = export_log.level
     export_log.setLevel(logging.CRITICAL)  # torch.export logs a traceback at WARNING before it raises
