@@ -53,9 +53,11 @@ def evaluate_policy(policy, env_name: str, trials: int = 30, seed: int = 0, depl
 def table_row(algorithm: str, agent: str, results: TrialResults) -> dict:
     """One row of :func:`format_table`: successful trials where the task has a success key, else
     the mean episode return and its standard deviation over the trials."""
+    from pbrl_torchrl.recipes.evaluation import succeeded
+
     row = {"algorithm": algorithm, "agent": agent, "trials": len(results.returns)}
     if results.success is not None:
-        return {**row, "successes": int((results.success > 0).sum())}
+        return {**row, "successes": int(succeeded(results.success).sum())}
     returns = results.returns
     spread = float(returns.std()) if len(returns) > 1 else 0.0
     return {**row, "mean_return": float(returns.mean()), "std_return": spread}

@@ -28,7 +28,15 @@ import torch
 
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
 
-__all__ = ["FITNESS_EVALUATION_SEED", "DeterministicFitness", "episode_step_limit", "evaluate_members", "fitness_seed", "play_episodes"]
+__all__ = ["FITNESS_EVALUATION_SEED", "DeterministicFitness", "episode_step_limit", "evaluate_members", "fitness_seed",
+           "play_episodes", "succeeded"]
+
+
+def succeeded(success: torch.Tensor) -> torch.Tensor:
+    """Which episodes count as a success: the task's success value at the episode's end is above 0
+    (a flag, or Shadow Hand's count of consecutive successes). The one threshold that the fitness,
+    ``pbrl export --member best`` and ``pbrl evaluate``'s table share."""
+    return success > 0
 
 
 @torch.no_grad()
@@ -55,7 +63,7 @@ def evaluate_members(
     finally:
         env.close()
     per_member = algo.num_members, episodes_per_member
-    rates = (success > 0).float().reshape(per_member).mean(1) if success is not None else None
+    rates = succeeded(success).float().reshape(per_member).mean(1) if success is not None else None
     return rates, returns.reshape(per_member).mean(1)
 
 
