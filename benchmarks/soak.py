@@ -43,13 +43,14 @@ def main() -> None:
     torch.set_num_threads(1)
     envs, horizon = 4, 32
     samples: list[tuple[int, float, int, float]] = []
-    original_log = train_mod._Run._log
+    original_log = train_mod._log
 
-    def sampling_log(self, batch, metrics, elapsed):
-        original_log(self, batch, metrics, elapsed)
-        samples.append((self.pbt.iteration, rss_mb(), open_fds(), time.perf_counter()))
+    def sampling_log(run, batch, metrics, elapsed):
+        fitness = original_log(run, batch, metrics, elapsed)
+        samples.append((run.pbt.iteration, rss_mb(), open_fds(), time.perf_counter()))
+        return fitness
 
-    train_mod._Run._log = sampling_log
+    train_mod._log = sampling_log
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(None, [
             f"env.name={args.env}", f"env.envs_per_member={envs}", f"population.size={args.members}",

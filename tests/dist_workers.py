@@ -126,7 +126,6 @@ def exploit_matches_one_process(rank: int, world: int, store: str, kind: str) ->
     replay for SAC, fitness window) bit-identical to the one-process member after two
     evolutions whose parents and children live on different ranks."""
     from pbrl_torchrl.population import PopulationTrainer
-    from pbrl_torchrl.population.distributed import DistributedPopulationTrainer
     from pbrl_torchrl.population.mutation import PerturbMutation
 
     join(rank, world, store)
@@ -149,7 +148,7 @@ def exploit_matches_one_process(rank: int, world: int, store: str, kind: str) ->
 
     kwargs = dict(n_start=0, n_evo=1, quantile=0.5, seed=7)
     ref = PopulationTrainer(full, full.space, PerturbMutation(), **kwargs)
-    dpt = DistributedPopulationTrainer(mine, mine.space, PerturbMutation(), group=group, **kwargs)
+    dpt = PopulationTrainer(mine, mine.space, PerturbMutation(), group=group, **kwargs)
     for evolution, returns in enumerate(([10.0, 9.0, 1.0, 0.0], [0.0, 1.0, 9.0, 10.0])):
         ret = torch.tensor(returns, dtype=torch.float64)
         ref.fitness.observe(torch.arange(N_FULL), ret + 0.5 * evolution)

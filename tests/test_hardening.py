@@ -198,7 +198,7 @@ def test_a_build_failure_leaves_no_run_folder(tmp_path, capsys):
 
 
 def test_population_too_large_for_memory_is_refused_with_the_estimate(tmp_path, capsys, monkeypatch):
-    import pbrl_torchrl.recipes.train as train_module
+    import pbrl_torchrl.recipes.run as train_module  # where the run's objects are built
 
     def never(*args, **kwargs):
         raise AssertionError("built before the memory check")  # main reports it as an internal error, exit 1

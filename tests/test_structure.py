@@ -90,7 +90,7 @@ def package_imports(package: str) -> set[str]:
 
 def test_the_import_checker_sees_absolute_relative_aliased_and_lazy_imports():
     """A checker that found no imports would pass every rule below: it must see these."""
-    assert module_imports("pbrl_torchrl.recipes.train", at_import_only=True) >= {"pbrl_torchrl.recipes.memory", "pbrl_torchrl.checkpoint"}
+    assert module_imports("pbrl_torchrl.recipes.run", at_import_only=True) >= {"pbrl_torchrl.recipes.memory", "pbrl_torchrl.checkpoint"}
     assert "pbrl_torchrl.recipes.train" in module_imports("pbrl_torchrl.cli")  # inside a function
     assert "pbrl_torchrl.recipes.train" not in module_imports("pbrl_torchrl.cli", at_import_only=True)
     assert "pbrl_torchrl.logging.rerun_logger" in module_imports("pbrl_torchrl.logging.torchrl_logger")  # from .rerun_logger
@@ -125,6 +125,23 @@ def test_import_directions():
         if package not in ("experiments", "cli"):
             assert "experiments" not in imports[package], package
     assert "cli" not in set().union(*(imports[p] for p in TOP if p != "cli"))
+
+
+def test_the_loop_imports_the_run_state_and_lifecycle_not_the_other_way():
+    """docs/architecture.md, "The loop": recipes/train.py (the loop and its two entry points) sits
+    on the run (recipes/run.py: the objects), the run state (checkpoints) and the lifecycle (folder,
+    progress, summary); none of those imports the loop, and the run imports neither of the other two.
+    The PBT hook and the loop reach the other ranks only through the group (population/group.py)."""
+    loop, run, state, life = (f"pbrl_torchrl.recipes.{m}" for m in ("train", "run", "run_state", "lifecycle"))
+    assert {run, state, life, "pbrl_torchrl.population.group"} <= module_imports(loop)
+    for module in (run, state, life, "pbrl_torchrl.recipes.hooks"):
+        assert loop not in module_imports(module), module
+    assert not {state, life} & module_imports(run)
+    assert life not in module_imports(state) and state not in module_imports(life)
+    assert "pbrl_torchrl.population.group" in module_imports("pbrl_torchrl.population.pbt")
+    assert "pbrl_torchrl.population.pbt" not in module_imports("pbrl_torchrl.population.group")
+    assert module_imports("pbrl_torchrl.population.group") <= {"pbrl_torchrl.errors", "pbrl_torchrl.population.members",
+                                                                "pbrl_torchrl.population.fitness"}
 
 
 def test_the_light_modules_import_no_framework_at_import_time():

@@ -6,6 +6,9 @@ time the per-member step count crosses a multiple of ``n_evo`` (Algorithm 1 of t
 counts per member as in its released code). An evolution ranks members, copies each bottom member
 from a random top member (all per-member state), mutates the copied hyperparameters, writes them
 where they take effect, and records a :class:`~pbrl_torchrl.population.lineage.LineageEvent`.
+
+One class for every world size: ``group`` (a :class:`~pbrl_torchrl.population.group.PopulationGroup`)
+says which members this process holds; a one-process population is the world of one (the default).
 """
 
 from __future__ import annotations
@@ -17,10 +20,11 @@ from tensordict import TensorDictBase
 from torchrl.trainers import TrainerHookBase
 
 from pbrl_torchrl.population.fitness import FitnessTracker
+from pbrl_torchrl.population.group import PopulationGroup
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
 from pbrl_torchrl.population.lineage import LineageEvent, LineageTable
-from pbrl_torchrl.population.members import PopulationMembers, exploit_
+from pbrl_torchrl.population.members import PopulationMembers
 from pbrl_torchrl.population.mutation import Mutation
 from pbrl_torchrl.population.selection import ExploitPlan, plan_exploit, quantile_size
 
@@ -47,6 +51,12 @@ class PopulationTrainer(TrainerHookBase):
             evolution; given, those deterministic-episode returns rank the members instead of
             the training window (``population.fitness.source: evaluation``). It must not change
             the training (the recipe's restores the RNG streams).
+        group: this process's place in a population spread over torch.distributed ranks
+            (default: the world of one, :meth:`PopulationGroup.single`). ``members`` is then this
+            rank's slice (``n_r`` members, local indices); ranking, the plan, the mutation and the
+            lineage are global (indices ``0..n-1``) and identical on every rank, because every rank
+            draws from the same seeded generator on the same gathered values. Pass ``on_event``
+            on rank 0 only, so events are logged once.
     """
 
     def __init__(
@@ -66,7 +76,11 @@ class PopulationTrainer(TrainerHookBase):
         fitness_window: str = "episodes",
         fitness_size: int = 100,
         evaluator: Callable[[], torch.Tensor] | None = None,
+        group: PopulationGroup | None = None,
     ) -> None:
+        self.group = group if group is not None else PopulationGroup.single(members.num_members)
+        if members.num_members != self.group.num_local:
+            raise ValueError(f"rank {self.group.rank} holds {self.group.num_local} members, the algorithm has {members.num_members}")
         if n_start < 0:
             raise ValueError(f"n_start must be >= 0, got {n_start}")
         if n_evo <= 0:
@@ -79,7 +93,7 @@ class PopulationTrainer(TrainerHookBase):
         self.n_start = int(n_start)
         self.n_evo = int(n_evo)
         self.quantile = quantile
-        self.enabled = enabled and members.num_members > 1
+        self.enabled = enabled and self.group.num_members > 1
         self.on_event = on_event
         self.episode_return_key = episode_return_key
         self.done_key = done_key
@@ -92,10 +106,17 @@ class PopulationTrainer(TrainerHookBase):
         self.iteration = 0
         self.num_evolutions = 0
         self.last_episode_returns = torch.full((members.num_members,), float("nan"), dtype=torch.float64)
+        self.last_transfer = {"bytes_sent": 0, "bytes_received": 0}  # of the last exploit, on this rank
 
     @property
     def num_members(self) -> int:
+        """This process's members."""
         return self.members.num_members
+
+    @property
+    def global_size(self) -> int:
+        """The whole population's members (every rank's)."""
+        return self.group.num_members
 
     # -- observing data ---------------------------------------------------------------------
     def observe(self, batch: TensorDictBase) -> None:
@@ -170,22 +191,22 @@ class PopulationTrainer(TrainerHookBase):
                 self.on_event(self.iteration, self.env_steps, event.describe())
         return plan
 
-    # the four places where a population spread over processes differs (population/distributed.py)
+    # the four places where the other ranks take part (a world of one answers them locally)
     def _ranking_fitness(self, fitness: torch.Tensor) -> torch.Tensor:
         """The whole population's fitness, from this process's members' fitness."""
-        return fitness
+        return self.group.all_gather_rows(fitness.double(), "gathering fitness")
 
     def _check_plan(self, plan: ExploitPlan) -> None:
-        """Raises if processes disagree on the plan (one process: nothing to check)."""
+        """Raises if the ranks disagree on the plan."""
+        self.group.check_agreement(torch.cat([plan.ranking, plan.children, plan.parents]), "the exploit plan")
 
     def _population_hyperparameters(self) -> TensorDictBase:
         """The whole population's hyperparameters ``[n]``."""
-        return self.members.hyperparameters
+        return self.group.all_gather_members(self.members.hyperparameters, "gathering hyperparameters")
 
     def _exploit(self, plan: ExploitPlan, new: TensorDictBase) -> None:
         """Applies the plan: children become copies of parents, with the ``new`` hyperparameters."""
-        exploit_(self.members, plan.children, plan.parents, new)
-        self.fitness.inherit(plan.children, plan.parents)
+        self.last_transfer = self.group.exploit_(self.members, self.fitness, plan.children, plan.parents, new)
 
     def step(self, batch: TensorDictBase) -> ExploitPlan | None:
         """``observe(batch)`` then evolve if due; returns the plan when an evolution happened."""

@@ -53,14 +53,15 @@ def rank_device(cfg: RunConfig, local_rank: int) -> str:
     return f"cuda:{local_rank}" if cfg.env.device == "cuda" else cfg.env.device
 
 
-def init_group(cfg: RunConfig) -> PopulationGroup | None:
-    """Joins the process group torchrun described (``None`` for a world of one) and returns this
-    rank's place in the population. Raises :class:`ConfigError` before any training."""
+def init_group(cfg: RunConfig) -> PopulationGroup:
+    """Joins the process group torchrun described and returns this rank's place in the
+    population (the world of one, :meth:`PopulationGroup.single`, when not launched by torchrun).
+    Raises :class:`ConfigError` before any training."""
     import torch.distributed as dist
 
     world = world_size_from_env()
     if world <= 1:
-        return None
+        return PopulationGroup.single(cfg.population.size)
     rank, local_rank = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
     try:
         slices = MemberSlices(cfg.population.size, world)
@@ -94,7 +95,10 @@ def rank_seed(cfg: RunConfig, group: PopulationGroup) -> int:
 
 
 def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
-    """The recipe one rank builds: its ``n_r`` members, its device, its seed (see RANK_SEED_STRIDE)."""
+    """The recipe one rank builds: its ``n_r`` members, its device, its seed (see RANK_SEED_STRIDE);
+    in a world of one, ``cfg`` itself."""
+    if group.world_size == 1:
+        return cfg
     data = config_to_dict(cfg)
     data["population"]["size"] = group.num_local
     # the rank's own share is one process: the whole run's dist.nproc may exceed its member count
@@ -113,7 +117,10 @@ def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
 
 def assign_population_hyperparameters(algo: Any, cfg: RunConfig, group: PopulationGroup) -> None:
     """Member i starts with the hyperparameters it has in a one-process run of the same recipe:
-    the whole population's are drawn from ``seed`` and each rank keeps its rows."""
+    the whole population's are drawn from ``seed`` and each rank keeps its rows (a world of one
+    was built with them)."""
+    if group.world_size == 1:
+        return
     from pbrl_torchrl.recipes.builders import initial_hyperparameters
 
     population = initial_hyperparameters(algo.space, cfg.population, cfg.seed)
@@ -129,19 +136,6 @@ def describe_world(group: PopulationGroup, backend: str) -> dict:
           "device": str(group.device), "local_rank": int(os.environ.get("LOCAL_RANK", "0"))}
     return {"world_size": group.world_size, "backend": backend, "restart": restart_count(),
             "ranks": group.all_gather_object(me, "exchanging rank descriptions")}
-
-
-def gather_member_scalars(group: PopulationGroup, scalars: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Per-member scalars ``[n_r]`` of every rank -> ``[n]`` (one object collective per iteration).
-    A key some rank lacks this iteration (an info key no episode of its slice reported) is NaN there."""
-    mine = {k: torch.as_tensor(v).detach().double().cpu().reshape(-1) for k, v in scalars.items()}
-    parts = group.all_gather_object(mine, "gathering per-member scalars for the log")
-    keys = list(dict.fromkeys(k for part in parts for k in part))
-    out = {}
-    for key in keys:
-        rows = [part.get(key, torch.full((group.slices.size(r),), float("nan"), dtype=torch.float64)) for r, part in enumerate(parts)]
-        out[key] = torch.cat(rows)
-    return out
 
 
 # -- checkpoints: one slice per rank, and re-slicing to another number of ranks -------------------------
@@ -191,13 +185,14 @@ def slice_run_state(loaded: list[tuple[dict, dict]], lo: int, hi: int, algo_axes
 
 
 def load_rank_state(manager: Any, entry: dict, group: PopulationGroup | None, algo_axes: dict[str, int | None]) -> dict:
-    """This process's run state from a manifest entry, whatever layout wrote it.
+    """This process's run state from a manifest entry, whatever layout wrote it (``group=None``:
+    the whole population, whatever its size, e.g. for an export).
 
     Every slice is verified first (a missing or corrupt one is named and nothing loads). The same
     layout loads its own slice (an exact continuation); another one re-slices the member rows."""
     records = manager.verify_slices(entry)
     world = group.world_size if group is not None else 1
-    lo, hi = (group.lo, group.hi) if group is not None else (0, None)
+    lo, hi = (group.lo, group.hi) if group is not None and group.world_size > 1 else (0, None)
     if "slices" not in entry:  # a one-process checkpoint
         state = manager.load_file(records[0])
         if world == 1:

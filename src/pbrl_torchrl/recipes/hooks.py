@@ -2,8 +2,8 @@
 
 ``pbrl train`` runs ``collect -> update -> PBT -> log -> checkpoint`` and then every hook's
 ``after_iteration(run)``; after the last iteration (and its checkpoint) each hook's
-``at_end(run)``. ``run`` is the loop's state: ``run.cfg``, ``run.algo``, ``run.pbt``, ``run.env``,
-``run.logger``, ``run.timings``, ``run.total_iterations``. A hook must not change the run's
+``at_end(run)``. ``run`` is the :class:`~pbrl_torchrl.recipes.run.TrainingRun`: ``run.cfg``,
+``run.algo``, ``run.pbt``, ``run.env``, ``run.logger``, ``run.timings``, ``run.total_iterations``. A hook must not change the run's
 outcome: the rollout view below restores the process RNGs, so a run with views is bit-identical
 to one without.
 """
@@ -11,24 +11,20 @@ to one without.
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol
+from typing import Protocol
 
 import torch
 
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
+from pbrl_torchrl.recipes.run import TrainingRun, base_env
 
 __all__ = ["LoopHook", "RolloutViewHook", "base_env"]
 
 
-def base_env(env: Any) -> Any:
-    """The env under TorchRL's transforms (``TransformedEnv.base_env``), else ``env``."""
-    return getattr(env, "base_env", env)
-
-
 class LoopHook(Protocol):
-    def after_iteration(self, run: Any) -> None: ...
+    def after_iteration(self, run: TrainingRun) -> None: ...
 
-    def at_end(self, run: Any) -> None: ...
+    def at_end(self, run: TrainingRun) -> None: ...
 
 
 class RolloutViewHook:
@@ -42,15 +38,15 @@ class RolloutViewHook:
         self.every = every
         self.steps = steps  # 0: one full episode
 
-    def after_iteration(self, run: Any) -> None:
+    def after_iteration(self, run: TrainingRun) -> None:
         it = run.pbt.iteration
         if self.every and it % self.every == 0 and it < run.total_iterations:
             self.view(run)
 
-    def at_end(self, run: Any) -> None:
+    def at_end(self, run: TrainingRun) -> None:
         self.view(run)
 
-    def view(self, run: Any) -> None:
+    def view(self, run: TrainingRun) -> None:
         from pbrl_torchrl.envs import make_env
         from pbrl_torchrl.logging.rollout import log_rollout, supports_rollout_view
         from pbrl_torchrl.modules.member_policy import member_module
