@@ -146,6 +146,21 @@ def test_validate_changes_nothing_and_resolving_is_a_separate_step():
     resolved = cfg.resolved()
     assert (resolved.population.n_start, resolved.population.n_evo) == (200, 100) and repr(cfg) == before
     assert repr(resolved.resolved()) == repr(resolved)
+    # a plugin algorithm with no section in the recipe: its default section is made when the
+    # config is built, not by the first validate()
+    from dataclasses import dataclass
+
+    from pbrl_torchrl.objectives.settings import DDPGSettings
+    from pbrl_torchrl.recipes.algorithms import register_algorithm
+
+    @dataclass
+    class PluginSettings(DDPGSettings):
+        pass
+
+    register_algorithm("validate_once_algo", config=PluginSettings)(lambda cfg, env: None)
+    plugin = RunConfig(algorithm="validate_once_algo")
+    before = repr(plugin)
+    assert "PluginSettings" in before and plugin.validate() is plugin and repr(plugin) == before
 
 
 def test_env_kwargs_are_checked_before_torch_is_imported():

@@ -272,6 +272,14 @@ class RunConfig:
     # in YAML they sit at the top level like ``ppo:``
     plugin_sections: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # a registered plugin algorithm with no section in the recipe gets its config class's
+        # defaults here, when the config is built, so that checking it (validate) changes nothing
+        if self.algorithm not in BUILTIN_SECTIONS and self.algorithm not in self.plugin_sections and self.algorithm in ALGORITHMS:
+            config_class = ALGORITHMS.meta(self.algorithm, "config")
+            if config_class is not None:
+                self.plugin_sections[self.algorithm] = config_class()
+
     @property
     def env_seed(self) -> int:
         """The seed of the run's envs: ``env.seed``, else the run's ``seed``."""
@@ -279,8 +287,9 @@ class RunConfig:
 
     def validate(self) -> "RunConfig":
         """Checks every section again (a config may have been changed since it was built) and
-        what no section can check alone; raises :class:`ConfigError`. Changes nothing: call it as
-        often as you like.
+        what no section can check alone; raises :class:`ConfigError`. Changes nothing. A run calls
+        it once (:func:`~pbrl_torchrl.recipes.train.train`; a resume's config is checked as it
+        loads); a rank's share of the recipe is derived from the checked config, not checked again.
 
         The env name is checked last: it may import the task registry (torch, MuJoCo)."""
         if not RUN_NAME_RE.match(self.name) or ".." in self.name:
@@ -332,8 +341,8 @@ class RunConfig:
         """The configured algorithm's section (its settings dataclass)."""
         if self.algorithm in BUILTIN_SECTIONS:
             return getattr(self, self.algorithm)
-        if self.algorithm not in self.plugin_sections:  # no section in the recipe: the config class's defaults
-            self.plugin_sections[self.algorithm] = ALGORITHMS.meta(self.algorithm, "config")()
+        if self.algorithm not in self.plugin_sections:  # the algorithm was changed after the config was built
+            return ALGORITHMS.meta(self.algorithm, "config")()  # its defaults, not stored: reading changes nothing
         return self.plugin_sections[self.algorithm]
 
     def _validate_algorithm(self) -> None:

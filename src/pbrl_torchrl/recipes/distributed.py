@@ -23,7 +23,7 @@ from pbrl_torchrl.envs.registry import is_engine_task
 from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.population.distributed import MemberSlices, PopulationGroup
 from pbrl_torchrl.population.fitness import FitnessTracker
-from pbrl_torchrl.recipes.config import MAX_SEED, ConfigError, RunConfig, config_from_dict, config_to_dict
+from pbrl_torchrl.recipes.config import MAX_SEED, ConfigError, RunConfig
 
 #: rank r's envs are seeded ``seed + RANK_SEED_STRIDE * r`` (rank 0: the one-process run's envs);
 #: weights and the rank's RNG streams ``seed + lo`` (its first member); PBT's generator and the
@@ -99,20 +99,24 @@ def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
     in a world of one, ``cfg`` itself."""
     if group.world_size == 1:
         return cfg
-    data = config_to_dict(cfg)
-    data["population"]["size"] = group.num_local
-    # the rank's own share is one process: the whole run's dist.nproc may exceed its member count
-    # (dist.nproc=2 with population.size=2 leaves one member per rank)
-    data["dist"]["nproc"] = 1
-    data["seed"] = rank_seed(cfg, group)
-    # each rank's envs get their own streams (seed + j for env j would overlap another rank's)
-    data["env"]["seed"] = (cfg.env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1)
-    data["env"]["device"] = rank_device(cfg, int(os.environ.get("LOCAL_RANK", "0")))
+    kwargs = dict(cfg.env.kwargs)
     local_ranks = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
-    if local_ranks > 1 and is_engine_task(cfg.env.name) and "nthread" not in cfg.env.kwargs:
+    if local_ranks > 1 and is_engine_task(cfg.env.name) and "nthread" not in kwargs:
         # the batched engine uses every CPU it may by default: R ranks on one machine share them
-        data["env"]["kwargs"]["nthread"] = max(1, len(os.sched_getaffinity(0)) // local_ranks)
-    return config_from_dict(data)
+        kwargs["nthread"] = max(1, len(os.sched_getaffinity(0)) // local_ranks)
+    # derived from the run's checked config (sections check themselves as they are built), not checked again
+    return dataclasses.replace(
+        cfg,
+        population=dataclasses.replace(cfg.population, size=group.num_local),
+        # the rank's own share is one process: the whole run's dist.nproc may exceed its member count
+        # (dist.nproc=2 with population.size=2 leaves one member per rank)
+        dist=dataclasses.replace(cfg.dist, nproc=1),
+        seed=rank_seed(cfg, group),
+        # each rank's envs get their own streams (seed + j for env j would overlap another rank's)
+        env=dataclasses.replace(cfg.env, seed=(cfg.env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1),
+                                device=rank_device(cfg, int(os.environ.get("LOCAL_RANK", "0"))), kwargs=kwargs),
+        plugin_sections=dict(cfg.plugin_sections),
+    )
 
 
 def assign_population_hyperparameters(algo: Any, cfg: RunConfig, group: PopulationGroup) -> None:

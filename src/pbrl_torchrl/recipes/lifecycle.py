@@ -99,8 +99,8 @@ def rerun_command(run_dir: Path) -> str:
 
 def prepare_process(cfg: RunConfig, seed: int | None = None) -> None:
     """Process-wide settings of a run: checks the device, sets torch's threads, seeds the RNGs
-    (with ``seed``, a rank's own, when given)."""
-    cfg.validate()
+    (with ``seed``, a rank's own, when given). ``cfg`` is a checked config (``RunConfig`` checks
+    itself when built or loaded)."""
     if cfg.env.device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"env.device={cfg.env.device!r} but this torch has no CUDA device "
                           f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use env.device=cpu")
