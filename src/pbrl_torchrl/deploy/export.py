@@ -37,7 +37,7 @@ def load_run(run_dir: str | Path) -> tuple[dict, dict]:
 
     config = state[0][1]["config"]
     _, algo = population_from_state(config, None)
-    merged = load_rank_state(manager, entry, None, getattr(algo, "STATE_MEMBER_AXES", {"generator": None}))
+    merged = load_rank_state(manager, entry, None, algo.STATE_MEMBER_AXES)
     return config, merged
 
 

@@ -10,7 +10,7 @@ learning rates and step counts, observation statistics and its own replay slice.
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -20,12 +20,10 @@ from torchrl.modules import ValueOperator
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
-from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
-from pbrl_torchrl.objectives.faults import MemberFaults
+from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.optim import PopulationAdam, _member_view, clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.settings import OffPolicySettings
-from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
 
@@ -91,7 +89,7 @@ class OffPolicyPolicy(PopulationPolicy):
 
 
 # -- the shared off-policy population --------------------------------------------------------------
-class OffPolicyPopulation(MemberFaults):
+class OffPolicyPopulation(StackedPopulation):
     """Everything PBRL-SAC and PBRL-DDPG share: stacked loss, per-member optimizers, target
     networks, observation statistics, per-member replay, the update loop, exploit state and
     checkpoints. Subclasses build the member loss, the optimizers and the action computation.
@@ -119,44 +117,22 @@ class OffPolicyPopulation(MemberFaults):
         seed: int = 0,
         device: str | torch.device = "cpu",
     ) -> None:
-        self.num_members = num_members
-        self.obs_dim = obs_dim
-        self.action_dim = action_dim
         self.envs_per_member = envs_per_member
-        self.settings = settings
-        self.space = space
-        self.space.check(hyperparameters)
-        self.hyperparameters = hyperparameters.clone()
-        self.device = torch.device(device)
-        losses = []
-        for i in range(num_members):
-            torch.manual_seed(seed + i)
-            losses.append(self._make_member_loss(i))
-        self.loss = StackedLoss(losses, self._reduce_member_loss).to(self.device)
-        self.params = self.loss.params
+        self._build_members(num_members, obs_dim, action_dim, settings, hyperparameters, space, seed=seed, device=device)
         # what gradient_step differentiates: the vmapped TorchRL loss, or a subclass's fused one
         self.update_loss = self.loss
-        self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.replay = PopulationReplayBuffer(
             num_members, envs_per_member, obs_dim, action_dim, settings.buffer_size,
             n_step=settings.n_step, gamma=settings.gamma, final_obs_fraction=settings.final_obs_fraction, device=self.device,
         )
         self.optimizers: dict[str, PopulationAdam] = self._make_optimizers()
         self._target_pairs = self._find_target_pairs()
-        self.generator = torch.Generator().manual_seed(seed + 10_007)
-        self._init_faults(num_members)  # objectives/faults.py
         self.gradient_steps = 0
         self._vmapped_actor = torch.vmap(self._member_actor, (0, 0))
         self.apply_hyperparameters()
 
     # -- subclass hooks ------------------------------------------------------------------------
-    def _make_member_loss(self, member: int):
-        raise NotImplementedError
-
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
-        raise NotImplementedError
-
-    def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
         raise NotImplementedError
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -206,16 +182,11 @@ class OffPolicyPopulation(MemberFaults):
         """A TensorDict module for TorchRL collectors (``Collector(env, algo.policy())``)."""
         return OffPolicyPolicy(self, deterministic=deterministic)
 
-    def member_state(self) -> Mapping[str, TensorDictBase]:
-        """Weights and target weights (and ``log_alpha`` / loss buffers), every optimizer's
-        moments, step and lr, the observation statistics, and the replay (member-major views)."""
-        return {
-            "params": self.params,
-            **{f"optimizer_{name}": opt.state for name, opt in self.optimizers.items()},
-            "normalizer": self.normalizer.state,
-            "faults": self.faults,
-            **self.replay.member_state(),
-        }
+    def _optimizer_member_states(self) -> dict[str, TensorDictBase]:
+        return {f"optimizer_{name}": opt.state for name, opt in self.optimizers.items()}
+
+    def _extra_member_state(self) -> dict[str, TensorDictBase | torch.Tensor]:
+        return dict(self.replay.member_state())  # member-major views of the replay storage
 
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
@@ -299,31 +270,20 @@ class OffPolicyPopulation(MemberFaults):
         result.update({k: v.float().cpu() for k, v in self._extra_metrics().items()})
         return TensorDict(result, batch_size=[self.num_members])
 
-    # -- checkpoints ---------------------------------------------------------------------------
-    def state_dict(self) -> dict:
-        """Plain tensors (``weights_only``-loadable). The replay contents are included only with
-        ``settings.checkpoint_replay`` (they are ``len(replay) * bytes_per_transition`` per member)."""
-        return {
-            "params": to_plain(self.params),
-            "optimizers": {name: to_plain(opt.state) for name, opt in self.optimizers.items()},
-            "normalizer": to_plain(self.normalizer.state),
-            "faults": to_plain(self.faults),
-            "hyperparameters": to_plain(self.hyperparameters),
-            "generator": self.generator.get_state(),
-            "gradient_steps": torch.tensor(self.gradient_steps),
-            "replay": self.replay.state_dict(include_data=self.settings.checkpoint_replay),
-        }
+    # -- checkpoints (the replay contents only with ``settings.checkpoint_replay``: they are
+    # ``len(replay) * bytes_per_transition`` per member; without them the buffers restart empty
+    # and the warm-up runs again) ---------------------------------------------------------------
+    def _optimizer_state_dict(self) -> dict:
+        return {"optimizers": {name: to_plain(opt.state) for name, opt in self.optimizers.items()}}
 
-    def load_state_dict(self, state: dict) -> None:
-        """Restores :meth:`state_dict`; without stored replay data the buffers restart empty (and
-        the warm-up runs again)."""
-        load_plain_into_(self.params, state["params"])
+    def _load_optimizer_state_dict(self, state: dict) -> None:
         for name, opt in self.optimizers.items():
             load_plain_into_(opt.state, state["optimizers"][name])
-        load_plain_into_(self.normalizer.state, state["normalizer"])
-        load_plain_into_(self.faults, state["faults"])
-        load_plain_into_(self.hyperparameters, state["hyperparameters"])
-        self.generator.set_state(state["generator"])
+
+    def _extra_state_dict(self) -> dict:
+        return {"gradient_steps": torch.tensor(self.gradient_steps),
+                "replay": self.replay.state_dict(include_data=self.settings.checkpoint_replay)}
+
+    def _load_extra_state_dict(self, state: dict) -> None:
         self.gradient_steps = int(state["gradient_steps"])
         self.replay.load_state_dict(state["replay"])
-        self.apply_hyperparameters()

@@ -9,8 +9,6 @@ member's own data only.
 
 from __future__ import annotations
 
-from typing import Mapping
-
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
@@ -20,16 +18,15 @@ from torchrl.objectives.value import GAE
 from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
-from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.modules.policy import (
     PopulationPolicy, copy_member_params_, finite_actions, gaussian_entropy, log_std_entropy, make_gaussian_actor, make_mlp, make_value_critic,
 )
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
-from pbrl_torchrl.objectives.faults import MemberFaults
+from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, zero_members_
 from pbrl_torchrl.objectives.settings import PPOSettings
-from pbrl_torchrl.objectives.stacked import StackedLoss, find_key
+from pbrl_torchrl.objectives.stacked import find_key
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
 
@@ -85,8 +82,8 @@ class PopulationGaussianPolicy(PopulationPolicy):
         return tensordict
 
 
-class PopulationPPO(MemberFaults):
-    """``n`` PPO members as one stacked model; implements :class:`~pbrl_torchrl.population.PopulationMembers`.
+class PopulationPPO(StackedPopulation):
+    """``n`` PPO members as one stacked model; implements :class:`~pbrl_torchrl.population.PopulationAlgorithm`.
 
     Args:
         num_members: population size ``n``.
@@ -96,10 +93,6 @@ class PopulationPPO(MemberFaults):
         space: the mutable hyperparameters (default: :func:`ppo_hyperparameter_space`).
         seed: seeds weight initialisation (member ``i`` uses ``seed + i``) and minibatch sampling.
     """
-
-    #: member axis of each :meth:`state_dict` entry not on axis 0 (None: population-level), for
-    #: re-slicing a checkpoint over another number of processes (recipes/distributed.py)
-    STATE_MEMBER_AXES = {"generator": None}
 
     def __init__(
         self,
@@ -113,30 +106,15 @@ class PopulationPPO(MemberFaults):
         seed: int = 0,
         device: str | torch.device = "cpu",
     ) -> None:
-        self.num_members = num_members
-        self.obs_dim = obs_dim
-        self.action_dim = action_dim
-        self.settings = settings
-        self.space = space or ppo_hyperparameter_space(action_std=settings.action_std)
         self.learned_std = settings.action_std == "learned"
-        self.space.check(hyperparameters)
-        self.hyperparameters = hyperparameters.clone()
-        self.device = torch.device(device)
-        losses = []
-        for i in range(num_members):
-            torch.manual_seed(seed + i)
-            losses.append(self._make_member_loss(float(hyperparameters["actor_variance"][i])))
-        self.loss = StackedLoss(losses, self._reduce_member_loss).to(self.device)
-        self.params = self.loss.params
+        self._build_members(num_members, obs_dim, action_dim, settings, hyperparameters,
+                            space or ppo_hyperparameter_space(action_std=settings.action_std), seed=seed, device=device)
         self._actor_params_key = "actor_network_params"
         # the fixed variance (a buffer PBT rewrites) or the learned log-std (a trained parameter)
         self._variance_key = find_key(self.params, "log_std" if self.learned_std else "variance", under="actor_network_params")
         self._actor_mean_module = self.loss.base.actor_network.module[0]
         self.gae = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=None, differentiable=False)
-        self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
-        self.generator = torch.Generator().manual_seed(seed + 10_007)
-        self._init_faults(num_members)  # objectives/faults.py
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         # the update's loss: batched matmuls over the same stacked parameters, or the reference
@@ -145,8 +123,9 @@ class PopulationPPO(MemberFaults):
         self.apply_hyperparameters()
 
     # -- construction ------------------------------------------------------------------------
-    def _make_member_loss(self, variance: float) -> ClipPPOLoss:
+    def _make_member_loss(self, member: int) -> ClipPPOLoss:
         s = self.settings
+        variance = float(self.hyperparameters["actor_variance"][member])
         actor = make_gaussian_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, variance, learned_std=self.learned_std)
         critic = make_value_critic(self.obs_dim, s.hidden, s.activation)
         # entropy_bonus=False: TorchRL's entropy path has a data-dependent branch (isfinite check)
@@ -207,13 +186,14 @@ class PopulationPPO(MemberFaults):
         return PopulationGaussianPolicy(self, deterministic=deterministic)
 
     # -- PopulationMembers protocol -------------------------------------------------------------
-    def member_state(self) -> Mapping[str, TensorDictBase]:
-        return {
-            "params": self.params,
-            "optimizer": self.optimizer.state,
-            "normalizer": self.normalizer.state,
-            "faults": self.faults,
-        }
+    def _optimizer_member_states(self) -> dict[str, TensorDictBase]:
+        return {"optimizer": self.optimizer.state}
+
+    def _optimizer_state_dict(self) -> dict:
+        return {"optimizer": to_plain(self.optimizer.state)}
+
+    def _load_optimizer_state_dict(self, state: dict) -> None:
+        load_plain_into_(self.optimizer.state, state["optimizer"])
 
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
@@ -225,26 +205,6 @@ class PopulationPPO(MemberFaults):
     @property
     def learning_rate(self) -> torch.Tensor:
         return self.optimizer.lr
-
-    def state_dict(self) -> dict:
-        """Plain-tensor state (``weights_only``-loadable): everything needed to continue training."""
-        return {
-            "params": to_plain(self.params),
-            "optimizer": to_plain(self.optimizer.state),
-            "normalizer": to_plain(self.normalizer.state),
-            "faults": to_plain(self.faults),
-            "hyperparameters": to_plain(self.hyperparameters),
-            "generator": self.generator.get_state(),
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        load_plain_into_(self.params, state["params"])
-        load_plain_into_(self.optimizer.state, state["optimizer"])
-        load_plain_into_(self.normalizer.state, state["normalizer"])
-        load_plain_into_(self.faults, state["faults"])
-        load_plain_into_(self.hyperparameters, state["hyperparameters"])
-        self.generator.set_state(state["generator"])
-        self.apply_hyperparameters()
 
     # -- training -----------------------------------------------------------------------------
     @torch.no_grad()

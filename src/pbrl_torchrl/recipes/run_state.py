@@ -116,7 +116,7 @@ def load_latest(run: TrainingRun, manager: CheckpointManager, entries: list[dict
     """Reads the newest listed checkpoint (this rank's slice, re-sliced if another layout wrote it)
     and loads it into ``run``; returns the state read."""
     try:
-        state = load_rank_state(manager, entries[-1], run.group, getattr(run.algo, "STATE_MEMBER_AXES", {"generator": None}))
+        state = load_rank_state(manager, entries[-1], run.group, run.algo.STATE_MEMBER_AXES)
     except CheckpointError as err:
         older = [e["file"] for e in entries[:-1]]
         raise CheckpointError(f"{err}" + (f"; older checkpoints listed: {older}" if older else "")) from None
