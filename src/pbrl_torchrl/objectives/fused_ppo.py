@@ -45,7 +45,15 @@ class FusedPPOLoss:
         self.normalize_advantage = settings.normalize_advantage
         self.distance = DISTANCES[settings.loss_critic_type]
 
+    def draws(self, minibatch: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """The loss draws no random numbers (the interface of the other fused losses)."""
+        return ()
+
     def __call__(self, minibatch: TensorDictBase) -> TensorDict:
+        return self.compute(minibatch)
+
+    def compute(self, minibatch: TensorDictBase) -> TensorDict:
+        """The losses of one minibatch (what ``train.compile`` compiles)."""
         obs = minibatch.get("observation")
         action = minibatch.get("action")
         loc = stacked_mlp(self.actor, obs, self.activation)

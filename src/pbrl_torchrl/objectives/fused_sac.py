@@ -82,7 +82,18 @@ class FusedSACLoss:
         ``_standard_normal`` draws it under ``vmap(randomness="same")``)."""
         return torch.empty(like.shape[1:], dtype=like.dtype, device=like.device).normal_()
 
+    def draws(self, sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """The step's two standard-normal draws, in ``SACLoss``'s order (the next-state action's,
+        then the actor's): drawn here, outside :meth:`compute`, so a compiled ``compute`` (which
+        would draw from its own generator) consumes torch's global RNG exactly as eager does."""
+        action = sample.get("action")
+        return self._eps(action), self._eps(action)
+
     def __call__(self, sample: TensorDictBase) -> TensorDict:
+        return self.compute(sample, *self.draws(sample))
+
+    def compute(self, sample: TensorDictBase, next_eps: torch.Tensor, eps: torch.Tensor) -> TensorDict:
+        """The losses given the draws of :meth:`draws` (no RNG: what ``train.compile`` compiles)."""
         obs, action = sample.get("observation"), sample.get("action")
         n = obs.shape[0]
         log_alpha = self.params.get("log_alpha")
@@ -90,14 +101,14 @@ class FusedSACLoss:
         # critics first, as SACLoss.forward: the next-state action comes from the first draw
         with torch.no_grad():
             next_obs = sample.get(("next", "observation"))
-            next_action, next_log_prob = self._draw(next_obs, self._eps(action))
+            next_action, next_log_prob = self._draw(next_obs, next_eps)
             next_q = twin_q(self.target_critics, next_obs, next_action, self.activation)  # [n, 2, B]
             next_value = (next_q - alpha.unsqueeze(1) * next_log_prob.unsqueeze(1)).min(1).values
             target = td0_target(self.params, sample, next_value)
         current = twin_q(self.critics, obs, action, self.activation)
         loss_qvalue = twin_critic_loss(self.distance, current, target)
         # actor: the second draw, critics held fixed
-        policy_action, log_prob = self._draw(obs, self._eps(action))
+        policy_action, log_prob = self._draw(obs, eps)
         q_policy = twin_q(self.critics, obs, policy_action, self.activation, detach=True).min(1).values
         loss_actor = (alpha * log_prob - q_policy).mean(1)
         target_entropy = self.params.get("_target_entropy").view(n, 1)

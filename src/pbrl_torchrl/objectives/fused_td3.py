@@ -46,20 +46,31 @@ class FusedTD3Loss:
         self.smoothing = settings.target_policy_smoothing
         self.policy_noise, self.noise_clip = settings.policy_noise, settings.noise_clip
 
+    def draws(self, sample: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """TD3's target-policy noise (one draw shared by the members, as TD3Loss draws it), or
+        nothing: drawn outside :meth:`compute`, so a compiled ``compute`` consumes torch's global
+        RNG exactly as eager does."""
+        if not self.smoothing:
+            return ()
+        action = sample.get("action")
+        noise = torch.randn(action.shape[1:], dtype=action.dtype, device=action.device) * self.policy_noise
+        return (noise.clamp(-self.noise_clip, self.noise_clip),)
+
     def __call__(self, sample: TensorDictBase) -> TensorDict:
+        return self.compute(sample, *self.draws(sample))
+
+    def compute(self, sample: TensorDictBase, noise: torch.Tensor | None = None) -> TensorDict:
+        """The losses given the draw of :meth:`draws` (no RNG: what ``train.compile`` compiles)."""
         obs, action = sample.get("observation"), sample.get("action")
         n = obs.shape[0]
         # actor: -Q1(s, pi(s)), the critics held fixed
         policy_action = torch.tanh(stacked_mlp(self.actor, obs, self.activation))
         loss_actor = -twin_q(self.critics, obs, policy_action, self.activation, detach=True)[:, 0].mean(1)
         # critics: TD(0) on the n-step sample, min over the target critics
-        if self.smoothing:  # drawn before the no-grad block, as TD3Loss does (the same RNG draw)
-            noise = (torch.randn(action.shape[1:], dtype=action.dtype, device=action.device) * self.policy_noise)
-            noise = noise.clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
             next_obs = sample.get(("next", "observation"))
             next_action = torch.tanh(stacked_mlp(self.target_actor, next_obs, self.activation))
-            if self.smoothing:
+            if noise is not None:
                 next_action = (next_action + noise).clamp(-1.0, 1.0)
             next_value = twin_q(self.target_critics, next_obs, next_action, self.activation).min(1).values  # [n, B]
             target = td0_target(self.params, sample, next_value)

@@ -224,12 +224,21 @@ class OffPolicyPopulation(StackedPopulation):
         for opt in self.optimizers.values():
             opt.zero_grad()
         total.sum().backward()  # members share no parameters: each gets its own gradient
+        metrics = {key: out[key].detach() for key in out.keys()}
+        metrics.update(self.apply_gradients(total.detach()))
+        self.gradient_steps += 1
+        return TensorDict(metrics, batch_size=[self.num_members])
+
+    def apply_gradients(self, total: torch.Tensor) -> dict[str, torch.Tensor]:
+        """After the backward: the fault mask, optional per-member clipping, every Adam step and
+        the soft target update (one tensor program with no host sync, which ``train.compile``
+        compiles whole). Returns the gradient norms when clipping."""
         grads = [p.grad for opt in self.optimizers.values() for p in opt.params]
         healthy = self._healthy_members(total, grads)
-        metrics = {key: out[key].detach() for key in out.keys()}
+        norms = {}
         if self.settings.max_grad_norm > 0:
             for name in ("actor", "critic"):
-                metrics[f"grad_norm_{name}"] = clip_grad_norm_per_member_(self.optimizers[name].params, self.settings.max_grad_norm)
+                norms[f"grad_norm_{name}"] = clip_grad_norm_per_member_(self.optimizers[name].params, self.settings.max_grad_norm)
         # masked, not branched on ``healthy`` (no host sync): a stopped member's weights,
         # optimizer state and targets stay exactly as they were
         for opt in self.optimizers.values():
@@ -237,8 +246,7 @@ class OffPolicyPopulation(StackedPopulation):
         soft_update_(self._target_pairs, self.settings.tau, members=healthy)
         params = [p for opt in self.optimizers.values() for p in opt.params]
         self._flag_failures_(healthy, params)
-        self.gradient_steps += 1
-        return TensorDict(metrics, batch_size=[self.num_members])
+        return norms
 
     def update(self, batch: TensorDictBase) -> TensorDict:
         """Stores a collected batch, then ``epochs`` gradient steps on fresh per-member replay samples.

@@ -70,7 +70,7 @@ class PopulationAdam:
         live = [i for i, p in enumerate(self.params) if p.grad is not None]
         if not live:
             return
-        params = [self.params[i].data for i in live]
+        params = [self.params[i] for i in live]  # in place under no_grad, as torch.optim does (no .data: torch.compile traces it)
         grads = [self.params[i].grad for i in live]
         exp_avgs = [self.state["exp_avg", str(i)] for i in live]
         exp_avg_sqs = [self.state["exp_avg_sq", str(i)] for i in live]

@@ -227,6 +227,29 @@ class PopulationPPO(StackedPopulation):
         self.gae(data)
         return data
 
+    def train_step(self, minibatch: TensorDictBase) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
+        """One optimisation step of every member on ``minibatch`` ``[n, mb]``: loss, backward, then
+        :meth:`apply_gradients`. Returns the losses, the gradient norms and the members stepped."""
+        out = self.minibatch_loss(minibatch)
+        total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+        self.optimizer.zero_grad()
+        total.sum().backward()  # members share no parameters: each gets its own gradient
+        norms, active = self.apply_gradients(total.detach())
+        return out, norms, active
+
+    def apply_gradients(self, total: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """After the backward: per-member clipping, the fault mask, the Adam step (one tensor
+        program with no host sync, which ``train.compile`` compiles whole)."""
+        params = self.optimizer.params
+        # the per-member norm clipping computes anyway is finite iff every gradient entry is:
+        # the fault check costs nothing more (parameters are checked once, after the epochs)
+        norms = clip_grad_norm_per_member_(params, self.settings.max_grad_norm)
+        active = ~self.failed & torch.isfinite(total) & torch.isfinite(norms)
+        zero_members_([p.grad for p in params], ~active)
+        self.optimizer.step(active=active)
+        self.failed.copy_(~active)
+        return norms, active
+
     def update(self, batch: TensorDictBase) -> TensorDict:
         """One PPO iteration (epochs x per-member minibatches) on a collected batch.
 
@@ -250,18 +273,8 @@ class PopulationPPO(StackedPopulation):
             for j in range(num_minibatches):
                 idx = order[:, j * mb:(j + 1) * mb]
                 minibatch = data[members, idx]
-                out = self.minibatch_loss(minibatch)
-                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-                self.optimizer.zero_grad()
-                total.sum().backward()  # members share no parameters: each gets its own gradient
-                # the per-member norm clipping computes anyway is finite iff every gradient entry is:
-                # the fault check costs nothing more (parameters are checked once, after the epochs)
-                norms = clip_grad_norm_per_member_(params, s.max_grad_norm)
-                active = ~self.failed & torch.isfinite(total.detach()) & torch.isfinite(norms)
-                zero_members_([p.grad for p in params], ~active)
+                out, norms, active = self.train_step(minibatch)
                 grad_norm_sum += torch.where(active, norms, 0.0)
-                self.optimizer.step(active=active)
-                self.failed.copy_(~active)
                 for key, value in out.items():
                     sums[key] = sums.get(key, 0) + value.detach()
                 steps += 1

@@ -224,6 +224,11 @@ class TrainConfig(_Section):
     view_every: int = 0  # also every this many iterations; 0 = only at the end
     view_steps: int = 0  # steps per view; 0 = one full episode
     logger: str = "rerun"  # a registered run logger: rerun (.rrd, the viewer, rollout views) or csv
+    # torch.compile of the fused update step (loss, backward, clipping, Adam); "all" also compiles
+    # the collection policy's forward. Compiling costs a minute or more of CPU once per run and
+    # falls back to eager with a warning where it fails (docs/benchmarks.md, "The update step
+    # against the arithmetic limit"); on a CUDA device the compiled step replays as CUDA graphs
+    compile: Literal[False, "update", "all"] = False
 
     def check(self) -> None:
         super().check()

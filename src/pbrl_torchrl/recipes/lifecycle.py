@@ -64,6 +64,8 @@ class RunSummary:
     # seconds each rank spent inside collectives, per operation (empty in one process); the rank
     # that arrives last at a collective waits least, so its time is the communication's own cost
     collectives: list[dict[str, float]] = field(default_factory=list)
+    # train.compile: graphs compiled (recompiles included), seconds compiling, why it fell back
+    compile: dict = field(default_factory=dict)
 
     def describe(self) -> str:
         hp = ", ".join(f"{k}={v:.4g}" for k, v in self.best_hyperparameters.items())
@@ -74,6 +76,9 @@ class RunSummary:
             f"done: {self.iterations} iterations, {self.env_steps_per_member} env steps per member, "
             f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s for the population ({split})\n"
             f"best member {self.best_member}: {fitness}; {hp}\n"
+            + (f"train.compile={self.compile['mode']}: {self.compile['graphs']} graph(s) compiled in {self.compile['compile_s']:.1f} s"
+               + (f", fell back to eager ({self.compile['fallback']})" if self.compile.get("fallback") else "") + "\n"
+               if self.compile else "")
             + (f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
                f"view it: {rerun_command(self.run_dir)}" if self.logger == "rerun" else
                f"files in {self.run_dir}: the {self.logger} log, checkpoints/, lineage.jsonl, config.yaml, summary.json")
@@ -222,6 +227,7 @@ def summarize(run: TrainingRun) -> RunSummary:
         logger=run.cfg.train.logger,
         world_size=group.world_size,
         collectives=group.collective_seconds(),
+        compile=run.compile_stats.as_dict() if run.compile_stats is not None else {},
     )
     if group.is_main:
         write_text_atomic(run.run_dir / "summary.json", json.dumps({**summary.__dict__, "run_dir": str(run.run_dir)}, indent=2))

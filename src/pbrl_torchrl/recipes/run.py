@@ -19,6 +19,7 @@ import torch
 
 from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.logging.base import RunLog, open_run_log
+from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.population import PopulationTrainer
 from pbrl_torchrl.population.algorithm import PopulationAlgorithm
 from pbrl_torchrl.population.group import PopulationGroup
@@ -68,6 +69,8 @@ class TrainingRun:
         self.env = build_env(local)
         check_population_memory(local, *env_dims(self.env))
         self.algo: PopulationAlgorithm = build_algorithm(local, self.env)
+        # compiled code is not state: a resumed run compiles again (objectives/compile.py)
+        self.compile_stats = compile_population(self.algo, cfg.train.compile) if cfg.train.compile else None
         assign_population_hyperparameters(self.algo, cfg, self.group)
         self.logger: RunLog | None = None
         self.recording_id: str | None = None

@@ -23,7 +23,7 @@ __all__ = ["CHECKPOINT_FORMAT", "RESUMABLE_KEYS", "check_compatible", "checkpoin
 CHECKPOINT_FORMAT = "pbrl_torchrl.run.v1"
 #: the keys ``pbrl train --resume`` may change: run length, logging and process layout
 RESUMABLE_KEYS = ("train.total_env_steps", "train.progress", "train.checkpoint_every", "train.keep_checkpoints",
-                  "train.log_flush_every", "train.threads", "train.rollout_view", "train.view_every", "train.view_steps",
+                  "train.log_flush_every", "train.threads", "train.compile", "train.rollout_view", "train.view_every", "train.view_steps",
                   "dist.nproc", "dist.backend", "dist.timeout_s", "dist.max_restarts")
 
 

@@ -127,6 +127,7 @@ def _log(run: TrainingRun, batch, metrics, elapsed: float) -> torch.Tensor:
         "best_fitness": float(finite.max()) if finite.numel() else float("nan"),
         "mean_fitness": float(finite.mean()) if finite.numel() else float("nan"),
         **{f"time_fraction/{key}": value / max(elapsed, 1e-9) for key, value in run.timings.items()},
+        **({"compiled_graphs": run.compile_stats.graphs} if run.compile_stats is not None else {}),
     })
     return fitness
 

@@ -1,0 +1,243 @@
+"""``train.compile``: ``torch.compile`` of a population's fused update step, with an eager fallback.
+
+The fused steps (:mod:`fused_ppo`, :mod:`fused_sac`, :mod:`fused_td3` and
+:class:`~pbrl_torchrl.objectives.optim.PopulationAdam`) are plain tensor code over member-stacked
+weights, which is what ``torch.compile`` captures whole; eager they are dominated by per-op
+dispatch over small tensors (docs/benchmarks.md, "The update step against the arithmetic limit").
+Two regions are compiled per algorithm, each one graph (``fullgraph=True``):
+
+- the loss's ``compute`` (forward, and through AOTAutograd its backward): the random draws stay
+  outside it (the losses' ``draws``), so a compiled step consumes torch's RNG exactly as eager;
+- ``apply_gradients``: per-member clipping, the fault mask, every ``PopulationAdam`` step (and the
+  off-policy soft target update), in place on the live tensors.
+
+The backward itself runs in eager autograd between them. With ``mode="all"`` the collection
+policy's network forward is compiled as well (:func:`fused_policy_forward`).
+
+Nothing compiled is state: every hyperparameter the step reads (learning rates, the entropy
+coefficient, the variance, target entropies, gamma) is a tensor that exploit and mutation write in
+place, and checkpoints hold the same tensors as eager runs. Guards are on shapes, dtypes and those
+tensors' identities, so exploit, mutation and a member's failure recompile nothing; a graph is
+compiled once per region and shape (:attr:`CompileStats.graphs` counts them through the backend).
+
+Where compiling fails (no C++ compiler, an op the compiler rejects), one warning line says so and
+the step runs eagerly from then on: the compiled regions run nothing before their graph is built,
+and a failed step is re-run from its start (the gradients are zeroed first, and the parameters are
+only written by ``apply_gradients``, after the backward).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import torch
+
+__all__ = ["COMPILE_MODES", "CompileStats", "compile_population", "fused_policy_forward"]
+
+#: the values of ``train.compile`` (recipes/config.py declares the same as a Literal; YAML's false is False)
+COMPILE_MODES = (False, "update", "all")
+#: torch.compile's backend when compile_population is not given one
+DEFAULT_BACKEND = "inductor"
+
+
+@dataclass
+class CompileStats:
+    """What compiling cost and did, for the run summary and the tests."""
+
+    mode: str | bool = False
+    backend: str = "inductor"
+    graphs: int = 0  # graphs compiled (the first of each region and shape, then any recompile)
+    compile_s: float = 0.0  # seconds inside the backend (graph compilation)
+    first_step_s: float | None = None  # wall time of the first compiled step (tracing + compiling + running)
+    fallback: str | None = None  # why the step runs eagerly, when compiling failed
+    regions: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("mode", "backend", "graphs", "compile_s", "first_step_s", "fallback")}
+
+
+def _inner_backend(backend: str | Callable, cuda_graphs: bool) -> Callable:
+    if callable(backend):
+        return backend
+    if backend == "inductor":
+        from torch._inductor.compile_fx import compile_fx
+
+        # what torch.compile(mode="reduce-overhead") sets: the step replays as CUDA graphs
+        patches = {"triton.cudagraphs": True} if cuda_graphs else None
+        return lambda gm, inputs: compile_fx(gm, inputs, config_patches=patches)
+    return torch._dynamo.lookup_backend(backend)
+
+
+class _Compiler:
+    """``torch.compile`` with a backend that counts and times every graph it is handed."""
+
+    def __init__(self, stats: CompileStats, backend: str | Callable, cuda_graphs: bool) -> None:
+        self.stats = stats
+        self.inner = _inner_backend(backend, cuda_graphs)
+
+    def backend(self, gm: torch.fx.GraphModule, example_inputs):
+        self.stats.graphs += 1
+        start = time.perf_counter()
+        try:
+            return self.inner(gm, example_inputs)
+        finally:
+            self.stats.compile_s += time.perf_counter() - start
+
+    def __call__(self, fn: Callable, name: str) -> Callable:
+        self.stats.regions.append(name)
+        return torch.compile(fn, backend=self.backend, fullgraph=True, dynamic=False)
+
+
+class _CompiledLoss:
+    """A fused loss with its RNG draws eager and its ``compute`` compiled."""
+
+    def __init__(self, loss, compute: Callable) -> None:
+        self.eager = loss
+        self.compute = compute
+
+    def __call__(self, sample):
+        return self.compute(sample, *self.eager.draws(sample))
+
+
+class _GuardedStep:
+    """Runs the algorithm's step with its compiled parts; on any failure warns once, puts the eager
+    parts back and re-runs the step from its start (an error of the eager step itself re-raises)."""
+
+    def __init__(self, algo, step_name: str, eager_attrs: dict[str, Any], stats: CompileStats) -> None:
+        self.algo = algo
+        self.step_name = step_name
+        self.step = getattr(algo, step_name)  # the bound method: it calls the compiled attributes
+        self.eager_attrs = eager_attrs
+        self.stats = stats
+
+    def __call__(self, *args, **kwargs):
+        first = self.stats.first_step_s is None
+        start = time.perf_counter()
+        try:
+            result = self.step(*args, **kwargs)
+        except Exception as err:  # noqa: BLE001 - any compile failure falls back; an eager error re-raises below
+            self._fall_back(err)
+            return self.step(*args, **kwargs)
+        if first:
+            self.stats.first_step_s = time.perf_counter() - start
+        return result
+
+    def _fall_back(self, err: BaseException) -> None:
+        for name, value in self.eager_attrs.items():
+            setattr(self.algo, name, value)
+        self.algo.__dict__.pop(self.step_name, None)  # the class's own method again
+        _warn(self.stats, err, "the update")
+
+
+class _GuardedCall:
+    """A compiled function with no side effects (the policy forward): on a failure, warns once
+    and runs ``eager`` from then on."""
+
+    def __init__(self, compiled: Callable, eager: Callable, stats: CompileStats) -> None:
+        self.fn, self.eager, self.stats = compiled, eager, stats
+
+    def __call__(self, *args):
+        try:
+            return self.fn(*args)
+        except Exception as err:  # noqa: BLE001
+            if self.fn is self.eager:
+                raise
+            self.fn = self.eager
+            _warn(self.stats, err, "the policy forward")
+            return self.eager(*args)
+
+
+def _warn(stats: CompileStats, err: BaseException, what: str) -> None:
+    err = getattr(err, "inner_exception", None) or err  # a BackendCompilerFailed names the backend's own error
+    text = str(err).strip().splitlines()
+    stats.fallback = f"{type(err).__name__}: {text[0][:200] if text else ''}"
+    _warn_line(f"train.compile={stats.mode}: torch.compile failed ({stats.fallback}); {what} runs eagerly")
+
+
+def _warn_line(message: str) -> None:
+    """A RuntimeWarning that prints as one line (no source line under it)."""
+    warnings.warn_explicit(message, RuntimeWarning, filename="pbrl_torchrl", lineno=0)
+
+
+def _current(algo, names) -> dict[str, Any]:
+    """The current values of ``names`` on ``algo`` (instance attributes or bound methods)."""
+    return {name: algo.__dict__.get(name, getattr(algo, name)) for name in names}
+
+
+def compile_population(algo, mode: str | bool, *, backend: str | Callable | None = None,
+                       cuda_graphs: bool | None = None) -> CompileStats:
+    """Compiles ``algo``'s fused update step in place (``mode``: ``False``, ``"update"``,
+    ``"all"``) and returns its :class:`CompileStats` (also ``algo.compile_stats``).
+
+    ``algo`` is a :class:`~pbrl_torchrl.objectives.ppo.PopulationPPO` or an
+    :class:`~pbrl_torchrl.objectives.offpolicy.OffPolicyPopulation`. On a reference (vmapped
+    TorchRL) loss nothing is compiled and ``fallback`` says why: TorchRL's loss modules do not
+    trace under vmap. ``cuda_graphs`` (default: the population is on a CUDA device) replays each
+    compiled region as a CUDA graph, as ``mode="reduce-overhead"`` does. ``backend`` is
+    torch.compile's, :data:`DEFAULT_BACKEND` when not given (the tests use ``"aot_eager"``: the same
+    capture, no code generation)."""
+    backend = DEFAULT_BACKEND if backend is None else backend
+    mode = False if mode in ("false", None) else mode
+    if mode not in COMPILE_MODES or mode is True:
+        raise ValueError(f"compile mode must be one of {', '.join(map(repr, COMPILE_MODES))}, got {mode!r}")
+    device = torch.device(getattr(algo, "device", "cpu"))
+    cuda_graphs = device.type == "cuda" if cuda_graphs is None else cuda_graphs
+    name = backend if isinstance(backend, str) else getattr(backend, "__name__", "custom")
+    stats = CompileStats(mode=mode, backend=name + (" + CUDA graphs" if cuda_graphs else ""))
+    algo.compile_stats = stats
+    if mode is False:
+        return stats
+    loss_attr = "minibatch_loss" if hasattr(algo, "minibatch_loss") else "update_loss"
+    step_name = "train_step" if hasattr(algo, "train_step") else "gradient_step"
+    loss = getattr(algo, loss_attr, None)
+    if not hasattr(loss, "compute") or not hasattr(algo, "apply_gradients") or not hasattr(algo, step_name):
+        stats.fallback = ("the update uses the reference (vmapped TorchRL) loss, which torch.compile cannot trace "
+                          "(the algorithm's fused_update: true compiles)" if loss is not None else
+                          f"{type(algo).__name__} has no fused update step to compile")
+        _warn_line(f"train.compile={mode}: {stats.fallback}; the update runs eagerly")
+        return stats
+    compiler = _Compiler(stats, backend, cuda_graphs)
+    eager = _current(algo, (loss_attr, "apply_gradients"))
+    setattr(algo, loss_attr, _CompiledLoss(loss, compiler(loss.compute, f"{type(loss).__name__}.compute")))
+    algo.apply_gradients = compiler(eager["apply_gradients"], f"{type(algo).__name__}.apply_gradients")
+    setattr(algo, step_name, _GuardedStep(algo, step_name, eager, stats))
+    if mode == "all":
+        forward = fused_policy_forward(algo, loss)
+        if forward is not None:
+            attr, fn, takes_params = forward
+            eager_attr = _current(algo, (attr,))[attr]
+            eager_on_obs = (lambda obs: eager_attr(algo.params["actor_network_params"], obs)) if takes_params else eager_attr
+            guarded = _GuardedCall(compiler(fn, f"{type(algo).__name__}.policy"), eager_on_obs, stats)
+            # the off-policy actor is called with the live actor weights, which the fused forward reads itself
+            setattr(algo, attr, (lambda params, obs: guarded(obs)) if takes_params else guarded)
+    return stats
+
+
+def fused_policy_forward(algo, loss) -> tuple[str, Callable, bool] | None:
+    """The collection policy's network forward as batched matmuls over the stacked weights (the
+    arithmetic of the vmapped actor it replaces), for ``train.compile=all``: the attribute it
+    replaces, the function of the normalized member observations ``[n, B, obs]``, and whether that
+    attribute takes the actor's parameters first; None for a population it does not know."""
+    from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
+
+    activation = ACTIVATIONS[algo.settings.activation]
+    kind = type(loss).__name__
+    if kind == "FusedPPOLoss":
+        def ppo_forward(obs: torch.Tensor):
+            loc = stacked_mlp(loss.actor, obs, activation)
+            scale_param = loss.params.get(loss.scale_key)  # the learned log-std [n, act] or the fixed variance [n]
+            scale = scale_param.exp().unsqueeze(1) if loss.learned_std else scale_param.sqrt().view(-1, 1, 1)
+            return loc, scale.expand_as(loc)
+        return "actor_mean_and_scale", ppo_forward, False
+    if kind == "FusedSACLoss":
+        def sac_forward(obs: torch.Tensor):
+            loc, raw = stacked_mlp(loss.actor, obs, activation).chunk(2, dim=-1)  # BoundedLogStdHead
+            log_std = loss.log_std_min + 0.5 * (loss.log_std_max - loss.log_std_min) * (torch.tanh(raw) + 1)
+            return loc, log_std.exp()
+        return "_vmapped_actor", sac_forward, True
+    if kind == "FusedTD3Loss":
+        return "_vmapped_actor", lambda obs: torch.tanh(stacked_mlp(loss.actor, obs, activation)), True
+    return None

@@ -1,0 +1,240 @@
+"""``train.compile`` (objectives/compile.py): the compiled fused update equals the eager one (1e-5:
+loss values, gradients and every per-member state after several full updates with an exploit, a
+mutation and a NaN member between them), compiles a bounded number of graphs (exploit, mutation and
+a failure recompile nothing), and falls back to eager with one warning where compiling fails.
+
+The captures use the ``aot_eager`` backend: the same dynamo graph and AOTAutograd backward as
+inductor, without its C++ code generation (tens of seconds per graph on this CPU); the inductor
+figures are in docs/benchmarks.md, "The update step against the arithmetic limit"."""
+
+import json
+import warnings
+
+import pytest
+import torch
+from fused_oracle import ACT as OFF_ACT, K as OFF_K, N as OFF_N, OBS as OFF_OBS, batch as off_batch, perturb_targets_
+from ppo_batches import ACT, N, OBS, random_batch
+from tensordict import TensorDict
+
+from pbrl_torchrl.objectives.compile import compile_population
+from pbrl_torchrl.objectives.ddpg import PopulationDDPG, ddpg_hyperparameter_space
+from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.sac import PopulationSAC, sac_hyperparameter_space
+from pbrl_torchrl.objectives.settings import DDPGSettings, SACSettings
+from pbrl_torchrl.population import exploit_
+
+BACKEND = "aot_eager"
+GRAPHS = 2  # per population: the loss (forward + its backward) and apply_gradients
+
+
+def make_ppo(seed=0):
+    space = ppo_hyperparameter_space(action_std="learned")  # the entropy term has a gradient
+    hp = space.sample(N, torch.Generator().manual_seed(seed))
+    settings = PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, action_std="learned")
+    return PopulationPPO(N, OBS, ACT, settings, hp, space=space, seed=seed)
+
+
+def make_sac(seed=0):
+    space = sac_hyperparameter_space(target_entropy=(-4.0, -1.0, -3.0))
+    hp = space.sample(OFF_N, torch.Generator().manual_seed(1))
+    settings = SACSettings(hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, max_grad_norm=1.0)
+    algo = PopulationSAC(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, hp, space=space, seed=seed)
+    perturb_targets_(algo)
+    return algo
+
+
+def make_ddpg(seed=0):
+    space = ddpg_hyperparameter_space()
+    hp = space.sample(OFF_N, torch.Generator().manual_seed(1))
+    settings = DDPGSettings(hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2,
+                            target_policy_smoothing=True)
+    algo = PopulationDDPG(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, hp, space=space, seed=seed)
+    perturb_targets_(algo)
+    return algo
+
+
+ALGORITHMS = {"ppo": (make_ppo, random_batch), "sac": (make_sac, off_batch), "ddpg": (make_ddpg, off_batch)}
+
+
+def states_close(a, b, what):
+    for name, state in a.member_state().items():
+        for key, x in state.items(True, True):
+            y = b.member_state()[name].get(key)
+            torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5, equal_nan=True, msg=f"{what}: {name} {key}")
+
+
+def mutate_(algo, generator):
+    """An exploit (member 0 <- member 1) with freshly drawn hyperparameters for the child."""
+    new = algo.space.sample(1, generator)
+    exploit_(algo, torch.tensor([0]), torch.tensor([1]), new)
+
+
+@pytest.fixture(scope="module", params=list(ALGORITHMS))
+def pair(request):
+    """An eager and a compiled population, built alike and trained alike, once per algorithm:
+    updates, then an exploit with mutated hyperparameters, a member's weights made NaN, more
+    updates (the tests below read the outcome)."""
+    make, batch = ALGORITHMS[request.param]
+    eager, compiled = make(), make()
+    stats = compile_population(compiled, "all", backend=BACKEND)
+    record = {"name": request.param, "metrics": []}
+
+    def update_both(i):
+        outs = []
+        for algo in (eager, compiled):
+            torch.manual_seed(100 + i)
+            outs.append(algo.update(batch(i)))
+        record["metrics"].append(outs)
+
+    steps = 5 if request.param != "ppo" else 2  # off-policy: past the warm-up
+    for i in range(steps):
+        update_both(i)
+    record["graphs_after_first_updates"] = stats.graphs
+    for algo in (eager, compiled):
+        mutate_(algo, torch.Generator().manual_seed(3))
+        with torch.no_grad():
+            first = next(p for p in (algo.optimizer.params if hasattr(algo, "optimizer") else algo.optimizers["actor"].params))
+            first[2].fill_(float("nan"))  # member 2 fails at its next step
+    for i in range(steps, steps + 2):
+        update_both(i)
+    record["graphs_after_all_updates"] = stats.graphs
+    return eager, compiled, stats, record
+
+
+def test_compiled_update_equals_eager_after_exploit_and_a_nan_member(pair):
+    eager, compiled, stats, record = pair
+    assert stats.fallback is None and stats.graphs >= GRAPHS
+    assert compiled.failed.tolist() == eager.failed.tolist() == [False, False, True, False]
+    states_close(eager, compiled, record["name"])
+    for i, (a, b) in enumerate(record["metrics"]):
+        for key in a.keys():
+            torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-5, equal_nan=True, msg=f"update {i}: {key}")
+    # the survivors trained after the exploit (the comparison is not of two frozen populations)
+    assert not torch.equal(record["metrics"][-1][1]["failed"], torch.ones(N))
+
+
+def test_losses_and_gradients_equal_on_one_sample(pair):
+    eager, compiled, _, record = pair
+    if record["name"] == "ppo":
+        sample = eager.prepare(random_batch(50)).reshape(N, -1)[:, :32]
+    else:
+        sample = eager.prepare(eager.replay.sample(32, generator=torch.Generator().manual_seed(9)))
+    grads = []
+    for algo in (eager, compiled):
+        loss = algo.minibatch_loss if record["name"] == "ppo" else algo.update_loss
+        torch.manual_seed(7)
+        out = loss(sample.clone())
+        terms = ("loss_objective", "loss_critic", "loss_entropy") if record["name"] == "ppo" else algo.loss_terms
+        params = algo.optimizer.params if record["name"] == "ppo" else [p for o in algo.optimizers.values() for p in o.params]
+        for p in params:
+            p.grad = None
+        sum(out[t] for t in terms).sum().backward()
+        grads.append((out, [p.grad.clone() for p in params]))
+    (out_e, g_e), (out_c, g_c) = grads
+    for key in out_e.keys():
+        torch.testing.assert_close(out_e[key], out_c[key], rtol=1e-5, atol=1e-5, equal_nan=True, msg=key)
+    assert len(g_e) == len(g_c) > 0
+    for a, b in zip(g_e, g_c):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5, equal_nan=True)
+
+
+def test_exploit_mutation_and_failure_recompile_nothing(pair):
+    _, _, _, record = pair
+    assert record["graphs_after_first_updates"] == record["graphs_after_all_updates"] == GRAPHS
+
+
+def test_compiled_policy_forward_equals_eager(pair):
+    eager, compiled, stats, record = pair
+    obs = torch.randn(compiled.num_members, 3, compiled.obs_dim, generator=torch.Generator().manual_seed(4))
+    before = stats.graphs
+    for _ in range(2):
+        outs = [algo.actor_mean_and_scale(obs) if record["name"] == "ppo" else (algo.act(obs, deterministic=True),)
+                for algo in (eager, compiled)]
+    assert stats.graphs == before + 1  # one graph for this shape, reused
+    for a, b in zip(*outs):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5, equal_nan=True)
+
+
+def test_a_failing_backend_warns_once_and_runs_eagerly():
+    def broken(gm, example_inputs):
+        raise RuntimeError("no C++ compiler (forced by the test)")
+
+    eager, compiled = make_ppo(), make_ppo()
+    stats = compile_population(compiled, "update", backend=broken)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for i in range(2):
+            for algo in (eager, compiled):
+                algo.update(random_batch(i))
+    mine = [w for w in caught if "train.compile" in str(w.message)]
+    assert len(mine) == 1 and "no C++ compiler" in str(mine[0].message) and "runs eagerly" in str(mine[0].message)
+    assert "\n" not in str(mine[0].message)
+    assert stats.fallback is not None
+    for key, x in eager.params.items(True, True):  # the fallback step was not applied twice
+        assert torch.equal(x, compiled.params.get(key)), key
+
+
+# -- the training loop: train.compile over a run with evolutions, a failed member, and a resume --
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
+RUN = ["env.envs_per_member=4", "ppo.horizon=64", "ppo.minibatch_size=64", "ppo.epochs=2", "ppo.hidden=[16,16]",
+       "train.progress=false", "train.rollout_view=false", "population.n_start=256", "population.n_evo=256",
+       "population.fitness.source=training", "train.checkpoint_every=1"]
+
+
+def run_config(tmp_path, name, steps, *extra):
+    from pbrl_torchrl.recipes.config import load_config
+
+    return load_config(ROOT / "configs/ppo/pendulum.yaml", RUN + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}",
+                                                              f"name={name}", *extra])
+
+
+@pytest.fixture
+def aot_eager_runs(monkeypatch):
+    monkeypatch.setattr("pbrl_torchrl.objectives.compile.DEFAULT_BACKEND", BACKEND)
+
+
+def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eager(tmp_path, monkeypatch, aot_eager_runs):
+    """The whole loop with train.compile=all against train.compile=false: 4 iterations (member 1
+    fails at the second), a resume to 6 (3 evolutions in all), the same final checkpoint (1e-5),
+    and a graph count that exploits, mutations, the failure and the resume did not raise."""
+    from pbrl_torchrl.checkpoint import CheckpointManager
+    from pbrl_torchrl.recipes.train import resume, train
+
+    original, calls = PopulationPPO.prepare, {"n": 0}
+
+    def poisoned(self, batch):  # member 1's advantages go NaN at the second iteration: it fails
+        calls["n"] += 1
+        data = original(self, batch)
+        if calls["n"] == 2:
+            data["advantage"][1] = float("nan")
+        return data
+
+    monkeypatch.setattr(PopulationPPO, "prepare", poisoned)
+    finals = {}
+    for mode in ("false", "all"):
+        calls["n"] = 0
+        name = f"run_{mode}"
+        first = train(run_config(tmp_path, name, 256 * 4, f"train.compile={mode}"))
+        second = resume(tmp_path / name, ["train.total_env_steps=1536"])
+        assert second.iterations == 6 and second.evolutions >= 3
+        lineage = [json.loads(line) for line in (tmp_path / name / "lineage.jsonl").read_text().splitlines() if line.strip()]
+        assert 1 in [event["child"] for event in lineage]  # the failed member was replaced
+        if mode == "all":  # per process: the update's 2 graphs and the policy's for its [n, k] observations
+            for summary in (first, second):
+                assert summary.compile["graphs"] == GRAPHS + 1 and summary.compile["fallback"] is None, summary.compile
+        else:
+            assert first.compile == second.compile == {}
+        finals[mode] = CheckpointManager(tmp_path / name / "checkpoints").load_latest()[1]["algorithm"]
+    eager, compiled = flat(finals["false"]), flat(finals["all"])
+    assert eager.keys() == compiled.keys() and any(key[0] == "params" for key in eager)
+    for key, value in eager.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point():
+            torch.testing.assert_close(value, compiled[key], rtol=1e-5, atol=1e-5, msg=str(key))
+
+
+def flat(d, prefix=()):
+    """A nested checkpoint dict as ``{key path: leaf}``."""
+    out = {}
+    for k, v in d.items():
+        out.update(flat(v, prefix + (k,)) if isinstance(v, dict) else {prefix + (k,): v})
+    return out
