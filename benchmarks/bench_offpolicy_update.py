@@ -12,7 +12,12 @@ batches (``[n, batch]`` n-step transitions), so the table measures the update on
 
 The table has four columns per population size: the fused step (``*.fused_update``, the
 default), the vmapped TorchRL loss step (``SACLoss``/``TD3Loss``, the reference), the loop, and a
-floor written here (the same arithmetic and nothing else: ``SACFloor``, ``TD3Floor``).
+floor written here (the same arithmetic and nothing else: ``SACFloor``, ``TD3Floor``). With
+``--backend`` (default inductor; '' skips it) a second table adds the fused step under
+``train.compile=update`` (objectives/compile.py; its first call, tracing and compiling, timed
+apart) and the arithmetic limit: the step's FLOP count from the shapes (benchmarks/arithmetic.py),
+the GFLOP/s each side achieves, and this machine's float32 matmul peak measured in the same
+process at 1 thread and at ``--threads``.
 
 Presets: ``pendulum`` (obs 3, act 1, ReLU MLP [64, 64], batch 256: configs/*/pendulum.yaml),
 ``cpu`` (obs 17, act 6, ELU MLP [256, 256], batch 256: a CPU-sized locomotion task) and ``paper``
@@ -35,8 +40,11 @@ import time
 import warnings
 
 import torch
+from arithmetic import PER_PARAMETER, matmul_peak_gflops, mlp_flops, mlp_parameters
 from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate
+
+from pbrl_torchrl.objectives.compile import compile_population
 
 warnings.filterwarnings("ignore")
 
@@ -230,6 +238,24 @@ def loop_step(agents, batch) -> None:
         updater.step()
 
 
+def step_flops(algo: str, n: int, p: dict) -> float:
+    """FLOPs of one population gradient step (benchmarks/arithmetic.py's rules): SAC draws the
+    next action (actor forward), scores it with both target critics, fits both critics (forward and
+    backward), then the actor's loss runs the actor (forward and backward) and both critics with
+    their weights held (forward and the input gradient, about one more forward); TD3 the same with
+    a deterministic actor, a target actor, and only the first critic in the actor's loss."""
+    b, obs, act, h = p["batch"], p["obs"], p["act"], p["hidden"]
+    critic = [obs + act, *h, 1]
+    actor = [obs, *h, 2 * act if algo == "sac" else act]
+    critic_fwd = mlp_flops(b, critic, backward=False)
+    actor_fwd = mlp_flops(b, actor, backward=False)
+    flops = actor_fwd + 2 * critic_fwd + 2 * mlp_flops(b, critic) + mlp_flops(b, actor)  # target side, critic fit, actor fit
+    flops += 2 * critic_fwd + (2 if algo == "sac" else 1) * critic_fwd  # critics on the policy's action, their input gradient
+    params = mlp_parameters(actor) + 2 * mlp_parameters(critic)
+    flops += PER_PARAMETER * params + 3 * 2 * mlp_parameters(critic) + (3 * mlp_parameters(actor) if algo == "ddpg" else 0)  # + soft updates
+    return n * flops
+
+
 def timed(fn, steps: int, warmup: int) -> float:
     for _ in range(warmup):
         fn()
@@ -248,6 +274,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     p = PRESETS[args.preset]
@@ -259,6 +286,7 @@ def main() -> None:
     print(f"| members | fused (updates/s) | vmapped {name} (updates/s) | loop of n {name} (updates/s) | floor (updates/s) "
           "| fused / floor (time) | fused / vmapped | fused / loop |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    limits = []
     for n in args.members:
         batch = make_batch(n, p["batch"], p["obs"], p["act"])
         setups = {"fused": build(args.algo, n, p, fused=True), "vmapped": build(args.algo, n, p, fused=False)}
@@ -272,6 +300,38 @@ def main() -> None:
         r = {k: statistics.median(v) for k, v in rates.items()}
         print(f"| {n} | {r['fused']:.1f} | {r['vmapped']:.1f} | {r['loop']:.1f} | {r['floor']:.1f} | {r['floor'] / r['fused']:.2f}x "
               f"| {r['fused'] / r['vmapped']:.2f}x | {r['fused'] / r['loop']:.2f}x |", flush=True)
+        if args.backend:
+            limits.append(compiled_row(args, n, p, batch))
+    if limits:
+        peak1, peak = matmul_peak_gflops(1), matmul_peak_gflops(args.threads)
+        print(f"\nfloat32 matmul peak: {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {args.threads}")
+        print("| members | MFLOP/step | fused (ms) | compiled (ms) | floor (ms) | compiled / fused | fused GFLOP/s | compiled GFLOP/s "
+              "| compiled share of the peak | compiled / arithmetic limit | first compiled call (s) |")
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for n, flops, ms, first in limits:
+            limit_ms = 1e3 * flops / (peak * 1e9)
+            rate = {k: flops / (v * 1e-3) / 1e9 for k, v in ms.items()}
+            print(f"| {n} | {flops / 1e6:.2f} | {ms['fused']:.3f} | {ms['compiled']:.3f} | {ms['floor']:.3f} | {ms['compiled'] / ms['fused']:.2f}x "
+                  f"| {rate['fused']:.2f} | {rate['compiled']:.2f} | {100 * rate['compiled'] / peak:.1f}% | {ms['compiled'] / limit_ms:.1f}x "
+                  f"| {first:.1f} |", flush=True)
+
+
+def compiled_row(args, n: int, p: dict, batch) -> tuple[int, float, dict[str, float], float]:
+    """The fused step eager and compiled, and the floor, interleaved: ms per step (medians)."""
+    fused, compiled = build(args.algo, n, p, fused=True), build(args.algo, n, p, fused=True)
+    stats = compile_population(compiled, "update", backend=args.backend)
+    start = time.perf_counter()
+    compiled.gradient_step(batch.clone())
+    first = time.perf_counter() - start
+    assert stats.fallback is None, stats.fallback
+    floor = FLOORS[args.algo](n, p)
+    sides = {"fused": lambda: fused.gradient_step(batch.clone()), "compiled": lambda: compiled.gradient_step(batch.clone()),
+             "floor": lambda: floor(batch)}
+    rates: dict[str, list[float]] = {k: [] for k in sides}
+    for _ in range(args.rounds):
+        for key, fn in sides.items():
+            rates[key].append(timed(fn, args.steps, args.warmup))
+    return n, step_flops(args.algo, n, p), {k: 1e3 / statistics.median(v) for k, v in rates.items()}, first
 
 if __name__ == "__main__":
     main()

@@ -8,9 +8,16 @@ backward on one minibatch, per-member gradient-norm clipping, one Adam step.
 - loop: n ClipPPOLoss modules with n torch.optim.Adam;
 - floor: the same arithmetic hand-written here as batched matmuls over [n, out, in] weights with
   foreach clipping and Adam, nothing else: what the step cannot go below.
-The four are timed interleaved (round-robin blocks), so load drift hits them alike.
+- compiled: the fused step under ``train.compile=update`` (objectives/compile.py: torch.compile of
+  the loss with its backward, and of clipping + the fault mask + Adam), timed after its first call,
+  whose time (tracing and compiling) is printed apart.
+The sides are timed interleaved (round-robin blocks), so load drift hits them alike. Beside the
+times: the step's FLOP count from the shapes (benchmarks/arithmetic.py), the GFLOP/s each side
+achieves, and this machine's float32 matmul peak measured in the same process at 1 thread and at
+the thread count used: how far each figure is from the arithmetic limit.
 
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6
+    python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6 --hidden 64 64 --activation tanh  # end to end's shapes
 """
 
 from __future__ import annotations
@@ -22,7 +29,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
+from arithmetic import PER_PARAMETER, matmul_peak_gflops, mlp_flops, mlp_parameters
 from pbrl_torchrl.modules.policy import make_gaussian_actor, make_value_critic
+from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.optim import clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
 
@@ -59,19 +68,22 @@ def main() -> None:
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 128, 64])
     parser.add_argument("--repeats", type=int, default=100)
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--activation", default="elu", choices=["elu", "relu", "tanh"])
+    parser.add_argument("--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     n, b = args.members, args.minibatch
     data = minibatch(n, b, args.obs, args.act)
     space = ppo_hyperparameter_space()
-    ppo = PopulationPPO(n, args.obs, args.act, PPOSettings(hidden=args.hidden), space.defaults(n), space=space)
+    settings = PPOSettings(hidden=args.hidden, activation=args.activation)
+    ppo = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
     population_step = population_step_of(ppo, ppo.loss, data)  # the vmapped TorchRL path
 
     losses = [
         ClipPPOLoss(
-            make_gaussian_actor(args.obs, args.act, args.hidden, "elu", 1.0),
-            make_value_critic(args.obs, args.hidden, "elu"),
+            make_gaussian_actor(args.obs, args.act, args.hidden, args.activation, 1.0),
+            make_value_critic(args.obs, args.hidden, args.activation),
             entropy_bonus=True, entropy_coeff=1e-3, loss_critic_type="l2", normalize_advantage=True,
         )
         for _ in range(n)
@@ -88,11 +100,20 @@ def main() -> None:
             torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
             opt.step()
 
-    fused = PopulationPPO(n, args.obs, args.act, PPOSettings(hidden=args.hidden), space.defaults(n), space=space)
-    fused_step = population_step_of(fused, fused.minibatch_loss, data)
+    fused = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
+    fused_step = lambda: fused.train_step(data)  # noqa: E731 - the step PopulationPPO.update runs
 
-    floor_step = make_floor_step(n, args.obs, args.act, args.hidden, data)
+    floor_step = make_floor_step(n, args.obs, args.act, args.hidden, data, activation=args.activation)
     steps = {"fused": fused_step, "vmapped": population_step, "loop": loop_step, "floor": floor_step}
+    first_call_s = None
+    if args.backend:
+        compiled = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
+        stats = compile_population(compiled, "update", backend=args.backend)
+        start = time.perf_counter()
+        compiled.train_step(data)
+        first_call_s = time.perf_counter() - start
+        assert stats.fallback is None, stats.fallback
+        steps["compiled"] = lambda: compiled.train_step(data)
     totals = {k: 0.0 for k in steps}
     blocks = 5
     for _ in range(blocks):  # interleaved
@@ -104,6 +125,23 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     print(f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {ms['fused']:.2f} | {ms['vmapped']:.2f} | {ms['loop']:.2f} | "
           f"{ms['floor']:.2f} | {ms['fused'] / ms['floor']:.2f}x | {ms['vmapped'] / ms['fused']:.2f}x | {ms['loop'] / ms['fused']:.2f}x |")
+    # the arithmetic limit: FLOPs of the step, achieved rates, this machine's matmul peak
+    actor, critic = [args.obs, *args.hidden, args.act], [args.obs, *args.hidden, 1]
+    flops = n * (mlp_flops(b, actor) + mlp_flops(b, critic) + PER_PARAMETER * (mlp_parameters(actor) + mlp_parameters(critic)))
+    threads = torch.get_num_threads()
+    peak1, peak = matmul_peak_gflops(1), matmul_peak_gflops(threads)
+    limit_ms = 1e3 * flops / (peak * 1e9)
+    print()
+    print(f"step: {flops / 1e6:.2f} MFLOP; float32 matmul peak {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {threads}: "
+          f"the step's arithmetic takes {limit_ms:.3f} ms at the peak")
+    if first_call_s is not None:
+        print(f"compiled ({args.backend}): first call (trace + compile + run) {first_call_s:.1f} s, {stats.graphs} graph(s)")
+    print("| side | ms/step | GFLOP/s | share of the peak | time / arithmetic limit |" + (" compiled / fused |" if "compiled" in ms else ""))
+    print("|---|---:|---:|---:|---:|" + ("---:|" if "compiled" in ms else ""))
+    for side in [k for k in ("fused", "compiled", "floor", "vmapped") if k in ms]:
+        rate = flops / (ms[side] * 1e-3) / 1e9
+        extra = f" {ms[side] / ms['fused']:.2f}x |" if "compiled" in ms else ""
+        print(f"| {side} | {ms[side]:.3f} | {rate:.2f} | {100 * rate / peak:.1f}% | {ms[side] / limit_ms:.1f}x |{extra}")
 
 
 def population_step_of(algo, loss, data):
@@ -121,7 +159,7 @@ def population_step_of(algo, loss, data):
     return step
 
 
-def make_floor_step(n, obs_dim, act_dim, hidden, data, lr=5e-4, clip=1.0, eps_clip=0.2):
+def make_floor_step(n, obs_dim, act_dim, hidden, data, lr=5e-4, clip=1.0, eps_clip=0.2, activation="elu"):
     """The step's arithmetic and nothing else: stacked [n, out, in] weights, baddbmm MLPs, the PPO
     loss in closed form, per-member norm clipping and Adam with torch._foreach ops."""
     import math
@@ -141,11 +179,13 @@ def make_floor_step(n, obs_dim, act_dim, hidden, data, lr=5e-4, clip=1.0, eps_cl
     adv, target = data["advantage"], data["value_target"]
     var, coeff = torch.ones(n, 1, 1), torch.full((n,), 1e-3)
 
+    act_fn = {"elu": torch.nn.functional.elu, "relu": torch.relu, "tanh": torch.tanh}[activation]
+
     def forward(ws, x):
         for j in range(0, len(ws), 2):
             x = torch.baddbmm(ws[j + 1].unsqueeze(1), x, ws[j].transpose(1, 2))
             if j < len(ws) - 2:
-                x = torch.nn.functional.elu(x)
+                x = act_fn(x)
         return x
 
     def floor_step():

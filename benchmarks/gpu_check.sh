@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# One prepared GPU check of the MuJoCo Warp backend (budget: under 5 minutes on one GPU).
+# One prepared GPU check of the MuJoCo Warp backend and the compiled update (budget: under 9 minutes on one GPU).
 #   1. the Warp oracle and mechanics tests (tests/envs/test_warp_backend.py) on device cuda;
 #   2. physics-only env steps/s of the Warp backend for Humanoid at B = 1024, 4096, 16384;
 #   3. full PBRL-PPO iterations (n = 4) with the physics and the networks on the GPU, and their time split;
+#   4. fused update steps/s, eager vs train.compile=update vs the same replayed as CUDA graphs, n = 8 and 32
+#      (benchmarks/bench_compile_modes.py: PPO at the end-to-end shapes, SAC at the cpu preset's);
 # then one table. Needs: the project installed with the [warp] extra, a CUDA torch build.
 #   bash benchmarks/gpu_check.sh            # PYTHON=.venv/bin/python bash benchmarks/gpu_check.sh
 set -uo pipefail
@@ -38,11 +40,17 @@ split = ", ".join(f"{k} {100 * v:.0f}%" for k, v in s["time_split"].items())
 print(f"PBRL-PPO n=4 x 1024 envs: {s['env_steps_per_s']:.0f} env steps/s, {s['iterations']} iterations ({split})")
 PYEOF
 
+echo "== fused update steps/s: eager vs compiled vs CUDA graphs, n = 8 and 32"
+timeout 240 "$PY" benchmarks/bench_compile_modes.py --device cuda --members 8 32 --steps 50 | tee "$OUT/gpu_check_compile.txt"
+compile_rc=${PIPESTATUS[0]}
+
 echo
 echo "================ gpu_check summary ================"
 printf "%-34s %s\n" "oracle tests (cuda)" "$([ "$tests_rc" = 0 ] && echo passed || echo "FAILED rc=$tests_rc") in $((t1 - t0)) s"
 printf "%-34s %s\n" "benchmark" "$([ "$bench_rc" = 0 ] && echo ok || echo "FAILED rc=$bench_rc")"
 printf "%-34s %s\n" "PBRL-PPO on the GPU" "$([ "$ppo_rc" = 0 ] && tail -n 1 "$OUT/gpu_check_ppo.txt" || echo "FAILED rc=$ppo_rc (see $OUT/gpu_check_ppo.txt)")"
+printf "%-34s %s\n" "compiled / graphed update" "$([ "$compile_rc" = 0 ] && echo ok || echo "FAILED rc=$compile_rc (see $OUT/gpu_check_compile.txt)")"
 sed -n '1,10p' "$OUT/gpu_check_bench.txt" 2>/dev/null
+sed -n '1,8p' "$OUT/gpu_check_compile.txt" 2>/dev/null
 echo "target (issue 12): >= 100k Humanoid env steps/s at B >= 4096 on one H100-class GPU"
 [ "$tests_rc" = 0 ] && [ "$bench_rc" = 0 ]
