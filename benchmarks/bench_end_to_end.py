@@ -23,13 +23,15 @@ import warnings
 warnings.filterwarnings("ignore")
 
 
-def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int, threads: int, fused: bool = True) -> dict:
+def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int, threads: int, fused: bool = True,
+             compile_mode=False) -> dict:
     import torch
 
     torch.set_num_threads(threads)
     from torchrl.collectors import Collector
 
     from pbrl_torchrl.envs import make_env
+    from pbrl_torchrl.objectives.compile import compile_population
     from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
     from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 
@@ -41,15 +43,18 @@ def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int,
     settings = PPOSettings(hidden=[64, 64], activation="tanh", epochs=10, minibatch_size=64, initial_lr=3e-4, max_grad_norm=0.5,
                            fused_update=fused)
     ppo = PopulationPPO(members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space)
+    stats = compile_population(ppo, compile_mode)  # train.compile: compiled during the warm-up iteration
     pbt = PopulationTrainer(ppo, space, PerturbMutation(), n_start=10**12, n_evo=10**12)
     frames = members * envs_per_member * horizon
     collector = Collector(env, ppo.policy(), frames_per_batch=frames, total_frames=frames * (iterations + 1), auto_register_policy_transforms=False)
     t_collect = t_update = 0.0
     start = last = None
+    warmup_s = time.perf_counter()
     for i, batch in enumerate(collector):
         now = time.perf_counter()
-        if i == 1:  # iteration 0 is warm-up (allocation, first vmap trace)
+        if i == 1:  # iteration 0 is warm-up (allocation, first vmap trace, compiling)
             start = last
+            warmup_s = last - warmup_s
         if i >= 1:
             t_collect += now - last
         ppo.update(batch)
@@ -60,7 +65,8 @@ def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int,
         last = after
     collector.shutdown()
     wall = last - start
-    return {"frames": frames * iterations, "wall_s": wall, "fps": frames * iterations / wall, "collect_s": t_collect, "update_s": t_update}
+    return {"frames": frames * iterations, "wall_s": wall, "fps": frames * iterations / wall, "collect_s": t_collect, "update_s": t_update,
+            "warmup_s": warmup_s, "compile": stats.as_dict() if compile_mode else None}
 
 
 def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
@@ -149,18 +155,27 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--vmapped-loss", action="store_true", help="PBRL with TorchRL's ClipPPOLoss under vmap (ppo.fused_update=false)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for pbrl and sb3 (the n TorchRL processes use 1 each)")
+    parser.add_argument("--compile", default=None, choices=["false", "update", "all"],
+                        help="train.compile for PBRL (default: the config's default, recipes/config.py TrainConfig)")
     args = parser.parse_args()
+    if args.compile is None:
+        from pbrl_torchrl.recipes.config import TrainConfig
+
+        args.compile = TrainConfig().compile
+    args.compile = False if args.compile == "false" else args.compile
     if args.only == "torchrl-single":
         print(json.dumps(run_torchrl_single(args.gym_id, args.iterations, args.seed)))
         return
     rows = {}
     if args.only in (None, "pbrl", "pbrl-both"):
-        loss = ", vmapped TorchRL loss" if args.vmapped_loss else ""
+        loss = (", vmapped TorchRL loss" if args.vmapped_loss else "") + (f", train.compile={args.compile}" if args.compile else "")
         rows[f"PBRL-PPO n={args.members} ({args.env}, one process{loss})"] = run_pbrl(
-            args.env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss)
+            args.env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss,
+            compile_mode=args.compile)
     if args.only is None and args.engine_env:
         rows[f"PBRL-PPO n={args.members} ({args.engine_env}: batched engine, one process{loss})"] = run_pbrl(
-            args.engine_env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss)
+            args.engine_env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss,
+            compile_mode=args.compile)
     if args.only in (None, "torchrl-procs"):
         rows[f"{args.members} x TorchRL PPO ({args.gym_id}), {args.members} processes"] = run_torchrl_procs(args.gym_id, args.members, args.iterations)
     if args.only in (None, "sb3"):
@@ -171,7 +186,8 @@ def main() -> None:
         print(f"| {name} | {r['frames']} | {r['wall_s']:.1f} | {r['fps']:.0f} |")
     for name, r in rows.items():
         if "collect_s" in r:
-            print(f"\n{name}: collect {r['collect_s']:.1f} s, update {r['update_s']:.1f} s")
+            print(f"\n{name}: collect {r['collect_s']:.1f} s, update {r['update_s']:.1f} s; warm-up iteration {r['warmup_s']:.1f} s"
+                  + (f" (compiled {r['compile']['graphs']} graph(s), {r['compile']['compile_s']:.1f} s in the compiler)" if r["compile"] else ""))
 
 
 if __name__ == "__main__":

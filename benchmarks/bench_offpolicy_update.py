@@ -303,7 +303,8 @@ def main() -> None:
         if args.backend:
             limits.append(compiled_row(args, n, p, batch))
     if limits:
-        peak1, peak = matmul_peak_gflops(1), matmul_peak_gflops(args.threads)
+        peak1 = matmul_peak_gflops(1)
+        peak = peak1 if args.threads == 1 else matmul_peak_gflops(args.threads)  # the limit uses the thread count the sides ran with
         print(f"\nfloat32 matmul peak: {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {args.threads}")
         print("| members | MFLOP/step | fused (ms) | compiled (ms) | floor (ms) | compiled / fused | fused GFLOP/s | compiled GFLOP/s "
               "| compiled share of the peak | compiled / arithmetic limit | first compiled call (s) |")

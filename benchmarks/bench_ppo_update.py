@@ -129,7 +129,8 @@ def main() -> None:
     actor, critic = [args.obs, *args.hidden, args.act], [args.obs, *args.hidden, 1]
     flops = n * (mlp_flops(b, actor) + mlp_flops(b, critic) + PER_PARAMETER * (mlp_parameters(actor) + mlp_parameters(critic)))
     threads = torch.get_num_threads()
-    peak1, peak = matmul_peak_gflops(1), matmul_peak_gflops(threads)
+    peak1 = matmul_peak_gflops(1)
+    peak = peak1 if threads == 1 else matmul_peak_gflops(threads)  # the limit uses the thread count the sides ran with
     limit_ms = 1e3 * flops / (peak * 1e9)
     print()
     print(f"step: {flops / 1e6:.2f} MFLOP; float32 matmul peak {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {threads}: "

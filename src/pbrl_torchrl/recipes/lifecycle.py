@@ -76,7 +76,7 @@ class RunSummary:
             f"done: {self.iterations} iterations, {self.env_steps_per_member} env steps per member, "
             f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s for the population ({split})\n"
             f"best member {self.best_member}: {fitness}; {hp}\n"
-            + (f"train.compile={self.compile['mode']}: {self.compile['graphs']} graph(s) compiled in {self.compile['compile_s']:.1f} s"
+            + (f"train.compile={self.compile['mode']}: {self.compile['graphs']} graph(s) handed to the compiler, {self.compile['compile_s']:.1f} s"
                + (f", fell back to eager ({self.compile['fallback']})" if self.compile.get("fallback") else "") + "\n"
                if self.compile else "")
             + (f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
