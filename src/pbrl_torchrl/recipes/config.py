@@ -227,7 +227,7 @@ class TrainConfig(_Section):
     # torch.compile of the fused update step (loss, backward, clipping, Adam); "all" also compiles
     # the collection policy's forward. Compiling costs a minute or more of CPU once per run and
     # falls back to eager with a warning where it fails (docs/benchmarks.md, "The update step
-    # against the arithmetic limit"); on a CUDA device the compiled step replays as CUDA graphs
+    # against the arithmetic limit"); on a CUDA device it asks for CUDA graphs (reduce-overhead)
     compile: Literal[False, "update", "all"] = False
 
     def check(self) -> None:
