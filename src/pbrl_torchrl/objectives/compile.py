@@ -56,7 +56,7 @@ class CompileStats:
     regions: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("mode", "backend", "graphs", "compile_s", "first_step_s", "fallback")}
+        return {k: getattr(self, k) for k in ("mode", "backend", "graphs", "compile_s", "first_step_s", "fallback", "regions")}
 
 
 def _inner_backend(backend: str | Callable, cuda_graphs: bool) -> Callable:
