@@ -21,8 +21,19 @@ Two sources (``population.fitness.source``):
 
 A member with no episode in its window keeps its previous fitness (the paper's code scored it 0,
 which ranks a slow-episode task's best member arbitrarily). Before any episode it is NaN, which
-ranks last. A failed member is -inf until an evolution replaces it. A replaced member inherits its
-parent's window, so it starts ranked where its weights came from.
+ranks last. A failed member is -inf until an evolution replaces it.
+
+A replaced member (a child) starts, by ``child_window`` (``population.fitness.child_window``):
+
+- ``inherit`` (default): with its parent's window, so it starts ranked where its weights came from
+  and its own episodes replace the parent's one by one;
+- ``empty``: with an empty window and its parent's fitness as the fallback value, so its fitness
+  is its parent's until its first own episode, then the mean of its own episodes only.
+
+The ready window (``population.ready_after``, DexPBT's and Ray Tune's protection of fresh
+members): a child is *not ready* until it has finished ``ready_episodes`` episodes and trained
+``ready_env_steps`` env steps under its new hyperparameters; :meth:`FitnessTracker.ready` says who
+is, and the exploit plan neither replaces nor copies a member that is not (population/selection.py).
 """
 
 from __future__ import annotations
@@ -35,6 +46,8 @@ FitnessWindow = Literal["episodes", "env_steps", "evolution"]
 WINDOWS: tuple[str, ...] = ("episodes", "env_steps", "evolution")
 FitnessSource = Literal["training", "evaluation"]
 SOURCES: tuple[str, ...] = ("training", "evaluation")
+ChildWindow = Literal["inherit", "empty"]
+CHILD_WINDOWS: tuple[str, ...] = ("inherit", "empty")
 
 
 class FitnessTracker:
@@ -45,10 +58,18 @@ class FitnessTracker:
         window: ``episodes``, ``env_steps`` or ``evolution`` (see the module docstring).
         size: K episodes or W per-member env steps (ignored for ``evolution``).
         source: ``training`` or ``evaluation`` (see the module docstring).
+        child_window: ``inherit`` or ``empty``: what a replaced member's window starts with.
+        ready_episodes, ready_env_steps: the ready window of a replaced member (0, 0: always ready).
     """
 
     def __init__(self, num_members: int, window: FitnessWindow = "episodes", size: int = 100,
-                 source: FitnessSource = "training") -> None:
+                 source: FitnessSource = "training", *, child_window: ChildWindow = "inherit",
+                 ready_episodes: int = 0, ready_env_steps: int = 0) -> None:
+        if child_window not in CHILD_WINDOWS:
+            raise ValueError(f"child_window must be one of {', '.join(map(repr, CHILD_WINDOWS))}; got {child_window!r}")
+        for name, value in (("ready_episodes", ready_episodes), ("ready_env_steps", ready_env_steps)):
+            if not (isinstance(value, int) and value >= 0):
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
         if source not in SOURCES:
             raise ValueError(f"fitness source must be one of {', '.join(map(repr, SOURCES))}; got {source!r}")
         if window not in WINDOWS:
@@ -64,6 +85,12 @@ class FitnessTracker:
         self.last_fitness = torch.full((num_members,), float("nan"), dtype=torch.float64)
         self.failed = torch.zeros(num_members, dtype=torch.bool)
         self.env_steps = 0  # per member, as told by observe()
+        self.child_window = child_window
+        self.ready_episodes, self.ready_env_steps = int(ready_episodes), int(ready_env_steps)
+        # the ready window: who was replaced and has not served it yet, since when, episodes since
+        self.fresh = torch.zeros(num_members, dtype=torch.bool)
+        self.replaced_at = torch.zeros(num_members, dtype=torch.long)
+        self.episodes_since = torch.zeros(num_members, dtype=torch.long)
         if window == "episodes":
             # NaN = empty slot; the newest episode is the last column
             self.recent = torch.full((num_members, self.size), float("nan"), dtype=torch.float64)
@@ -81,6 +108,7 @@ class FitnessTracker:
         returns = returns.reshape(-1).double().cpu()
         if env_steps is not None:
             self.env_steps = int(env_steps)
+        self.episodes_since.index_add_(0, member, torch.ones_like(member))
         if self.window == "episodes":
             for m in member.unique().tolist():
                 mine = returns[member == m]
@@ -148,15 +176,42 @@ class FitnessTracker:
         return fit
 
     def inherit(self, children: torch.Tensor, parents: torch.Tensor) -> None:
-        """A replaced member starts from its parent's fitness and window, and is healthy again."""
+        """A replaced member starts from its parent's fitness and window (then :meth:`restart`)."""
         self.last_fitness[children] = self.last_fitness[parents]
         self.evaluated[children] = self.evaluated[parents]
-        self.failed[children] = False
         if self.window == "episodes":
             self.recent[children] = self.recent[parents]
         elif self.window == "env_steps":
             self.batch_sums[:, children] = self.batch_sums[:, parents]
             self.batch_counts[:, children] = self.batch_counts[:, parents]
+        self.restart(children)
+
+    def restart(self, children: torch.Tensor) -> None:
+        """After the parents' window state was copied into ``children`` (this process's rows): they
+        are healthy again, start their ready window now, and with ``child_window: empty`` drop the
+        copied episodes (the parent's fitness stays their fallback value until their own first)."""
+        children = children.long().cpu()
+        self.failed[children] = False
+        self.fresh[children] = self.ready_episodes > 0 or self.ready_env_steps > 0
+        self.replaced_at[children] = self.env_steps
+        self.episodes_since[children] = 0
+        if self.child_window == "empty":
+            if self.window == "episodes":
+                self.recent[children] = float("nan")
+            else:
+                self.batch_sums[:, children] = 0.0
+                self.batch_counts[:, children] = 0
+
+    def ready(self) -> torch.Tensor:
+        """``[n]`` bool: members that may be replaced or copied (every member unless it is a child
+        still inside its ready window)."""
+        served = (self.episodes_since >= self.ready_episodes) & (self.env_steps - self.replaced_at >= self.ready_env_steps)
+        self.fresh &= ~served
+        return ~self.fresh
+
+    @property
+    def has_ready_window(self) -> bool:
+        return self.ready_episodes > 0 or self.ready_env_steps > 0
 
     def member_state(self) -> dict[str, torch.Tensor]:
         """Member-major views of the per-member window state (``[n, ...]``, sharing memory), for an
@@ -171,13 +226,16 @@ class FitnessTracker:
 
     #: member axis of each tensor of :meth:`state_dict` (None: population-level); re-slicing a
     #: population over a different number of processes uses it
-    STATE_MEMBER_AXES = {"last_fitness": 0, "evaluated": 0, "failed": 0, "recent": 0, "batch_sums": 1, "batch_counts": 1, "batch_steps": None}
+    STATE_MEMBER_AXES = {"last_fitness": 0, "evaluated": 0, "failed": 0, "recent": 0, "batch_sums": 1, "batch_counts": 1, "batch_steps": None,
+                         "fresh": 0, "replaced_at": 0, "episodes_since": 0}
 
     _STATE = {"episodes": ("recent",), "env_steps": ("batch_steps", "batch_sums", "batch_counts"),
               "evolution": ("batch_steps", "batch_sums", "batch_counts")}
 
     def state_dict(self) -> dict:
         state = {k: getattr(self, k).clone() for k in ("last_fitness", "evaluated", "failed", *self._STATE[self.window])}
+        if self.has_ready_window:  # absent otherwise: a run without one writes the checkpoints it always wrote
+            state.update({k: getattr(self, k).clone() for k in ("fresh", "replaced_at", "episodes_since")})
         return {**state, "window": self.window, "size": self.size, "source": self.source, "env_steps": self.env_steps}
 
     def load_state_dict(self, state: dict) -> None:
@@ -202,3 +260,6 @@ class FitnessTracker:
         self.env_steps = int(state["env_steps"])
         for k in self._STATE[self.window]:
             setattr(self, k, state[k].clone())
+        for k in ("fresh", "replaced_at", "episodes_since"):
+            if k in state:
+                getattr(self, k).copy_(state[k])

@@ -254,7 +254,7 @@ class PopulationGroup:
         for key in new.keys():
             hp.get(key)[local] = new.get(key)[mine].to(hp.get(key).dtype)
         members.apply_hyperparameters()
-        fitness.failed[local] = False  # the window and fallback value came with the state
+        fitness.restart(local)  # the window and fallback value came with the state
         return transfer
 
     def exchange_members_(self, states: MemberState, children: torch.Tensor, parents: torch.Tensor) -> dict[str, int]:

@@ -57,6 +57,8 @@ class PopulationTrainer(TrainerHookBase):
             lineage are global (indices ``0..n-1``) and identical on every rank, because every rank
             draws from the same seeded generator on the same gathered values. Pass ``on_event``
             on rank 0 only, so events are logged once.
+        child_window, ready_episodes, ready_env_steps: what a replaced member's fitness window
+            starts with, and its ready window (see :mod:`.fitness`).
     """
 
     def __init__(
@@ -77,6 +79,9 @@ class PopulationTrainer(TrainerHookBase):
         fitness_size: int = 100,
         evaluator: Callable[[], torch.Tensor] | None = None,
         group: PopulationGroup | None = None,
+        child_window: str = "inherit",
+        ready_episodes: int = 0,
+        ready_env_steps: int = 0,
     ) -> None:
         self.group = group if group is not None else PopulationGroup.single(members.num_members)
         if members.num_members != self.group.num_local:
@@ -100,7 +105,8 @@ class PopulationTrainer(TrainerHookBase):
         self.generator = torch.Generator().manual_seed(seed)
         self.evaluator = evaluator
         self.fitness = FitnessTracker(members.num_members, fitness_window, fitness_size,
-                                      source="training" if evaluator is None else "evaluation")
+                                      source="training" if evaluator is None else "evaluation", child_window=child_window,
+                                      ready_episodes=ready_episodes, ready_env_steps=ready_env_steps)
         self.lineage = LineageTable()
         self.env_steps = 0  # per member
         self.iteration = 0
@@ -165,7 +171,9 @@ class PopulationTrainer(TrainerHookBase):
         """Ranks, exploits and explores now (regardless of the schedule)."""
         evaluated = self.evaluator() if self.evaluator is not None else None
         fitness = self._ranking_fitness(self.fitness.close_window(evaluated))
-        plan = plan_exploit(fitness, self.quantile, self.generator)
+        # the ready mask is gathered like fitness (one value per member) where a ready window is set
+        ready = self._ranking_fitness(self.fitness.ready().double()).bool() if self.fitness.has_ready_window else None
+        plan = plan_exploit(fitness, self.quantile, self.generator, ready=ready)
         self._check_plan(plan)
         if len(plan) == 0:
             return plan

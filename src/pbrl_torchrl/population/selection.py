@@ -7,6 +7,11 @@ equal fitnesses neither favour low member indices nor make a seeded run irreprod
 Non-finite fitness (NaN: no episode ever finished; -inf: a failed member) ranks last, and such a
 member is never a parent: a pair whose parent has no finite fitness is dropped from the plan (an
 evolution before any episode ended copies nothing).
+
+A ready mask (``population.ready_after``, population/fitness.py) takes members that are not ready
+out of both groups: the top and bottom groups are the best and worst ``k`` *ready* members
+(``k`` shrinks to half the ready members if fewer are ready). With every member ready the draws
+and the plan are exactly those without a mask.
 """
 
 from __future__ import annotations
@@ -52,12 +57,18 @@ def rank_members(fitness: torch.Tensor, generator: torch.Generator) -> torch.Ten
     return shuffle[order]
 
 
-def plan_exploit(fitness: torch.Tensor, quantile: float, generator: torch.Generator) -> ExploitPlan:
-    """Partitions into top / mid / bottom and draws a uniformly random top parent per bottom member."""
+def plan_exploit(fitness: torch.Tensor, quantile: float, generator: torch.Generator,
+                 ready: torch.Tensor | None = None) -> ExploitPlan:
+    """Partitions into top / mid / bottom and draws a uniformly random top parent per bottom member.
+    ``ready`` (``[n]`` bool, optional): only ready members enter the top and bottom groups."""
     n = fitness.numel()
     k = quantile_size(n, quantile)
     ranking = rank_members(fitness, generator)
-    top, bottom = ranking[:k], ranking[n - k:] if k else ranking[:0]
+    eligible = ranking
+    if ready is not None and not bool(ready.all()):
+        eligible = ranking[ready.cpu().bool()[ranking]]
+        k = min(k, eligible.numel() // 2)
+    top, bottom = eligible[:k], eligible[eligible.numel() - k:] if k else eligible[:0]
     picks = torch.randint(0, max(k, 1), (k,), generator=generator)
     parents = top[picks] if k else top
     keep = torch.isfinite(fitness[parents])  # after the draws, so they do not depend on it

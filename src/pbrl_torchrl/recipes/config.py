@@ -118,11 +118,27 @@ class FitnessConfig(_Section):
     # favours the least noisy member; docs/results.md)
     source: Literal["training", "evaluation"] = "evaluation"
     episodes: int = 4  # deterministic episodes per member per evolution (source: evaluation)
+    # a replaced member's window: inherit its parent's episodes (they age out one by one), or start
+    # empty (its fitness is its parent's until its own first episode)
+    child_window: Literal["inherit", "empty"] = "inherit"
 
     def check(self) -> None:
         super().check()
         positive("last", self.last)
         positive("episodes", self.episodes)
+
+
+@dataclass
+class ReadyConfig(_Section):
+    # a replaced member is neither replaced again nor copied until it has finished `episodes`
+    # episodes and trained `env_steps` per-member env steps under its new hyperparameters (0, 0: off)
+    episodes: int = 0
+    env_steps: int = 0
+
+    def check(self) -> None:
+        super().check()
+        non_negative("episodes", self.episodes)
+        non_negative("env_steps", self.env_steps)
 
 
 @dataclass
@@ -133,8 +149,9 @@ class PopulationConfig(_Section):
     n_start: float = 10_000_000  # paper: 1e7; Franka nut pick 2e5
     n_evo: float = 2_000_000  # paper: 2e6; Franka nut pick 1e5
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
+    ready_after: ReadyConfig = field(default_factory=ReadyConfig)
     quantile: float = 0.25
-    mutation: str = "perturb"  # a registered mutation scheme: perturb, resample, dexpbt or your own
+    mutation: str = "perturb"  # a registered mutation scheme: perturb, resample, dexpbt, pb2 or your own
     clamp: bool = True
     perturb_low: float = 0.8
     perturb_high: float = 1.2
@@ -159,6 +176,7 @@ class PopulationConfig(_Section):
                 raise ValueError(f"{key} must be a whole number of env steps or a fraction in (0, 1) "
                                  f"of train.total_env_steps, got {value!r}")
         _nested("fitness", self.fitness.check)
+        _nested("ready_after", self.ready_after.check)
         if not 0 < self.quantile <= 0.5:
             raise ValueError(f"quantile must be in (0, 0.5], got {self.quantile}")
         if not 0 < self.perturb_low < self.perturb_high:

@@ -85,7 +85,9 @@ class TrainingRun:
             n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
             seed=cfg.seed, enabled=cfg.population.evolve, on_event=self.event,
             fitness_window=fitness_cfg.window, fitness_size=fitness_cfg.last, evaluator=self._evaluate_fitness
-            if self.fitness_evaluation is not None else None, group=self.group,
+            if self.fitness_evaluation is not None else None, child_window=fitness_cfg.child_window,
+            ready_episodes=cfg.population.ready_after.episodes, ready_env_steps=cfg.population.ready_after.env_steps,
+            group=self.group,
         )
         self.frames_per_member = k * cfg.horizon
         self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
