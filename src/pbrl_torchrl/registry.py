@@ -111,6 +111,7 @@ MUTATIONS: Registry = Registry("mutation scheme", builtin={
     "perturb": "pbrl_torchrl.population.mutation",
     "resample": "pbrl_torchrl.population.mutation",
     "dexpbt": "pbrl_torchrl.population.mutation",
+    "pb2": "pbrl_torchrl.population.pb2",
 })
 
 #: run loggers (``train.logger``): classes implementing :class:`pbrl_torchrl.logging.base.RunLog` with a

@@ -46,6 +46,21 @@ class Mutation:
     def _mutate(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
         raise NotImplementedError
 
+    # a scheme with a memory (pb2) overrides these; the others keep none
+    def observe(self, time: int, hyperparameters: TensorDict, fitness: torch.Tensor, plan: Any, space: HyperparameterSpace) -> None:
+        """Called at every evolution before the explore step, with the whole population's
+        hyperparameters and ranking fitness and the exploit plan."""
+
+    def pop_notes(self) -> list[str]:
+        """What the last explore step has to say (logged as events), emptied by reading."""
+        return []
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
 
 @register_mutation("perturb")
 @dataclass

@@ -179,7 +179,11 @@ class PopulationTrainer(TrainerHookBase):
             return plan
         population_hp = self._population_hyperparameters()
         old = population_hp[plan.children].clone()
+        self.mutation.observe(self.env_steps, population_hp, fitness, plan, self.space)  # pb2's history
         new = self.mutation(population_hp[plan.parents].clone(), self.space, self.generator)
+        for note in self.mutation.pop_notes():
+            if self.on_event is not None:
+                self.on_event(self.iteration, self.env_steps, note)
         self._exploit(plan, new)
         self.num_evolutions += 1
         for j in range(len(plan)):
@@ -252,6 +256,7 @@ class PopulationTrainer(TrainerHookBase):
             "generator": self.generator.get_state(),
             "fitness": self.fitness.state_dict(),
             "lineage": self.lineage.state_dict(),
+            **({"mutation": mutation} if (mutation := self.mutation.state_dict()) else {}),
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -261,3 +266,5 @@ class PopulationTrainer(TrainerHookBase):
         self.generator.set_state(state_dict["generator"])
         self.fitness.load_state_dict(state_dict["fitness"])
         self.lineage.load_state_dict(state_dict["lineage"])
+        if "mutation" in state_dict:  # pb2's history
+            self.mutation.load_state_dict(state_dict["mutation"])
