@@ -46,9 +46,56 @@ def export_main(argv: list[str] | None = None) -> int:
         "sim_mean_returns": None if returns is None else returns.tolist(), "run": config.get("name"),
         "plugins": list(cfg.plugins),  # a hint for `pbrl evaluate --plugin`; evaluate never imports from it
     }
+    provenance = member_provenance(state, algo, member)
+    if len(json.dumps(provenance)) <= PROVENANCE_IN_FILE_BYTES:
+        meta["provenance"] = provenance
+    else:  # a long line of exploits: beside the file, so meta.json stays under pt2.MAX_META_BYTES
+        from pathlib import Path
+
+        from pbrl_torchrl.atomic import write_text_atomic
+
+        sidecar = Path(a.out).with_name(Path(a.out).name + ".provenance.json")
+        write_text_atomic(sidecar, json.dumps(provenance, indent=1))
+        meta["provenance_file"] = sidecar.name
     path = export_member(member_module(algo, member), a.out, meta)
     print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")}}))
     return 0
+
+
+#: a member's provenance goes into the exported file's meta.json up to this size, else into a sidecar
+PROVENANCE_IN_FILE_BYTES = 32 << 10
+
+
+def member_provenance(state: dict, algo, member: int) -> dict:
+    """The exported member's ancestor chain, hyperparameter schedule and exploits, from the
+    checkpoint's lineage (the one that matches the exported weights)."""
+    from pbrl_torchrl.population.provenance import member_history
+
+    hp = algo.hyperparameters
+    final = {i: {k: float(hp.get(k)[i]) for k in hp.keys()} for i in range(algo.num_members)}
+    return member_history(state.get("pbt", {}).get("lineage", []), member, final)
+
+
+def print_provenance(path: str, meta: dict) -> None:
+    """Prints the exported member's lineage (from meta.json or its sidecar file), if it has one."""
+    from pathlib import Path
+
+    from pbrl_torchrl.population.provenance import describe
+
+    provenance = meta.get("provenance")
+    if provenance is None and isinstance(meta.get("provenance_file"), str):
+        sidecar = Path(path).with_name(Path(meta["provenance_file"]).name)  # beside the policy, nowhere else
+        try:
+            provenance = json.loads(sidecar.read_text())
+        except (OSError, ValueError) as err:
+            print(f"pbrl evaluate: warning: {path}: its provenance file {sidecar} is unreadable ({type(err).__name__})", file=sys.stderr)
+            return
+    if provenance is None:
+        return
+    try:
+        print("\n".join(describe(provenance)))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        print(f"pbrl evaluate: warning: {path}: its provenance record is malformed", file=sys.stderr)
 
 
 def evaluate_main(argv: list[str] | None = None) -> int:
@@ -79,6 +126,7 @@ def evaluate_main(argv: list[str] | None = None) -> int:
         variant = "deployment variant" if deployment_variant(env_name) and not a.no_deployment else "training variant"
         measure = "success rate" if results.success is not None else "mean episode return (the task has no success key)"
         print(f"{path}: {env_name}, {variant}, {a.trials} trials: {measure}")
+        print_provenance(path, meta)
         rows.append(table_row(meta.get("algorithm", "?"), meta.get("agent", path), results))
         if a.view and not is_engine_task(env_name):
             print(f"pbrl evaluate: warning: --view draws the registered (batched-engine) tasks only; {env_name} has no "
