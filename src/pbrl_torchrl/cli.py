@@ -74,6 +74,38 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay_arguments(rl: argparse.ArgumentParser) -> None:
+    rl.add_argument("run", help="a finished PBT run folder (holds lineage.jsonl, config.yaml)")
+    rl.add_argument("overrides", nargs="*", help="key.sub=value overrides of the run's recipe (e.g. train.total_env_steps=...)")
+    rl.add_argument("--member", default="best", help="'best' (its final evaluation, else its summary) or a member index")
+    rl.add_argument("--seeds", type=int, default=4, help="fresh agents, trained as one population with evolution off (default 4)")
+    _trust_flag(rl)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    """``pbrl replay RUN --member best|K --seeds S [overrides]``: S fresh agents on member K's schedule."""
+    from pbrl_torchrl.errors import ConfigError
+    from pbrl_torchrl.recipes.replay import replay_config
+
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1 (fresh agents trained on the schedule), got {args.seeds}")
+    cfg = replay_config(args.run, args.member, args.seeds, ["dist.nproc=1", *args.overrides])
+    if cfg.dist.nproc > 1:
+        raise ConfigError("pbrl replay trains on one process; over ranks use `pbrl train RECIPE replay.source=RUN "
+                          "population.evolve=false dist.nproc=R`")
+    segments = cfg.replay.schedule
+    _say(f"pbrl replay: member {cfg.replay.member} of {args.run}: {len(segments)} schedule segment(s), "
+         f"{args.seeds} fresh agent(s), evolution off")
+    for segment in segments:
+        values = ", ".join(f"{k} {v:.4g}" for k, v in segment["hyperparameters"].items())
+        _say(f"  from env step {segment['from_env_steps']}: {values}")
+    from pbrl_torchrl.recipes.train import train
+
+    summary = train(cfg, on_start=lambda d: _say(f"pbrl replay: writing {d}"))
+    _say(summary.describe())
+    return 0
+
+
 def _load(config: str | None, overrides: list[str]):
     """A recipe file or a shipped recipe name (``ppo/pendulum``) plus overrides; no config: the defaults."""
     from pbrl_torchrl.recipes.catalog import resolve_config_path
@@ -290,6 +322,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="torch.distributed ranks per run (dist.nproc; default: each config's, 1): --workers x --ranks processes at once")
     _trust_flag(cp)
     cp.set_defaults(func=_campaign)
+    rl = sub.add_parser("replay", help="train fresh agents (evolution off) on one PBT member's hyperparameter schedule, "
+                        "read from its run's lineage.jsonl (Ray Tune's PopulationBasedTrainingReplay)")
+    _replay_arguments(rl)
+    rl.set_defaults(func=_replay)
     rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable) and lineage plots of a campaign")
     rp.add_argument("campaign", help="campaign folder (holds campaign.json)")
     rp.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
@@ -308,12 +344,19 @@ _DELEGATED = {
 
 
 def _dispatch(argv: list[str]) -> int:
-    if argv and argv[0] in _DELEGATED:
+    if argv and argv[0] == "replay":  # overrides may follow the options: parsed intermixed
+        replay = argparse.ArgumentParser(prog="pbrl replay", description="train fresh agents (evolution off) on one PBT "
+                                         "member's hyperparameter schedule, read from its run's lineage.jsonl")
+        _replay_arguments(replay)
+        args = replay.parse_intermixed_args(argv[1:])
+        args.func = _replay
+    elif argv and argv[0] in _DELEGATED:
         import importlib
 
         module, func, _ = _DELEGATED[argv[0]]
         return getattr(importlib.import_module(module), func)(argv[1:])
-    args = build_parser().parse_args(argv)
+    else:
+        args = build_parser().parse_args(argv)
     if getattr(args, "trust_plugins", False):
         from pbrl_torchrl.recipes.plugins import trusting_plugins
 

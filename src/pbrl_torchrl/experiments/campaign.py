@@ -52,6 +52,7 @@ class CampaignRun:
     status: str = "pending"  # pending, done, failed
     ranks: int = 1  # torch.distributed ranks the run trains on
     fitness: str = "training"  # population.fitness.source: what ranked its members
+    after: str | None = None  # a replay: the run whose schedule it follows, trained first
 
     def run_dir(self, out: Path) -> Path:
         return out / "runs" / self.name
@@ -96,7 +97,7 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
             dump_config(cfg, path)
         pop = cfg.population
         runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
-                                pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source))
+                                pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source, after=cfg.replay.source or None))
     return runs
 
 
@@ -163,7 +164,9 @@ def run_campaign(
     try:
         while todo or running:
             while todo and len(running) < workers:
-                run = todo.pop(0)
+                run = _next_ready(todo, runs, say)
+                if run is None:
+                    break
                 log = open(out / "logs" / f"{run.name}.log", "a")
                 cmd = [sys.executable, "-m", "pbrl_torchrl.experiments.campaign", str(out / "configs" / f"{run.name}.yaml"),
                        str(run.run_dir(out)), str(episodes), str(run.ranks)]
@@ -187,6 +190,22 @@ def run_campaign(
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
     return runs
+
+
+def _next_ready(todo: list[CampaignRun], runs: list[CampaignRun], say: Callable[[str], None]) -> CampaignRun | None:
+    """Takes the first run whose source (a replay's) is done out of ``todo``; a replay whose
+    source failed fails too (said once). None: every remaining run waits for a running one."""
+    status = {r.name: r.status for r in runs}
+    for run in list(todo):
+        if run.after and status.get(run.after) == "failed":
+            todo.remove(run)
+            run.status = "failed"
+            say(f"  {run.name}: not started, the run it replays ({run.after}) failed")
+    for run in todo:
+        if not run.after or status.get(run.after, "done") == "done":
+            todo.remove(run)
+            return run
+    return None
 
 
 def _stop_on_sigterm():

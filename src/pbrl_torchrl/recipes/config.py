@@ -276,6 +276,37 @@ class DistConfig(_Section):
 
 
 @dataclass
+class ReplayConfig(_Section):
+    # train fresh agents on a PBT member's hyperparameter schedule (pbrl replay; docs/pbt.md): every
+    # member of this run takes the schedule's values at each env step, evolution off
+    source: str = ""  # the PBT run folder whose lineage gives the schedule ("" : no replay)
+    member: str = "best"  # that run's member: best (its final evaluation, else its summary) or an index
+    # the schedule itself, filled from the source's lineage when the run starts (and saved with it):
+    # [{from_env_steps, member, hyperparameters: {key: value}}], oldest first, the first from 0
+    schedule: list = field(default_factory=list)
+
+    def check(self) -> None:
+        super().check()
+        if self.member != "best" and not (isinstance(self.member, str) and self.member.isdigit()):
+            raise ValueError(f"member must be 'best' or a member index, got {self.member!r}")
+        previous = -1
+        for i, segment in enumerate(self.schedule):
+            if not isinstance(segment, dict) or not isinstance(segment.get("hyperparameters"), dict):
+                raise ValueError(f"schedule[{i}] must be a mapping with from_env_steps and hyperparameters, got {segment!r}")
+            start = segment.get("from_env_steps")
+            if not isinstance(start, int) or start < 0 or start < previous or (i == 0 and start != 0):
+                raise ValueError(f"schedule[{i}].from_env_steps must be whole env steps, 0 first and never decreasing; got {start!r}")
+            previous = start
+            for key, value in segment["hyperparameters"].items():
+                if not isinstance(key, str) or isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(f"schedule[{i}].hyperparameters.{key} must be a number, got {value!r}")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.source or self.schedule)
+
+
+@dataclass
 class RunConfig:
     name: str = "run"
     seed: int = 0
@@ -287,6 +318,7 @@ class RunConfig:
     ddpg: DDPGSettings = field(default_factory=DDPGSettings)
     train: TrainConfig = field(default_factory=TrainConfig)
     dist: DistConfig = field(default_factory=DistConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
     # modules (dotted names, or .py files relative to the recipe) imported before the rest of the
     # recipe is read, so their @register_algorithm / @register_mutation / @register_env run first;
     # which files may be imported: recipes/plugins.py (docs/security.md)
@@ -326,8 +358,11 @@ class RunConfig:
                 raise ConfigError(f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}")
         if not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
-        for key in ("env", "population", "train", "dist"):
+        for key in ("env", "population", "train", "dist", "replay"):
             _section_error(key, getattr(self, key))
+        if self.replay.enabled and self.population.evolve:
+            raise ConfigError("replay: a replay follows its schedule with evolution off; set population.evolve=false "
+                              f"(replay.source={self.replay.source!r})")
         self._validate_algorithm()
         if self.dist.nproc > self.population.size:
             raise ConfigError(f"dist.nproc ({self.dist.nproc}) must be <= population.size ({self.population.size}): "

@@ -2,8 +2,10 @@
 
 ``pbrl train`` runs ``collect -> update -> PBT -> log -> checkpoint`` and then every hook's
 ``after_iteration(run)``; after the last iteration (and its checkpoint) each hook's
-``at_end(run)``. ``run`` is the :class:`~pbrl_torchrl.recipes.run.TrainingRun`: ``run.cfg``,
-``run.algo``, ``run.pbt``, ``run.env``, ``run.logger``, ``run.timings``, ``run.total_iterations``. A hook must not change the run's
+``at_end(run)``; a hook with an ``at_start(run)`` gets it once before the first batch of the
+segment (a fresh run or a resume): the schedule replay's hook (recipes/replay.py) is one. ``run``
+is the :class:`~pbrl_torchrl.recipes.run.TrainingRun`: ``run.cfg``, ``run.algo``, ``run.pbt``,
+``run.env``, ``run.logger``, ``run.timings``, ``run.total_iterations``. A hook must not change the run's
 outcome: the rollout view below restores the process RNGs, so a run with views is bit-identical
 to one without.
 """

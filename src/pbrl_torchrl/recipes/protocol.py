@@ -11,7 +11,10 @@ independent seeds with evolution off (identical training, one process).
       - {name: pbrl_p4, runs: 2, overrides: [population.size=4]}
 
 A variant may name its own ``base`` recipe (another task or algorithm in the same protocol);
-``pbrl report`` groups runs by task (``env.name``) and variant.
+``pbrl report`` groups runs by task (``env.name``) and variant. A variant with ``replay_of:
+<variant>`` replays the best member's hyperparameter schedule of that variant's run (its run r
+replays run r mod S of the source) on fresh agents with evolution off (recipes/replay.py): the
+source variant's recipe and overrides, then its own; ``pbrl campaign`` starts it once the source run is done.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ class Variant:
     runs: int = 1
     overrides: list[str] = field(default_factory=list)
     base: str | None = None  # this variant's recipe, if not the protocol's
+    replay_of: str | None = None  # a variant whose runs' best members' schedules this one replays
 
 
 @dataclass
@@ -42,14 +46,31 @@ class Protocol:
     def configs(self, extra_overrides: list[str] | None = None) -> list[tuple[str, RunConfig]]:
         """(variant name, config) for every run, validated up front so a typo fails before run 1."""
         out = []
+        by_name = {v.name: v for v in self.variants}
+        names: dict[str, list[str]] = {}
         for v in self.variants:
+            source = by_name.get(v.replay_of) if v.replay_of else None
+            if v.replay_of and (source is None or source.replay_of):
+                raise ConfigError(f"protocol: variant {v.name!r} has replay_of {v.replay_of!r}, which must name another "
+                                  "variant of the protocol that trains with evolution (not a replay)")
             for r in range(v.runs):
-                cfg = load_config(v.base or self.base, [*self.overrides, *v.overrides, *(extra_overrides or [])])
+                base, overrides = v.base or self.base, [*self.overrides, *v.overrides]
+                if source is not None:
+                    base, overrides = v.base or source.base or self.base, [*self.overrides, *source.overrides, *v.overrides]
+                cfg = load_config(base, [*overrides, *(extra_overrides or [])])
                 # member i of a run initialises from seed + i: runs of a variant are SEED_STRIDE apart
                 # so no two runs share a member's initial weights
                 cfg.seed += r * SEED_STRIDE
                 cfg.name = f"{v.name}-s{cfg.seed}"
-                out.append((v.name, cfg.validate()))
+                names.setdefault(v.name, []).append(cfg.name)
+                out.append((v.name, cfg))
+        for i, (variant, cfg) in enumerate(out):
+            source = by_name[variant].replay_of
+            if source:  # the source's run names are known now; its schedule is read when the replay starts
+                sources = names[source]
+                cfg.population.evolve = False
+                cfg.replay.source, cfg.replay.member = sources[names[variant].index(cfg.name) % len(sources)], "best"
+        out = [(variant, cfg.validate()) for variant, cfg in out]
         names = [cfg.name for _, cfg in out]
         repeated = sorted({n for n in names if names.count(n) > 1})
         if repeated:
@@ -78,11 +99,13 @@ def load_protocol(path: str | Path) -> Protocol:
     for i, v in enumerate(data["variants"]):
         if not isinstance(v, dict) or "name" not in v:
             raise ConfigError(f"protocol {path}: variants[{i}] must be a mapping with a 'name'")
-        extra = set(v) - {"name", "runs", "overrides", "base"}
+        extra = set(v) - {"name", "runs", "overrides", "base", "replay_of"}
         if extra:
-            raise ConfigError(f"protocol {path}: variants[{i}] has unknown key(s) {sorted(extra)}; valid: name, runs, overrides, base")
+            raise ConfigError(f"protocol {path}: variants[{i}] has unknown key(s) {sorted(extra)}; valid: name, runs, "
+                              "overrides, base, replay_of")
         runs = v.get("runs", 1)
         if not isinstance(runs, int) or runs < 1:
             raise ConfigError(f"protocol {path}: variants[{i}].runs must be an integer >= 1, got {runs!r}")
-        variants.append(Variant(str(v["name"]), runs, list(v.get("overrides", [])), recipe(v["base"]) if "base" in v else None))
+        variants.append(Variant(str(v["name"]), runs, list(v.get("overrides", [])), recipe(v["base"]) if "base" in v else None,
+                                str(v["replay_of"]) if v.get("replay_of") else None))
     return Protocol(base, list(data.get("overrides", [])), variants)

@@ -37,6 +37,7 @@ from pbrl_torchrl.recipes.lifecycle import (
     rerun_command,
     write_world,
 )
+from pbrl_torchrl.recipes.replay import ScheduleReplayHook, resolve_replay
 from pbrl_torchrl.recipes.rng import set_rng_state
 from pbrl_torchrl.recipes.run import TrainingRun
 from pbrl_torchrl.recipes.run_dir import check_writable_root
@@ -51,6 +52,8 @@ def run_loop(run: TrainingRun) -> RunSummary:
     cfg, algo, pbt, timings = run.cfg, run.algo, run.pbt, run.timings
     remaining = run.total_iterations - pbt.iteration
     frames_per_batch = run.num_members * run.frames_per_member
+    for hook in run.hooks:  # before the first batch (at_start is optional)
+        getattr(hook, "at_start", lambda run: None)(run)
     collector = Collector(
         run.env, algo.policy(), frames_per_batch=frames_per_batch, total_frames=frames_per_batch * max(remaining, 1),
         auto_register_policy_transforms=False,
@@ -136,7 +139,10 @@ def _build_run(cfg: RunConfig, group: PopulationGroup) -> TrainingRun:
     """The run's objects, with the built-in loop hook (the rollout view, the main rank's)."""
     prepare_process(cfg, rank_seed(cfg, group))
     hooks = [RolloutViewHook(cfg.train.view_every, cfg.train.view_steps)] if cfg.train.rollout_view and group.is_main else []
-    return TrainingRun(cfg, group, hooks)
+    run = TrainingRun(cfg, group, hooks)
+    if cfg.replay.schedule:  # pbrl replay: every rank's members follow the schedule (recipes/replay.py)
+        run.hooks.insert(0, ScheduleReplayHook(cfg.replay.schedule, run.algo.space))
+    return run
 
 
 def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunSummary:
@@ -146,7 +152,7 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunS
     the population is built; ``on_start(run_dir)`` is called then (the CLI says where the run goes).
     Launched by torchrun with several ranks, each trains its slice (recipes/distributed.py); a
     restarted torchrun attempt (``--max-restarts``) resumes the run its first attempt started."""
-    cfg = cfg.validate().resolved()  # the run's one check across sections; a config built in code may hold a fractional n_start
+    cfg = resolve_replay(cfg.validate().resolved())  # the run's one check across sections; a config built in code may hold a fractional n_start
     group = init_group(cfg)
     marker = elastic_marker(cfg.train.run_dir) if run_dir is None else None
     if marker is not None and restart_count() > 0 and marker.is_file():
