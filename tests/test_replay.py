@@ -76,8 +76,8 @@ def test_replay_refuses_bad_input(source_run):
         from pbrl_torchrl.cli import _replay
 
         _replay(Namespace(run=str(source_run), member="best", seeds=0, overrides=[]))
-    with pytest.raises(ConfigError, match="evolve"):
-        load_config("configs/ppo/pendulum.yaml", [f"replay.source={source_run}"]).validate()
+    with pytest.raises(ConfigError, match="replay.run needs population.evolve=false"):
+        load_config("configs/ppo/pendulum.yaml", [f"replay.run={source_run}"]).validate()
     with pytest.raises(ConfigError, match="no config.yaml"):
         replay_config(source_run.parent, "best", 2)
 
@@ -89,7 +89,7 @@ def test_the_comparison_protocols_expand_and_their_replay_follows_pbrl_p8(task):
     runs = dict(load_protocol(f"configs/protocols/comparison_{task}.yaml").configs())
     assert set(runs) >= {"pbrl_p8", "pbrl_p8_evalfit", "pbrl_p8_pb2", "pbrl_p8_replay"}
     replay, source = runs["pbrl_p8_replay"], runs["pbrl_p8"]
-    assert replay.replay.source == source.name and not replay.population.evolve and replay.population.size == 8
+    assert replay.replay.run == source.name and not replay.population.evolve and replay.population.size == 8
     assert replay.train.total_env_steps == source.train.total_env_steps and replay.env == source.env
     assert runs["pbrl_p8_pb2"].population.mutation == "pb2" and runs["pbrl_p8_pb2"].population.fitness.source == "evaluation"
 

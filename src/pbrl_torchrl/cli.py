@@ -91,7 +91,7 @@ def _replay(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seeds must be >= 1 (fresh agents trained on the schedule), got {args.seeds}")
     cfg = replay_config(args.run, args.member, args.seeds, ["dist.nproc=1", *args.overrides])
     if cfg.dist.nproc > 1:
-        raise ConfigError("pbrl replay trains on one process; over ranks use `pbrl train RECIPE replay.source=RUN "
+        raise ConfigError("pbrl replay trains on one process; over ranks use `pbrl train RECIPE replay.run=RUN "
                           "population.evolve=false dist.nproc=R`")
     segments = cfg.replay.schedule
     _say(f"pbrl replay: member {cfg.replay.member} of {args.run}: {len(segments)} schedule segment(s), "

@@ -1,4 +1,4 @@
-"""The ready window (population.ready_after) and the child window (population.fitness.child_window)."""
+"""The ready window (population.ready_after_episodes, population.ready_after_env_steps) and the child window (population.fitness.child_window)."""
 
 import torch
 from tensordict import TensorDict

@@ -97,7 +97,7 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
             dump_config(cfg, path)
         pop = cfg.population
         runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
-                                pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source, after=cfg.replay.source or None))
+                                pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source, after=cfg.replay.run or None))
     return runs
 
 

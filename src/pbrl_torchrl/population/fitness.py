@@ -30,7 +30,7 @@ A replaced member (a child) starts, by ``child_window`` (``population.fitness.ch
 - ``empty``: with an empty window and its parent's fitness as the fallback value, so its fitness
   is its parent's until its first own episode, then the mean of its own episodes only.
 
-The ready window (``population.ready_after``, DexPBT's and Ray Tune's protection of fresh
+The ready window (``population.ready_after_episodes`` / ``ready_after_env_steps``, DexPBT's and Ray Tune's protection of fresh
 members): a child is *not ready* until it has finished ``ready_episodes`` episodes and trained
 ``ready_env_steps`` env steps under its new hyperparameters; :meth:`FitnessTracker.ready` says who
 is, and the exploit plan neither replaces nor copies a member that is not (population/selection.py).

@@ -179,9 +179,11 @@ class PopulationTrainer(TrainerHookBase):
             return plan
         population_hp = self._population_hyperparameters()
         old = population_hp[plan.children].clone()
-        self.mutation.observe(self.env_steps, population_hp, fitness, plan, self.space)  # pb2's history
+        # a scheme with a memory (pb2) sees every evolution; a plugin's duck-typed scheme may lack these
+        if hasattr(self.mutation, "observe"):
+            self.mutation.observe(self.env_steps, population_hp, fitness, plan, self.space)
         new = self.mutation(population_hp[plan.parents].clone(), self.space, self.generator)
-        for note in self.mutation.pop_notes():
+        for note in self.mutation.pop_notes() if hasattr(self.mutation, "pop_notes") else []:
             if self.on_event is not None:
                 self.on_event(self.iteration, self.env_steps, note)
         self._exploit(plan, new)
@@ -256,7 +258,7 @@ class PopulationTrainer(TrainerHookBase):
             "generator": self.generator.get_state(),
             "fitness": self.fitness.state_dict(),
             "lineage": self.lineage.state_dict(),
-            **({"mutation": mutation} if (mutation := self.mutation.state_dict()) else {}),
+            **({"mutation": mutation} if (mutation := getattr(self.mutation, "state_dict", dict)()) else {}),
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:

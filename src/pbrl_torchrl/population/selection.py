@@ -8,7 +8,7 @@ Non-finite fitness (NaN: no episode ever finished; -inf: a failed member) ranks 
 member is never a parent: a pair whose parent has no finite fitness is dropped from the plan (an
 evolution before any episode ended copies nothing).
 
-A ready mask (``population.ready_after``, population/fitness.py) takes members that are not ready
+A ready mask (``population.ready_after_episodes`` / ``ready_after_env_steps``, population/fitness.py) takes members that are not ready
 out of both groups: the top and bottom groups are the best and worst ``k`` *ready* members
 (``k`` shrinks to half the ready members if fewer are ready). With every member ready the draws
 and the plan are exactly those without a mask.

@@ -129,19 +129,6 @@ class FitnessConfig(_Section):
 
 
 @dataclass
-class ReadyConfig(_Section):
-    # a replaced member is neither replaced again nor copied until it has finished `episodes`
-    # episodes and trained `env_steps` per-member env steps under its new hyperparameters (0, 0: off)
-    episodes: int = 0
-    env_steps: int = 0
-
-    def check(self) -> None:
-        super().check()
-        non_negative("episodes", self.episodes)
-        non_negative("env_steps", self.env_steps)
-
-
-@dataclass
 class PopulationConfig(_Section):
     size: int = 4
     evolve: bool = True
@@ -149,7 +136,10 @@ class PopulationConfig(_Section):
     n_start: float = 10_000_000  # paper: 1e7; Franka nut pick 2e5
     n_evo: float = 2_000_000  # paper: 2e6; Franka nut pick 1e5
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
-    ready_after: ReadyConfig = field(default_factory=ReadyConfig)
+    # the ready window: a replaced member is neither replaced again nor copied until it has finished
+    # this many episodes and trained this many per-member env steps under its new hyperparameters (0: off)
+    ready_after_episodes: int = 0
+    ready_after_env_steps: int = 0
     quantile: float = 0.25
     mutation: str = "perturb"  # a registered mutation scheme: perturb, resample, dexpbt, pb2 or your own
     clamp: bool = True
@@ -176,7 +166,8 @@ class PopulationConfig(_Section):
                 raise ValueError(f"{key} must be a whole number of env steps or a fraction in (0, 1) "
                                  f"of train.total_env_steps, got {value!r}")
         _nested("fitness", self.fitness.check)
-        _nested("ready_after", self.ready_after.check)
+        non_negative("ready_after_episodes", self.ready_after_episodes)
+        non_negative("ready_after_env_steps", self.ready_after_env_steps)
         if not 0 < self.quantile <= 0.5:
             raise ValueError(f"quantile must be in (0, 0.5], got {self.quantile}")
         if not 0 < self.perturb_low < self.perturb_high:
@@ -279,7 +270,7 @@ class DistConfig(_Section):
 class ReplayConfig(_Section):
     # train fresh agents on a PBT member's hyperparameter schedule (pbrl replay; docs/pbt.md): every
     # member of this run takes the schedule's values at each env step, evolution off
-    source: str = ""  # the PBT run folder whose lineage gives the schedule ("" : no replay)
+    run: str = ""  # the PBT run folder whose lineage gives the schedule ("": no replay)
     member: str = "best"  # that run's member: best (its final evaluation, else its summary) or an index
     # the schedule itself, filled from the source's lineage when the run starts (and saved with it):
     # [{from_env_steps, member, hyperparameters: {key: value}}], oldest first, the first from 0
@@ -291,19 +282,24 @@ class ReplayConfig(_Section):
             raise ValueError(f"member must be 'best' or a member index, got {self.member!r}")
         previous = -1
         for i, segment in enumerate(self.schedule):
+            problem = None
             if not isinstance(segment, dict) or not isinstance(segment.get("hyperparameters"), dict):
-                raise ValueError(f"schedule[{i}] must be a mapping with from_env_steps and hyperparameters, got {segment!r}")
-            start = segment.get("from_env_steps")
-            if not isinstance(start, int) or start < 0 or start < previous or (i == 0 and start != 0):
-                raise ValueError(f"schedule[{i}].from_env_steps must be whole env steps, 0 first and never decreasing; got {start!r}")
-            previous = start
-            for key, value in segment["hyperparameters"].items():
-                if not isinstance(key, str) or isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise ValueError(f"schedule[{i}].hyperparameters.{key} must be a number, got {value!r}")
+                problem = "is not a mapping with from_env_steps and hyperparameters"
+            else:
+                start = segment.get("from_env_steps")
+                if not isinstance(start, int) or isinstance(start, bool) or start < max(previous, 0) or (i == 0 and start != 0):
+                    problem = "from_env_steps must be whole env steps, 0 first and never decreasing"
+                elif not all(isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
+                             for k, v in segment["hyperparameters"].items()):
+                    problem = "hyperparameters must map names to numbers"
+                previous = start if isinstance(start, int) else previous
+            if problem:
+                raise ValueError(f"schedule must be a list of {{from_env_steps, member, hyperparameters}} segments (pbrl replay "
+                                 f"fills it); segment {i} {problem}; got {self.schedule!r}")
 
     @property
     def enabled(self) -> bool:
-        return bool(self.source or self.schedule)
+        return bool(self.run or self.schedule)
 
 
 @dataclass
@@ -361,8 +357,9 @@ class RunConfig:
         for key in ("env", "population", "train", "dist", "replay"):
             _section_error(key, getattr(self, key))
         if self.replay.enabled and self.population.evolve:
-            raise ConfigError("replay: a replay follows its schedule with evolution off; set population.evolve=false "
-                              f"(replay.source={self.replay.source!r})")
+            raise ConfigError("replay.run needs population.evolve=false (a replay follows its schedule with evolution "
+                              f"off), got {self.replay.run!r}" if self.replay.run else "replay.schedule needs "
+                              f"population.evolve=false (a replay follows it with evolution off), got {self.replay.schedule!r}")
         self._validate_algorithm()
         if self.dist.nproc > self.population.size:
             raise ConfigError(f"dist.nproc ({self.dist.nproc}) must be <= population.size ({self.population.size}): "

@@ -69,7 +69,7 @@ class Protocol:
             if source:  # the source's run names are known now; its schedule is read when the replay starts
                 sources = names[source]
                 cfg.population.evolve = False
-                cfg.replay.source, cfg.replay.member = sources[names[variant].index(cfg.name) % len(sources)], "best"
+                cfg.replay.run, cfg.replay.member = sources[names[variant].index(cfg.name) % len(sources)], "best"
         out = [(variant, cfg.validate()) for variant, cfg in out]
         names = [cfg.name for _, cfg in out]
         repeated = sorted({n for n in names if names.count(n) > 1})

@@ -25,7 +25,7 @@ from pbrl_torchrl.recipes.config import RunConfig
 def read_lineage(run_dir: str | Path) -> list[dict]:
     path = Path(run_dir) / "lineage.jsonl"
     if not path.is_file():
-        raise ConfigError(f"replay.source {str(run_dir)!r}: no lineage.jsonl there (is it a finished PBT run folder?)")
+        raise ConfigError(f"replay.run {str(run_dir)!r}: no lineage.jsonl there (is it a finished PBT run folder?)")
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
@@ -40,7 +40,7 @@ def best_member(run_dir: str | Path) -> int:
         return max(range(len(returns)), key=lambda i: ((rates[i] if rates is not None else 0.0), returns[i]))
     summary = run_dir / "summary.json"
     if not summary.is_file():
-        raise ConfigError(f"replay.source {str(run_dir)!r}: neither evaluation.json nor summary.json there: the run has not finished")
+        raise ConfigError(f"replay.run {str(run_dir)!r}: neither evaluation.json nor summary.json there: the run has not finished")
     return int(json.loads(summary.read_text())["best_member"])
 
 
@@ -71,18 +71,18 @@ def member_schedule(run_dir: str | Path, member: str | int) -> tuple[int, dict]:
 
 
 def resolve_replay(cfg: RunConfig) -> RunConfig:
-    """``cfg`` with ``replay.schedule`` read from ``replay.source`` if it is not filled yet (a
+    """``cfg`` with ``replay.schedule`` read from ``replay.run`` if it is not filled yet (a
     relative source is looked up under ``train.run_dir`` first, then the working directory)."""
     replay = cfg.replay
-    if not replay.source or replay.schedule:
+    if not replay.run or replay.schedule:
         return cfg
-    source = Path(replay.source)
+    source = Path(replay.run)
     if not source.is_absolute() and (Path(cfg.train.run_dir) / source).is_dir():
         source = Path(cfg.train.run_dir) / source
     if not source.is_dir():
-        raise ConfigError(f"replay.source {replay.source!r} is not a run folder")
+        raise ConfigError(f"replay.run {replay.run!r} is not a run folder")
     index, history = member_schedule(source, replay.member)
-    filled = dataclasses.replace(replay, source=str(source), member=str(index), schedule=history["schedule"])
+    filled = dataclasses.replace(replay, run=str(source), member=str(index), schedule=history["schedule"])
     return dataclasses.replace(cfg, replay=filled)
 
 
@@ -99,7 +99,7 @@ def replay_config(run_dir: str | Path, member: str, seeds: int, overrides: list[
     cfg = load_run_config(run_dir / "config.yaml", [
         f"population.size={seeds}", "population.evolve=false", f"name={base.name}_replay_m{index}",
         f"train.run_dir={run_dir.parent}", *(overrides or [])])
-    cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, source=str(run_dir), member=str(index),
+    cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, run=str(run_dir), member=str(index),
                                                               schedule=history["schedule"]))
     return cfg.validate()
 

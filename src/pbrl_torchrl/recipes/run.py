@@ -86,7 +86,7 @@ class TrainingRun:
             seed=cfg.seed, enabled=cfg.population.evolve, on_event=self.event,
             fitness_window=fitness_cfg.window, fitness_size=fitness_cfg.last, evaluator=self._evaluate_fitness
             if self.fitness_evaluation is not None else None, child_window=fitness_cfg.child_window,
-            ready_episodes=cfg.population.ready_after.episodes, ready_env_steps=cfg.population.ready_after.env_steps,
+            ready_episodes=cfg.population.ready_after_episodes, ready_env_steps=cfg.population.ready_after_env_steps,
             group=self.group,
         )
         self.frames_per_member = k * cfg.horizon
