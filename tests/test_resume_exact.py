@@ -23,11 +23,16 @@ def final_state(run_dir: Path):
     return CheckpointManager(run_dir / "checkpoints").load_latest()[1]
 
 
-@pytest.mark.parametrize("source", ["training", "evaluation"])
-def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, source):
+PB2 = ["population.mutation=pb2", "population.ready_after_episodes=1", "population.fitness.child_window=empty"]
+
+
+@pytest.mark.parametrize("source,scheme", [("training", []), ("evaluation", []), ("evaluation", PB2)],
+                         ids=["training", "evaluation", "evaluation-pb2-ready-window"])
+def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, source, scheme):
     """With fitness from deterministic evaluations too: the evaluations' seeds and the last
-    evaluated returns continue across the resume."""
-    extra = [f"population.fitness.source={source}", "population.fitness.episodes=2"]
+    evaluated returns continue across the resume. With PB2 (and a ready window, children's
+    windows empty): its GP history continues across the resume too."""
+    extra = [f"population.fitness.source={source}", "population.fitness.episodes=2", *scheme]
     full = train(load_config(None, OVERRIDES + extra + ["train.total_env_steps=640", f"train.run_dir={tmp_path}", "name=full"]))
     part = train(load_config(None, OVERRIDES + extra + ["train.total_env_steps=256", f"train.run_dir={tmp_path}", "name=part"]))
     assert part.iterations == 4
@@ -66,6 +71,9 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, source):
         assert evaluated.isnan().all()
     assert torch.isfinite(a["pbt"]["fitness"]["last_fitness"]).all()  # episodes of 24 steps finished
     assert json.dumps(a["pbt"]["lineage"]) == json.dumps(b["pbt"]["lineage"])  # NaN-safe comparison
+    if scheme:  # the GP decided after the resume, from the history the checkpoint carried
+        assert len(b["pbt"]["mutation"]["rows"]) >= 8 and b["pbt"]["mutation"]["rows"] == a["pbt"]["mutation"]["rows"]
+        assert torch.equal(a["pbt"]["fitness"]["episodes_since"], b["pbt"]["fitness"]["episodes_since"])
     assert torch.equal(a["env"]["physics"]["qpos"], b["env"]["physics"]["qpos"])
     # the task's named reward terms are logged per member next to the losses
     metrics = set(read_member_scalars(full.run_dir / "run.rrd").metric)
