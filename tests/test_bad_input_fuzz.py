@@ -73,6 +73,9 @@ BAD_STRINGS = {
                       ("[a]", value_said("train.run_dir", "[a]"))],
     "plugins": [("[no_such_plugin_module]", said("error: plugins: importing 'no_such_plugin_module' failed")),
                 ("5", value_said("plugins", "5")), ("[0]", value_said("plugins", "[0]"))],
+    # a list of mappings: an element that is not one is named by its index
+    "replay.schedule": [("5", value_said("replay.schedule", "5")), ("[a]", said("error: replay.schedule[0] must be a mapping, got 'a'", end=True)),
+                        ("[{from_env_steps: 5, hyperparameters: {}}]", said("error: replay.schedule must be a list of", "segment 0 from_env_steps"))],
     # not a key to set: the message names the key and says what to write instead (no value to show)
     "plugin_sections": [(v, said("error: plugin_sections is filled from the registered algorithms' sections", end=False))
                         for v in ["5", "text"]],
@@ -89,8 +92,9 @@ def bad_values(key, tp):
         return BAD_STRINGS[key]
     if origin is Literal:
         values = BAD_BY_TYPE["literal"]
-    elif origin is list:
-        values = BAD_BY_TYPE["list"]
+    elif origin is list:  # a bad element may be named by its index instead: "ppo.hidden[0] must be an integer, got 'a'"
+        return [(v, value_said(key, v) if v != "[a]" else f"(?:{value_said(key, v)})|(?:{said(f'error: {key}[0] ', repr('a'), end=True)})")
+                for v in BAD_BY_TYPE["list"]]
     elif origin is dict or tp is dict:
         values = BAD_BY_TYPE["dict"]
     else:

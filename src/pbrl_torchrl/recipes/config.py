@@ -274,7 +274,7 @@ class ReplayConfig(_Section):
     member: str = "best"  # that run's member: best (its final evaluation, else its summary) or an index
     # the schedule itself, filled from the source's lineage when the run starts (and saved with it):
     # [{from_env_steps, member, hyperparameters: {key: value}}], oldest first, the first from 0
-    schedule: list = field(default_factory=list)
+    schedule: list[dict] = field(default_factory=list)
 
     def check(self) -> None:
         super().check()
