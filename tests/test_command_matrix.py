@@ -154,8 +154,24 @@ def campaign_and_report(cell: Cell, tmp: Path, capsys) -> None:
     assert (out / "report.md").is_file() and "pbrl" in (out / "report.md").read_text()
 
 
+def replay(cell: Cell, tmp: Path, capsys) -> None:
+    from pbrl_torchrl.recipes.config import load_config
+    from pbrl_torchrl.recipes.replay import member_schedule
+
+    source = tmp / "source"
+    shutil.copytree(cell.run, source)  # the replay goes beside its source: not into the cell's shared folder
+    capsys.readouterr()
+    assert main(["replay", str(source), "--member", "best", "--seeds", "2", "train.total_env_steps=40"]) == 0
+    index, history = member_schedule(source, "best")
+    (replayed,) = tmp.glob(f"*_replay_m{index}")
+    saved = load_config(replayed / "config.yaml")
+    assert saved.replay.schedule == history["schedule"] and not saved.population.evolve
+    assert json.loads((replayed / "summary.json").read_text())["evolutions"] == 0
+
+
 COMMANDS = {"train --resume": resume, "plot": plot, "export --member best": export_best, "export --member K": export_member,
-            "evaluate": evaluate, "config": config, "read_member_scalars": readback, "campaign + report": campaign_and_report}
+            "evaluate": evaluate, "config": config, "read_member_scalars": readback, "campaign + report": campaign_and_report,
+            "replay --member best": replay}
 
 
 @pytest.mark.parametrize("command", COMMANDS)
