@@ -60,7 +60,7 @@ def test_second_run_with_same_name_does_not_overwrite(tmp_path):
     "override,message",
     [
         ("ppo.epoch=3", "did you mean 'ppo.epochs'"),
-        ("population.mutation=gaussian", "population.mutation must be one of 'dexpbt', 'perturb', 'resample'"),
+        ("population.mutation=gaussian", "population.mutation must be one of 'dexpbt', 'pb2', 'perturb', 'resample'"),
         ("population.size=0", "population.size must be > 0"),
         ("env.name=gym:NoSuchEnv-v0", "unknown gymnasium env id 'NoSuchEnv-v0'"),
         ("env.name=humanoid_typo", "unknown env 'humanoid_typo'"),

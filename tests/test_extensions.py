@@ -92,7 +92,7 @@ def test_one_registry_idiom_lists_every_builtin_without_importing_it():
     code = ("import sys; from pbrl_torchrl.registry import TASKS, ALGORITHMS, MUTATIONS, LOGGERS; "
             "print(TASKS.names(), ALGORITHMS.names(), MUTATIONS.names(), LOGGERS.names(), 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
-    assert "['ddpg', 'ppo', 'sac']" in out and "['dexpbt', 'perturb', 'resample']" in out and "['csv', 'rerun']" in out
+    assert "['ddpg', 'ppo', 'sac']" in out and "['dexpbt', 'pb2', 'perturb', 'resample']" in out and "['csv', 'rerun']" in out
     assert out.strip().endswith("False")
 
 
