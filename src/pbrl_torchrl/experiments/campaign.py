@@ -5,6 +5,7 @@
     DIR/configs/<run>.yaml   each run's full config (what a worker trains)
     DIR/runs/<run>/          each run's folder (run.rrd, checkpoints/, evaluation.json, ...)
     DIR/logs/<run>.log       each worker's output
+    DIR/jobs.json            each run's job: the local worker's pid or its SLURM job id (launchers.py)
 
 Each run trains in its own process (``python -m pbrl_torchrl.experiments.campaign CONFIG RUN_DIR``)
 with one torch thread, at most ``workers`` at a time. With ``ranks`` R > 1 each run is one
@@ -13,13 +14,13 @@ docs/distributed.md), so ``workers`` x R processes train at once. Run again afte
 runs (``evaluation.json`` written) are skipped, interrupted ones resume from their newest
 checkpoint, unstarted ones start. After training, a worker evaluates every member of its run
 deterministically (``episodes`` episodes each, the same evaluation seed for every run), which is
-what ``pbrl report`` ranks and compares.
+what ``pbrl report`` ranks and compares. ``launcher="slurm"`` submits each run as a SLURM job
+instead of the local pool (:mod:`.launchers`, docs/cluster.md).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -28,9 +29,12 @@ import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from pbrl_torchrl.recipes.config import ConfigError
+
+if TYPE_CHECKING:
+    from pbrl_torchrl.recipes.launcher_config import LauncherConfig
 
 __all__ = ["CampaignRun", "EVALUATION_SEED", "plan_campaign", "run_campaign", "evaluate_run"]
 
@@ -140,9 +144,22 @@ def run_campaign(
     episodes: int = 16,
     ranks: int | None = None,
     say: Callable[[str], None] = print,
+    launcher: str = "local",
+    resources: "LauncherConfig | None" = None,
+    wait: bool = False,
+    make_executor: Callable | None = None,
+    query: Callable | None = None,
 ) -> list[CampaignRun]:
-    """Trains and evaluates every run not done yet, ``workers`` runs at a time, each on ``ranks``
-    torch.distributed ranks (None: as its config's ``dist.nproc`` says); returns the runs."""
+    """Trains and evaluates every run not done yet, each on ``ranks`` torch.distributed ranks
+    (None: as its config's ``dist.nproc`` says); returns the runs.
+
+    ``launcher="local"``: ``workers`` runs at a time in local processes, until all have ended.
+    ``"slurm"``: one job per run not done and not queued or running (``resources``: the protocol's
+    ``launcher:`` section with flag overrides); returns once submitted, or with ``wait`` once every
+    job has ended. ``make_executor(run)`` / ``query(job_ids)`` replace submitit's SLURM executor and
+    ``squeue`` (the tests use submitit's local executor)."""
+    if launcher not in ("local", "slurm"):
+        raise ConfigError(f"--launcher must be 'local' or 'slurm', got {launcher!r}")
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     if ranks is not None and ranks < 1:
@@ -150,6 +167,11 @@ def run_campaign(
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     out = Path(out)
+    if launcher == "slurm" and resources is None:
+        from pbrl_torchrl.recipes.launcher_config import launcher_config
+        from pbrl_torchrl.recipes.protocol import load_protocol
+
+        resources = launcher_config(load_protocol(protocol_path).launcher)
     runs = plan_campaign(protocol_path, out, overrides, ranks)
     for run in runs:
         run.status = "done" if (run.run_dir(out) / "evaluation.json").is_file() else "pending"
@@ -157,8 +179,28 @@ def run_campaign(
     todo = [r for r in runs if r.status != "done"]
     per_run = {r.ranks for r in todo}
     on_ranks = f", {'/'.join(map(str, sorted(per_run)))} rank(s) each" if per_run - {1} else ""
+    if launcher == "slurm":
+        from pbrl_torchrl.experiments.launchers import slurm_executor, squeue_states, submit_runs, wait_for_jobs
+
+        say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to run as SLURM jobs{on_ranks}")
+        make_executor = make_executor or (lambda run: slurm_executor(out, resources, run.ranks, run.name))
+        query = query or squeue_states
+        submit_runs(out, runs, episodes=episodes, make_executor=make_executor, launcher="slurm", query=query, say=say)
+        if wait:
+            wait_for_jobs(out, runs, query, say=say)
+            _write_index(out, protocol_path, runs)
+        return runs
     say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s){on_ranks}")
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    _run_pool(out, protocol_path, runs, todo, workers, episodes, say)
+    return runs
+
+
+def _run_pool(out: Path, protocol_path: str | Path, runs: list[CampaignRun], todo: list[CampaignRun], workers: int,
+              episodes: int, say: Callable[[str], None]) -> None:
+    """``--launcher local``: ``workers`` worker processes at a time until every run has ended."""
+    from pbrl_torchrl.experiments.launchers import record_job, worker_command, worker_env
+
+    env = worker_env()
     running: dict[str, tuple[subprocess.Popen, CampaignRun, float]] = {}
     previous_handler = _stop_on_sigterm()
     try:
@@ -168,10 +210,10 @@ def run_campaign(
                 if run is None:
                     break
                 log = open(out / "logs" / f"{run.name}.log", "a")
-                cmd = [sys.executable, "-m", "pbrl_torchrl.experiments.campaign", str(out / "configs" / f"{run.name}.yaml"),
-                       str(run.run_dir(out)), str(episodes), str(run.ranks)]
+                cmd = worker_command(out, run.name, episodes, run.ranks)
                 running[run.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), run, time.time())
                 log.close()
+                record_job(out, run.name, "local", str(running[run.name][0].pid))
                 say(f"  started {run.name} ({run.variant}, {run.task}, |P|={run.population}, seed {run.seed})")
             time.sleep(0.5)
             for name, (proc, run, start) in list(running.items()):
@@ -189,7 +231,6 @@ def run_campaign(
             proc.wait()
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
-    return runs
 
 
 def _next_ready(todo: list[CampaignRun], runs: list[CampaignRun], say: Callable[[str], None]) -> CampaignRun | None:
@@ -255,6 +296,7 @@ def _worker(config_path: str, run_dir: str, episodes: int, ranks: int = 1) -> in
 
         cfg = load_config(config_path)
         if (folder / "config.yaml").is_file():
+            print(f"pbrl campaign: resuming {folder} from its newest checkpoint on {ranks} ranks", flush=True)
             args = ["--resume", str(folder), f"dist.nproc={ranks}"]
         else:
             if folder.exists():
@@ -266,7 +308,8 @@ def _worker(config_path: str, run_dir: str, episodes: int, ranks: int = 1) -> in
         return 0
     if (folder / "config.yaml").is_file():
         try:
-            print(resume(folder).describe(), flush=True)
+            print(resume(folder, on_start=lambda d: print(f"pbrl campaign: resuming {d} from its newest checkpoint",
+                                                          flush=True)).describe(), flush=True)
         except RunAlreadyComplete as done:
             print(done, flush=True)
     else:

@@ -15,6 +15,8 @@ A variant may name its own ``base`` recipe (another task or algorithm in the sam
 <variant>`` replays the best member's hyperparameter schedule of that variant's run (its run r
 replays run r mod S of the source) on fresh agents with evolution off (recipes/replay.py): the
 source variant's recipe and overrides, then its own; ``pbrl campaign`` starts it once the source run is done.
+An optional ``launcher:`` mapping holds the SLURM resources of each run (``recipes/launcher_config.py``,
+docs/cluster.md).
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class Protocol:
     base: str
     overrides: list[str]
     variants: list[Variant]
+    launcher: dict = field(default_factory=dict)  # checked by recipes/launcher_config.py
 
     def configs(self, extra_overrides: list[str] | None = None) -> list[tuple[str, RunConfig]]:
         """(variant name, config) for every run, validated up front so a typo fails before run 1."""
@@ -81,9 +84,9 @@ class Protocol:
 def load_protocol(path: str | Path) -> Protocol:
     path = Path(path)
     data = read_yaml_mapping(path, "protocol file")
-    unknown = set(data) - {"base", "overrides", "variants"}
+    unknown = set(data) - {"base", "overrides", "variants", "launcher"}
     if unknown:
-        raise ConfigError(f"protocol {path}: unknown key(s) {sorted(unknown)}; valid: base, overrides, variants")
+        raise ConfigError(f"protocol {path}: unknown key(s) {sorted(unknown)}; valid: base, overrides, variants, launcher")
     if "base" not in data or not data.get("variants"):
         raise ConfigError(f"protocol {path}: needs 'base' (a recipe path) and a non-empty 'variants' list")
     def recipe(value: str) -> str:
@@ -108,4 +111,8 @@ def load_protocol(path: str | Path) -> Protocol:
             raise ConfigError(f"protocol {path}: variants[{i}].runs must be an integer >= 1, got {runs!r}")
         variants.append(Variant(str(v["name"]), runs, list(v.get("overrides", [])), recipe(v["base"]) if "base" in v else None,
                                 str(v["replay_of"]) if v.get("replay_of") else None))
-    return Protocol(base, list(data.get("overrides", [])), variants)
+    from pbrl_torchrl.recipes.launcher_config import launcher_config
+
+    launcher = data.get("launcher") or {}
+    launcher_config(launcher, where=f"protocol {path}")  # a bad resource fails when the protocol is read
+    return Protocol(base, list(data.get("overrides", [])), variants, dict(launcher))
