@@ -169,19 +169,46 @@ def _protocol(args: argparse.Namespace) -> int:
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from pbrl_torchrl.experiments.campaign import run_campaign
+    if args.protocol == "status" and not Path("status").is_file():  # `pbrl campaign status DIR`
+        return _campaign_status(args)
     from pbrl_torchrl.recipes.catalog import resolve_config_path
+    from pbrl_torchrl.recipes.launcher_config import launcher_config
+    from pbrl_torchrl.recipes.protocol import load_protocol
 
     protocol = resolve_config_path(args.protocol)
     out = Path(args.out) if args.out else Path("campaigns") / Path(protocol).stem
+    flags = {"partition": args.partition, "account": args.account, "qos": args.qos, "cpus_per_rank": args.cpus_per_rank,
+             "gpus_per_rank": args.gpus_per_rank, "mem_gb": args.mem_gb, "time_min": args.time_min,
+             "extra_sbatch": args.sbatch or None}
+    resources = launcher_config(load_protocol(protocol).launcher, flags, where=f"protocol {protocol}")
+    if args.dry_run:
+        from pbrl_torchrl.experiments.plan import campaign_plan, format_plan
+
+        _say(format_plan(campaign_plan(protocol, args.overrides, args.ranks, resources), out, args.launcher, resources))
+        return 0
+    from pbrl_torchrl.experiments.campaign import run_campaign
+
     runs = run_campaign(protocol, out, workers=args.workers, overrides=args.overrides, episodes=args.episodes,
-                        ranks=args.ranks, say=_say)
+                        ranks=args.ranks, say=_say, launcher=args.launcher, resources=resources, wait=args.wait)
     failed = [r.name for r in runs if r.status == "failed"]
     if failed:
         print(f"pbrl campaign: {len(failed)} run(s) failed: {', '.join(failed)}; run the same command again to retry them", file=sys.stderr)
         return 1
+    if args.launcher == "slurm" and not args.wait:
+        _say(f"pbrl campaign: submitted; follow with `pbrl campaign status {out}`, then `pbrl report {out}`")
+        return 0
     _say(f"pbrl campaign: all {len(runs)} runs done; next: pbrl report {out}")
     return 0
+
+
+def _campaign_status(args: argparse.Namespace) -> int:
+    from pbrl_torchrl.experiments.status import campaign_status, format_status
+
+    if len(args.overrides) != 1:
+        raise SystemExit("pbrl campaign status: name one campaign folder, e.g. `pbrl campaign status campaigns/x`")
+    statuses = campaign_status(Path(args.overrides[0]))
+    _say(format_status(statuses))
+    return 1 if any(s.state == "failed" for s in statuses) else 0
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -312,14 +339,31 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None)
     _trust_flag(r)
     r.set_defaults(func=_protocol)
-    cp = sub.add_parser("campaign", help="train every variant x seed of a protocol, several runs at once, resumable; then `pbrl report`")
-    cp.add_argument("protocol", help="protocol YAML, or a shipped one (`pbrl recipes`: protocols/...)")
+    cp = sub.add_parser("campaign", help="train every variant x seed of a protocol, several runs at once or as SLURM jobs, "
+                                         "resumable; `pbrl campaign status DIR`; then `pbrl report`")
+    cp.add_argument("protocol", help="protocol YAML, or a shipped one (`pbrl recipes`: protocols/...); "
+                                     "or `status DIR`: each run's state, job id and last log line")
     cp.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
     cp.add_argument("--out", default=None, help="campaign folder (default: campaigns/<protocol name>)")
     cp.add_argument("--workers", type=int, default=1, help="runs trained at once, one process and one torch thread each (default 1)")
     cp.add_argument("--episodes", type=int, default=16, help="deterministic evaluation episodes per member after training (default 16)")
     cp.add_argument("--ranks", type=int, default=None,
                     help="torch.distributed ranks per run (dist.nproc; default: each config's, 1): --workers x --ranks processes at once")
+    cp.add_argument("--launcher", choices=["local", "slurm"], default="local",
+                    help="local: a pool of --workers processes here (default); slurm: one job per run (docs/cluster.md)")
+    cp.add_argument("--dry-run", action="store_true",
+                    help="print the plan (runs, resources, memory and GPU-hour estimates) and create nothing")
+    cp.add_argument("--wait", action="store_true", help="with --launcher slurm: return once every job has ended")
+    sl = cp.add_argument_group("SLURM resources (override the protocol's launcher: section)")
+    sl.add_argument("--partition", default=None)
+    sl.add_argument("--account", default=None)
+    sl.add_argument("--qos", default=None)
+    sl.add_argument("--cpus-per-rank", type=int, default=None)
+    sl.add_argument("--gpus-per-rank", type=int, default=None)
+    sl.add_argument("--mem-gb", type=float, default=None, help="memory per job")
+    sl.add_argument("--time-min", type=int, default=None, help="time limit per job; a run needing longer is requeued")
+    sl.add_argument("--sbatch", action="append", default=None, metavar="OPTION",
+                    help="an extra sbatch option, e.g. --sbatch=--constraint=a100 (repeatable)")
     _trust_flag(cp)
     cp.set_defaults(func=_campaign)
     rl = sub.add_parser("replay", help="train fresh agents (evolution off) on one PBT member's hyperparameter schedule, "

@@ -23,7 +23,8 @@ def recipes_root() -> Path:
 def recipe_names(kind: str | None = None) -> list[str]:
     """Every shipped recipe (``algorithm/task``), sorted; ``kind="protocols"`` lists the protocols."""
     root = recipes_root()
-    names = sorted(str(p.relative_to(root).with_suffix("")) for p in root.glob("*/*.yaml"))
+    files = [*root.glob("*/*.yaml"), *root.glob("protocols/*/*.yaml")]  # protocols/paper/: the paper's 12 cells
+    names = sorted(str(p.relative_to(root).with_suffix("")) for p in files)
     if kind is None:
         return [n for n in names if not n.startswith("protocols/")]
     return [n for n in names if n.startswith(f"{kind}/")]
