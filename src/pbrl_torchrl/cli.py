@@ -214,7 +214,8 @@ def _campaign_status(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from pbrl_torchrl.experiments.report import write_report
 
-    path = write_report(Path(args.campaign), reps=args.reps, seed=args.seed)
+    campaigns = [Path(c) for c in args.campaign]
+    path = write_report(campaigns, reps=args.reps, seed=args.seed, dest=Path(args.out) if args.out else None)
     _say(f"pbrl report: wrote {path} (and its PNGs and report.rrd beside it)")
     return 0
 
@@ -370,8 +371,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "read from its run's lineage.jsonl (Ray Tune's PopulationBasedTrainingReplay)")
     _replay_arguments(rl)
     rl.set_defaults(func=_replay)
-    rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable) and lineage plots of a campaign")
-    rp.add_argument("campaign", help="campaign folder (holds campaign.json)")
+    rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable), the paper's table "
+                                       "and lineage plots of one or several campaigns")
+    rp.add_argument("campaign", nargs="+", help="campaign folder(s) (each holds campaign.json); several: one report over all")
+    rp.add_argument("--out", default=None, help="where report.md goes (default: the campaign folder; needed for several)")
     rp.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
     rp.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
     rp.set_defaults(func=_report)

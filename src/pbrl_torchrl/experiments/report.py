@@ -41,7 +41,7 @@ from pbrl_torchrl.curves import aligned_member_curves, bootstrap_ci, member_seri
 from pbrl_torchrl.logging.readback import evolution_steps, load_runs
 from pbrl_torchrl.plotting import PAPER_STYLE
 
-__all__ = ["write_report", "load_campaign", "VariantData"]
+__all__ = ["write_report", "load_campaign", "load_campaigns", "VariantData"]
 
 _COLORS = matplotlib.colormaps["tab10"].colors
 
@@ -72,6 +72,7 @@ class VariantData:
     mutation: str
     fitness: str = "training"  # population.fitness.source of its runs
     runs: list[RunRecord] = field(default_factory=list)
+    init: str = "default"  # "sample": its members start from prior draws (random search when it does not evolve)
 
     @property
     def scores(self) -> np.ndarray:
@@ -104,6 +105,16 @@ def _fitness_source(folder: Path, info: dict) -> str:
     return info.get("fitness", "training")
 
 
+def _init(folder: Path, evolve: bool) -> str:
+    """``sample`` when the run's members start from prior draws (population.init), else ``default``."""
+    import yaml
+
+    config = folder / "config.yaml"
+    data = (yaml.safe_load(config.read_text()) or {}) if config.is_file() else {}
+    init = str((data.get("population") or {}).get("init", "auto"))
+    return "sample" if init == "sample" or (init == "auto" and evolve) else "default"
+
+
 def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
     """The index, the variants with their finished runs (task order kept), and notes on runs left out."""
     from pbrl_torchrl.experiments.campaign import read_index
@@ -120,6 +131,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
         if not (folder / "evaluation.json").is_file():
             notes.append(f"{info['name']}: not finished (status {info.get('status')}), left out")
             continue
+        v.init = _init(folder, info["evolve"])
         runs, skipped = load_runs(segment_paths(folder / "run.rrd"))
         notes += [f"{info['name']}: unreadable segment {p} ({why})" for p, why in skipped]
         lineage_path = folder / "lineage.jsonl"
@@ -131,6 +143,23 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
     if not done:
         raise ReportError(f"no finished run in {out}: run `pbrl campaign` to the end first (finished runs hold evaluation.json)")
     return index, done, notes
+
+
+def load_campaigns(outs: list[Path]) -> tuple[list[dict], list[VariantData], list[str]]:
+    """Several campaign folders as one (e.g. a campaign and its follow-ups): a variant name that two
+    folders share is suffixed with its folder's name (``pbrl_p8@followup``), never pooled, since
+    the two may differ in budget or settings."""
+    indexes, variants, notes = [], [], []
+    for out in outs:
+        index, found, left = load_campaign(out)
+        indexes.append(index)
+        notes += [f"{out.name}: {n}" for n in left] if len(outs) > 1 else left
+        taken = {(v.task, v.name) for v in variants}
+        for v in found:
+            if (v.task, v.name) in taken:
+                v.name = f"{v.name}@{out.name}"
+            variants.append(v)
+    return indexes, variants, notes
 
 
 def _baselines(group: list[VariantData]) -> dict[str, list[VariantData]]:
@@ -277,12 +306,18 @@ def scheme_comparisons(group: list[VariantData]) -> dict[tuple[int, str], dict[s
     return out
 
 
-def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
-    """Writes ``out/report.md`` (plus PNGs and ``report.rrd``); returns its path."""
-    out = Path(out)
-    index, variants, notes = load_campaign(out)
-    lines = [f"# Campaign report: {out.name}", "",
-             f"Protocol `{index['protocol']}`; written {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} "
+def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, dest: Path | None = None) -> Path:
+    """Writes ``dest/report.md`` (plus PNGs and ``report.rrd``) over one or several campaign folders;
+    returns its path. ``dest``: the campaign folder for one campaign; required for several."""
+    outs = [Path(c) for c in campaigns] if isinstance(campaigns, (list, tuple)) else [Path(campaigns)]
+    if dest is None and len(outs) > 1:
+        raise ReportError("a report over several campaign folders needs --out (where report.md and its PNGs go)")
+    out = Path(dest) if dest is not None else outs[0]
+    out.mkdir(parents=True, exist_ok=True)
+    indexes, variants, notes = load_campaigns(outs)
+    protocols = ", ".join(f"`{i['protocol']}`" for i in indexes)
+    lines = [f"# Campaign report: {' + '.join(o.name for o in outs)}", "",
+             f"Protocol{'s' if len(indexes) > 1 else ''} {protocols}; written {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} "
              f"({platform.processor() or 'cpu'}), Python {platform.python_version()}.", ""]
     runs = [r for v in variants for r in v.runs]
     budget = sorted({r.summary["env_steps_per_member"] for r in runs})
@@ -298,6 +333,9 @@ def write_report(out: Path, reps: int = 2000, seed: int = 0) -> Path:
               "optimistic compared with independent seeds.", "",
               "![learning curves](learning_curves.png)", ""]
     learning_curves(variants, out / "learning_curves.png", seed=seed)
+    from pbrl_torchrl.experiments.paper_table import paper_table
+
+    lines += paper_table(variants, reps=reps, seed=seed)
     for task in dict.fromkeys(v.task for v in variants):
         group = [v for v in variants if v.task == task]
         score_name = group[0].score_name

@@ -1,0 +1,80 @@
+"""The paper's result table from campaign variants: rows tasks, columns algorithms.
+
+Each cell holds, for every PBRL (evolving) variant of that task and algorithm, the probability of
+improvement (Agarwal et al. 2021; :mod:`.statistics`) over the no-PBT baseline (default
+hyperparameters) and over random search (prior draws, evolution off: ``population.init=sample``),
+each with its 95% interval, and beside it the direction the paper reports for that cell
+(Shahid et al., CASE 2025, Sect. IV-B; the paper has no random-search comparison). Comparisons are
+made only at equal agent counts (|P| = 4 x 2 runs and 8 x 1 against the 8 baseline seeds).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from pbrl_torchrl.experiments.statistics import improvement_probabilities
+
+if TYPE_CHECKING:
+    from pbrl_torchrl.experiments.report import VariantData
+
+__all__ = ["PAPER_TASKS", "PAPER_DIRECTIONS", "paper_table"]
+
+#: the paper's tasks as this package names them (its "Anymal Terrain" is quadruped_terrain, on a Go1)
+PAPER_TASKS = {"humanoid": "Humanoid", "quadruped_terrain": "Anymal Terrain (quadruped_terrain)",
+               "shadow_hand": "Shadow Hand", "franka_nut_pick": "Franka Nut Pick"}
+ALGORITHMS = ("ppo", "sac", "ddpg")
+#: what the paper reports, PBRL against its baseline, per (task, algorithm) (Sect. IV-B, Fig. 3)
+PAPER_DIRECTIONS = {
+    ("humanoid", "ppo"): "PBRL better", ("quadruped_terrain", "ppo"): "PBRL better (significant)",
+    ("shadow_hand", "ppo"): "PBRL better", ("franka_nut_pick", "ppo"): "on par",
+    ("humanoid", "sac"): "comparable (PBRL with 4 members below, 8 above)", ("quadruped_terrain", "sac"): "PBRL better",
+    ("shadow_hand", "sac"): "PBRL better (remarkable)", ("franka_nut_pick", "sac"): "PBRL better (remarkable)",
+    ("humanoid", "ddpg"): "PBRL better (significant)", ("quadruped_terrain", "ddpg"): "PBRL better (significant)",
+    ("shadow_hand", "ddpg"): "PBRL better (significant)", ("franka_nut_pick", "ddpg"): "PBRL better (significant)",
+}
+
+
+def _p(value: tuple[float, float, float] | None) -> str:
+    return "n/a (agent counts differ)" if value is None else f"{value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}]"
+
+
+def _cell(variants: list["VariantData"], reps: int, seed: int) -> str:
+    pbrl = [v for v in variants if v.evolve]
+    baselines = [v for v in variants if not v.evolve and v.init != "sample"]
+    randoms = [v for v in variants if not v.evolve and v.init == "sample"]
+    if not pbrl:
+        return "no PBRL run"
+    parts = []
+    for v in pbrl:
+        bits = [f"{v.name} (\\|P\\|={v.population} x {len(v.runs)})"]
+        for label, refs in (("baseline", baselines), ("random search", randoms)):
+            for ref in refs:
+                p = None
+                if ref.scores.size == v.scores.size:
+                    p = improvement_probabilities({v.name: v.scores, ref.name: ref.scores}, ref.name, reps=reps,
+                                                  seed=seed)[v.name]
+                bits.append(f"P(> {label} {ref.name}) {_p(p)}")
+            if not refs:
+                bits.append(f"no {label} run")
+        parts.append("; ".join(bits))
+    return "<br>".join(parts)
+
+
+def paper_table(variants: list["VariantData"], reps: int = 2000, seed: int = 0) -> list[str]:
+    """Markdown lines: the paper's 4 x 3 table filled where ``variants`` have runs, then any other
+    task of the campaigns as extra rows (not in the paper)."""
+    tasks = list(PAPER_TASKS) + [t for t in dict.fromkeys(v.task for v in variants) if t not in PAPER_TASKS]
+    lines = ["## The paper's table", "",
+             "Each cell: every PBRL variant's probability of improvement over the no-PBT baseline and over random "
+             "search (95% stratified-bootstrap interval; > 0.5: PBRL's agents tend to score higher), then what the "
+             "paper reports for the cell. Scores and budgets are this report's, not the paper's.", "",
+             "| task | " + " | ".join(a.upper() for a in ALGORITHMS) + " |", "|---|" + "---|" * len(ALGORITHMS)]
+    for task in tasks:
+        cells = []
+        for algo in ALGORITHMS:
+            group = [v for v in variants if v.task == task and v.algorithm == algo]
+            paper = PAPER_DIRECTIONS.get((task, algo), "not in the paper")
+            ours = _cell(group, reps, seed) if group else "not run"
+            cells.append(f"{ours}<br>*paper: {paper}*")
+        lines.append(f"| {PAPER_TASKS.get(task, task + ' (not in the paper)')} | " + " | ".join(cells) + " |")
+    return lines + [""]
