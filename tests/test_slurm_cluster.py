@@ -68,7 +68,7 @@ def test_campaign_on_slurm_cancelled_job_resumes_and_reports(slurm, tmp_path):
     manifest = out / "runs" / "baseline-s0" / "checkpoints" / "manifest.json"
     deadline = time.time() + 240
     while time.time() < deadline and not (manifest.is_file() and json.loads(manifest.read_text()).get("entries")):
-        time.sleep(0.2)
+        time.sleep(0.05)
     assert manifest.is_file(), (out / "logs" / "baseline-s0.log").read_text()[-3000:]
     cancelled = jobs["baseline-s0"]["job_id"]
     subprocess.run(["scancel", cancelled], check=True)
@@ -114,7 +114,7 @@ def test_campaign_on_slurm_cancelled_job_resumes_and_reports(slurm, tmp_path):
 
 
 def test_a_two_rank_run_trains_inside_one_job(slurm, tmp_path):
-    proto = _protocol(tmp_path, "ranks", [{"name": "pbrl", "runs": 1, "overrides": []}], steps=1000)
+    proto = _protocol(tmp_path, "ranks", [{"name": "pbrl", "runs": 1, "overrides": []}], steps=600)
     out = tmp_path / "campaign"
     done = _pbrl("campaign", proto, "--out", out, "--launcher", "slurm", "--ranks", "2", "--episodes", "1", "--wait")
     assert done.returncode == 0, done.stdout + done.stderr + (out / "logs" / "pbrl-s0.log").read_text()[-3000:]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shutil
 import socket
 import subprocess
@@ -86,12 +87,16 @@ class CampaignJob:
         with open(log_path, "a") as log:
             log.write(f"pbrl campaign: job {job_id} (restart {restarts}) on {socket.gethostname()} starts {self.name}\n")
             log.flush()
+            start = time.time()
             self._proc = subprocess.Popen(self.command, stdout=log, stderr=subprocess.STDOUT, env=worker_env())
             try:
                 while (code := self._proc.poll()) is None:  # not wait(): see _stop_worker
-                    time.sleep(0.5)
+                    time.sleep(0.2)
             finally:
                 self._stop_worker()
+            used = resource.getrusage(resource.RUSAGE_CHILDREN)  # the worker and its ranks, reaped
+            log.write(f"pbrl campaign: job {job_id}: worker exit {code} after {time.time() - start:.0f} s, "
+                      f"{used.ru_utime + used.ru_stime:.1f} CPU-s\n")
         if code != 0:
             raise RuntimeError(f"run {self.name} failed (worker exit {code}; see {log_path})")
         return code

@@ -24,13 +24,16 @@ class RunStatus:
 
 
 def _last_line(path: Path) -> str:
-    """The log's last non-empty line (the end of the file only: logs of long runs grow large)."""
+    """The log's last non-empty line from the run itself, past the job's own bookkeeping lines
+    (``pbrl campaign: job ...``) where there is one (the end of the file only: logs grow large)."""
     if not path.is_file():
         return ""
     with open(path, "rb") as f:
         f.seek(max(0, f.seek(0, os.SEEK_END) - 8192))
         lines = [line.strip() for line in f.read().decode(errors="replace").splitlines() if line.strip()]
-    return lines[-1] if lines else ""
+    lines = [line.rsplit("\r", 1)[-1] for line in lines]  # a progress bar's last state
+    run_lines = [line for line in lines if not line.startswith("pbrl campaign: job ")]
+    return (run_lines or lines or [""])[-1]
 
 
 def _pid_alive(pid: int) -> bool:
