@@ -10,12 +10,13 @@ made only at equal agent counts (|P| = 4 x 2 runs and 8 x 1 against the 8 baseli
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any, Sequence
 
 from pbrl_torchrl.experiments.statistics import improvement_probabilities
 
-if TYPE_CHECKING:
-    from pbrl_torchrl.experiments.report import VariantData
+# report.py's VariantData (task, name, algorithm, population, evolve, init, runs, scores); not
+# imported: report.py imports this module
+VariantData = Any
 
 __all__ = ["PAPER_TASKS", "PAPER_DIRECTIONS", "paper_table"]
 
@@ -38,7 +39,7 @@ def _p(value: tuple[float, float, float] | None) -> str:
     return "n/a (agent counts differ)" if value is None else f"{value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}]"
 
 
-def _cell(variants: list["VariantData"], reps: int, seed: int) -> str:
+def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
     pbrl = [v for v in variants if v.evolve]
     baselines = [v for v in variants if not v.evolve and v.init != "sample"]
     randoms = [v for v in variants if not v.evolve and v.init == "sample"]
@@ -60,7 +61,7 @@ def _cell(variants: list["VariantData"], reps: int, seed: int) -> str:
     return "<br>".join(parts)
 
 
-def paper_table(variants: list["VariantData"], reps: int = 2000, seed: int = 0) -> list[str]:
+def paper_table(variants: Sequence[VariantData], reps: int = 2000, seed: int = 0) -> list[str]:
     """Markdown lines: the paper's 4 x 3 table filled where ``variants`` have runs, then any other
     task of the campaigns as extra rows (not in the paper)."""
     tasks = list(PAPER_TASKS) + [t for t in dict.fromkeys(v.task for v in variants) if t not in PAPER_TASKS]
