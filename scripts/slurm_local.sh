@@ -10,6 +10,11 @@ set -euo pipefail
 
 install=1
 [ "${1:-}" = "--no-install" ] && install=0
+# one caller at a time (parallel test workers): apt-get and the daemons' start must not race
+if command -v flock >/dev/null 2>&1; then
+    exec 9>"${TMPDIR:-/tmp}/pbrl_slurm_local.lock"
+    flock 9
+fi
 
 ready() {
     command -v sinfo >/dev/null 2>&1 && timeout 5 sinfo -h -o %T 2>/dev/null | grep -Eq '^(idle|mixed|allocated)'
