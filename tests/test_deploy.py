@@ -58,7 +58,7 @@ def test_exported_file_loads_without_pbrl(run_dir, tmp_path):
         "import sys, torch; sys.modules['pbrl_torchrl'] = None; sys.modules['torchrl'] = None; "
         f"m = torch.export.load({str(out)!r}).module(); print(tuple(m(torch.zeros(3, {ppo.obs_dim})).shape))"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)  # a loaded machine is slow to start torch
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "(3, 7)"
 

@@ -336,7 +336,7 @@ CRAFTED = {
     "meta.json without env": (_meta({"obs_dim": 3, "action_dim": 1}), "is not a task name"),
     "env imports a module": (_meta({"env": "gym:evil_module:Evil-v0", "obs_dim": 3, "action_dim": 1}), "is not a task name"),
     # a task no test registers (point_mass is registered in-process by the command-matrix tests)
-    "env is a plugin's task": (_meta({"env": "someones_plugin_task", "obs_dim": 3, "action_dim": 1}), "imports no plugins"),
+    "env is a plugin's task": (_meta({"env": "someones_plugin_task", "obs_dim": 3, "action_dim": 1}), "pass it with --plugin FILE"),
     "env_kwargs not plain": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "env_kwargs": [1]}), "env_kwargs"),
     "wrong action size": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 4}), "not to (4,) actions"),
     "no meta.json": (lambda entries: entries.pop("extra/meta.json"), "no pbrl_torchrl metadata"),
