@@ -57,8 +57,9 @@ class Cell:
         return self.root / "runs" / name
 
 
-@pytest.fixture(scope="module", params=CELLS, ids=[f"{k}-{a}" for k, a in CELLS])
+@pytest.fixture(scope="module")
 def cell(request, tmp_path_factory) -> Cell:
+    """The cell's trained run (parametrized indirectly by each env kind's class below)."""
     kind, algorithm = request.param
     made = Cell(kind, algorithm, tmp_path_factory.mktemp(f"{kind}-{algorithm}"))
     made.train()
@@ -125,7 +126,7 @@ def evaluate(cell: Cell, tmp: Path, capsys) -> None:
         out = capsys.readouterr().out
     assert "mean episode return (the task has no success key)" in out
     assert "| Algorithm" in out and "Mean return +- std" in out and "Success rate" not in out
-    row = [line for line in out.splitlines() if "member 0" in line]
+    row = [line for line in out.splitlines() if line.startswith("|") and "member 0" in line]  # the table row, not the lineage
     assert len(row) == 1 and row[0].split("|")[3].strip() == "2", out
 
 
@@ -174,6 +175,20 @@ COMMANDS = {"train --resume": resume, "plot": plot, "export --member best": expo
             "replay --member best": replay}
 
 
-@pytest.mark.parametrize("command", COMMANDS)
-def test_command(cell: Cell, command: str, tmp_path: Path, capsys) -> None:
-    COMMANDS[command](cell, tmp_path, capsys)
+def _env_kind_tests(kind: str) -> type:
+    """One test class per env kind: its cells are a unit the parallel test runner
+    (pytest-xdist's ``--dist loadscope``) keeps on one worker, so each cell trains once."""
+    cells = [(kind, algorithm) for algorithm in ALGORITHMS]
+
+    @pytest.mark.parametrize("command", COMMANDS)
+    @pytest.mark.parametrize("cell", cells, ids=[f"{k}-{a}" for k, a in cells], indirect=True)
+    class EnvKindCommands:
+        def test_command(self, cell: Cell, command: str, tmp_path: Path, capsys) -> None:
+            COMMANDS[command](cell, tmp_path, capsys)
+
+    EnvKindCommands.__name__ = EnvKindCommands.__qualname__ = f"TestOn{kind.title()}"
+    return EnvKindCommands
+
+
+for _kind in ENV_KINDS:
+    globals()[f"TestOn{_kind.title()}"] = _env_kind_tests(_kind)
