@@ -14,7 +14,9 @@ from pbrl_torchrl.envs.tasks.franka_nut_pick import FrankaNutPickTask
 from pbrl_torchrl.envs.tasks.manipulation.nut import NUT_HALF_HEIGHT
 from pbrl_torchrl.envs.tasks.manipulation.rotations import (
     axis_angle_to_quat,
+    mat_to_quat,
     quat_mul,
+    quat_rotate,
     rotation_distance,
 )
 from pbrl_torchrl.envs.tasks.manipulation.tsi import FRANKA_KD, FRANKA_KP, pose_error
@@ -73,7 +75,7 @@ def test_reset_randomization_ranges():
     ee = task.ee_pos(v)
     assert ee[:, 2].min() > 0.05 and ee[:, 0].std() > 0.05 and ee[:, 1].std() > 0.05  # randomized, above the table
     # the gripper points down (the rotation mean is [pi, 0, pi]): EE z-axis has negative world z
-    zaxis = v["site_xmat"][:, task._ee_site].reshape(-1, 3, 3)[:, 2, 2]
+    zaxis = quat_rotate(task.ee_quat(v), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(64, 3))[:, 2]
     assert (zaxis < -0.5).float().mean() > 0.9
 
 
@@ -127,6 +129,23 @@ def test_batched_jacobian_matches_mj_jacsite():
         mujoco.mj_jacSite(m, d, jp, jr, task._ee_site)
         ref = np.concatenate([jp, jr])[:, task._arm_v.numpy()]
         np.testing.assert_allclose(jac[i].numpy(), ref, atol=1e-10)
+
+
+def test_ee_quat_matches_mujoco_site_xmat():
+    """The EE orientation is composed from its body's xquat (MuJoCo Warp has no site_xmat): equal
+    to MuJoCo C's own site_xmat on random arm poses, with the sign mat_to_quat gives (w >= 0)."""
+    env = make_env("franka_nut_pick", num_envs=1, seed=0, nthread=1, plai=False)
+    task, m = env.task, env.mj_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    arm_q = task._arm_q.numpy()
+    for _ in range(20):
+        d.qpos[arm_q] = rng.uniform(m.jnt_range[task._arm_jnt.numpy(), 0], m.jnt_range[task._arm_jnt.numpy(), 1])
+        mujoco.mj_kinematics(m, d)
+        got = task.ee_quat({"xquat": torch.as_tensor(d.xquat[None].copy())})[0]
+        ref = mat_to_quat(torch.as_tensor(d.site_xmat[task._ee_site].copy()))
+        assert float(got[0]) >= 0
+        torch.testing.assert_close(got, ref, atol=1e-9, rtol=0)
 
 
 def test_tsi_tracks_pose_target():

@@ -48,7 +48,7 @@ from pbrl_torchrl.envs.tasks.manipulation.panda import (
 from pbrl_torchrl.envs.tasks.manipulation.pick_rewards import PICK_TERMS, PickStep
 from pbrl_torchrl.envs.tasks.manipulation.rotations import (
     axis_angle_to_quat,
-    mat_to_quat,
+    positive_w,
     quat_from_euler_xyz,
     quat_mul,
 )
@@ -117,7 +117,8 @@ class FrankaNutPickTask(ManipulationTask):
     friction_range: tuple[float, float] = (1.0, 1.0)
 
     action_dim = 7
-    data_fields = ("xanchor", "xaxis", "site_xpos", "site_xmat", "qfrc_bias", "sensordata", "xpos", "xquat")
+    # no site_xmat: MuJoCo Warp 4.2's Data lacks it; the EE orientation comes from its body's xquat (ee_quat)
+    data_fields = ("xanchor", "xaxis", "site_xpos", "qfrc_bias", "sensordata", "xpos", "xquat")
     reward_terms = tuple(PICK_TERMS)
     info_keys = ("success", "both_contact", "nut_height")
     state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env",
@@ -174,6 +175,8 @@ class FrankaNutPickTask(ManipulationTask):
         self._nut_q = int(model.jnt_qposadr[nut_j])
         self._nut_body = model.body("nut").id
         self._ee_site = model.site("ee").id
+        self._ee_body = int(model.site_bodyid[self._ee_site])
+        self._ee_local_quat = torch.as_tensor(model.site_quat[self._ee_site].copy(), **f64)
         self._nut_geoms = torch.as_tensor([i for i in range(model.ngeom) if model.geom(i).name.startswith("nut_")])
         self._base_friction = torch.as_tensor(model.geom_friction[self._nut_geoms.numpy()].copy(), **f64)
         q0 = self.init_qpos.clone()
@@ -185,7 +188,7 @@ class FrankaNutPickTask(ManipulationTask):
         data = mujoco.MjData(model)
         data.qpos[:] = q0.cpu().numpy()
         mujoco.mj_kinematics(model, data)
-        self._home_quat = mat_to_quat(torch.as_tensor(data.site_xmat[self._ee_site].copy(), **f64))
+        self._home_quat = self.ee_quat({"xquat": torch.as_tensor(data.xquat[None].copy(), **f64)})[0]
         self._kp0 = torch.as_tensor(self.kp, **f64)
         self._kd0 = torch.as_tensor(self.kd, **f64)
         b = self.num_envs
@@ -208,7 +211,10 @@ class FrankaNutPickTask(ManipulationTask):
         return s["site_xpos"][:, self._ee_site]
 
     def ee_quat(self, s: State) -> torch.Tensor:
-        return mat_to_quat(s["site_xmat"][:, self._ee_site])
+        """The EE site's orientation, composed from its body's as MuJoCo does (``mj_local2Global``):
+        ``xquat`` is in every MuJoCo and MuJoCo Warp Data, ``site_xmat`` not in MuJoCo Warp 4.2's.
+        Sign fixed to ``w >= 0``, as ``mat_to_quat(site_xmat)`` gave (the observation keeps its meaning)."""
+        return positive_w(quat_mul(s["xquat"][:, self._ee_body], self._ee_local_quat.expand(s["xquat"].shape[0], 4)))
 
     def nut_pos(self, s: State) -> torch.Tensor:
         return s["xpos"][:, self._nut_body]
@@ -335,7 +341,7 @@ class FrankaNutPickTask(ManipulationTask):
         ctrl[:, 7] = 255.0
         views["ctrl"][env_ids] = ctrl
         self.target_pos[env_ids] = views["site_xpos"][env_ids][:, self._ee_site]
-        self.target_quat[env_ids] = mat_to_quat(views["site_xmat"][env_ids][:, self._ee_site])
+        self.target_quat[env_ids] = self.ee_quat({"xquat": views["xquat"][env_ids]})
         self.episode_step[env_ids] = 0
         for buf in (self.lifting, self.lost, self.success, self.new_success):
             buf[env_ids] = False

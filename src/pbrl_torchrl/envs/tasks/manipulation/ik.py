@@ -33,12 +33,14 @@ def solve_ik(
     high: torch.Tensor,
     home: torch.Tensor,
     iterations: int,
+    fields: tuple[str, ...] = ("site_xpos", "xquat", "xanchor", "xaxis"),
 ) -> None:
-    """Writes the arm joints (``qpos[:, arm_q]``) of envs ``ids`` that bring the EE to ``pos``/``quat``."""
+    """Writes the arm joints (``qpos[:, arm_q]``) of envs ``ids`` that bring the EE to ``pos``/``quat``;
+    ``ee_pose`` and ``jacobian`` read the views named in ``fields`` (rows ``ids``)."""
     views = physics.views
     for _ in range(iterations):
         physics.forward(ids)
-        s = {k: views[k][ids] for k in ("site_xpos", "site_xmat", "xanchor", "xaxis")}
+        s = {k: views[k][ids] for k in fields}
         err = pose_error(pos, quat, *ee_pose(s))
         jac = jacobian(s)
         jjt = torch.bmm(jac, jac.transpose(1, 2)) + 1e-3 * torch.eye(6, dtype=torch.float64)

@@ -23,6 +23,11 @@ def quat_conj(q: torch.Tensor) -> torch.Tensor:
     return q * q.new_tensor([1.0, -1.0, -1.0, -1.0])
 
 
+def positive_w(q: torch.Tensor) -> torch.Tensor:
+    """``q`` or ``-q`` (the same rotation), whichever has ``w >= 0``: the sign :func:`mat_to_quat` returns."""
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
 def quat_to_axis_angle(q: torch.Tensor) -> torch.Tensor:
     """Rotation vector (axis * angle, angle in [0, pi]) of unit quaternions ``(..., 4)``."""
     q = torch.where(q[..., :1] < 0, -q, q)
