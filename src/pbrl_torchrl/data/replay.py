@@ -57,7 +57,8 @@ class PopulationReplayBuffer:
     Args:
         num_members: population size ``n``.
         envs_per_member: ``k``; member ``i`` owns envs ``[i * k, (i + 1) * k)`` of the flat env batch.
-        obs_dim, action_dim: flat observation and action sizes.
+        obs_dim: flat observation size.
+        action_dim: flat action size.
         capacity: transitions per member (rounded up to a whole number of env steps).
         n_step: length of the return windows drawn by :meth:`sample`.
         gamma: discount of the n-step returns.

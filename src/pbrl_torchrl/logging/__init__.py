@@ -1,5 +1,7 @@
 """Run logging (the :class:`RunLog` contract; Rerun ``.rrd`` files by default, CSV as an option) and reading runs back."""
 
+from typing import TYPE_CHECKING
+
 from .readback import (
     group_segments,
     read_events,
@@ -16,6 +18,9 @@ from .blueprint import make_blueprint
 from .paths import APPLICATION_ID
 from .rerun_logger import RerunRunLog, member_name
 from .segments import compact_rrd, next_segment_path
+
+if TYPE_CHECKING:  # loaded lazily in __getattr__; named here for type checkers and the API reference
+    from .torchrl_logger import TorchRLRerunLogger
 
 
 #: deprecated names, kept for one release: the old name -> the new one

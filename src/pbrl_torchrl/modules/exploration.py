@@ -48,8 +48,10 @@ class MixedGaussianNoise(TensorDictModuleBase):
         hyperparameters: the population's ``[n]`` hyperparameter TensorDict, or any object with a
             ``hyperparameters`` attribute (e.g. the algorithm); read at every call.
         num_members: ``n``.
-        sigma_min_key, sigma_max_key: hyperparameter names of the bounds.
-        low, high: action bounds for the clamp.
+        sigma_min_key: hyperparameter name of the lower noise bound.
+        sigma_max_key: hyperparameter name of the upper noise bound.
+        low: lower action bound for the clamp.
+        high: upper action bound for the clamp.
         generator: optional generator for the noise (reproducible collection).
     """
 

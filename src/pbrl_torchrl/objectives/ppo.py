@@ -87,7 +87,8 @@ class PopulationPPO(StackedPopulation):
 
     Args:
         num_members: population size ``n``.
-        obs_dim, action_dim: flat observation and action sizes (actions in [-1, 1]).
+        obs_dim: flat observation size.
+        action_dim: flat action size (actions in [-1, 1]).
         settings: non-mutated PPO settings.
         hyperparameters: ``TensorDict`` of batch ``[n]`` with the keys of ``space``.
         space: the mutable hyperparameters (default: :func:`ppo_hyperparameter_space`).

@@ -89,7 +89,8 @@ class PopulationSAC(OffPolicyPopulation):
 
     Args:
         num_members: population size ``n``.
-        obs_dim, action_dim: flat observation and action sizes (actions in [-1, 1]).
+        obs_dim: flat observation size.
+        action_dim: flat action size (actions in [-1, 1]).
         envs_per_member: ``k`` envs per member (the replay's layout).
         settings: non-mutated settings (:class:`SACSettings`).
         hyperparameters: ``TensorDict`` of batch ``[n]`` with the keys of ``space``.

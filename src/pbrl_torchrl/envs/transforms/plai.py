@@ -38,10 +38,12 @@ class PLAI(Transform):
     """Integrates pose targets from the previous target (see the module docstring).
 
     Args:
-        pos_scale, rot_scale: the task's action scales (m and rad per unit action).
+        pos_scale: the task's position action scale (m per unit action).
+        rot_scale: the task's rotation action scale (rad per unit action).
         pos_index: start of the measured position (3) in the observation; the quaternion (4)
             follows it directly.
-        action_key, observation_key: where the action and the observation live.
+        action_key: where the action lives.
+        observation_key: where the observation lives.
         max_offset: optional bound (m) on target - measured position (anti-windup); None = off.
     """
 
