@@ -50,7 +50,7 @@ INTEGRATION_FIELDS = ("time", "qpos", "qvel", "act", "history", "plastic", "qacc
 SET_CONST_OUTPUTS = ("body_subtreemass", "body_invweight0", "dof_invweight0", "tendon_invweight0", "actuator_acc0",
                      "tendon_length0", "geom_aabb", "geom_rbound", "geom_size", "eq_data", "cam_pos0", "cam_poscom0",
                      "cam_mat0", "light_pos0", "light_poscom0", "light_dir0")
-INSTALL_HINT = "pip install 'pbrl_torchrl[warp]' (mujoco-warp 4.0 and warp-lang 1.19)"
+INSTALL_HINT = "pip install 'pbrl_torchrl[warp]' (mujoco-warp 4.2 with mujoco 4.2, warp-lang 1.20)"
 
 
 def import_warp() -> tuple[Any, Any]:
@@ -138,7 +138,8 @@ class WarpBackend:
         num_envs: B, the number of worlds.
         device: ``"cpu"`` (Warp's CPU device: slow, for tests) or ``"cuda[:i]"``.
         fields: MjData outputs the task reads besides qpos/qvel/ctrl.
-        nconmax, njmax: per-world contact and constraint-row capacity (default: generous).
+        nconmax: per-world contact capacity (default: generous).
+        njmax: per-world constraint-row capacity (default: generous).
     """
 
     def __init__(self, model: mujoco.MjModel, num_envs: int, device: str | torch.device = "cpu",

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import mujoco
 
-#: the solvers MuJoCo Warp 4.0 implements (``mujoco_warp.SolverType``: CG and Newton)
+#: the solvers MuJoCo Warp implements (4.0 to 4.2) (``mujoco_warp.SolverType``: CG and Newton)
 WARP_SOLVERS = (mujoco.mjtSolver.mjSOL_CG, mujoco.mjtSolver.mjSOL_NEWTON)
 
 
