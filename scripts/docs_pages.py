@@ -95,7 +95,9 @@ def api_nav() -> list:
                 continue
             sub = children(name)
             page = f"api/{name}.md"
-            out.append({name.rsplit(".", 1)[-1]: [{"Overview": page}, *sub]} if sub else {name.rsplit(".", 1)[-1]: page})
+            out.append(
+                {name.rsplit(".", 1)[-1]: [{"Overview": page}, *sub]} if sub else {name.rsplit(".", 1)[-1]: page}
+            )
         return out
 
     return [{"pbrl_torchrl": f"api/{PACKAGE.name}.md"}, *children(PACKAGE.name)]
