@@ -1,6 +1,14 @@
 #!/usr/bin/env bash
-# Sets everything up, then runs the test suite.
+# Sets everything up (with the [warp] and [docs] extras), then: lint and format check, the API site
+# built in strict mode, and the test suite (the MuJoCo Warp tests on Warp's CPU device included).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+start=$SECONDS
+PBRL_EXTRAS="${PBRL_EXTRAS:-test,warp,docs}" bash scripts/setup.sh
+.venv/bin/ruff check .
+.venv/bin/ruff format --check .
+bash scripts/docs.sh
+# Warp's compiled kernels (a few minutes to build cold) kept where the next run on this machine finds them
+export WARP_CACHE_PATH="${WARP_CACHE_PATH:-$HOME/.cache/pbrl/warp}"
 .venv/bin/python -m pytest tests "$@"
+echo "scripts/test.sh: $(( (SECONDS - start) / 60 )) min $(( (SECONDS - start) % 60 )) s"

@@ -1,7 +1,17 @@
 """The MuJoCo Warp backend against the CPU engine on the same (Warp-compatible) model.
 
 Runs on Warp's CPU device (``PBRL_WARP_DEVICE=cuda`` runs the same tests on a GPU; see
-benchmarks/gpu_check.sh). Skipped when mujoco_warp is not installed.
+benchmarks/gpu_check.sh). Skipped when mujoco_warp is not installed; CI installs it (the
+``[warp]`` extra) and keeps Warp's kernel cache in ``~/.cache/pbrl/warp`` (scripts/test.sh).
+
+What CI runs, and what it leaves out: every task's oracle (halfcheetah, humanoid, ant,
+franka_nut_pick, shadow_hand), quadruped_terrain's heightfield gap and every contract test below
+run in CI, but the oracles chain ``CI_STEPS`` = 40 teacher-forced steps instead of 200 (most of
+the cost on Warp's CPU device is compiling each model's kernels, once per cache; the stepping
+is the rest), so fewer of the states an episode visits are compared and Ant may not reach a
+reset (Humanoid does, and the reset path is asserted on it); the state round trip runs on
+halfcheetah only, not also on humanoid. ``PBRL_WARP_FULL=1`` runs the full set (200 steps, both
+round trips): about twice the time with a warm cache.
 
 The oracle is teacher-forced: before every step both engines are put in the CPU engine's state
 (``set_physics_state``, which also recomputes the derived fields), then both step with the same
@@ -39,7 +49,8 @@ if DEVICE.startswith("cuda") and not torch.cuda.is_available():
     pytest.skip("PBRL_WARP_DEVICE=cuda but torch sees no CUDA device", allow_module_level=True)
 
 B = 4
-STEPS = 200
+FULL = os.environ.get("PBRL_WARP_FULL", "0") not in ("", "0")
+STEPS = 200 if FULL else 40  # CI_STEPS: see the module docstring
 
 
 def _elliptic(spec) -> None:
@@ -139,7 +150,7 @@ def test_oracle_matches_cpu_engine(name: str) -> None:
         assert w[key] < bound, (key, w[key], bound)
     assert w["reset_obs"] < 1e-4  # the same draws, rounded to float32 (Franka's reset runs 80 IK iterations)
     assert w["terminated_mismatch"] <= 0.01  # only envs within float32 noise of a health threshold
-    if name in ("humanoid", "ant"):
+    if name == "humanoid" or (FULL and name == "ant"):
         assert w["resets"] > 0  # random actions make them fall: the reset path was exercised
 
 
@@ -219,7 +230,7 @@ def test_seeding_reproduces_and_differs() -> None:
     assert not torch.equal(a, c)
 
 
-@pytest.mark.parametrize("name", ["halfcheetah", "humanoid"])
+@pytest.mark.parametrize("name", ["halfcheetah", "humanoid"] if FULL else ["halfcheetah"])
 def test_env_state_round_trip_is_bit_identical(name: str) -> None:
     """Save mid-episode, run on; load into a fresh env and run the same actions: identical outputs."""
     env = make_env(name, num_envs=B, seed=5, backend="warp", device=DEVICE)
