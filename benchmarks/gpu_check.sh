@@ -17,7 +17,7 @@ echo "== GPU"; nvidia-smi --query-gpu=name,memory.total,driver_version --format=
 
 echo "== oracle tests on cuda (first run compiles the kernels with NVRTC: about a minute)"
 t0=$(date +%s)
-PBRL_WARP_DEVICE=cuda timeout 170 "$PY" -m pytest tests/envs/test_warp_backend.py -q -x -p no:randomly 2>&1 | tail -15
+PBRL_WARP_DEVICE=cuda PBRL_WARP_FULL=1 timeout 170 "$PY" -m pytest tests/envs/test_warp_backend.py -q -x -p no:randomly 2>&1 | tail -15
 tests_rc=${PIPESTATUS[0]}
 t1=$(date +%s)
 

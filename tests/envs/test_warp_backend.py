@@ -8,7 +8,7 @@ What CI runs, and what it leaves out: every task's oracle (halfcheetah, humanoid
 franka_nut_pick, shadow_hand), quadruped_terrain's heightfield gap and every contract test below
 run in CI, but the oracles chain ``CI_STEPS`` = 40 teacher-forced steps instead of 200 (most of
 the cost on Warp's CPU device is compiling each model's kernels, once per cache; the stepping
-is the rest), so fewer of the states an episode visits are compared and Ant may not reach a
+is the rest; they are compiled at -O0, below), so fewer of the states an episode visits are compared and Ant may not reach a
 reset (Humanoid does, and the reset path is asserted on it); the state round trip runs on
 halfcheetah only, not also on humanoid. ``PBRL_WARP_FULL=1`` runs the full set (200 steps, both
 round trips): about twice the time with a warm cache.
@@ -47,26 +47,31 @@ TASK_CLASSES = {"ant": AntTask, "halfcheetah": HalfCheetahTask, "humanoid": Huma
 DEVICE = os.environ.get("PBRL_WARP_DEVICE", "cpu")
 if DEVICE.startswith("cuda") and not torch.cuda.is_available():
     pytest.skip("PBRL_WARP_DEVICE=cuda but torch sees no CUDA device", allow_module_level=True)
+if DEVICE == "cpu":
+    import warp as wp
+
+    # These tests check correctness, not speed: Warp's CPU kernels compiled at -O0 with LLVM's
+    # default options make a cold run of this file take 3.6 instead of 6.5 CPU-minutes (Warp's
+    # default is -O2 with raised inlining thresholds), with the same errors against the CPU engine
+    # to the printed digits (docs/benchmarks.md); the flags are part of Warp's cache key.
+    wp.config.optimization_level = 0
+    wp.config.cpu_compiler_flags = None
 
 B = 4
 FULL = os.environ.get("PBRL_WARP_FULL", "0") not in ("", "0")
 STEPS = 200 if FULL else 40  # CI_STEPS: see the module docstring
 
 
-def _elliptic(spec) -> None:
-    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-
-
 # per task: (make_env options, spec edit applied to both engines, tolerances). Tolerances bound
 # the worst env-step ("max") or, where contact generation differs between the engines (see
-# docs/engine.md), the 95th percentile ("q95") plus a loose bound on the worst step. Ant runs with
-# elliptic cones here: with pyramidal ones the engines orient the friction pyramid differently
-# (test_pyramidal_friction_frames_differ), a modelling gap, not rounding.
+# docs/engine.md), the 95th percentile ("q95") plus a loose bound on the worst step. Ant runs as
+# gymnasium's, with pyramidal friction cones: MuJoCo Warp 4.0 oriented their friction pyramid
+# differently from MuJoCo C (O(0.1) in velocities), 4.2 agrees, and the oracle now checks that.
 TIGHT = {"qpos": 2e-5, "obs_rel": 2e-2, "reward": 3e-3}
 ORACLE = {
     "halfcheetah": ({}, None, {"qpos": 5e-5, "obs_rel": 3e-3, "reward": 2e-4}),
     "humanoid": ({}, None, TIGHT),
-    "ant": ({}, _elliptic, {"qpos": 1e-5, "obs_rel": 2e-2, "reward": 2e-4}),
+    "ant": ({}, None, {"qpos": 1e-5, "obs_rel": 2e-2, "reward": 2e-4}),
     "franka_nut_pick": ({"plai": False}, None, {"qpos": 7e-5, "obs_rel": 3e-3, "reward": 1e-5}),
     "shadow_hand": ({}, None, {"qpos_q50": 2e-6, "qpos_q95": 5e-3, "qpos": 5e-2, "reward_q95": 2e-3}),
 }
@@ -154,14 +159,6 @@ def test_oracle_matches_cpu_engine(name: str) -> None:
         assert w["resets"] > 0  # random actions make them fall: the reset path was exercised
 
 
-def test_pyramidal_friction_frames_differ() -> None:
-    """Documented gap: for a capsule on a plane MuJoCo C aligns the contact's tangent frame with
-    the capsule's axis, MuJoCo Warp takes a fixed frame from the normal. With the pyramidal cone
-    (gymnasium's Ant) the friction pyramid is then rotated, so the friction forces, and the
-    velocities one step later, differ at O(0.1) whenever a leg touches the floor. The elliptic
-    cone is isotropic, which is why the oracle above runs Ant with it."""
-    w = run_oracle("ant", steps=10)
-    assert w["obs"] > 0.05
 
 
 def test_humanoid_model_changes_are_reported() -> None:
