@@ -11,15 +11,16 @@ is a slight underestimate and the achieved rates a slight underestimate too.
 from __future__ import annotations
 
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 
 PER_PARAMETER = 15  # clipping (square, sum, scale) and Adam (moments, sqrt, divide, update)
 
 
-def mlp_flops(rows: int, sizes: Sequence[int], forward_passes: int = 1, backward: bool = True,
-              input_grad: bool = False) -> float:
+def mlp_flops(
+    rows: int, sizes: Sequence[int], forward_passes: int = 1, backward: bool = True, input_grad: bool = False
+) -> float:
     """FLOPs of one member's MLP ``sizes = [in, h1, ..., out]`` on ``rows`` inputs: forward
     ``forward_passes`` times, and one backward when ``backward`` (weights' and hidden inputs'
     gradients; the first layer's input gradient only with ``input_grad``, as when an actor's

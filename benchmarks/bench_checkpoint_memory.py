@@ -34,10 +34,19 @@ def child(mode: str, members: int, transitions: int, envs: int) -> None:
     rb = PopulationReplayBuffer(n, k, 348, 17, capacity=transitions)
     chunk = 16
     obs = torch.randn(n * k, chunk, 348)
-    batch = TensorDict({"observation": obs, "action": torch.rand(n * k, chunk, 17),
-                        "next": {"observation": obs, "reward": torch.randn(n * k, chunk, 1),
-                                 "done": torch.zeros(n * k, chunk, 1, dtype=torch.bool),
-                                 "terminated": torch.zeros(n * k, chunk, 1, dtype=torch.bool)}}, [n * k, chunk])
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n * k, chunk, 17),
+            "next": {
+                "observation": obs,
+                "reward": torch.randn(n * k, chunk, 1),
+                "done": torch.zeros(n * k, chunk, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n * k, chunk, 1, dtype=torch.bool),
+            },
+        },
+        [n * k, chunk],
+    )
     for _ in range(0, rb.steps_capacity, chunk):
         rb.extend(batch)
     del batch, obs
@@ -53,8 +62,18 @@ def child(mode: str, members: int, transitions: int, envs: int) -> None:
             seconds = time.perf_counter() - start
             size = path.stat().st_size
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    print(json.dumps({"mode": mode, "replay_bytes": rb.bytes_per_transition() * len(rb) * n, "rss_after_fill": filled,
-                      "peak_rss": peak, "checkpoint_s": seconds, "checkpoint_bytes": size}))
+    print(
+        json.dumps(
+            {
+                "mode": mode,
+                "replay_bytes": rb.bytes_per_transition() * len(rb) * n,
+                "rss_after_fill": filled,
+                "peak_rss": peak,
+                "checkpoint_s": seconds,
+                "checkpoint_bytes": size,
+            }
+        )
+    )
 
 
 def main() -> None:
@@ -67,18 +86,36 @@ def main() -> None:
     if a.child:
         return child(a.child, a.members, a.transitions, a.envs_per_member)
     gib = 1024**3
-    print(f"# checkpoint of a full replay, {a.members} members x {a.transitions} transitions (Humanoid layout), "
-          f"{time.strftime('%Y-%m-%d %H:%M')}")
+    print(
+        f"# checkpoint of a full replay, {a.members} members x {a.transitions} transitions (Humanoid layout), "
+        f"{time.strftime('%Y-%m-%d %H:%M')}"
+    )
     print("| mode | replay GiB | peak RSS GiB | peak / no checkpoint | checkpoint s | file GiB |")
     print("|---|---:|---:|---:|---:|---:|")
     results = {}
     for mode in MODES:
-        out = subprocess.run([sys.executable, __file__, "--child", mode, "--members", str(a.members), "--transitions",
-                              str(a.transitions), "--envs-per-member", str(a.envs_per_member)],
-                             capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [
+                sys.executable,
+                __file__,
+                "--child",
+                mode,
+                "--members",
+                str(a.members),
+                "--transitions",
+                str(a.transitions),
+                "--envs-per-member",
+                str(a.envs_per_member),
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         results[mode] = r = json.loads(out.stdout.strip().splitlines()[-1])
-        print(f"| {mode} | {r['replay_bytes'] / gib:.2f} | {r['peak_rss'] / gib:.2f} | "
-              f"{r['peak_rss'] / results['none']['peak_rss']:.3f} | {r['checkpoint_s']:.2f} | {r['checkpoint_bytes'] / gib:.2f} |")
+        print(
+            f"| {mode} | {r['replay_bytes'] / gib:.2f} | {r['peak_rss'] / gib:.2f} | "
+            f"{r['peak_rss'] / results['none']['peak_rss']:.3f} | {r['checkpoint_s']:.2f} | {r['checkpoint_bytes'] / gib:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -35,10 +35,16 @@ def ppo_case(n: int, device: str):
     space = ppo_hyperparameter_space()
     settings = PPOSettings(hidden=[64, 64], activation="tanh", minibatch_size=64, max_grad_norm=0.5)
     g = torch.Generator().manual_seed(0)
-    data = TensorDict({
-        "observation": torch.randn(n, 64, OBS, generator=g), "action": torch.randn(n, 64, ACT, generator=g),
-        "action_log_prob": torch.randn(n, 64, generator=g) - 3, "advantage": torch.randn(n, 64, 1, generator=g),
-        "value_target": torch.randn(n, 64, 1, generator=g)}, [n, 64]).to(device)
+    data = TensorDict(
+        {
+            "observation": torch.randn(n, 64, OBS, generator=g),
+            "action": torch.randn(n, 64, ACT, generator=g),
+            "action_log_prob": torch.randn(n, 64, generator=g) - 3,
+            "advantage": torch.randn(n, 64, 1, generator=g),
+            "value_target": torch.randn(n, 64, 1, generator=g),
+        },
+        [n, 64],
+    ).to(device)
     make = lambda: PopulationPPO(n, OBS, ACT, settings, space.defaults(n), space=space, device=device)  # noqa: E731
     return make, lambda algo: algo.train_step(data)
 
@@ -48,12 +54,20 @@ def sac_case(n: int, device: str):
     settings = SACSettings(hidden=[256, 256], batch_size=256)
     g = torch.Generator().manual_seed(0)
     b = 256
-    data = TensorDict({
-        "observation": torch.randn(n, b, OBS, generator=g), "action": torch.rand(n, b, ACT, generator=g) * 2 - 1,
-        "steps_to_next_obs": torch.full((n, b, 1), 3, dtype=torch.int64),
-        "next": {"observation": torch.randn(n, b, OBS, generator=g), "reward": torch.randn(n, b, 1, generator=g),
-                 "done": torch.zeros(n, b, 1, dtype=torch.bool), "terminated": torch.zeros(n, b, 1, dtype=torch.bool)}},
-        [n, b]).to(device)
+    data = TensorDict(
+        {
+            "observation": torch.randn(n, b, OBS, generator=g),
+            "action": torch.rand(n, b, ACT, generator=g) * 2 - 1,
+            "steps_to_next_obs": torch.full((n, b, 1), 3, dtype=torch.int64),
+            "next": {
+                "observation": torch.randn(n, b, OBS, generator=g),
+                "reward": torch.randn(n, b, 1, generator=g),
+                "done": torch.zeros(n, b, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, b, 1, dtype=torch.bool),
+            },
+        },
+        [n, b],
+    ).to(device)
     make = lambda: PopulationSAC(n, OBS, ACT, 1, settings, space.defaults(n), space=space, device=device)  # noqa: E731
     return make, lambda algo: algo.gradient_step(data.clone())
 
@@ -79,8 +93,12 @@ def main() -> None:
     cuda = args.device.startswith("cuda")
     sync = torch.cuda.synchronize if cuda else (lambda: None)
     name = torch.cuda.get_device_name() if cuda else "cpu"
-    print(f"# fused update steps/s on {name}, torch {torch.__version__}, backend {args.backend}, {time.strftime('%Y-%m-%d %H:%M')}")
-    print("| algorithm | members | eager (steps/s) | compiled | graphed | compiled / eager | graphed / eager | first call compiled, graphed (s) | CUDA-graph skips | fallback |")
+    print(
+        f"# fused update steps/s on {name}, torch {torch.__version__}, backend {args.backend}, {time.strftime('%Y-%m-%d %H:%M')}"
+    )
+    print(
+        "| algorithm | members | eager (steps/s) | compiled | graphed | compiled / eager | graphed / eager | first call compiled, graphed (s) | CUDA-graph skips | fallback |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for algo_name in args.algos:
         for n in args.members:
@@ -88,10 +106,14 @@ def main() -> None:
             make, step = (ppo_case if algo_name == "ppo" else sac_case)(n, args.device)
             sides = {"eager": make(), "compiled": make()}
             first = {}
-            stats = {"compiled": compile_population(sides["compiled"], "update", backend=args.backend, cuda_graphs=False)}
+            stats = {
+                "compiled": compile_population(sides["compiled"], "update", backend=args.backend, cuda_graphs=False)
+            }
             if cuda:
                 sides["graphed"] = make()
-                stats["graphed"] = compile_population(sides["graphed"], "update", backend=args.backend, cuda_graphs=True)
+                stats["graphed"] = compile_population(
+                    sides["graphed"], "update", backend=args.backend, cuda_graphs=True
+                )
             for key in stats:
                 start = time.perf_counter()
                 for _ in range(3):  # CUDA graphs record on the first calls
@@ -105,10 +127,13 @@ def main() -> None:
                     rates[key] = max(rates[key], steps_per_s(lambda: step(algo), args.steps, sync))
             fallbacks = "; ".join(f"{k}: {s.fallback}" for k, s in stats.items() if s.fallback) or "-"
             graphed = rates.get("graphed", float("nan"))
-            print(f"| {algo_name} | {n} | {rates['eager']:.0f} | {rates['compiled']:.0f} | {graphed:.0f} | "
-                  f"{rates['compiled'] / rates['eager']:.2f}x | {graphed / rates['eager']:.2f}x | "
-                  f"{first['compiled']:.1f}, {first.get('graphed', float('nan')):.1f} | "
-                  f"{counters['inductor'].get('cudagraph_skips', 0)} | {fallbacks} |", flush=True)
+            print(
+                f"| {algo_name} | {n} | {rates['eager']:.0f} | {rates['compiled']:.0f} | {graphed:.0f} | "
+                f"{rates['compiled'] / rates['eager']:.2f}x | {graphed / rates['eager']:.2f}x | "
+                f"{first['compiled']:.1f}, {first.get('graphed', float('nan')):.1f} | "
+                f"{counters['inductor'].get('cudagraph_skips', 0)} | {fallbacks} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -38,13 +38,33 @@ def _member(kind: str):
         space = ppo_hyperparameter_space()
         return PopulationPPO(1, OBS, ACT, PPOSettings(hidden=HIDDEN), space.defaults(1), space=space)
     space = sac_hyperparameter_space()
-    sac = PopulationSAC(1, OBS, ACT, 1, SACSettings(hidden=HIDDEN, buffer_size=REPLAY, warmup_steps=REPLAY), space.defaults(1), space=space)
+    sac = PopulationSAC(
+        1,
+        OBS,
+        ACT,
+        1,
+        SACSettings(hidden=HIDDEN, buffer_size=REPLAY, warmup_steps=REPLAY),
+        space.defaults(1),
+        space=space,
+    )
     from tensordict import TensorDict
 
     obs = torch.randn(1, 1, OBS)
-    sac.replay.extend(TensorDict({"observation": obs, "action": torch.zeros(1, 1, ACT), "next": {
-        "observation": obs, "reward": torch.zeros(1, 1, 1), "done": torch.zeros(1, 1, 1, dtype=torch.bool),
-        "terminated": torch.zeros(1, 1, 1, dtype=torch.bool)}}, [1, 1]))
+    sac.replay.extend(
+        TensorDict(
+            {
+                "observation": obs,
+                "action": torch.zeros(1, 1, ACT),
+                "next": {
+                    "observation": obs,
+                    "reward": torch.zeros(1, 1, 1),
+                    "done": torch.zeros(1, 1, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(1, 1, 1, dtype=torch.bool),
+                },
+            },
+            [1, 1],
+        )
+    )
     # a full buffer without 1e5 extends: the storage is allocated at full size on the first
     # extend; only the fill counters decide how much of it member_state() exposes
     sac.replay.written = REPLAY
@@ -56,7 +76,9 @@ def _exploit_worker(rank: int, world: int, store: str, kind: str, reps: int, out
     from pbrl_torchrl.population.distributed import MemberSlices, PopulationGroup, _leaves, packed_size
 
     torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=world, timeout=timedelta(seconds=600))
+    dist.init_process_group(
+        "gloo", init_method=f"file://{store}", rank=rank, world_size=world, timeout=timedelta(seconds=600)
+    )
     group = PopulationGroup(MemberSlices(2, 2), rank)
     algo = _member(kind)
     states = algo.member_state()
@@ -91,11 +113,18 @@ def _exploit_worker(rank: int, world: int, store: str, kind: str, reps: int, out
                 for k, v in leaves.items():
                     v.data[0] = loaded[k]
                 durable.append(time.perf_counter() - start)
-        Path(out).write_text(json.dumps({
-            "kind": kind, "bytes": packed_size(states, 1), "file_bytes": nbytes,
-            "gloo_ms": 1000 * statistics.median(times), "file_ms": 1000 * statistics.median(file_times),
-            "fsync_ms": 1000 * statistics.median(durable),
-        }))
+        Path(out).write_text(
+            json.dumps(
+                {
+                    "kind": kind,
+                    "bytes": packed_size(states, 1),
+                    "file_bytes": nbytes,
+                    "gloo_ms": 1000 * statistics.median(times),
+                    "file_ms": 1000 * statistics.median(file_times),
+                    "fsync_ms": 1000 * statistics.median(durable),
+                }
+            )
+        )
     dist.destroy_process_group()
 
 
@@ -104,15 +133,30 @@ def bench_exploit(reps: int) -> list[dict]:
     for kind in ("ppo", "sac"):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out.json"
-            mp.start_processes(_exploit_worker, args=(2, str(Path(tmp) / "store"), kind, reps, str(out)), nprocs=2,
-                               start_method="spawn", join=True)
+            mp.start_processes(
+                _exploit_worker,
+                args=(2, str(Path(tmp) / "store"), kind, reps, str(out)),
+                nprocs=2,
+                start_method="spawn",
+                join=True,
+            )
             rows.append(json.loads(out.read_text()))
     return rows
 
 
-RECIPE = ["env.name=halfcheetah", "env.envs_per_member=16", "population.size=8", "population.n_start=0.2",
-          "population.n_evo=0.1", "ppo.horizon=64", "ppo.hidden=[64,64]", "ppo.minibatch_size=256",
-          "train.progress=false", "train.rollout_view=false", "train.checkpoint_every=0"]
+RECIPE = [
+    "env.name=halfcheetah",
+    "env.envs_per_member=16",
+    "population.size=8",
+    "population.n_start=0.2",
+    "population.n_evo=0.1",
+    "ppo.horizon=64",
+    "ppo.hidden=[64,64]",
+    "ppo.minibatch_size=256",
+    "train.progress=false",
+    "train.rollout_view=false",
+    "train.checkpoint_every=0",
+]
 
 
 def bench_throughput(iterations: int) -> list[dict]:
@@ -123,17 +167,38 @@ def bench_throughput(iterations: int) -> list[dict]:
             args = ["train", *RECIPE, f"train.total_env_steps={iterations * 16 * 64}", f"train.run_dir={tmp}", "name=b"]
             cmd = [sys.executable, "-m", "pbrl_torchrl.cli", *args]
             if ranks > 1:
-                cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={ranks}", "-m", "pbrl_torchrl.cli", *args]
+                cmd = [
+                    sys.executable,
+                    "-m",
+                    "torch.distributed.run",
+                    "--standalone",
+                    f"--nproc-per-node={ranks}",
+                    "-m",
+                    "pbrl_torchrl.cli",
+                    *args,
+                ]
             start = time.perf_counter()
             subprocess.run(cmd, check=True, env=env, capture_output=True)
             summary = json.loads((Path(tmp) / "b" / "summary.json").read_text())
             per_rank = summary["collectives"] or [{}]
-            pbt_ops = ("gathering fitness", "the exploit plan (agreement)", "the exploit plan", "gathering hyperparameters",
-                       "the exploit's member transfer")
-            rows.append({"ranks": ranks, "env_steps_per_s": summary["env_steps_per_s"], "wall_s": summary["wall_time_s"],
-                         "launch_s": time.perf_counter() - start, "evolutions": summary["evolutions"],
-                         "collective_s": [sum(r.values()) for r in per_rank],
-                         "pbt_step_s": [sum(v for k, v in r.items() if k in pbt_ops) for r in per_rank]})
+            pbt_ops = (
+                "gathering fitness",
+                "the exploit plan (agreement)",
+                "the exploit plan",
+                "gathering hyperparameters",
+                "the exploit's member transfer",
+            )
+            rows.append(
+                {
+                    "ranks": ranks,
+                    "env_steps_per_s": summary["env_steps_per_s"],
+                    "wall_s": summary["wall_time_s"],
+                    "launch_s": time.perf_counter() - start,
+                    "evolutions": summary["evolutions"],
+                    "collective_s": [sum(r.values()) for r in per_rank],
+                    "pbt_step_s": [sum(v for k, v in r.items() if k in pbt_ops) for r in per_rank],
+                }
+            )
     return rows
 
 
@@ -144,19 +209,27 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=60)
     args = parser.parse_args()
     if args.what == "exploit":
-        print("| member | bytes | gloo rank->rank (ms) | save + load through a file (ms) | ratio | the file fsync'ed (ms) | ratio |")
+        print(
+            "| member | bytes | gloo rank->rank (ms) | save + load through a file (ms) | ratio | the file fsync'ed (ms) | ratio |"
+        )
         print("|---|---|---|---|---|---|---|")
         for r in bench_exploit(args.reps):
-            print(f"| {r['kind']} | {r['bytes'] / 1e6:.1f} MB | {r['gloo_ms']:.1f} | {r['file_ms']:.1f} | {r['file_ms'] / r['gloo_ms']:.1f}x "
-                  f"| {r['fsync_ms']:.1f} | {r['fsync_ms'] / r['gloo_ms']:.1f}x |")
+            print(
+                f"| {r['kind']} | {r['bytes'] / 1e6:.1f} MB | {r['gloo_ms']:.1f} | {r['file_ms']:.1f} | {r['file_ms'] / r['gloo_ms']:.1f}x "
+                f"| {r['fsync_ms']:.1f} | {r['fsync_ms'] / r['gloo_ms']:.1f}x |"
+            )
     else:
         rows = bench_throughput(args.iterations)
-        print("| ranks | population env steps/s | training wall (s) | in all collectives, per rank (s) | in the PBT step's collectives, per rank (s) | evolutions |")
+        print(
+            "| ranks | population env steps/s | training wall (s) | in all collectives, per rank (s) | in the PBT step's collectives, per rank (s) | evolutions |"
+        )
         print("|---|---|---|---|---|---|")
         for r in rows:
             all_s = ", ".join(f"{x:.2f}" for x in r["collective_s"])
             pbt_s = ", ".join(f"{x:.3f} ({100 * x / r['wall_s']:.2f}%)" for x in r["pbt_step_s"])
-            print(f"| {r['ranks']} | {r['env_steps_per_s']:.0f} | {r['wall_s']:.1f} | {all_s} | {pbt_s} | {r['evolutions']} |")
+            print(
+                f"| {r['ranks']} | {r['env_steps_per_s']:.0f} | {r['wall_s']:.1f} | {all_s} | {pbt_s} | {r['evolutions']} |"
+            )
         print(f"R=2 / R=1 throughput: {rows[1]['env_steps_per_s'] / rows[0]['env_steps_per_s']:.2f}x")
 
 

@@ -23,8 +23,15 @@ import warnings
 warnings.filterwarnings("ignore")
 
 
-def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int, threads: int, fused: bool = True,
-             compile_mode=False) -> dict:
+def run_pbrl(
+    env_name: str,
+    members: int,
+    iterations: int,
+    envs_per_member: int,
+    threads: int,
+    fused: bool = True,
+    compile_mode=False,
+) -> dict:
     import torch
 
     torch.set_num_threads(threads)
@@ -40,13 +47,28 @@ def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int,
     obs_dim = env.observation_spec["observation"].shape[-1]
     act_dim = env.full_action_spec["action"].shape[-1]
     space = ppo_hyperparameter_space()
-    settings = PPOSettings(hidden=[64, 64], activation="tanh", epochs=10, minibatch_size=64, initial_lr=3e-4, max_grad_norm=0.5,
-                           fused_update=fused)
-    ppo = PopulationPPO(members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space)
+    settings = PPOSettings(
+        hidden=[64, 64],
+        activation="tanh",
+        epochs=10,
+        minibatch_size=64,
+        initial_lr=3e-4,
+        max_grad_norm=0.5,
+        fused_update=fused,
+    )
+    ppo = PopulationPPO(
+        members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space
+    )
     stats = compile_population(ppo, compile_mode)  # train.compile: compiled during the warm-up iteration
     pbt = PopulationTrainer(ppo, space, PerturbMutation(), n_start=10**12, n_evo=10**12)
     frames = members * envs_per_member * horizon
-    collector = Collector(env, ppo.policy(), frames_per_batch=frames, total_frames=frames * (iterations + 1), auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        ppo.policy(),
+        frames_per_batch=frames,
+        total_frames=frames * (iterations + 1),
+        auto_register_policy_transforms=False,
+    )
     t_collect = t_update = 0.0
     start = last = None
     warmup_s = time.perf_counter()
@@ -65,15 +87,22 @@ def run_pbrl(env_name: str, members: int, iterations: int, envs_per_member: int,
         last = after
     collector.shutdown()
     wall = last - start
-    return {"frames": frames * iterations, "wall_s": wall, "fps": frames * iterations / wall, "collect_s": t_collect, "update_s": t_update,
-            "warmup_s": warmup_s, "compile": stats.as_dict() if compile_mode else None}
+    return {
+        "frames": frames * iterations,
+        "wall_s": wall,
+        "fps": frames * iterations / wall,
+        "collect_s": t_collect,
+        "update_s": t_update,
+        "warmup_s": warmup_s,
+        "compile": stats.as_dict() if compile_mode else None,
+    }
 
 
 def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
     """Plain single-agent TorchRL PPO with SB3's default settings (one env, 2048-step rollouts)."""
     import torch
-    from torch import nn
     from tensordict.nn import NormalParamExtractor, TensorDictModule
+    from torch import nn
     from torchrl.collectors import Collector
     from torchrl.envs import Compose, DoubleToFloat, GymEnv, StepCounter, TransformedEnv
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -85,10 +114,20 @@ def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
     env = TransformedEnv(GymEnv(env_id), Compose(DoubleToFloat(), StepCounter()))
     obs_dim = env.observation_spec["observation"].shape[-1]
     act_dim = env.action_spec.shape[-1]
-    actor_net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[64, 64], activation_class=nn.Tanh), NormalParamExtractor())
-    actor = ProbabilisticActor(TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]), in_keys=["loc", "scale"],
-                               spec=env.action_spec, distribution_class=TanhNormal, return_log_prob=True)
-    critic = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=[64, 64], activation_class=nn.Tanh), in_keys=["observation"])
+    actor_net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[64, 64], activation_class=nn.Tanh),
+        NormalParamExtractor(),
+    )
+    actor = ProbabilisticActor(
+        TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=env.action_spec,
+        distribution_class=TanhNormal,
+        return_log_prob=True,
+    )
+    critic = ValueOperator(
+        MLP(in_features=obs_dim, out_features=1, num_cells=[64, 64], activation_class=nn.Tanh), in_keys=["observation"]
+    )
     loss = ClipPPOLoss(actor, critic, clip_epsilon=0.2, entropy_coeff=0.0, critic_coeff=0.5, loss_critic_type="l2")
     gae = GAE(gamma=0.99, lmbda=0.95, value_network=critic)
     optim = torch.optim.Adam(loss.parameters(), lr=3e-4)
@@ -116,8 +155,22 @@ def run_torchrl_single(env_id: str, iterations: int, seed: int) -> dict:
 def run_torchrl_procs(env_id: str, members: int, iterations: int) -> dict:
     start = time.perf_counter()
     procs = [
-        subprocess.Popen([sys.executable, __file__, "--only", "torchrl-single", "--gym-id", env_id, "--iterations", str(iterations), "--seed", str(i)],
-                         stdout=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--only",
+                "torchrl-single",
+                "--gym-id",
+                env_id,
+                "--iterations",
+                str(iterations),
+                "--seed",
+                str(i),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         for i in range(members)
     ]
     results = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
@@ -128,10 +181,9 @@ def run_torchrl_procs(env_id: str, members: int, iterations: int) -> dict:
 
 
 def run_sb3(env_id: str, iterations: int, threads: int) -> dict:
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
-
-    import torch
 
     torch.set_num_threads(threads)
     env = make_vec_env(env_id, n_envs=8, seed=0)
@@ -151,12 +203,24 @@ def main() -> None:
     parser.add_argument("--envs-per-member", type=int, default=8)
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--only", choices=["pbrl", "torchrl-procs", "torchrl-single", "sb3"], default=None)
-    parser.add_argument("--engine-env", default="halfcheetah", help="also run PBRL on this batched-engine task ('' to skip)")
+    parser.add_argument(
+        "--engine-env", default="halfcheetah", help="also run PBRL on this batched-engine task ('' to skip)"
+    )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--vmapped-loss", action="store_true", help="PBRL with TorchRL's ClipPPOLoss under vmap (ppo.fused_update=false)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads for pbrl and sb3 (the n TorchRL processes use 1 each)")
-    parser.add_argument("--compile", default=None, choices=["false", "update", "all"],
-                        help="train.compile for PBRL (default: the config's default, recipes/config.py TrainConfig)")
+    parser.add_argument(
+        "--vmapped-loss",
+        action="store_true",
+        help="PBRL with TorchRL's ClipPPOLoss under vmap (ppo.fused_update=false)",
+    )
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads for pbrl and sb3 (the n TorchRL processes use 1 each)"
+    )
+    parser.add_argument(
+        "--compile",
+        default=None,
+        choices=["false", "update", "all"],
+        help="train.compile for PBRL (default: the config's default, recipes/config.py TrainConfig)",
+    )
     args = parser.parse_args()
     if args.compile is None:
         from pbrl_torchrl.recipes.config import TrainConfig
@@ -168,16 +232,32 @@ def main() -> None:
         return
     rows = {}
     if args.only in (None, "pbrl", "pbrl-both"):
-        loss = (", vmapped TorchRL loss" if args.vmapped_loss else "") + (f", train.compile={args.compile}" if args.compile else "")
+        loss = (", vmapped TorchRL loss" if args.vmapped_loss else "") + (
+            f", train.compile={args.compile}" if args.compile else ""
+        )
         rows[f"PBRL-PPO n={args.members} ({args.env}, one process{loss})"] = run_pbrl(
-            args.env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss,
-            compile_mode=args.compile)
+            args.env,
+            args.members,
+            args.iterations,
+            args.envs_per_member,
+            args.threads,
+            fused=not args.vmapped_loss,
+            compile_mode=args.compile,
+        )
     if args.only is None and args.engine_env:
         rows[f"PBRL-PPO n={args.members} ({args.engine_env}: batched engine, one process{loss})"] = run_pbrl(
-            args.engine_env, args.members, args.iterations, args.envs_per_member, args.threads, fused=not args.vmapped_loss,
-            compile_mode=args.compile)
+            args.engine_env,
+            args.members,
+            args.iterations,
+            args.envs_per_member,
+            args.threads,
+            fused=not args.vmapped_loss,
+            compile_mode=args.compile,
+        )
     if args.only in (None, "torchrl-procs"):
-        rows[f"{args.members} x TorchRL PPO ({args.gym_id}), {args.members} processes"] = run_torchrl_procs(args.gym_id, args.members, args.iterations)
+        rows[f"{args.members} x TorchRL PPO ({args.gym_id}), {args.members} processes"] = run_torchrl_procs(
+            args.gym_id, args.members, args.iterations
+        )
     if args.only in (None, "sb3"):
         rows[f"SB3 PPO, 8 envs ({args.gym_id}), one agent"] = run_sb3(args.gym_id, args.iterations, args.threads)
     print("| setup | frames timed | wall (s) | aggregate frames/s |")
@@ -186,8 +266,14 @@ def main() -> None:
         print(f"| {name} | {r['frames']} | {r['wall_s']:.1f} | {r['fps']:.0f} |")
     for name, r in rows.items():
         if "collect_s" in r:
-            print(f"\n{name}: collect {r['collect_s']:.1f} s, update {r['update_s']:.1f} s; warm-up iteration {r['warmup_s']:.1f} s"
-                  + (f" (compiled {r['compile']['graphs']} graph(s), {r['compile']['compile_s']:.1f} s in the compiler)" if r["compile"] else ""))
+            print(
+                f"\n{name}: collect {r['collect_s']:.1f} s, update {r['update_s']:.1f} s; warm-up iteration {r['warmup_s']:.1f} s"
+                + (
+                    f" (compiled {r['compile']['graphs']} graph(s), {r['compile']['compile_s']:.1f} s in the compiler)"
+                    if r["compile"]
+                    else ""
+                )
+            )
 
 
 if __name__ == "__main__":

@@ -142,7 +142,9 @@ def _plain_model(task: str):
     import gymnasium
     import mujoco
 
-    return mujoco.MjModel.from_xml_path(os.path.join(os.path.dirname(gymnasium.__file__), "envs/mujoco/assets", XML[task]))
+    return mujoco.MjModel.from_xml_path(
+        os.path.join(os.path.dirname(gymnasium.__file__), "envs/mujoco/assets", XML[task])
+    )
 
 
 def _nthread(nthread: int | None, b: int) -> int:
@@ -275,8 +277,20 @@ def worker(impl: str, task: str, b: int, seconds: float, warmup: int, nthread: i
 
 # ----------------------------------------------------------------------------- driver
 def _run_one(args, impl: str, task: str, b: int) -> dict:
-    cmd = [sys.executable, __file__, "--worker", impl, task, str(b), "--seconds", str(args.seconds),
-           "--warmup", str(args.warmup), "--torch-threads", str(args.torch_threads)]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--worker",
+        impl,
+        task,
+        str(b),
+        "--seconds",
+        str(args.seconds),
+        "--warmup",
+        str(args.warmup),
+        "--torch-threads",
+        str(args.torch_threads),
+    ]
     if args.nthread:
         cmd += ["--nthread", str(args.nthread)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
@@ -288,15 +302,19 @@ def _run_one(args, impl: str, task: str, b: int) -> dict:
 
 
 def _table(rows: list[dict]) -> str:
-    out = ["| task | B | implementation | env-steps/s | % of raw-batch | x TorchRL GymEnv | env-steps per CPU-s "
-           "| % of raw-batch (CPU) | wall time in MuJoCo calls | peak RSS (MiB) |",
-           "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    out = [
+        "| task | B | implementation | env-steps/s | % of raw-batch | x TorchRL GymEnv | env-steps per CPU-s "
+        "| % of raw-batch (CPU) | wall time in MuJoCo calls | peak RSS (MiB) |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     by_key = {(r["task"], r["B"], r["impl"]): r for r in rows}
     for r in rows:
         raw = by_key.get((r["task"], r["B"], "raw-batch"), {})
         gym = by_key.get((r["task"], r["B"], "torchrl-gymenv"), {})
         if "error" in r or "skipped" in r:
-            out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {r.get('skipped') or 'error: ' + r['error']} | | | | | | |")
+            out.append(
+                f"| {r['task']} | {r['B']} | {r['impl']} | {r.get('skipped') or 'error: ' + r['error']} | | | | | | |"
+            )
             continue
         sps = r["env_steps_per_s"]
         pct = f"{100 * sps / raw['env_steps_per_s']:.0f}%" if "env_steps_per_s" in raw else ""
@@ -304,8 +322,10 @@ def _table(rows: list[dict]) -> str:
         cps = r["env_steps_per_cpu_s"]
         cpct = f"{100 * cps / raw['env_steps_per_cpu_s']:.0f}%" if "env_steps_per_cpu_s" in raw else ""
         share = f"{100 * r['in_mujoco']:.0f}%" if r.get("in_mujoco") is not None else ""
-        out.append(f"| {r['task']} | {r['B']} | {r['impl']} | {sps:,.0f} | {pct} | {vs} | {cps:,.0f} | {cpct} "
-                   f"| {share} | {r['peak_rss_mib']:,.0f} |")
+        out.append(
+            f"| {r['task']} | {r['B']} | {r['impl']} | {sps:,.0f} | {pct} | {vs} | {cps:,.0f} | {cpct} "
+            f"| {share} | {r['peak_rss_mib']:,.0f} |"
+        )
     return "\n".join(out)
 
 
@@ -316,12 +336,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--impls", nargs="+", default=list(IMPLS), choices=IMPLS)
     p.add_argument("--seconds", type=float, default=3.0, help="timed duration of each run")
     p.add_argument("--warmup", type=int, default=5, help="untimed steps first")
-    p.add_argument("--repeats", type=int, default=3,
-                   help="runs per row (GymEnv: one), interleaved; the fastest is kept (shared CPUs)")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="runs per row (GymEnv: one), interleaved; the fastest is kept (shared CPUs)",
+    )
     p.add_argument("--nthread", type=int, default=None, help="simulation threads (default: all usable CPUs)")
-    p.add_argument("--torch-threads", type=int, default=1,
-                   help="torch intra-op threads in torch-using rows (0: torch's default); small batched ops "
-                   "gain nothing from more, and they would compete with the simulation threads")
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads in torch-using rows (0: torch's default); small batched ops "
+        "gain nothing from more, and they would compete with the simulation threads",
+    )
     p.add_argument("--gymenv-max-b", type=int, default=256, help="skip GymEnv above this B (it starts B processes)")
     p.add_argument("--timeout", type=float, default=900.0, help="seconds before a run is abandoned")
     p.add_argument("--json", type=str, default=None, help="also write the rows to this JSON file")
@@ -329,7 +357,10 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.worker:
         impl, task, b = args.worker
-        print(json.dumps(worker(impl, task, int(b), args.seconds, args.warmup, args.nthread, args.torch_threads)), flush=True)
+        print(
+            json.dumps(worker(impl, task, int(b), args.seconds, args.warmup, args.nthread, args.torch_threads)),
+            flush=True,
+        )
         return
 
     keys = [(task, b, impl) for task in args.tasks for b in args.sizes for impl in args.impls]
@@ -352,11 +383,15 @@ def main(argv: list[str] | None = None) -> None:
         elif done:
             rows.append(done[-1])
         else:
-            rows.append({"impl": impl, "task": task, "B": b, "skipped": f"skipped (B > --gymenv-max-b {args.gymenv_max_b})"})
+            rows.append(
+                {"impl": impl, "task": task, "B": b, "skipped": f"skipped (B > --gymenv-max-b {args.gymenv_max_b})"}
+            )
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    print(f"\nbench_engine.py, {stamp}, {len(os.sched_getaffinity(0))} usable CPUs, "
-          f"{args.seconds:g} s per run, best of {args.repeats}, torch threads {args.torch_threads or 'default'}, "
-          f"load average {os.getloadavg()[0]:.2f}\n")
+    print(
+        f"\nbench_engine.py, {stamp}, {len(os.sched_getaffinity(0))} usable CPUs, "
+        f"{args.seconds:g} s per run, best of {args.repeats}, torch threads {args.torch_threads or 'default'}, "
+        f"load average {os.getloadavg()[0]:.2f}\n"
+    )
     print(_table(rows))
     if args.json:
         with open(args.json, "w") as f:

@@ -30,10 +30,25 @@ import warnings
 warnings.filterwarnings("ignore")
 
 CPU_RECIPES = [
-    "ppo/pendulum", "ppo/halfcheetah", "ppo/humanoid", "ppo/dmc_cheetah_run", "ppo/quadruped_terrain_cpu",
-    "ppo/franka_nut_pick_cpu", "ppo/shadow_hand_cpu",
-    "sac/pendulum", "sac/halfcheetah_cpu", "sac/humanoid_cpu", "sac/dmc_cheetah_run", "sac/franka_nut_pick_cpu", "sac/shadow_hand_cpu",
-    "ddpg/pendulum", "ddpg/halfcheetah_cpu", "ddpg/humanoid_cpu", "ddpg/dmc_cheetah_run", "ddpg/franka_nut_pick_cpu", "ddpg/shadow_hand_cpu",
+    "ppo/pendulum",
+    "ppo/halfcheetah",
+    "ppo/humanoid",
+    "ppo/dmc_cheetah_run",
+    "ppo/quadruped_terrain_cpu",
+    "ppo/franka_nut_pick_cpu",
+    "ppo/shadow_hand_cpu",
+    "sac/pendulum",
+    "sac/halfcheetah_cpu",
+    "sac/humanoid_cpu",
+    "sac/dmc_cheetah_run",
+    "sac/franka_nut_pick_cpu",
+    "sac/shadow_hand_cpu",
+    "ddpg/pendulum",
+    "ddpg/halfcheetah_cpu",
+    "ddpg/humanoid_cpu",
+    "ddpg/dmc_cheetah_run",
+    "ddpg/franka_nut_pick_cpu",
+    "ddpg/shadow_hand_cpu",
 ]
 
 
@@ -46,9 +61,19 @@ def training_rate(recipe: str, iterations: int, run_dir: str) -> tuple[float, ob
     def run(iters: int, tag: str):
         base = load_config(resolve_config_path(recipe))
         steps = iters * base.env.envs_per_member * base.horizon
-        cfg = load_config(resolve_config_path(recipe), [
-            f"train.total_env_steps={steps}", "population.evolve=false", "train.progress=false", "train.checkpoint_every=0",
-            "train.rollout_view=false", "train.logger=csv", f"train.run_dir={run_dir}", f"name={recipe.replace('/', '_')}-{tag}"])
+        cfg = load_config(
+            resolve_config_path(recipe),
+            [
+                f"train.total_env_steps={steps}",
+                "population.evolve=false",
+                "train.progress=false",
+                "train.checkpoint_every=0",
+                "train.rollout_view=false",
+                "train.logger=csv",
+                f"train.run_dir={run_dir}",
+                f"name={recipe.replace('/', '_')}-{tag}",
+            ],
+        )
         start = time.perf_counter()
         summary = train(cfg)
         return time.perf_counter() - start, summary.env_steps_per_member, cfg
@@ -89,7 +114,9 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--recipes", nargs="*", default=CPU_RECIPES)
     parser.add_argument("--episodes", type=int, default=4, help="episodes per member measured")
-    parser.add_argument("--iterations", type=int, default=20, help="on-policy iterations of the short budget (x50 for off-policy)")
+    parser.add_argument(
+        "--iterations", type=int, default=20, help="on-policy iterations of the short budget (x50 for off-policy)"
+    )
     parser.add_argument("--probe", type=int, default=300, help="evaluation steps timed (scaled to the episode length)")
     parser.add_argument("--target", type=float, default=0.05)
     args = parser.parse_args()
@@ -98,9 +125,13 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    print(f"# {time.strftime('%Y-%m-%d %H:%M')}, load {os.getloadavg()[0]:.2f}, one torch thread, {args.episodes} episodes per member")
-    print("| recipe | n | episode steps | n_evo | interval (s) | evaluation (s), worst case | share | episodes for < "
-          f"{100 * args.target:.0f}% |\n|---|---|---|---|---|---|---|---|")
+    print(
+        f"# {time.strftime('%Y-%m-%d %H:%M')}, load {os.getloadavg()[0]:.2f}, one torch thread, {args.episodes} episodes per member"
+    )
+    print(
+        "| recipe | n | episode steps | n_evo | interval (s) | evaluation (s), worst case | share | episodes for < "
+        f"{100 * args.target:.0f}% |\n|---|---|---|---|---|---|---|---|"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for recipe in args.recipes:
             from pbrl_torchrl.recipes.catalog import resolve_config_path
@@ -114,8 +145,11 @@ def main() -> None:
             share = evaluation / (evaluation + interval)
             per_episode = evaluation / args.episodes
             most = math.floor(args.target * interval / ((1 - args.target) * per_episode))
-            print(f"| {recipe} | {cfg.population.size} | {length} | {n_evo} | {interval:.1f} | {evaluation:.2f} | "
-                  f"{100 * share:.1f}% | {most} |", flush=True)
+            print(
+                f"| {recipe} | {cfg.population.size} | {length} | {n_evo} | {interval:.1f} | {evaluation:.2f} | "
+                f"{100 * share:.1f}% | {most} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

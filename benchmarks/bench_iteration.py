@@ -21,7 +21,6 @@ def _time_simulation() -> list[float]:
     """Accumulates the wall time spent inside env steps/resets (the simulation share of collection)."""
     import time
 
-
     total = [0.0]
     for name in ("_step", "_reset"):
         for cls in _env_classes():
@@ -63,28 +62,51 @@ def main() -> None:
     parser.add_argument("--reward-scale", type=float, default=1.0)
     args = parser.parse_args()
     sim_time = _time_simulation()
-    print(f"env {args.env}, {args.envs_per_member} envs/member, horizon {args.horizon}, hidden {args.hidden}, "
-          f"4 epochs, minibatch {args.envs_per_member * args.horizon // 4}/member, torch threads {args.threads}\n")
-    print("| members | iteration (s) | env frames/s (all members) | collect: simulation | collect: policy + TorchRL | update | PBT (evolve every iteration) | logging | PBT + logging |")
+    print(
+        f"env {args.env}, {args.envs_per_member} envs/member, horizon {args.horizon}, hidden {args.hidden}, "
+        f"4 epochs, minibatch {args.envs_per_member * args.horizon // 4}/member, torch threads {args.threads}\n"
+    )
+    print(
+        "| members | iteration (s) | env frames/s (all members) | collect: simulation | collect: policy + TorchRL | update | PBT (evolve every iteration) | logging | PBT + logging |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     rows = []
     for n in args.members:
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = load_config(None, [
-                f"env.name={args.env}", f"env.envs_per_member={args.envs_per_member}", f"population.size={n}",
-                "population.n_start=0", "population.n_evo=1", f"ppo.horizon={args.horizon}", f"ppo.hidden={args.hidden}",
-                f"ppo.minibatch_size={args.envs_per_member * args.horizon // 4}", "ppo.epochs=4", f"ppo.reward_scale={args.reward_scale}",
-                f"train.total_env_steps={args.iterations * args.envs_per_member * args.horizon}", f"train.run_dir={tmp}",
-                "train.progress=false", "train.checkpoint_every=0", "train.rollout_view=false", f"train.threads={args.threads}", "name=bench",
-            ])
+            cfg = load_config(
+                None,
+                [
+                    f"env.name={args.env}",
+                    f"env.envs_per_member={args.envs_per_member}",
+                    f"population.size={n}",
+                    "population.n_start=0",
+                    "population.n_evo=1",
+                    f"ppo.horizon={args.horizon}",
+                    f"ppo.hidden={args.hidden}",
+                    f"ppo.minibatch_size={args.envs_per_member * args.horizon // 4}",
+                    "ppo.epochs=4",
+                    f"ppo.reward_scale={args.reward_scale}",
+                    f"train.total_env_steps={args.iterations * args.envs_per_member * args.horizon}",
+                    f"train.run_dir={tmp}",
+                    "train.progress=false",
+                    "train.checkpoint_every=0",
+                    "train.rollout_view=false",
+                    f"train.threads={args.threads}",
+                    "name=bench",
+                ],
+            )
             sim_time[0] = 0.0
             s = train(cfg)
         t = s.time_split
         it = s.wall_time_s / s.iterations
         sim = sim_time[0] / s.wall_time_s
-        print(f"| {n} | {it:.3f} | {s.env_steps_per_s:.0f} | {100 * sim:.1f}% | {100 * (t['collect'] - sim):.1f}% | {100 * t['update']:.1f}% | "
-              f"{100 * t['pbt']:.2f}% | {100 * t['logging']:.2f}% | {100 * (t['pbt'] + t['logging']):.2f}% |")
-        rows.append((n, it, s.env_steps_per_s, s.env_steps_per_s * s.wall_time_s / sim_time[0]))  # last: frames / simulation seconds
+        print(
+            f"| {n} | {it:.3f} | {s.env_steps_per_s:.0f} | {100 * sim:.1f}% | {100 * (t['collect'] - sim):.1f}% | {100 * t['update']:.1f}% | "
+            f"{100 * t['pbt']:.2f}% | {100 * t['logging']:.2f}% | {100 * (t['pbt'] + t['logging']):.2f}% |"
+        )
+        rows.append(
+            (n, it, s.env_steps_per_s, s.env_steps_per_s * s.wall_time_s / sim_time[0])
+        )  # last: frames / simulation seconds
         torch.set_num_threads(args.threads)
     if len(rows) > 1:
         import numpy as np
@@ -92,8 +114,10 @@ def main() -> None:
         ns, its = np.log([r[0] for r in rows]), np.log([r[1] for r in rows])
         slope = np.polyfit(ns, its, 1)[0]
         n, _, fps, sim_fps = rows[-1]
-        print(f"\nlog-log slope of iteration time vs members: {slope:.2f}; at n = {n}: {fps:.0f} frames/s overall, "
-              f"simulation alone would give {sim_fps:.0f} frames/s")
+        print(
+            f"\nlog-log slope of iteration time vs members: {slope:.2f}; at n = {n}: {fps:.0f} frames/s overall, "
+            f"simulation alone would give {sim_fps:.0f} frames/s"
+        )
 
 
 if __name__ == "__main__":

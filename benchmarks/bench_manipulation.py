@@ -39,7 +39,13 @@ def bench(name: str, envs: int, steps: int, nthread: int) -> dict:
     for _ in range(steps):
         batch.step(nstep=base.frame_skip)
     raw_rate = envs * steps / (time.perf_counter() - t)
-    return {"task": name, "envs": envs, "env_steps_per_s": env_rate, "raw_steps_per_s": raw_rate, "ratio": env_rate / raw_rate}
+    return {
+        "task": name,
+        "envs": envs,
+        "env_steps_per_s": env_rate,
+        "raw_steps_per_s": raw_rate,
+        "ratio": env_rate / raw_rate,
+    }
 
 
 def main() -> None:
@@ -54,7 +60,9 @@ def main() -> None:
     print(f"{'task':<18}{'envs':>6}{'env steps/s':>14}{'raw physics/s':>16}{'env/raw':>9}")
     for name in a.tasks:
         r = bench(name, a.envs, a.steps, a.nthread)
-        print(f"{r['task']:<18}{r['envs']:>6}{r['env_steps_per_s']:>14.0f}{r['raw_steps_per_s']:>16.0f}{r['ratio']:>9.2f}")
+        print(
+            f"{r['task']:<18}{r['envs']:>6}{r['env_steps_per_s']:>14.0f}{r['raw_steps_per_s']:>16.0f}{r['ratio']:>9.2f}"
+        )
 
 
 if __name__ == "__main__":

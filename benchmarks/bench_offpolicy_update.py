@@ -80,12 +80,16 @@ def build(algo: str, n: int, p: dict, fused: bool = True):
         from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
 
         space = sac_hyperparameter_space()
-        settings = SACSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused)
+        settings = SACSettings(
+            hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused
+        )
         return PopulationSAC(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 
     space = ddpg_hyperparameter_space()
-    settings = DDPGSettings(hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused)
+    settings = DDPGSettings(
+        hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused
+    )
     return PopulationDDPG(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
 
 
@@ -100,7 +104,10 @@ class TD3Floor:
         g = torch.Generator().manual_seed(0)
 
         def mlp(sizes, lead):
-            return [(torch.randn(*lead, b, a, generator=g) / a**0.5, torch.zeros(*lead, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+            return [
+                (torch.randn(*lead, b, a, generator=g) / a**0.5, torch.zeros(*lead, b))
+                for a, b in zip(sizes[:-1], sizes[1:])
+            ]
 
         self.n, self.act = n, {"elu": torch.nn.functional.elu, "relu": torch.relu}[p["activation"]]
         self.actor = mlp([p["obs"], *p["hidden"], actor_out or p["act"]], (n,))
@@ -126,7 +133,10 @@ class TD3Floor:
 
     def _target(self, data, next_value):
         nxt = data["next"]
-        return nxt["reward"].squeeze(-1) + 0.99 ** data["steps_to_next_obs"].squeeze(-1) * (~nxt["terminated"].squeeze(-1)) * next_value
+        return (
+            nxt["reward"].squeeze(-1)
+            + 0.99 ** data["steps_to_next_obs"].squeeze(-1) * (~nxt["terminated"].squeeze(-1)) * next_value
+        )
 
     def loss(self, data) -> torch.Tensor:
         obs, action, nxt = data["observation"], data["action"], data["next"]
@@ -134,7 +144,11 @@ class TD3Floor:
         detached = [(w.detach(), b.detach()) for w, b in self.critic]
         loss_actor = -self._q(detached, obs, pi)[:, 0].mean()
         with torch.no_grad():
-            next_q = self._q(self.t_critic, nxt["observation"], torch.tanh(self._f(self.t_actor, nxt["observation"]))).min(1).values
+            next_q = (
+                self._q(self.t_critic, nxt["observation"], torch.tanh(self._f(self.t_actor, nxt["observation"])))
+                .min(1)
+                .values
+            )
             target = self._target(data, next_q)
         current = self._q(self.critic, obs, action)
         return loss_actor + (current - target.unsqueeze(1)).pow(2).sum(1).mean()
@@ -178,7 +192,9 @@ class SACFloor(TD3Floor):
         log_std = -5.0 + 5.0 * (torch.tanh(raw) + 1)
         eps = torch.randn(loc.shape[1:])
         u = loc + eps * log_std.exp()
-        log_prob = (-0.5 * eps**2 - log_std - 0.9189385 - 2.0 * (0.6931472 - u - torch.nn.functional.softplus(-2.0 * u))).sum(-1)
+        log_prob = (
+            -0.5 * eps**2 - log_std - 0.9189385 - 2.0 * (0.6931472 - u - torch.nn.functional.softplus(-2.0 * u))
+        ).sum(-1)
         return torch.tanh(u), log_prob
 
     def loss(self, data) -> torch.Tensor:
@@ -212,14 +228,22 @@ def build_loop(algo: str, n: int, p: dict):
         critic = make_q_critic(p["obs"], p["act"], p["hidden"], p["activation"])
         if algo == "sac":
             s = SACSettings(hidden=p["hidden"])
-            loss = make_sac_loss(make_tanh_normal_actor(p["obs"], p["act"], p["hidden"], p["activation"]), critic, -float(p["act"]), s, reduction="mean")
+            loss = make_sac_loss(
+                make_tanh_normal_actor(p["obs"], p["act"], p["hidden"], p["activation"]),
+                critic,
+                -float(p["act"]),
+                s,
+                reduction="mean",
+            )
             groups = [loss.actor_network_params, loss.qvalue_network_params]
             opts = [torch.optim.Adam(list(g.values(True, True)), lr=1e-4, foreach=True) for g in groups]
             opts.append(torch.optim.Adam([loss.log_alpha], lr=s.alpha_lr))
             terms = ("loss_actor", "loss_qvalue", "loss_alpha")
         else:
             s = DDPGSettings(hidden=p["hidden"])
-            loss = make_ddpg_loss(make_deterministic_actor(p["obs"], p["act"], p["hidden"], p["activation"]), critic, s, reduction="mean")
+            loss = make_ddpg_loss(
+                make_deterministic_actor(p["obs"], p["act"], p["hidden"], p["activation"]), critic, s, reduction="mean"
+            )
             groups = [loss.actor_network_params, loss.qvalue_network_params]
             opts = [torch.optim.Adam(list(g.values(True, True)), lr=1e-4, foreach=True) for g in groups]
             terms = ("loss_actor", "loss_qvalue")
@@ -249,10 +273,16 @@ def step_flops(algo: str, n: int, p: dict) -> float:
     actor = [obs, *h, 2 * act if algo == "sac" else act]
     critic_fwd = mlp_flops(b, critic, backward=False)
     actor_fwd = mlp_flops(b, actor, backward=False)
-    flops = actor_fwd + 2 * critic_fwd + 2 * mlp_flops(b, critic) + mlp_flops(b, actor)  # target side, critic fit, actor fit
-    flops += 2 * critic_fwd + (2 if algo == "sac" else 1) * critic_fwd  # critics on the policy's action, their input gradient
+    flops = (
+        actor_fwd + 2 * critic_fwd + 2 * mlp_flops(b, critic) + mlp_flops(b, actor)
+    )  # target side, critic fit, actor fit
+    flops += (
+        2 * critic_fwd + (2 if algo == "sac" else 1) * critic_fwd
+    )  # critics on the policy's action, their input gradient
     params = mlp_parameters(actor) + 2 * mlp_parameters(critic)
-    flops += PER_PARAMETER * params + 3 * 2 * mlp_parameters(critic) + (3 * mlp_parameters(actor) if algo == "ddpg" else 0)  # + soft updates
+    flops += (
+        PER_PARAMETER * params + 3 * 2 * mlp_parameters(critic) + (3 * mlp_parameters(actor) if algo == "ddpg" else 0)
+    )  # + soft updates
     return n * flops
 
 
@@ -274,17 +304,23 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)")
+    parser.add_argument(
+        "--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     p = PRESETS[args.preset]
-    print(f"# {args.algo.upper()} gradient updates/s, preset {args.preset} {p}, torch {torch.__version__}, "
-          f"{args.threads} threads, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
-          f"{time.strftime('%Y-%m-%d %H:%M')}")
+    print(
+        f"# {args.algo.upper()} gradient updates/s, preset {args.preset} {p}, torch {torch.__version__}, "
+        f"{args.threads} threads, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
+        f"{time.strftime('%Y-%m-%d %H:%M')}"
+    )
     # the fused step (the default), the vmapped TorchRL step, the loop of n TorchRL agents, the floor
     name = LOSS_NAMES[args.algo]
-    print(f"| members | fused (updates/s) | vmapped {name} (updates/s) | loop of n {name} (updates/s) | floor (updates/s) "
-          "| fused / floor (time) | fused / vmapped | fused / loop |")
+    print(
+        f"| members | fused (updates/s) | vmapped {name} (updates/s) | loop of n {name} (updates/s) | floor (updates/s) "
+        "| fused / floor (time) | fused / vmapped | fused / loop |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     limits = []
     for n in args.members:
@@ -298,23 +334,33 @@ def main() -> None:
             rates["loop"].append(timed(lambda: loop_step(agents, batch.clone()), args.steps, args.warmup))
             rates["floor"].append(timed(lambda: floor(batch), args.steps, args.warmup))
         r = {k: statistics.median(v) for k, v in rates.items()}
-        print(f"| {n} | {r['fused']:.1f} | {r['vmapped']:.1f} | {r['loop']:.1f} | {r['floor']:.1f} | {r['floor'] / r['fused']:.2f}x "
-              f"| {r['fused'] / r['vmapped']:.2f}x | {r['fused'] / r['loop']:.2f}x |", flush=True)
+        print(
+            f"| {n} | {r['fused']:.1f} | {r['vmapped']:.1f} | {r['loop']:.1f} | {r['floor']:.1f} | {r['floor'] / r['fused']:.2f}x "
+            f"| {r['fused'] / r['vmapped']:.2f}x | {r['fused'] / r['loop']:.2f}x |",
+            flush=True,
+        )
         if args.backend:
             limits.append(compiled_row(args, n, p, batch))
     if limits:
         peak1 = matmul_peak_gflops(1)
-        peak = peak1 if args.threads == 1 else matmul_peak_gflops(args.threads)  # the limit uses the thread count the sides ran with
+        peak = (
+            peak1 if args.threads == 1 else matmul_peak_gflops(args.threads)
+        )  # the limit uses the thread count the sides ran with
         print(f"\nfloat32 matmul peak: {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {args.threads}")
-        print("| members | MFLOP/step | fused (ms) | compiled (ms) | floor (ms) | compiled / fused | fused GFLOP/s | compiled GFLOP/s "
-              "| compiled share of the peak | compiled / arithmetic limit | first compiled call (s) |")
+        print(
+            "| members | MFLOP/step | fused (ms) | compiled (ms) | floor (ms) | compiled / fused | fused GFLOP/s | compiled GFLOP/s "
+            "| compiled share of the peak | compiled / arithmetic limit | first compiled call (s) |"
+        )
         print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for n, flops, ms, first in limits:
             limit_ms = 1e3 * flops / (peak * 1e9)
             rate = {k: flops / (v * 1e-3) / 1e9 for k, v in ms.items()}
-            print(f"| {n} | {flops / 1e6:.2f} | {ms['fused']:.3f} | {ms['compiled']:.3f} | {ms['floor']:.3f} | {ms['compiled'] / ms['fused']:.2f}x "
-                  f"| {rate['fused']:.2f} | {rate['compiled']:.2f} | {100 * rate['compiled'] / peak:.1f}% | {ms['compiled'] / limit_ms:.1f}x "
-                  f"| {first:.1f} |", flush=True)
+            print(
+                f"| {n} | {flops / 1e6:.2f} | {ms['fused']:.3f} | {ms['compiled']:.3f} | {ms['floor']:.3f} | {ms['compiled'] / ms['fused']:.2f}x "
+                f"| {rate['fused']:.2f} | {rate['compiled']:.2f} | {100 * rate['compiled'] / peak:.1f}% | {ms['compiled'] / limit_ms:.1f}x "
+                f"| {first:.1f} |",
+                flush=True,
+            )
 
 
 def compiled_row(args, n: int, p: dict, batch) -> tuple[int, float, dict[str, float], float]:
@@ -326,13 +372,17 @@ def compiled_row(args, n: int, p: dict, batch) -> tuple[int, float, dict[str, fl
     first = time.perf_counter() - start
     assert stats.fallback is None, stats.fallback
     floor = FLOORS[args.algo](n, p)
-    sides = {"fused": lambda: fused.gradient_step(batch.clone()), "compiled": lambda: compiled.gradient_step(batch.clone()),
-             "floor": lambda: floor(batch)}
+    sides = {
+        "fused": lambda: fused.gradient_step(batch.clone()),
+        "compiled": lambda: compiled.gradient_step(batch.clone()),
+        "floor": lambda: floor(batch),
+    }
     rates: dict[str, list[float]] = {k: [] for k in sides}
     for _ in range(args.rounds):
         for key, fn in sides.items():
             rates[key].append(timed(fn, args.steps, args.warmup))
     return n, step_flops(args.algo, n, p), {k: 1e3 / statistics.median(v) for k, v in rates.items()}, first
+
 
 if __name__ == "__main__":
     main()

@@ -26,10 +26,10 @@ import argparse
 import time
 
 import torch
+from arithmetic import PER_PARAMETER, matmul_peak_gflops, mlp_flops, mlp_parameters
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
-from arithmetic import PER_PARAMETER, matmul_peak_gflops, mlp_flops, mlp_parameters
 from pbrl_torchrl.modules.policy import make_gaussian_actor, make_value_critic
 from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.optim import clip_grad_norm_per_member_
@@ -69,7 +69,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=100)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--activation", default="elu", choices=["elu", "relu", "tanh"])
-    parser.add_argument("--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)")
+    parser.add_argument(
+        "--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)"
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -84,7 +86,10 @@ def main() -> None:
         ClipPPOLoss(
             make_gaussian_actor(args.obs, args.act, args.hidden, args.activation, 1.0),
             make_value_critic(args.obs, args.hidden, args.activation),
-            entropy_bonus=True, entropy_coeff=1e-3, loss_critic_type="l2", normalize_advantage=True,
+            entropy_bonus=True,
+            entropy_coeff=1e-3,
+            loss_critic_type="l2",
+            normalize_advantage=True,
         )
         for _ in range(n)
     ]
@@ -120,29 +125,44 @@ def main() -> None:
         for name, fn in steps.items():
             totals[name] += time_it(fn, max(args.repeats // blocks, 1), warmup=2) / blocks
     ms = {k: 1e3 * v for k, v in totals.items()}
-    print(f"| members | minibatch/member | hidden | threads | fused (ms) | vmapped TorchRL (ms) | loop of {n} TorchRL losses (ms) "
-          "| floor (ms) | fused / floor | vmapped / fused | loop / fused |")
+    print(
+        f"| members | minibatch/member | hidden | threads | fused (ms) | vmapped TorchRL (ms) | loop of {n} TorchRL losses (ms) "
+        "| floor (ms) | fused / floor | vmapped / fused | loop / fused |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    print(f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {ms['fused']:.2f} | {ms['vmapped']:.2f} | {ms['loop']:.2f} | "
-          f"{ms['floor']:.2f} | {ms['fused'] / ms['floor']:.2f}x | {ms['vmapped'] / ms['fused']:.2f}x | {ms['loop'] / ms['fused']:.2f}x |")
+    print(
+        f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {ms['fused']:.2f} | {ms['vmapped']:.2f} | {ms['loop']:.2f} | "
+        f"{ms['floor']:.2f} | {ms['fused'] / ms['floor']:.2f}x | {ms['vmapped'] / ms['fused']:.2f}x | {ms['loop'] / ms['fused']:.2f}x |"
+    )
     # the arithmetic limit: FLOPs of the step, achieved rates, this machine's matmul peak
     actor, critic = [args.obs, *args.hidden, args.act], [args.obs, *args.hidden, 1]
-    flops = n * (mlp_flops(b, actor) + mlp_flops(b, critic) + PER_PARAMETER * (mlp_parameters(actor) + mlp_parameters(critic)))
+    flops = n * (
+        mlp_flops(b, actor) + mlp_flops(b, critic) + PER_PARAMETER * (mlp_parameters(actor) + mlp_parameters(critic))
+    )
     threads = torch.get_num_threads()
     peak1 = matmul_peak_gflops(1)
     peak = peak1 if threads == 1 else matmul_peak_gflops(threads)  # the limit uses the thread count the sides ran with
     limit_ms = 1e3 * flops / (peak * 1e9)
     print()
-    print(f"step: {flops / 1e6:.2f} MFLOP; float32 matmul peak {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {threads}: "
-          f"the step's arithmetic takes {limit_ms:.3f} ms at the peak")
+    print(
+        f"step: {flops / 1e6:.2f} MFLOP; float32 matmul peak {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {threads}: "
+        f"the step's arithmetic takes {limit_ms:.3f} ms at the peak"
+    )
     if first_call_s is not None:
-        print(f"compiled ({args.backend}): first call (trace + compile + run) {first_call_s:.1f} s, {stats.graphs} graph(s)")
-    print("| side | ms/step | GFLOP/s | share of the peak | time / arithmetic limit |" + (" compiled / fused |" if "compiled" in ms else ""))
+        print(
+            f"compiled ({args.backend}): first call (trace + compile + run) {first_call_s:.1f} s, {stats.graphs} graph(s)"
+        )
+    print(
+        "| side | ms/step | GFLOP/s | share of the peak | time / arithmetic limit |"
+        + (" compiled / fused |" if "compiled" in ms else "")
+    )
     print("|---|---:|---:|---:|---:|" + ("---:|" if "compiled" in ms else ""))
     for side in [k for k in ("fused", "compiled", "floor", "vmapped") if k in ms]:
         rate = flops / (ms[side] * 1e-3) / 1e9
         extra = f" {ms[side] / ms['fused']:.2f}x |" if "compiled" in ms else ""
-        print(f"| {side} | {ms[side]:.3f} | {rate:.2f} | {100 * rate / peak:.1f}% | {ms[side] / limit_ms:.1f}x |{extra}")
+        print(
+            f"| {side} | {ms[side]:.3f} | {rate:.2f} | {100 * rate / peak:.1f}% | {ms[side] / limit_ms:.1f}x |{extra}"
+        )
 
 
 def population_step_of(algo, loss, data):

@@ -23,11 +23,13 @@ def bench(num_envs: int, steps: int, nthread: int, warmup: int = 5) -> dict:
     env = make_env("quadruped_terrain", num_envs=num_envs, seed=0, nthread=nthread, action_mode="unit")
     td = env.reset()
     g = torch.Generator().manual_seed(0)
+
     def run(n):
         nonlocal td
         for _ in range(n):
             td["action"] = torch.rand(num_envs, 12, generator=g) * 2 - 1
             _, td = env.step_and_maybe_reset(td)
+
     run(warmup)
     t0 = time.perf_counter()
     run(steps)
@@ -38,8 +40,13 @@ def bench(num_envs: int, steps: int, nthread: int, warmup: int = 5) -> dict:
     for _ in range(steps):
         batch.step(nstep=env.frame_skip)
     raw_sps = steps * num_envs / (time.perf_counter() - t0)
-    return {"B": num_envs, "env_steps_per_s": env_sps, "raw_env_steps_per_s": raw_sps,
-            "raw_physics_steps_per_s": raw_sps * env.frame_skip, "ratio": env_sps / raw_sps}
+    return {
+        "B": num_envs,
+        "env_steps_per_s": env_sps,
+        "raw_env_steps_per_s": raw_sps,
+        "raw_physics_steps_per_s": raw_sps * env.frame_skip,
+        "ratio": env_sps / raw_sps,
+    }
 
 
 def write_view(path: str, steps: int = 150) -> None:
@@ -49,8 +56,15 @@ def write_view(path: str, steps: int = 150) -> None:
     from pbrl_torchrl.envs.tasks.quadruped_terrain import go1_xml_path
     from pbrl_torchrl.logging.mjcf_view import MjcfRolloutLogger, heightfield_mesh
 
-    env = make_env("quadruped_terrain", num_envs=1, seed=0, nthread=1, action_mode="unit", max_init_level=3,
-                   terrain=dict(num_levels=5, tile_size=4.0, border=1.0))
+    env = make_env(
+        "quadruped_terrain",
+        num_envs=1,
+        seed=0,
+        nthread=1,
+        action_mode="unit",
+        max_init_level=3,
+        terrain=dict(num_levels=5, tile_size=4.0, border=1.0),
+    )
     rec = rr.RecordingStream("pbrl_torchrl", recording_id="quadruped_rollout_view")
     rec.save(path)
     terrain = env.task.terrain_map
@@ -86,7 +100,10 @@ def main() -> None:
     print("|---|---|---|---|")
     for b in a.envs:
         r = bench(b, a.steps, a.nthread)
-        print(f"| {r['B']} | {r['env_steps_per_s']:,.0f} | {r['raw_env_steps_per_s']:,.0f} ({r['raw_physics_steps_per_s']:,.0f}) | {r['ratio']:.2f} |", flush=True)
+        print(
+            f"| {r['B']} | {r['env_steps_per_s']:,.0f} | {r['raw_env_steps_per_s']:,.0f} ({r['raw_physics_steps_per_s']:,.0f}) | {r['ratio']:.2f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -53,7 +53,9 @@ def main() -> None:
     args = parser.parse_args()
 
     # layout arithmetic from a real (tiny) buffer of the same shapes
-    probe = PopulationReplayBuffer(1, 8, args.obs, args.act, capacity=8 * 1000, final_obs_fraction=args.final_obs_fraction)
+    probe = PopulationReplayBuffer(
+        1, 8, args.obs, args.act, capacity=8 * 1000, final_obs_fraction=args.final_obs_fraction
+    )
     fields = {k: v.element_size() * v[0, 0, 0].numel() for k, v in probe.storage._storage.items(True, True)}
     main_bytes = sum(fields.values())
     side_bytes = args.final_obs_fraction * (args.obs * 4 + 8)
@@ -65,25 +67,35 @@ def main() -> None:
     print("|---|---:|")
     for k, v in fields.items():
         print(f"| {k} | {v} |")
-    print(f"| final-obs side ring ({args.final_obs_fraction:.0%} of capacity x (obs + 8-byte key)) | {side_bytes:.1f} |")
+    print(
+        f"| final-obs side ring ({args.final_obs_fraction:.0%} of capacity x (obs + 8-byte key)) | {side_bytes:.1f} |"
+    )
     print(f"| **total (this layout)** | **{ours:.1f}** |")
     print(f"| paper layout: obs + next_obs + action + reward + done (float32) | {paper} |")
     print()
-    print(f"per member, {cap:.0e} transitions: {ours * cap / GIB:.2f} GiB (paper layout {paper * cap / GIB:.2f} GiB); "
-          f"ratio {ours / paper:.3f}")
+    print(
+        f"per member, {cap:.0e} transitions: {ours * cap / GIB:.2f} GiB (paper layout {paper * cap / GIB:.2f} GiB); "
+        f"ratio {ours / paper:.3f}"
+    )
     for n in (4, 8, 16):
         print(f"  {n:2d} members: {n * ours * cap / GIB:6.2f} GiB (paper layout {n * paper * cap / GIB:6.2f} GiB)")
     obs_ours, obs_paper = args.obs * 4, 2 * args.obs * 4
-    print(f"observations alone: 16 x {obs_ours} B = {16 * obs_ours} B = 8 x {obs_paper} B per transition index: "
-          f"16 members' observations fit exactly in the paper's 8")
-    print(f"all fields: 16 x {ours:.0f} B = {16 * ours:.0f} B vs 8 x {paper} B = {8 * paper} B "
-          f"({16 * ours / (8 * paper) - 1:+.1%}); the paper's 8-member budget holds {8 * paper / ours:.1f} members")
+    print(
+        f"observations alone: 16 x {obs_ours} B = {16 * obs_ours} B = 8 x {obs_paper} B per transition index: "
+        f"16 members' observations fit exactly in the paper's 8"
+    )
+    print(
+        f"all fields: 16 x {ours:.0f} B = {16 * ours:.0f} B vs 8 x {paper} B = {8 * paper} B "
+        f"({16 * ours / (8 * paper) - 1:+.1%}); the paper's 8-member budget holds {8 * paper / ours:.1f} members"
+    )
 
     # measured: allocate and fully write a smaller buffer, compare the RSS growth with the layout
     n, k, per_member = args.members, min(args.envs_per_member, 256), args.measure_transitions
     gc.collect()
     before = rss_bytes()
-    rb = PopulationReplayBuffer(n, k, args.obs, args.act, capacity=per_member, final_obs_fraction=args.final_obs_fraction)
+    rb = PopulationReplayBuffer(
+        n, k, args.obs, args.act, capacity=per_member, final_obs_fraction=args.final_obs_fraction
+    )
     after_alloc = rss_bytes()
     steps = rb.steps_capacity
     from tensordict import TensorDict
@@ -111,9 +123,11 @@ def main() -> None:
     after_fill = rss_bytes()
     expected = rb.bytes_per_transition() * len(rb) * n
     print()
-    print(f"measured: {n} members x {len(rb)} transitions (k={k}, {steps} steps): RSS +{(after_alloc - before) / 2**20:.1f} MiB "
-          f"after allocation (lazy pages), +{(after_fill - before) / 2**20:.1f} MiB after writing every slot; "
-          f"layout predicts {expected / 2**20:.1f} MiB ({(after_fill - before) / expected:.3f}x); peak RSS {peak_rss_bytes() / 2**20:.0f} MiB")
+    print(
+        f"measured: {n} members x {len(rb)} transitions (k={k}, {steps} steps): RSS +{(after_alloc - before) / 2**20:.1f} MiB "
+        f"after allocation (lazy pages), +{(after_fill - before) / 2**20:.1f} MiB after writing every slot; "
+        f"layout predicts {expected / 2**20:.1f} MiB ({(after_fill - before) / expected:.3f}x); peak RSS {peak_rss_bytes() / 2**20:.0f} MiB"
+    )
 
 
 if __name__ == "__main__":

@@ -26,9 +26,24 @@ def one_run(threads: int, steps: int, recipe: str, members: int | None = None) -
     with tempfile.TemporaryDirectory() as tmp:
         extra = [f"population.size={members}"] if members else []
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "pbrl_torchrl.cli", "train", recipe, f"train.total_env_steps={steps}",
-                        f"train.threads={threads}", f"train.run_dir={tmp}", "train.progress=false", "train.rollout_view=false",
-                        "name=t", *extra], check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pbrl_torchrl.cli",
+                "train",
+                recipe,
+                f"train.total_env_steps={steps}",
+                f"train.threads={threads}",
+                f"train.run_dir={tmp}",
+                "train.progress=false",
+                "train.rollout_view=false",
+                "name=t",
+                *extra,
+            ],
+            check=True,
+            capture_output=True,
+        )
         wall = time.perf_counter() - start
         summary = json.loads((Path(tmp) / "t" / "summary.json").read_text())
         split = {k: v * summary["wall_time_s"] for k, v in summary["time_split"].items()}
@@ -40,8 +55,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=30720)
     parser.add_argument("--recipe", default="ppo/pendulum")
-    parser.add_argument("--members", type=int, nargs="*", default=[],
-                        help="population sizes to measure (default: the recipe's); e.g. --members 1 8 32")
+    parser.add_argument(
+        "--members",
+        type=int,
+        nargs="*",
+        default=[],
+        help="population sizes to measure (default: the recipe's); e.g. --members 1 8 32",
+    )
     parser.add_argument("--load", action="store_true", help="keep one core busy with another process meanwhile")
     args = parser.parse_args()
     sizes = args.members or [None]
@@ -56,15 +76,21 @@ def main() -> None:
         if hog is not None:
             hog.kill()
     load = os.getloadavg()[0]
-    print(f"{args.recipe}, {args.steps} env steps per member, {'one core busy with another process' if args.load else 'idle machine'}; "
-          f"{os.cpu_count()} CPUs ({platform.machine()}), load {load:.2f} at the end, {time.strftime('%Y-%m-%d %H:%M')}")
+    print(
+        f"{args.recipe}, {args.steps} env steps per member, {'one core busy with another process' if args.load else 'idle machine'}; "
+        f"{os.cpu_count()} CPUs ({platform.machine()}), load {load:.2f} at the end, {time.strftime('%Y-%m-%d %H:%M')}"
+    )
     print("| members | threads | wall per run (s) | collect (s) | update (s) | 2 threads / 1: wall, collect, update |")
     print("|---:|---:|---:|---:|---:|---|")
     for n in sizes:
-        med = {t: {k: statistics.median(r[k] for r in runs[n, t]) for k in ("wall", "collect", "update")} for t in (1, 2)}
+        med = {
+            t: {k: statistics.median(r[k] for r in runs[n, t]) for k in ("wall", "collect", "update")} for t in (1, 2)
+        }
         for t in (1, 2):
             ratio = "" if t == 1 else ", ".join(f"{med[2][k] / med[1][k]:.2f}x" for k in ("wall", "collect", "update"))
-            print(f"| {n or 'recipe'} | {t} | {med[t]['wall']:.1f} | {med[t]['collect']:.1f} | {med[t]['update']:.1f} | {ratio} |")
+            print(
+                f"| {n or 'recipe'} | {t} | {med[t]['wall']:.1f} | {med[t]['collect']:.1f} | {med[t]['update']:.1f} | {ratio} |"
+            )
 
 
 if __name__ == "__main__":

@@ -24,14 +24,18 @@ from pbrl_torchrl.envs.tasks import AntTask, HalfCheetahTask, HumanoidTask
 TASKS = {"humanoid": HumanoidTask, "ant": AntTask, "halfcheetah": HalfCheetahTask}
 
 
-def measure(task_name: str, backend: str, num_envs: int, device: str, steps: int, warmup: int, nthread: int | None) -> float:
+def measure(
+    task_name: str, backend: str, num_envs: int, device: str, steps: int, warmup: int, nthread: int | None
+) -> float:
     """Env steps per second (num_envs * steps / wall time) of ``physics.step(frame_skip)``."""
     task = TASKS[task_name]()
     _, physics, _ = make_physics(task, num_envs, backend, device, nthread, warp_model=True)
     physics.reset(None)
     physics.forward(None)
     ctrl = physics.views["ctrl"]
-    lo, hi = (torch.as_tensor(c.copy(), dtype=torch.float64, device=ctrl.device) for c in physics.model.actuator_ctrlrange.T)
+    lo, hi = (
+        torch.as_tensor(c.copy(), dtype=torch.float64, device=ctrl.device) for c in physics.model.actuator_ctrlrange.T
+    )
     g = torch.Generator(device=ctrl.device).manual_seed(0)
 
     def one() -> None:
@@ -63,7 +67,11 @@ def main() -> None:
     torch.set_num_threads(1)
     if a.device.startswith("cuda"):
         print(f"device: {torch.cuda.get_device_name(torch.device(a.device))}")
-    print(f"{'task':<10} {'B':>6} " + " ".join(f"{b + ' steps/s':>16}" for b in a.backends) + ("  warp/mjbatch" if len(a.backends) == 2 else ""))
+    print(
+        f"{'task':<10} {'B':>6} "
+        + " ".join(f"{b + ' steps/s':>16}" for b in a.backends)
+        + ("  warp/mjbatch" if len(a.backends) == 2 else "")
+    )
     for b in a.num_envs:
         rates = [measure(a.task, name, b, a.device, a.steps, a.warmup, a.nthread) for name in a.backends]
         ratio = f"  {rates[1] / rates[0]:.3f}" if len(rates) == 2 else ""

@@ -61,8 +61,10 @@ def main() -> None:
     per_step = {k: 1e3 * v / args.steps for k, v in seconds.items()}
     mujoco = sum(v for k, v in per_step.items() if k.startswith("MuJoCo"))
     step_ms = 1e3 * wall / args.steps
-    print(f"# {args.task}, B = {args.num_envs}, {args.steps} steps, {time.strftime('%Y-%m-%d %H:%M')}: "
-          f"{args.steps * args.num_envs / wall:,.0f} env steps/s, {step_ms:.2f} ms per step")
+    print(
+        f"# {args.task}, B = {args.num_envs}, {args.steps} steps, {time.strftime('%Y-%m-%d %H:%M')}: "
+        f"{args.steps * args.num_envs / wall:,.0f} env steps/s, {step_ms:.2f} ms per step"
+    )
     print(f"# in MuJoCo {mujoco:.2f} ms ({mujoco / step_ms:.1%}), outside {step_ms - mujoco:.2f} ms")
     print("| stage (nested stages are inside their parents) | ms per step |\n|---|---:|")
     for k, v in sorted(per_step.items(), key=lambda kv: -kv[1]):

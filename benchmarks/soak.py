@@ -52,12 +52,25 @@ def main() -> None:
 
     train_mod._log = sampling_log
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = load_config(None, [
-            f"env.name={args.env}", f"env.envs_per_member={envs}", f"population.size={args.members}",
-            "population.n_start=0", f"population.n_evo={envs * horizon}", f"ppo.horizon={horizon}", "ppo.hidden=[32,32]",
-            f"ppo.minibatch_size={envs * horizon}", "ppo.epochs=2", f"train.total_env_steps={args.evolutions * envs * horizon}",
-            f"train.run_dir={tmp}", "train.progress=false", "train.checkpoint_every=10", "name=soak",
-        ])
+        cfg = load_config(
+            None,
+            [
+                f"env.name={args.env}",
+                f"env.envs_per_member={envs}",
+                f"population.size={args.members}",
+                "population.n_start=0",
+                f"population.n_evo={envs * horizon}",
+                f"ppo.horizon={horizon}",
+                "ppo.hidden=[32,32]",
+                f"ppo.minibatch_size={envs * horizon}",
+                "ppo.epochs=2",
+                f"train.total_env_steps={args.evolutions * envs * horizon}",
+                f"train.run_dir={tmp}",
+                "train.progress=false",
+                "train.checkpoint_every=10",
+                "name=soak",
+            ],
+        )
         start = time.perf_counter()
         summary = train_mod.train(cfg)
         wall = time.perf_counter() - start
@@ -71,16 +84,22 @@ def main() -> None:
     half = len(its) // 2  # fit the second half: the first iterations allocate caches
     slope = np.polyfit(its[half:], rss[half:], 1)[0] * 1024
     hours = wall / 3600
-    print(f"{summary.evolutions} evolutions, {summary.iterations} iterations, {args.members} members, {wall:.0f} s, "
-          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB\n")
+    print(
+        f"{summary.evolutions} evolutions, {summary.iterations} iterations, {args.members} members, {wall:.0f} s, "
+        f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB\n"
+    )
     print("| measure | value |")
     print("|---|---|")
     print(f"| RSS at iteration {int(its[half])} / {int(its[-1])} | {rss[half]:.1f} MB / {rss[-1]:.1f} MB |")
     print(f"| RSS growth per iteration (linear fit, 2nd half) | {slope:.1f} KB |")
     print(f"| open file descriptors first / last / max | {fds[0]} / {fds[-1]} / {fds.max()} |")
-    print(f"| .rrd size | {rrd / 2**20:.2f} MB ({rrd / summary.iterations / 1024:.1f} KB per iteration, {rrd / 2**20 / hours:.0f} MB per hour) |")
+    print(
+        f"| .rrd size | {rrd / 2**20:.2f} MB ({rrd / summary.iterations / 1024:.1f} KB per iteration, {rrd / 2**20 / hours:.0f} MB per hour) |"
+    )
     print(f"| checkpoints kept (3) | {ckpt / 2**20:.2f} MB ({one_ckpt / 1024:.0f} KB each) |")
-    print(f"| checkpoint bytes written per hour (every 10 iterations) | {one_ckpt * summary.iterations / 10 / 2**20 / hours:.0f} MB |")
+    print(
+        f"| checkpoint bytes written per hour (every 10 iterations) | {one_ckpt * summary.iterations / 10 / 2**20 / hours:.0f} MB |"
+    )
 
 
 if __name__ == "__main__":

@@ -34,8 +34,10 @@ def main() -> None:
         assert result.returncode == 0, result.stderr[-3000:]
         figures = check_nothing_lost(killed, reference, args.iterations)
         wall = time.perf_counter() - start
-    print(f"{log.kills} SIGKILLs ({log.during_startup} the moment a resumed process created its log segment; "
-          f"the others {min(log.moments):.1f}-{max(log.moments):.1f} s after start), {wall:.0f} s in all")
+    print(
+        f"{log.kills} SIGKILLs ({log.during_startup} the moment a resumed process created its log segment; "
+        f"the others {min(log.moments):.1f}-{max(log.moments):.1f} s after start), {wall:.0f} s in all"
+    )
     print("| check | result |")
     print("|---|---|")
     print(f"| iterations in the log, each exactly once | {figures['iterations']} of {figures['iterations']} |")

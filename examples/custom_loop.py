@@ -1,6 +1,6 @@
 """A hand-written PBRL-PPO loop from the package's building blocks (the README example).
 
-    python examples/custom_loop.py --steps 20000
+python examples/custom_loop.py --steps 20000
 """
 
 import argparse
@@ -19,14 +19,34 @@ args = parser.parse_args()
 n, envs, horizon = 4, 16, 64
 env = make_env("gym:Pendulum-v1", num_envs=n * envs, seed=0)  # member i owns envs [16 i, 16 i + 16)
 space = ppo_hyperparameter_space()  # KL threshold, entropy coefficient, actor variance
-ppo = PopulationPPO(n, 3, 1, PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1), space.sample(n, torch.Generator().manual_seed(0)))
-pbt = PopulationTrainer(ppo, space, PerturbMutation(0.8, 1.2), n_start=20_000, n_evo=10_000, seed=0,
-                        on_event=lambda it, steps, text: print(f"[{steps}] {text}"))
-collector = Collector(env, ppo.policy(), frames_per_batch=n * envs * horizon, total_frames=n * args.steps,
-                      auto_register_policy_transforms=False)
+ppo = PopulationPPO(
+    n,
+    3,
+    1,
+    PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1),
+    space.sample(n, torch.Generator().manual_seed(0)),
+)
+pbt = PopulationTrainer(
+    ppo,
+    space,
+    PerturbMutation(0.8, 1.2),
+    n_start=20_000,
+    n_evo=10_000,
+    seed=0,
+    on_event=lambda it, steps, text: print(f"[{steps}] {text}"),
+)
+collector = Collector(
+    env,
+    ppo.policy(),
+    frames_per_batch=n * envs * horizon,
+    total_frames=n * args.steps,
+    auto_register_policy_transforms=False,
+)
 for batch in collector:  # batch: [n * envs, horizon]
     metrics = ppo.update(batch)  # one PPO iteration for every member, each on its own data
     pbt.step(batch)  # count steps, score episodes, exploit + explore when due
-    print(f"steps/member {pbt.env_steps:6d}  fitness {[round(f, 1) for f in pbt.fitness.fitness().tolist()]}  lr {metrics['lr'].tolist()}")
+    print(
+        f"steps/member {pbt.env_steps:6d}  fitness {[round(f, 1) for f in pbt.fitness.fitness().tolist()]}  lr {metrics['lr'].tolist()}"
+    )
 collector.shutdown()
 print(pbt.lineage.to_dataframe())

@@ -29,10 +29,23 @@ def train(steps: int) -> None:
     hp = space.sample(n, torch.Generator().manual_seed(0))[lo:hi]  # member i's draw, wherever it lives
     ppo = PopulationPPO(hi - lo, 3, 1, PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1), hp, seed=lo)
     env = make_env("gym:Pendulum-v1", num_envs=(hi - lo) * envs, seed=1000 * group.rank)
-    pbt = PopulationTrainer(ppo, space, PerturbMutation(0.8, 1.2), group=group, n_start=20_000, n_evo=10_000, seed=0,
-                            on_event=(lambda it, s, text: print(f"[{s}] {text}")) if group.is_main else None)
-    collector = Collector(env, ppo.policy(), frames_per_batch=(hi - lo) * envs * horizon, total_frames=(hi - lo) * steps,
-                          auto_register_policy_transforms=False)
+    pbt = PopulationTrainer(
+        ppo,
+        space,
+        PerturbMutation(0.8, 1.2),
+        group=group,
+        n_start=20_000,
+        n_evo=10_000,
+        seed=0,
+        on_event=(lambda it, s, text: print(f"[{s}] {text}")) if group.is_main else None,
+    )
+    collector = Collector(
+        env,
+        ppo.policy(),
+        frames_per_batch=(hi - lo) * envs * horizon,
+        total_frames=(hi - lo) * steps,
+        auto_register_policy_transforms=False,
+    )
     for batch in collector:
         ppo.update(batch)
         pbt.step(batch)  # every rank calls it at the same step counts: the collectives line up

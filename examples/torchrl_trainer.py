@@ -21,13 +21,29 @@ args = parser.parse_args()
 n, envs, horizon = 4, 8, 64
 env = make_env("gym:Pendulum-v1", num_envs=n * envs, seed=1)
 space = ppo_hyperparameter_space()
-ppo = PopulationPPO(n, 3, 1, PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1), space.sample(n, torch.Generator().manual_seed(1)))
+ppo = PopulationPPO(
+    n,
+    3,
+    1,
+    PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1),
+    space.sample(n, torch.Generator().manual_seed(1)),
+)
 frames = n * envs * horizon
 total = frames * max(1, args.steps // (envs * horizon))
-collector = Collector(env, ppo.policy(), frames_per_batch=frames, total_frames=total, auto_register_policy_transforms=False)
-trainer = Trainer(collector=collector, total_frames=total, frame_skip=1, optim_steps_per_batch=1, loss_module=ppo.loss,
-                  optimization_stepper=PopulationPPOStepper(ppo), progress_bar=False, log_interval=10**12,
-                  save_trainer_interval=10**12)
+collector = Collector(
+    env, ppo.policy(), frames_per_batch=frames, total_frames=total, auto_register_policy_transforms=False
+)
+trainer = Trainer(
+    collector=collector,
+    total_frames=total,
+    frame_skip=1,
+    optim_steps_per_batch=1,
+    loss_module=ppo.loss,
+    optimization_stepper=PopulationPPOStepper(ppo),
+    progress_bar=False,
+    log_interval=10**12,
+    save_trainer_interval=10**12,
+)
 pbt = PopulationTrainer(ppo, space, DexPBTMutation(), n_start=10_000, n_evo=5_000, seed=1)
 pbt.register(trainer)
 trainer.train()

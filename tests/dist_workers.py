@@ -17,7 +17,9 @@ N_FULL = 4
 
 def join(rank: int, world: int, store: str, timeout_s: float = 60.0) -> None:
     torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=world, timeout=timedelta(seconds=timeout_s))
+    dist.init_process_group(
+        "gloo", init_method=f"file://{store}", rank=rank, world_size=world, timeout=timedelta(seconds=timeout_s)
+    )
 
 
 def _group(n: int, rank: int, world: int):
@@ -42,8 +44,10 @@ def plans_and_states(rank: int, world: int, store: str) -> None:
         torch.tensor([float("-inf"), 5.0, float("nan"), 2.0, 2.0, 9.0], dtype=torch.float64),  # a failed member
     ]
     for case, fitness in enumerate(fitness_cases):
-        gathered = group.all_gather_rows(fitness[group.lo: group.hi])
-        assert torch.equal(gathered.isnan(), fitness.isnan()) and torch.equal(gathered.nan_to_num(), fitness.nan_to_num()), case
+        gathered = group.all_gather_rows(fitness[group.lo : group.hi])
+        assert torch.equal(gathered.isnan(), fitness.isnan()) and torch.equal(
+            gathered.nan_to_num(), fitness.nan_to_num()
+        ), case
         expected = plan_exploit(fitness, 0.34, torch.Generator().manual_seed(11 + case))
         plan = plan_exploit(gathered, 0.34, torch.Generator().manual_seed(11 + case))
         group.check_agreement(torch.cat([plan.ranking, plan.children, plan.parents]), "the plan")
@@ -69,9 +73,16 @@ def plans_and_states(rank: int, world: int, store: str) -> None:
 
     mine = torch.arange(group.lo, group.hi)
     rows = member_rows(mine)
-    ring = torch.stack([torch.randn(7, generator=torch.Generator().manual_seed(500 + int(m))) for m in mine]).t().contiguous()
+    ring = (
+        torch.stack([torch.randn(7, generator=torch.Generator().manual_seed(500 + int(m))) for m in mine])
+        .t()
+        .contiguous()
+    )
     states = {"td": TensorDict(rows, batch_size=[len(mine)]), "ring": ring.t()}  # ring: [n_r, 7] view of [7, n_r]
-    children, parents = torch.tensor([5, 0, 3]), torch.tensor([1, 4, 2])  # 1->5 (r0->r3), 4->0 (r2->r0), 2->3 (r1->r1: local)
+    children, parents = (
+        torch.tensor([5, 0, 3]),
+        torch.tensor([1, 4, 2]),
+    )  # 1->5 (r0->r3), 4->0 (r2->r0), 2->3 (r1->r1: local)
     before = {k: v.clone() for k, v in rows.items()}
     ring_before = states["ring"].clone()
     stats = group.exchange_members_(states, children, parents)
@@ -96,7 +107,9 @@ def _make(kind: str, n: int, seed: int):
 
     if kind == "ppo":
         space = ppo_hyperparameter_space()
-        return PopulationPPO(n, 3, 2, PPOSettings(hidden=[8, 8], minibatch_size=16, epochs=1), space.defaults(n), space=space, seed=seed)
+        return PopulationPPO(
+            n, 3, 2, PPOSettings(hidden=[8, 8], minibatch_size=16, epochs=1), space.defaults(n), space=space, seed=seed
+        )
     space = sac_hyperparameter_space()
     settings = SACSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=1)
     return PopulationSAC(n, 3, 2, 2, settings, space.defaults(n), space=space, seed=seed)
@@ -107,8 +120,16 @@ def _batch(kind: str, seed: int, n: int) -> TensorDict:
     k, t = (2, 8) if kind == "ppo" else (2, 1)
     obs = torch.randn(n * k, t, 3, generator=g)
     done = torch.rand(n * k, t, 1, generator=g) < 0.2
-    data = {"observation": obs, "action": torch.rand(n * k, t, 2, generator=g) * 2 - 1,
-            "next": {"observation": obs + 0.1, "reward": torch.randn(n * k, t, 1, generator=g), "done": done, "terminated": done}}
+    data = {
+        "observation": obs,
+        "action": torch.rand(n * k, t, 2, generator=g) * 2 - 1,
+        "next": {
+            "observation": obs + 0.1,
+            "reward": torch.randn(n * k, t, 1, generator=g),
+            "done": done,
+            "terminated": done,
+        },
+    }
     if kind == "ppo":
         data["action_log_prob"] = torch.randn(n * k, t, generator=g) - 2
     return TensorDict(data, [n * k, t])
@@ -135,7 +156,7 @@ def exploit_matches_one_process(rank: int, world: int, store: str, kind: str) ->
     for i in range(4):  # some learning, so optimizer moments, statistics and replay are non-trivial
         torch.manual_seed(100 + i)  # SAC samples actions from the global RNG: the same reference on every rank
         full.update(_batch(kind, i, N_FULL))
-        mine.update(_batch(kind, i, N_FULL)[lo * 2: hi * 2])
+        mine.update(_batch(kind, i, N_FULL)[lo * 2 : hi * 2])
     # the slice holds exactly the one-process population's rows (its own update drew other random
     # minibatches: members' learning depends on the layout's random streams, see docs/distributed.md)
     full_leaves, my_leaves = _leaves(full), _leaves(mine)
@@ -165,7 +186,10 @@ def exploit_matches_one_process(rank: int, world: int, store: str, kind: str) ->
         for c, p in zip(plan.children.tolist(), plan.parents.tolist()):
             if lo <= c < hi:
                 for key, leaf in _leaves(mine).items():
-                    if any(sink in key for sink in ("entropy_coeff", "variance", "target_entropy", "_actor/lr", "_critic/lr")):
+                    if any(
+                        sink in key
+                        for sink in ("entropy_coeff", "variance", "target_entropy", "_actor/lr", "_critic/lr")
+                    ):
                         continue
                     assert torch.equal(leaf[c - lo], snapshot[key][p]), (evolution, key)
         for key in mine.hyperparameters.keys():
@@ -205,10 +229,15 @@ def nccl_exchange(rank: int, world: int, store: str) -> None:
     from pbrl_torchrl.population.distributed import MemberSlices, PopulationGroup
 
     torch.cuda.set_device(rank)
-    dist.init_process_group("nccl", init_method=f"file://{store}", rank=rank, world_size=world, timeout=timedelta(seconds=60))
+    dist.init_process_group(
+        "nccl", init_method=f"file://{store}", rank=rank, world_size=world, timeout=timedelta(seconds=60)
+    )
     group = PopulationGroup(MemberSlices(4, 2), rank, device=f"cuda:{rank}")
     g = torch.Generator().manual_seed(rank)
-    states = {"w": torch.randn(2, 64, 32, generator=g).cuda(), "step": torch.arange(2, dtype=torch.float64).cuda() + 10 * rank}
+    states = {
+        "w": torch.randn(2, 64, 32, generator=g).cuda(),
+        "step": torch.arange(2, dtype=torch.float64).cuda() + 10 * rank,
+    }
     before = {k: v.clone() for k, v in states.items()}
     peers = group.all_gather_object({k: v.cpu() for k, v in states.items()})  # to check what arrives
     group.exchange_members_(states, torch.tensor([3, 0]), torch.tensor([1, 2]))  # 1 -> 3 (r0 -> r1), 2 -> 0 (r1 -> r0)

@@ -24,9 +24,19 @@ def batch(seed: int) -> TensorDict:
     obs = torch.randn(N * K, 1, OBS, generator=g)
     done = torch.rand(N * K, 1, 1, generator=g) < 0.25
     term = done & (torch.rand(N * K, 1, 1, generator=g) < 0.5)
-    return TensorDict({"observation": obs, "action": torch.rand(N * K, 1, ACT, generator=g) * 2 - 1,
-                       "next": {"observation": obs + 0.3, "reward": torch.randn(N * K, 1, 1, generator=g), "done": done,
-                                "terminated": term}}, [N * K, 1])
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(N * K, 1, ACT, generator=g) * 2 - 1,
+            "next": {
+                "observation": obs + 0.3,
+                "reward": torch.randn(N * K, 1, 1, generator=g),
+                "done": done,
+                "terminated": term,
+            },
+        },
+        [N * K, 1],
+    )
 
 
 def _update_both(fused, ref, steps) -> None:

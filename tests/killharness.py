@@ -24,9 +24,20 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 ITERATIONS = 16  # CI's run; benchmarks/soak_kills.py trains longer so that every kill lands in a live run
 OVERRIDES = [
-    "env.name=halfcheetah", "env.envs_per_member=2", "population.size=4", "ppo.horizon=16", "ppo.minibatch_size=16",
-    "ppo.epochs=1", "ppo.hidden=[16,16]", "population.n_start=64", "population.n_evo=64", "train.checkpoint_every=1",
-    "train.log_flush_every=1", "train.progress=false", "train.rollout_view=false", "train.threads=1",
+    "env.name=halfcheetah",
+    "env.envs_per_member=2",
+    "population.size=4",
+    "ppo.horizon=16",
+    "ppo.minibatch_size=16",
+    "ppo.epochs=1",
+    "ppo.hidden=[16,16]",
+    "population.n_start=64",
+    "population.n_evo=64",
+    "train.checkpoint_every=1",
+    "train.log_flush_every=1",
+    "train.progress=false",
+    "train.rollout_view=false",
+    "train.threads=1",
     "env.kwargs={max_episode_steps: 40}",  # episodes end every few iterations: evolutions need finished ones
 ]
 EXPLOIT = re.compile(r"^member \d+ \(fitness")
@@ -36,8 +47,13 @@ def command(run_dir: Path, resume: bool, iterations: int = ITERATIONS) -> list[s
     cli = [sys.executable, "-m", "pbrl_torchrl.cli", "train"]
     if resume:
         return cli + ["--resume", str(run_dir)]
-    return cli + [str(ROOT / "configs/ppo/pendulum.yaml"), *OVERRIDES, f"train.total_env_steps={iterations * 32}",
-                  f"train.run_dir={run_dir.parent}", f"name={run_dir.name}"]
+    return cli + [
+        str(ROOT / "configs/ppo/pendulum.yaml"),
+        *OVERRIDES,
+        f"train.total_env_steps={iterations * 32}",
+        f"train.run_dir={run_dir.parent}",
+        f"name={run_dir.name}",
+    ]
 
 
 def run_to_end(run_dir: Path, resume: bool, iterations: int = ITERATIONS) -> subprocess.CompletedProcess:
@@ -60,7 +76,9 @@ def newest_checkpoint(run_dir: Path) -> int:
         return 0
 
 
-def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = ITERATIONS, span: float = 9.0) -> KillLog:
+def kill_repeatedly(
+    run_dir: Path, kills: int, seed: int = 0, iterations: int = ITERATIONS, span: float = 9.0
+) -> KillLog:
     """Starts the run, SIGKILLs it ``kills`` times (resuming after each), at random moments; every
     third kill waits for the resumed process to create its log segment and kills it right then.
     A kill counts once the process is known to have died of it; a run that finishes first ends
@@ -76,11 +94,17 @@ def kill_repeatedly(run_dir: Path, kills: int, seed: int = 0, iterations: int = 
     while log.kills < kills:
         segments_before = set(run_dir.glob("run*.rrd"))
         started = (run_dir / "config.yaml").exists()  # killed before the run folder was written: start it again
-        proc = subprocess.Popen(command(run_dir, started, iterations), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(
+            command(run_dir, started, iterations), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
         t0 = time.monotonic()
         at_startup = log.kills % 3 == 2
         if at_startup:  # resume start-up: kill as soon as the new segment exists
-            while proc.poll() is None and not (set(run_dir.glob("run*.rrd")) - segments_before) and time.monotonic() - t0 < 120:
+            while (
+                proc.poll() is None
+                and not (set(run_dir.glob("run*.rrd")) - segments_before)
+                and time.monotonic() - t0 < 120
+            ):
                 time.sleep(0.005)
             at_startup = bool(set(run_dir.glob("run*.rrd")) - segments_before)
         else:  # somewhere in start-up or training
@@ -116,13 +140,18 @@ def final_state(run_dir: Path, iterations: int = ITERATIONS) -> dict:
 
 def assert_same_tree(a, b, where: str = "") -> None:
     if isinstance(a, dict):
-        assert isinstance(b, dict) and set(a) == set(b), f"{where}: keys {sorted(a)} vs {sorted(b) if isinstance(b, dict) else b}"
+        assert isinstance(b, dict) and set(a) == set(b), (
+            f"{where}: keys {sorted(a)} vs {sorted(b) if isinstance(b, dict) else b}"
+        )
         for key in a:
             assert_same_tree(a[key], b[key], f"{where}/{key}")
     elif isinstance(a, torch.Tensor):
         assert isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype, f"{where}: tensors differ"
-        same = torch.equal(a, b) or (a.is_floating_point() and torch.equal(a.isnan(), b.isnan())
-                                     and torch.equal(a.nan_to_num(0.0), b.nan_to_num(0.0)))  # NaN (no fitness yet) == NaN
+        same = torch.equal(a, b) or (
+            a.is_floating_point()
+            and torch.equal(a.isnan(), b.isnan())
+            and torch.equal(a.nan_to_num(0.0), b.nan_to_num(0.0))
+        )  # NaN (no fitness yet) == NaN
         assert same, f"{where}: tensors differ"
     elif isinstance(a, (list, tuple)):
         assert isinstance(b, (list, tuple)) and len(a) == len(b), f"{where}: lengths differ"
@@ -148,12 +177,18 @@ def check_nothing_lost(killed: Path, reference: Path, iterations: int = ITERATIO
     key = ["metric", "member", "iteration"]
     left = members.sort_values(key).reset_index(drop=True)
     right = ref_members.sort_values(key).reset_index(drop=True)
-    assert left[key + ["env_steps"]].equals(right[key + ["env_steps"]]), "the logged rows differ from the uninterrupted run's"
+    assert left[key + ["env_steps"]].equals(right[key + ["env_steps"]]), (
+        "the logged rows differ from the uninterrupted run's"
+    )
     assert (left.value.to_numpy() == right.value.to_numpy()).all(), "logged values differ from the uninterrupted run's"
     exploits = [t for t in read_events(killed).text if EXPLOIT.match(t)]
     ref_exploits = [t for t in read_events(reference).text if EXPLOIT.match(t)]
     assert exploits == ref_exploits and exploits, "exploit events in the .rrd differ from the uninterrupted run's"
     lineage = (killed / "lineage.jsonl").read_text().splitlines()
     assert lineage == (reference / "lineage.jsonl").read_text().splitlines()  # the same text (NaN fitness included)
-    return {"iterations": iterations, "exploit_events": len(exploits), "lineage_rows": len(lineage),
-            "segments": len(list(killed.glob("run*.rrd")))}
+    return {
+        "iterations": iterations,
+        "exploit_events": len(exploits),
+        "lineage_rows": len(lineage),
+        "segments": len(list(killed.glob("run*.rrd"))),
+    }

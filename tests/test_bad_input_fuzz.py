@@ -63,22 +63,40 @@ def value_said(key, value):
 
 # keys whose bad values read differently: (value, pattern), the pattern naming the value
 BAD_STRINGS = {
-    "name": [(v, said(f"error: name {v!r} must be one path component")) for v in ["../escape", "/abs/path", "a/b", "", "..", "-lead"]],
-    "env.name": [("nosuchtask", said("error: env.name: unknown env 'nosuchtask'")),
-                 ("gym:NoSuchEnv-v9", said("error: env.name: unknown gymnasium env id 'NoSuchEnv-v9'")),
-                 ("gym:CartPole-v1", said("error: env.name 'gym:CartPole-v1': ", "Discrete action space")),
-                 ("dmc:nosuch-task", said("error: env.name: unknown dm_control task 'nosuch-task'"))],
+    "name": [
+        (v, said(f"error: name {v!r} must be one path component"))
+        for v in ["../escape", "/abs/path", "a/b", "", "..", "-lead"]
+    ],
+    "env.name": [
+        ("nosuchtask", said("error: env.name: unknown env 'nosuchtask'")),
+        ("gym:NoSuchEnv-v9", said("error: env.name: unknown gymnasium env id 'NoSuchEnv-v9'")),
+        ("gym:CartPole-v1", said("error: env.name 'gym:CartPole-v1': ", "Discrete action space")),
+        ("dmc:nosuch-task", said("error: env.name: unknown dm_control task 'nosuch-task'")),
+    ],
     "env.device": [(v, value_said("env.device", v)) for v in ["banana", "cuda:x", "gpu", "CPU"]],
-    "train.run_dir": [("", said("error: train.run_dir must be a folder path, got an empty string", end=True)),
-                      ("[a]", value_said("train.run_dir", "[a]"))],
-    "plugins": [("[no_such_plugin_module]", said("error: plugins: importing 'no_such_plugin_module' failed")),
-                ("5", value_said("plugins", "5")), ("[0]", value_said("plugins", "[0]"))],
+    "train.run_dir": [
+        ("", said("error: train.run_dir must be a folder path, got an empty string", end=True)),
+        ("[a]", value_said("train.run_dir", "[a]")),
+    ],
+    "plugins": [
+        ("[no_such_plugin_module]", said("error: plugins: importing 'no_such_plugin_module' failed")),
+        ("5", value_said("plugins", "5")),
+        ("[0]", value_said("plugins", "[0]")),
+    ],
     # a list of mappings: an element that is not one is named by its index
-    "replay.schedule": [("5", value_said("replay.schedule", "5")), ("[a]", said("error: replay.schedule[0] must be a mapping, got 'a'", end=True)),
-                        ("[{from_env_steps: 5, hyperparameters: {}}]", said("error: replay.schedule must be a list of", "segment 0 from_env_steps"))],
+    "replay.schedule": [
+        ("5", value_said("replay.schedule", "5")),
+        ("[a]", said("error: replay.schedule[0] must be a mapping, got 'a'", end=True)),
+        (
+            "[{from_env_steps: 5, hyperparameters: {}}]",
+            said("error: replay.schedule must be a list of", "segment 0 from_env_steps"),
+        ),
+    ],
     # not a key to set: the message names the key and says what to write instead (no value to show)
-    "plugin_sections": [(v, said("error: plugin_sections is filled from the registered algorithms' sections", end=False))
-                        for v in ["5", "text"]],
+    "plugin_sections": [
+        (v, said("error: plugin_sections is filled from the registered algorithms' sections", end=False))
+        for v in ["5", "text"]
+    ],
 }
 
 
@@ -93,8 +111,15 @@ def bad_values(key, tp):
     if origin is Literal:
         values = BAD_BY_TYPE["literal"]
     elif origin is list:  # a bad element may be named by its index instead: "ppo.hidden[0] must be an integer, got 'a'"
-        return [(v, value_said(key, v) if v != "[a]" else f"(?:{value_said(key, v)})|(?:{said(f'error: {key}[0] ', repr('a'), end=True)})")
-                for v in BAD_BY_TYPE["list"]]
+        return [
+            (
+                v,
+                value_said(key, v)
+                if v != "[a]"
+                else f"(?:{value_said(key, v)})|(?:{said(f'error: {key}[0] ', repr('a'), end=True)})",
+            )
+            for v in BAD_BY_TYPE["list"]
+        ]
     elif origin is dict or tp is dict:
         values = BAD_BY_TYPE["dict"]
     else:
@@ -107,11 +132,11 @@ def typo(rng, key):
     i = rng.randrange(len(leaf))
     op = rng.choice(["drop", "double", "swap", "upper"])
     if op == "drop" and len(leaf) > 2:
-        leaf = leaf[:i] + leaf[i + 1:]
+        leaf = leaf[:i] + leaf[i + 1 :]
     elif op == "swap" and len(leaf) > 2 and i < len(leaf) - 1 and leaf[i] != leaf[i + 1]:
-        leaf = leaf[:i] + leaf[i + 1] + leaf[i] + leaf[i + 2:]
+        leaf = leaf[:i] + leaf[i + 1] + leaf[i] + leaf[i + 2 :]
     elif op == "upper" and leaf[i].isalpha():
-        leaf = leaf[:i] + leaf[i].upper() + leaf[i + 1:]
+        leaf = leaf[:i] + leaf[i].upper() + leaf[i + 1 :]
     else:
         leaf = leaf[:i] + leaf[i] + leaf[i:]
     return f"{section}.{leaf}" if section else leaf
@@ -127,7 +152,7 @@ def generate_cases(sandbox: Path):
     fields = schema_fields()
     cases = []
     valid = {k for k, _ in fields}
-    for key, tp in rng.sample(fields, 40):  # misspelled keys
+    for key, _ in rng.sample(fields, 40):  # misspelled keys
         bad = typo(rng, key)
         if bad not in valid:
             cases.append((f"typo {bad}", base + [f"{bad}=1"], said(f"unknown config key '{bad}'")))
@@ -148,51 +173,176 @@ def generate_cases(sandbox: Path):
     }
     for name, (data, why) in files.items():
         (inputs / name).write_bytes(data)
-        cases.append((f"file {name}", ["train", str(inputs / name), f"train.run_dir={runs}"], said(f"config file '{inputs / name}' ", why)))
+        cases.append(
+            (
+                f"file {name}",
+                ["train", str(inputs / name), f"train.run_dir={runs}"],
+                said(f"config file '{inputs / name}' ", why),
+            )
+        )
     (inputs / "section_not_mapping.yaml").write_bytes(b"ppo: 5\n")
-    cases.append(("file section_not_mapping.yaml", ["train", str(inputs / "section_not_mapping.yaml"), f"train.run_dir={runs}"],
-                  said("error: ppo must be a mapping of PPOSettings fields, got 5", end=True)))
-    cases.append(("config is a directory", ["train", str(inputs), f"train.run_dir={runs}"], said(f"config file '{inputs}' is a directory")))
-    cases.append(("config does not exist", ["train", str(inputs / "nope.yaml")], said(f"config file '{inputs / 'nope.yaml'}' does not exist")))
+    cases.append(
+        (
+            "file section_not_mapping.yaml",
+            ["train", str(inputs / "section_not_mapping.yaml"), f"train.run_dir={runs}"],
+            said("error: ppo must be a mapping of PPOSettings fields, got 5", end=True),
+        )
+    )
+    cases.append(
+        (
+            "config is a directory",
+            ["train", str(inputs), f"train.run_dir={runs}"],
+            said(f"config file '{inputs}' is a directory"),
+        )
+    )
+    cases.append(
+        (
+            "config does not exist",
+            ["train", str(inputs / "nope.yaml")],
+            said(f"config file '{inputs / 'nope.yaml'}' does not exist"),
+        )
+    )
     (inputs / "a_file").write_text("x")
-    cases.append(("run_dir is a file", ["train", PENDULUM, f"train.run_dir={inputs / 'a_file'}"],
-                  said(f"train.run_dir '{inputs / 'a_file'}' is a file")))
-    cases.append(("run_dir under a file", ["train", PENDULUM, f"train.run_dir={inputs / 'a_file' / 'sub'}"],
-                  said(f"train.run_dir '{inputs / 'a_file' / 'sub'}' cannot be created: '{inputs / 'a_file'}' is a file")))
-    cases.append(("run_dir in /proc", ["train", PENDULUM, "train.run_dir=/proc/nope"], said("train.run_dir '/proc/nope' is not writable")))
-    cases.append(("override without =", ["train", PENDULUM, f"train.run_dir={runs}", "ppo.epochs"], said("override 'ppo.epochs' must look like")))
-    cases.append(("override bad yaml", ["train", PENDULUM, f"train.run_dir={runs}", "ppo.hidden=[1,"],
-                  said("override 'ppo.hidden=[1,': the value is not valid YAML")))
-    cases.append(("override empty key part", ["train", PENDULUM, f"train.run_dir={runs}", "ppo..epochs=3"], said("override key 'ppo..epochs'")))
+    cases.append(
+        (
+            "run_dir is a file",
+            ["train", PENDULUM, f"train.run_dir={inputs / 'a_file'}"],
+            said(f"train.run_dir '{inputs / 'a_file'}' is a file"),
+        )
+    )
+    cases.append(
+        (
+            "run_dir under a file",
+            ["train", PENDULUM, f"train.run_dir={inputs / 'a_file' / 'sub'}"],
+            said(f"train.run_dir '{inputs / 'a_file' / 'sub'}' cannot be created: '{inputs / 'a_file'}' is a file"),
+        )
+    )
+    cases.append(
+        (
+            "run_dir in /proc",
+            ["train", PENDULUM, "train.run_dir=/proc/nope"],
+            said("train.run_dir '/proc/nope' is not writable"),
+        )
+    )
+    cases.append(
+        (
+            "override without =",
+            ["train", PENDULUM, f"train.run_dir={runs}", "ppo.epochs"],
+            said("override 'ppo.epochs' must look like"),
+        )
+    )
+    cases.append(
+        (
+            "override bad yaml",
+            ["train", PENDULUM, f"train.run_dir={runs}", "ppo.hidden=[1,"],
+            said("override 'ppo.hidden=[1,': the value is not valid YAML"),
+        )
+    )
+    cases.append(
+        (
+            "override empty key part",
+            ["train", PENDULUM, f"train.run_dir={runs}", "ppo..epochs=3"],
+            said("override key 'ppo..epochs'"),
+        )
+    )
     cases.append(("seed too large", base + [f"seed={2**40}"], value_said("seed", str(2**40))))
-    cases.append(("hp default outside range", base + ["population.hyperparameters={kl_threshold: {low: 0.1, high: 0.2, default: 0.5}}"],
-                  said("population.hyperparameters.kl_threshold: default (0.5) must lie in [low, high] = [0.1, 0.2]")))
-    cases.append(("hp unknown", base + ["population.hyperparameters={lr: {low: 1, high: 2, default: 1}}"],
-                  said("population.hyperparameters: unknown key(s) ['lr']")))
-    cases.append(("env kwargs unknown", base + ["env.kwargs={no_such_option: 1}"], said("env.kwargs {'no_such_option': 1}", "'no_such_option'")))
+    cases.append(
+        (
+            "hp default outside range",
+            base + ["population.hyperparameters={kl_threshold: {low: 0.1, high: 0.2, default: 0.5}}"],
+            said("population.hyperparameters.kl_threshold: default (0.5) must lie in [low, high] = [0.1, 0.2]"),
+        )
+    )
+    cases.append(
+        (
+            "hp unknown",
+            base + ["population.hyperparameters={lr: {low: 1, high: 2, default: 1}}"],
+            said("population.hyperparameters: unknown key(s) ['lr']"),
+        )
+    )
+    cases.append(
+        (
+            "env kwargs unknown",
+            base + ["env.kwargs={no_such_option: 1}"],
+            said("env.kwargs {'no_such_option': 1}", "'no_such_option'"),
+        )
+    )
     cases.append(("memory", base + ["population.size=10000000"], said("error: population.size=10000000 ", "GiB")))
     # resume and checkpoints
     fake = sandbox / "fake_run"
     (fake / "checkpoints").mkdir(parents=True)
     (fake / "config.yaml").write_text(Path(PENDULUM).read_text())
-    cases.append(("resume nonexistent", ["train", "--resume", str(sandbox / "no_run")], said(f"error: {sandbox / 'no_run'} is not a run directory")))
-    cases.append(("resume a file", ["train", "--resume", str(inputs / "a_file")], said(f"error: {inputs / 'a_file'} is not a run directory")))
-    for label, manifest in [("[]", "[]"), ("no entries", json.dumps({"format": "pbrl_torchrl.checkpoints.v1"})),
-                            ("bad entries", json.dumps({"format": "pbrl_torchrl.checkpoints.v1", "entries": [1]})),
-                            ("not json", "{oops"), ("other format", json.dumps({"format": "x", "entries": []}))]:
+    cases.append(
+        (
+            "resume nonexistent",
+            ["train", "--resume", str(sandbox / "no_run")],
+            said(f"error: {sandbox / 'no_run'} is not a run directory"),
+        )
+    )
+    cases.append(
+        (
+            "resume a file",
+            ["train", "--resume", str(inputs / "a_file")],
+            said(f"error: {inputs / 'a_file'} is not a run directory"),
+        )
+    )
+    for label, manifest in [
+        ("[]", "[]"),
+        ("no entries", json.dumps({"format": "pbrl_torchrl.checkpoints.v1"})),
+        ("bad entries", json.dumps({"format": "pbrl_torchrl.checkpoints.v1", "entries": [1]})),
+        ("not json", "{oops"),
+        ("other format", json.dumps({"format": "x", "entries": []})),
+    ]:
         d = sandbox / f"manifest_{len(cases)}"
         shutil_copytree(fake, d)
         (d / "checkpoints" / "manifest.json").write_text(manifest)
-        cases.append((f"manifest {label}", ["train", "--resume", str(d)], said(f"{d / 'checkpoints' / 'manifest.json'}")))
-    cases.append(("resume bad override", ["train", "--resume", str(fake), "population.size=8"], said("cannot change 'population.size' when resuming")))
+        cases.append(
+            (f"manifest {label}", ["train", "--resume", str(d)], said(f"{d / 'checkpoints' / 'manifest.json'}"))
+        )
+    cases.append(
+        (
+            "resume bad override",
+            ["train", "--resume", str(fake), "population.size=8"],
+            said("cannot change 'population.size' when resuming"),
+        )
+    )
     # deployment tools
-    cases.append(("export nonexistent run", ["export", str(sandbox / "no_run"), "--out", str(sandbox / "x.pt2")],
-                  said(f"pbrl export: error: '{sandbox / 'no_run'}' is not a run directory")))
-    cases.append(("export not a run", ["export", str(inputs), "--out", str(sandbox / "x.pt2")], said(f"pbrl export: error: '{inputs}' is not a run directory")))
-    cases.append(("evaluate nonexistent", ["evaluate", str(sandbox / "nonexist.pt2")], said(f"'{sandbox / 'nonexist.pt2'}' does not exist")))
-    cases.append(("evaluate not a pt2", ["evaluate", str(inputs / "binary.yaml")], said(f"'{inputs / 'binary.yaml'}' is not an exported policy")))
+    cases.append(
+        (
+            "export nonexistent run",
+            ["export", str(sandbox / "no_run"), "--out", str(sandbox / "x.pt2")],
+            said(f"pbrl export: error: '{sandbox / 'no_run'}' is not a run directory"),
+        )
+    )
+    cases.append(
+        (
+            "export not a run",
+            ["export", str(inputs), "--out", str(sandbox / "x.pt2")],
+            said(f"pbrl export: error: '{inputs}' is not a run directory"),
+        )
+    )
+    cases.append(
+        (
+            "evaluate nonexistent",
+            ["evaluate", str(sandbox / "nonexist.pt2")],
+            said(f"'{sandbox / 'nonexist.pt2'}' does not exist"),
+        )
+    )
+    cases.append(
+        (
+            "evaluate not a pt2",
+            ["evaluate", str(inputs / "binary.yaml")],
+            said(f"'{inputs / 'binary.yaml'}' is not an exported policy"),
+        )
+    )
     cases.append(("evaluate a directory", ["evaluate", str(inputs)], said(f"'{inputs}' is not a file")))
-    cases.append(("plot nonexistent", ["plot", str(sandbox / "no_run")], said(f"pbrl plot: no such run directory: {sandbox / 'no_run'}", end=True)))
+    cases.append(
+        (
+            "plot nonexistent",
+            ["plot", str(sandbox / "no_run")],
+            said(f"pbrl plot: no such run directory: {sandbox / 'no_run'}", end=True),
+        )
+    )
     return cases
 
 
@@ -209,7 +359,9 @@ def tree(path: Path) -> dict:
 def test_every_config_key_gets_bad_values():
     """The generator leaves no key out (a key with no bad value would never be checked)."""
     assert [key for key, tp in schema_fields() if not bad_values(key, tp)] == []
-    assert {"algorithm", "population.mutation", "train.logger", "env.seed", "train.run_dir"} <= {k for k, _ in schema_fields()}
+    assert {"algorithm", "population.mutation", "train.logger", "env.seed", "train.run_dir"} <= {
+        k for k, _ in schema_fields()
+    }
 
 
 def test_at_least_100_bad_inputs_each_end_in_one_clear_line(tmp_path, capsys, monkeypatch):
@@ -217,7 +369,9 @@ def test_at_least_100_bad_inputs_each_end_in_one_clear_line(tmp_path, capsys, mo
     sandbox.mkdir()
     cases = generate_cases(sandbox)
     assert len(cases) >= 100, len(cases)
-    assert f": {len(cases)} cases)" in (ROOT / "docs/reliability.md").read_text(), "docs/reliability.md gives another case count"
+    assert f": {len(cases)} cases)" in (ROOT / "docs/reliability.md").read_text(), (
+        "docs/reliability.md gives another case count"
+    )
     monkeypatch.chdir(sandbox)
     before = tree(sandbox)
     failures = []
@@ -232,14 +386,18 @@ def test_at_least_100_bad_inputs_each_end_in_one_clear_line(tmp_path, capsys, mo
         if code != EXIT_BAD_INPUT:
             problems.append(f"exit {code}, not {EXIT_BAD_INPUT}")
         if len(lines) != 1 or captured.out.strip():
-            problems.append(f"{len(lines)} lines of output ({len(captured.out.strip().splitlines())} on stdout), not one on stderr")
+            problems.append(
+                f"{len(lines)} lines of output ({len(captured.out.strip().splitlines())} on stdout), not one on stderr"
+            )
         if "Traceback" in captured.err or "internal error" in captured.err:
             problems.append("traceback or internal error")
         if not re.search(pattern, captured.err.strip()):
             problems.append(f"message does not match {pattern!r}")
         after = tree(sandbox)
         # a resume takes the run folder's lock file (inside the run folder, which it may write)
-        written = sorted(k for k in set(after) - set(before) if not (argv[:2] == ["train", "--resume"] and k.endswith("/.lock")))
+        written = sorted(
+            k for k in set(after) - set(before) if not (argv[:2] == ["train", "--resume"] and k.endswith("/.lock"))
+        )
         if written or any(after[k] != before[k] for k in before if k in after and not k.endswith("/.lock")):
             problems.append(f"wrote {written}")
         before = after
@@ -248,20 +406,36 @@ def test_at_least_100_bad_inputs_each_end_in_one_clear_line(tmp_path, capsys, mo
     assert not failures, f"{len(failures)} of {len(cases)} cases:\n" + "\n".join(failures)
 
 
-@pytest.mark.parametrize("argv,pattern", [
-    (["train", "configs/"], said("config file 'configs' is a directory")),
-    (["train", "configs/ppo/pendulum.yaml", "env.device=banana"], value_said("env.device", "banana")),
-    (["train", "configs/ppo/pendulum.yaml", "ppo.critic_coeff=.nan"], value_said("ppo.critic_coeff", ".nan")),
-    (["train", "configs/ppo/pendulum.yaml", "env.name=dmc:nosuch-task"], said("unknown dm_control task 'nosuch-task'")),
-    (["evaluate", "nonexist.pt2"], said("'nonexist.pt2' does not exist")),
-], ids=["config-dir", "device", "nan", "dmc-name", "evaluate"])
+@pytest.mark.parametrize(
+    "argv,pattern",
+    [
+        (["train", "configs/"], said("config file 'configs' is a directory")),
+        (["train", "configs/ppo/pendulum.yaml", "env.device=banana"], value_said("env.device", "banana")),
+        (["train", "configs/ppo/pendulum.yaml", "ppo.critic_coeff=.nan"], value_said("ppo.critic_coeff", ".nan")),
+        (
+            ["train", "configs/ppo/pendulum.yaml", "env.name=dmc:nosuch-task"],
+            said("unknown dm_control task 'nosuch-task'"),
+        ),
+        (["evaluate", "nonexist.pt2"], said("'nonexist.pt2' does not exist")),
+    ],
+    ids=["config-dir", "device", "nan", "dmc-name", "evaluate"],
+)
 def test_the_installed_entry_point_prints_no_traceback(argv, pattern, tmp_path):
     """The `pbrl` console script pip installed (next to this interpreter), run as a user runs it:
     one line on stderr, nothing on stdout, exit 2."""
     pbrl = Path(sys.executable).parent / "pbrl"
     assert pbrl.is_file(), f"{pbrl} is missing: install the package (pip install -e .) to test its entry point"
-    result = subprocess.run([str(pbrl), *argv, f"train.run_dir={tmp_path}"] if argv[0] == "train" else [str(pbrl), *argv],
-                            cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert result.returncode == EXIT_BAD_INPUT and result.stdout == "", (result.returncode, result.stdout, result.stderr[-2000:])
+    result = subprocess.run(
+        [str(pbrl), *argv, f"train.run_dir={tmp_path}"] if argv[0] == "train" else [str(pbrl), *argv],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == EXIT_BAD_INPUT and result.stdout == "", (
+        result.returncode,
+        result.stdout,
+        result.stderr[-2000:],
+    )
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert "Traceback" not in result.stderr and re.search(pattern, result.stderr.strip()), result.stderr

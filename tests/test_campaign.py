@@ -12,38 +12,68 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pbrl_torchrl.logging import segment_paths
-from pbrl_torchrl.plotting import load_runs
 from pbrl_torchrl.experiments.campaign import EVALUATION_SEED, read_index, run_campaign
-from pbrl_torchrl.recipes.config import ConfigError
 from pbrl_torchrl.experiments.report import load_campaign, write_report
 from pbrl_torchrl.experiments.statistics import aggregate_estimates, improvement_probabilities
+from pbrl_torchrl.logging import segment_paths
+from pbrl_torchrl.plotting import load_runs
+from pbrl_torchrl.recipes.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["env.envs_per_member=2", "ppo.horizon=100", "ppo.minibatch_size=100", "ppo.epochs=1", "ppo.hidden=[16]",
-        "population.n_start=0.2", "population.n_evo=0.2", "train.checkpoint_every=1", "train.log_flush_every=1",
-        "train.rollout_view=false"]
+TINY = [
+    "env.envs_per_member=2",
+    "ppo.horizon=100",
+    "ppo.minibatch_size=100",
+    "ppo.epochs=1",
+    "ppo.hidden=[16]",
+    "population.n_start=0.2",
+    "population.n_evo=0.2",
+    "train.checkpoint_every=1",
+    "train.log_flush_every=1",
+    "train.rollout_view=false",
+]
 
 
 def protocol(tmp_path: Path, steps: int) -> Path:
     import yaml
 
     path = tmp_path / "protocol.yaml"
-    path.write_text(yaml.safe_dump({
-        "base": str(ROOT / "configs/ppo/pendulum.yaml"),
-        "overrides": [*TINY, f"train.total_env_steps={steps}"],
-        "variants": [{"name": "baseline", "runs": 2, "overrides": ["population.size=2", "population.evolve=false"]},
-                     {"name": "pbrl", "runs": 2, "overrides": ["population.size=2"]}],
-    }))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "base": str(ROOT / "configs/ppo/pendulum.yaml"),
+                "overrides": [*TINY, f"train.total_env_steps={steps}"],
+                "variants": [
+                    {"name": "baseline", "runs": 2, "overrides": ["population.size=2", "population.evolve=false"]},
+                    {"name": "pbrl", "runs": 2, "overrides": ["population.size=2"]},
+                ],
+            }
+        )
+    )
     return path
 
 
 def test_campaign_killed_mid_run_resumes_and_reports(tmp_path):
     proto, out = protocol(tmp_path, 6000), tmp_path / "campaign"
     # 1. a campaign (one worker) killed while its first run trains, after its first checkpoint
-    proc = subprocess.Popen([sys.executable, "-m", "pbrl_torchrl.cli", "campaign", str(proto), "--out", str(out),
-                             "--workers", "1", "--episodes", "2"], start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pbrl_torchrl.cli",
+            "campaign",
+            str(proto),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--episodes",
+            "2",
+        ],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     manifest = out / "runs" / "baseline-s0" / "checkpoints" / "manifest.json"
     deadline = time.time() + 120
     while time.time() < deadline and not (manifest.is_file() and json.loads(manifest.read_text()).get("entries")):
@@ -122,12 +152,21 @@ def test_campaign_runs_each_run_as_torch_distributed_ranks(tmp_path):
     import yaml
 
     path = tmp_path / "protocol.yaml"
-    path.write_text(yaml.safe_dump({
-        "base": str(ROOT / "configs/ppo/pendulum.yaml"),
-        "overrides": [*TINY, "train.total_env_steps=1000", "population.size=2", "population.fitness.source=evaluation",
-                      "population.fitness.episodes=1"],
-        "variants": [{"name": "pbrl", "runs": 1, "overrides": []}],
-    }))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "base": str(ROOT / "configs/ppo/pendulum.yaml"),
+                "overrides": [
+                    *TINY,
+                    "train.total_env_steps=1000",
+                    "population.size=2",
+                    "population.fitness.source=evaluation",
+                    "population.fitness.episodes=1",
+                ],
+                "variants": [{"name": "pbrl", "runs": 1, "overrides": []}],
+            }
+        )
+    )
     out = tmp_path / "campaign"
     with pytest.raises(ConfigError, match="--ranks 3 > population.size 2 of run pbrl-s0"):
         run_campaign(path, out, ranks=3)
@@ -160,10 +199,19 @@ def test_mutation_schemes_are_compared_at_one_size_and_fitness_source():
     def v(name, size, mutation, fitness="training", evolve=True):
         return VariantData("halfcheetah", name, "ppo", size, evolve, mutation, fitness)
 
-    group = [v("base", 8, "perturb", evolve=False), v("p8", 8, "perturb"), v("p8_res", 8, "resample"),
-             v("p8_dex", 8, "dexpbt"), v("p8_eval", 8, "perturb", "evaluation"), v("p4", 4, "perturb"),
-             v("p8_eval_res", 8, "resample", "evaluation")]
-    found = {key: {m: [x.name for x in vs] for m, vs in schemes.items()} for key, schemes in scheme_comparisons(group).items()}
+    group = [
+        v("base", 8, "perturb", evolve=False),
+        v("p8", 8, "perturb"),
+        v("p8_res", 8, "resample"),
+        v("p8_dex", 8, "dexpbt"),
+        v("p8_eval", 8, "perturb", "evaluation"),
+        v("p4", 4, "perturb"),
+        v("p8_eval_res", 8, "resample", "evaluation"),
+    ]
+    found = {
+        key: {m: [x.name for x in vs] for m, vs in schemes.items()}
+        for key, schemes in scheme_comparisons(group).items()
+    }
     assert found == {
         (8, "evaluation"): {"perturb": ["p8_eval"], "resample": ["p8_eval_res"]},
         (8, "training"): {"dexpbt": ["p8_dex"], "perturb": ["p8"], "resample": ["p8_res"]},
@@ -174,14 +222,19 @@ def test_a_campaign_stopped_with_sigterm_stops_its_workers(tmp_path):
     """`kill PID` (or a scheduler's stop) of `pbrl campaign` must not leave its workers training on,
     orphaned and holding their runs' locks."""
     proto, out = protocol(tmp_path, 60_000), tmp_path / "campaign"
-    proc = subprocess.Popen([sys.executable, "-m", "pbrl_torchrl.cli", "campaign", str(proto), "--out", str(out),
-                             "--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pbrl_torchrl.cli", "campaign", str(proto), "--out", str(out), "--workers", "1"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     config = out / "runs" / "baseline-s0" / "config.yaml"  # written once the worker is training
     deadline = time.time() + 120
     while time.time() < deadline and not config.is_file():
         time.sleep(0.2)
     assert config.is_file(), "the worker never started its run"
-    workers = subprocess.run(["pgrep", "-f", f"experiments.campaign {out}"], capture_output=True, text=True).stdout.split()
+    workers = subprocess.run(
+        ["pgrep", "-f", f"experiments.campaign {out}"], capture_output=True, text=True
+    ).stdout.split()
     assert len(workers) == 1
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 128 + signal.SIGTERM

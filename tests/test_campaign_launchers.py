@@ -4,7 +4,6 @@ signal, `pbrl campaign status`, and the checks of the `launcher:` section. The w
 stand-ins (a few lines of Python that write what a finished run writes); the real worker trains
 on a real SLURM in tests/test_slurm_cluster.py."""
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -17,7 +16,7 @@ submitit = pytest.importorskip("submitit")
 from pbrl_torchrl.errors import ConfigError  # noqa: E402
 from pbrl_torchrl.experiments import launchers  # noqa: E402
 from pbrl_torchrl.experiments.campaign import read_index, run_campaign  # noqa: E402
-from pbrl_torchrl.experiments.launchers import read_jobs, record_job
+from pbrl_torchrl.experiments.launchers import read_jobs, record_job  # noqa: E402
 from pbrl_torchrl.experiments.status import campaign_status  # noqa: E402
 from pbrl_torchrl.recipes.launcher_config import launcher_config  # noqa: E402
 
@@ -42,13 +41,19 @@ print("stand-in worker: resumed" if started.exists() else "stand-in worker: trai
 
 def _protocol(tmp_path: Path) -> Path:
     path = tmp_path / "protocol.yaml"
-    path.write_text(yaml.safe_dump({
-        "base": str(ROOT / "configs/ppo/pendulum.yaml"),
-        "overrides": ["env.envs_per_member=2", "ppo.minibatch_size=64", "train.total_env_steps=2000"],
-        "launcher": {"cpus_per_rank": 1, "time_min": 5},
-        "variants": [{"name": "a", "runs": 2, "overrides": ["population.size=2"]},
-                     {"name": "b", "runs": 1, "overrides": ["population.size=2", "population.evolve=false"]}],
-    }))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "base": str(ROOT / "configs/ppo/pendulum.yaml"),
+                "overrides": ["env.envs_per_member=2", "ppo.minibatch_size=64", "train.total_env_steps=2000"],
+                "launcher": {"cpus_per_rank": 1, "time_min": 5},
+                "variants": [
+                    {"name": "a", "runs": 2, "overrides": ["population.size=2"]},
+                    {"name": "b", "runs": 1, "overrides": ["population.size=2", "population.evolve=false"]},
+                ],
+            }
+        )
+    )
     return path
 
 
@@ -87,8 +92,16 @@ class _Recording:
 
 def _campaign(proto, out, cluster, **kw):
     lines = []
-    runs = run_campaign(proto, out, launcher="slurm", make_executor=cluster.executor, query=cluster.query,
-                        episodes=1, say=lines.append, **kw)
+    runs = run_campaign(
+        proto,
+        out,
+        launcher="slurm",
+        make_executor=cluster.executor,
+        query=cluster.query,
+        episodes=1,
+        say=lines.append,
+        **kw,
+    )
     return runs, lines
 
 
@@ -138,11 +151,19 @@ def test_a_run_whose_job_is_queued_or_running_is_not_resubmitted(tmp_path):
             return type("J", (), {"job_id": str(200 + len(submitted))})()
 
     lines = []
-    run_campaign(proto, out, launcher="slurm", make_executor=lambda run: Refuse(),
-                 query=lambda ids: {"101": "PENDING", "102": "RUNNING"}, say=lines.append)
+    run_campaign(
+        proto,
+        out,
+        launcher="slurm",
+        make_executor=lambda run: Refuse(),
+        query=lambda ids: {"101": "PENDING", "102": "RUNNING"},
+        say=lines.append,
+    )
     assert submitted == ["b-s0"]
     assert any("a-s0: job 101 is pending; not resubmitted" in line for line in lines)
-    states = {s.name: (s.state, s.job_id) for s in campaign_status(out, lambda ids: {"101": "PENDING", "102": "RUNNING"})}
+    states = {
+        s.name: (s.state, s.job_id) for s in campaign_status(out, lambda ids: {"101": "PENDING", "102": "RUNNING"})
+    }
     assert states == {"a-s0": ("queued", "101"), "a-s1000": ("running", "102"), "b-s0": ("failed", "201")}
     # a job that left the queue without the run's evaluation is failed (and is resubmitted next time)
     states = {s.name: s.state for s in campaign_status(out, lambda ids: {})}
@@ -167,8 +188,11 @@ def test_the_timeout_signal_requeues_the_job_and_the_run_finishes(tmp_path):
 
 def test_the_local_pool_records_its_workers(tmp_path, monkeypatch):
     proto, out = _protocol(tmp_path), tmp_path / "campaign"
-    monkeypatch.setattr(launchers, "worker_command",
-                        lambda out, name, episodes, ranks: [sys.executable, "-c", FAKE, str(out / "runs" / name), "ok"])
+    monkeypatch.setattr(
+        launchers,
+        "worker_command",
+        lambda out, name, episodes, ranks: [sys.executable, "-c", FAKE, str(out / "runs" / name), "ok"],
+    )
     runs = run_campaign(proto, out, workers=2, episodes=1, say=lambda s: None)
     assert [r.status for r in runs] == ["done"] * 3
     jobs = read_jobs(out)
@@ -194,15 +218,18 @@ def test_status_cli_exit_codes(tmp_path):
     assert main(["campaign", "status", str(tmp_path / "nothing")]) == 2
 
 
-@pytest.mark.parametrize("bad, needle", [
-    ({"cpus_per_rank": 0}, "launcher.cpus_per_rank must be > 0"),
-    ({"gpus_per_rank": -1}, "launcher.gpus_per_rank must be an integer >= 0"),
-    ({"partition": "a b"}, "launcher.partition must be a name without spaces"),
-    ({"extra_sbatch": ["constraint=a100"]}, "starting with '--'"),
-    ({"time_min": 1, "signal_delay_s": 90}, "must be shorter than launcher.time_min"),
-    ({"gpu": 1}, "unknown launcher key(s) ['gpu']"),
-    ({"mem_gb": "lots"}, "launcher.mem_gb must be a number > 0"),
-])
+@pytest.mark.parametrize(
+    "bad, needle",
+    [
+        ({"cpus_per_rank": 0}, "launcher.cpus_per_rank must be > 0"),
+        ({"gpus_per_rank": -1}, "launcher.gpus_per_rank must be an integer >= 0"),
+        ({"partition": "a b"}, "launcher.partition must be a name without spaces"),
+        ({"extra_sbatch": ["constraint=a100"]}, "starting with '--'"),
+        ({"time_min": 1, "signal_delay_s": 90}, "must be shorter than launcher.time_min"),
+        ({"gpu": 1}, "unknown launcher key(s) ['gpu']"),
+        ({"mem_gb": "lots"}, "launcher.mem_gb must be a number > 0"),
+    ],
+)
 def test_bad_launcher_sections_name_the_key(bad, needle):
     with pytest.raises(ConfigError, match=None) as err:
         launcher_config(bad)
@@ -222,13 +249,33 @@ def test_a_bad_launcher_section_fails_when_the_protocol_is_read(tmp_path):
 def test_the_sbatch_script_asks_for_the_resources(tmp_path):
     from pbrl_torchrl.experiments.launchers import slurm_executor
 
-    res = launcher_config({"partition": "gpu", "account": "lab", "cpus_per_rank": 8, "gpus_per_rank": 1, "mem_gb": 64,
-                           "time_min": 240, "extra_sbatch": ["--constraint=h100", "--exclusive"],
-                           "setup": ["module load cuda"]})
+    res = launcher_config(
+        {
+            "partition": "gpu",
+            "account": "lab",
+            "cpus_per_rank": 8,
+            "gpus_per_rank": 1,
+            "mem_gb": 64,
+            "time_min": 240,
+            "extra_sbatch": ["--constraint=h100", "--exclusive"],
+            "setup": ["module load cuda"],
+        }
+    )
     executor = slurm_executor(tmp_path, res, ranks=2, name="pbrl_p8-s0")
     script = executor._make_submission_file_text("python -m x", "0")
-    for line in ("#SBATCH --partition=gpu", "#SBATCH --account=lab", "#SBATCH --cpus-per-task=16",
-                 "#SBATCH --gpus-per-node=2", "#SBATCH --mem=65536M", "#SBATCH --time=240", "#SBATCH --nodes=1",
-                 "#SBATCH --ntasks-per-node=1", "#SBATCH --signal=USR2@120", "#SBATCH --constraint=h100",
-                 "#SBATCH --exclusive", "#SBATCH --requeue", "module load cuda"):
+    for line in (
+        "#SBATCH --partition=gpu",
+        "#SBATCH --account=lab",
+        "#SBATCH --cpus-per-task=16",
+        "#SBATCH --gpus-per-node=2",
+        "#SBATCH --mem=65536M",
+        "#SBATCH --time=240",
+        "#SBATCH --nodes=1",
+        "#SBATCH --ntasks-per-node=1",
+        "#SBATCH --signal=USR2@120",
+        "#SBATCH --constraint=h100",
+        "#SBATCH --exclusive",
+        "#SBATCH --requeue",
+        "module load cuda",
+    ):
         assert line in script, (line, script)

@@ -2,9 +2,6 @@
 checks every run's config, prints its resources and memory estimate and creates nothing."""
 
 import re
-from pathlib import Path
-
-import pytest
 
 from pbrl_torchrl.cli import main
 from pbrl_torchrl.recipes.catalog import recipe_names
@@ -16,8 +13,12 @@ ALGORITHMS = ("ppo", "sac", "ddpg")
 def test_every_cell_of_the_paper_table_has_a_protocol():
     names = set(recipe_names("protocols"))
     assert {f"protocols/paper/{a}_{t}" for a in ALGORITHMS for t in TASKS} <= names
-    assert {"sac/quadruped_terrain", "ddpg/quadruped_terrain", "sac/quadruped_terrain_cpu",
-            "ddpg/quadruped_terrain_cpu"} <= set(recipe_names())
+    assert {
+        "sac/quadruped_terrain",
+        "ddpg/quadruped_terrain",
+        "sac/quadruped_terrain_cpu",
+        "ddpg/quadruped_terrain_cpu",
+    } <= set(recipe_names())
 
 
 def test_dry_run_of_every_paper_protocol_checks_plans_and_creates_nothing(tmp_path, capsys, monkeypatch):
@@ -30,8 +31,14 @@ def test_dry_run_of_every_paper_protocol_checks_plans_and_creates_nothing(tmp_pa
             sizes = [4, 8, 16] if algo == "ppo" else [4, 8]
             runs = re.findall(r"^  (\S+): ", text, flags=re.M)
             # |P| = 1 x 8 (baseline), random search x 1, then S = (2, 1, 1) for |P| = 4, 8, 16
-            assert runs == [f"{algo}_baseline-s0", f"{algo}_random_p8-s0", "pbrl_p4-s0", "pbrl_p4-s1000", "pbrl_p8-s0",
-                            *(["pbrl_p16-s0"] if 16 in sizes else [])], (name, text)
+            assert runs == [
+                f"{algo}_baseline-s0",
+                f"{algo}_random_p8-s0",
+                "pbrl_p4-s0",
+                "pbrl_p4-s1000",
+                "pbrl_p8-s0",
+                *(["pbrl_p16-s0"] if 16 in sizes else []),
+            ], (name, text)
             assert f"{algo} on {task} (warp, cuda)" in text
             assert text.count("memory about") == len(runs) and "1 GPU(s) per rank" in text
             assert "no measured throughput" in text  # no GPU figure in docs/benchmarks.md: said, not invented
@@ -39,8 +46,22 @@ def test_dry_run_of_every_paper_protocol_checks_plans_and_creates_nothing(tmp_pa
 
 
 def test_dry_run_gpu_hours_come_from_the_given_throughput(tmp_path, capsys):
-    assert main(["campaign", "protocols/paper/ppo_franka_nut_pick", "--launcher", "slurm", "--dry-run",
-                 "--out", str(tmp_path / "c"), "--gpus-per-rank", "1"]) == 0
+    assert (
+        main(
+            [
+                "campaign",
+                "protocols/paper/ppo_franka_nut_pick",
+                "--launcher",
+                "slurm",
+                "--dry-run",
+                "--out",
+                str(tmp_path / "c"),
+                "--gpus-per-rank",
+                "1",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     import yaml
 
@@ -50,7 +71,10 @@ def test_dry_run_gpu_hours_come_from_the_given_throughput(tmp_path, capsys):
     data["base"] = str(recipe_path("ppo/franka_nut_pick"))
     data["launcher"]["env_steps_per_s"] = 100000.0
     (tmp_path / "p.yaml").write_text(yaml.safe_dump(data))
-    assert main(["campaign", str(tmp_path / "p.yaml"), "--launcher", "slurm", "--dry-run", "--out", str(tmp_path / "c")]) == 0
+    assert (
+        main(["campaign", str(tmp_path / "p.yaml"), "--launcher", "slurm", "--dry-run", "--out", str(tmp_path / "c")])
+        == 0
+    )
     text = capsys.readouterr().out
     # pbrl_p8: 8 members x 5e7 env steps at 1e5 env steps/s on 1 GPU = 1.11 GPU-hours
     assert re.search(r"pbrl_p8-s0: .*estimate 1\.1 GPU-hours", text), text

@@ -15,7 +15,9 @@ import yaml
 from pbrl_torchrl.cli import main
 
 
-def _campaign(root: Path, name: str, task: str, algorithm: str, variants: dict[str, tuple[int, bool, str, list[float]]]):
+def _campaign(
+    root: Path, name: str, task: str, algorithm: str, variants: dict[str, tuple[int, bool, str, list[float]]]
+):
     """variants: name -> (population, evolve, init, per-agent scores of its one run)."""
     out = root / name
     runs = []
@@ -23,14 +25,36 @@ def _campaign(root: Path, name: str, task: str, algorithm: str, variants: dict[s
         run = f"{variant}-s0"
         folder = out / "runs" / run
         folder.mkdir(parents=True)
-        (folder / "config.yaml").write_text(yaml.safe_dump({"algorithm": algorithm, "env": {"name": task},
-                                                            "population": {"size": size, "evolve": evolve, "init": init,
-                                                                           "fitness": {"source": "training"}}}))
-        (folder / "evaluation.json").write_text(json.dumps({"episodes_per_member": 2, "seed": 1, "mean_return": scores,
-                                                            "success_rate": None}))
-        (folder / "summary.json").write_text(json.dumps({"env_steps_per_member": 1000, "wall_time_s": 1.0, "evolutions": 2 if evolve else 0}))
-        runs.append({"name": run, "variant": variant, "task": task, "algorithm": algorithm, "population": size,
-                     "evolve": evolve, "mutation": "perturb", "seed": 0, "status": "done", "ranks": 1, "fitness": "training"})
+        (folder / "config.yaml").write_text(
+            yaml.safe_dump(
+                {
+                    "algorithm": algorithm,
+                    "env": {"name": task},
+                    "population": {"size": size, "evolve": evolve, "init": init, "fitness": {"source": "training"}},
+                }
+            )
+        )
+        (folder / "evaluation.json").write_text(
+            json.dumps({"episodes_per_member": 2, "seed": 1, "mean_return": scores, "success_rate": None})
+        )
+        (folder / "summary.json").write_text(
+            json.dumps({"env_steps_per_member": 1000, "wall_time_s": 1.0, "evolutions": 2 if evolve else 0})
+        )
+        runs.append(
+            {
+                "name": run,
+                "variant": variant,
+                "task": task,
+                "algorithm": algorithm,
+                "population": size,
+                "evolve": evolve,
+                "mutation": "perturb",
+                "seed": 0,
+                "status": "done",
+                "ranks": 1,
+                "fitness": "training",
+            }
+        )
     (out / "campaign.json").write_text(json.dumps({"protocol": f"{name}.yaml", "evaluation_seed": 1, "runs": runs}))
     return out
 
@@ -44,16 +68,26 @@ def _p_improvement(x, y):
 def test_report_over_two_campaigns_fills_the_paper_table(tmp_path):
     rng = np.random.default_rng(0)
     base, rand, pbrl = (rng.normal(m, 1, 8).round(3).tolist() for m in (0.0, 0.5, 1.0))
-    a = _campaign(tmp_path, "campaign_ppo_humanoid", "humanoid", "ppo", {
-        "ppo_baseline": (8, False, "auto", base), "pbrl_p8": (8, True, "auto", pbrl)})
+    a = _campaign(
+        tmp_path,
+        "campaign_ppo_humanoid",
+        "humanoid",
+        "ppo",
+        {"ppo_baseline": (8, False, "auto", base), "pbrl_p8": (8, True, "auto", pbrl)},
+    )
     follow = rng.normal(2.0, 1, 8).round(3).tolist()
-    b = _campaign(tmp_path, "followup", "humanoid", "ppo", {
-        "ppo_random": (8, False, "sample", rand), "pbrl_p8": (8, True, "auto", follow)})
+    b = _campaign(
+        tmp_path,
+        "followup",
+        "humanoid",
+        "ppo",
+        {"ppo_random": (8, False, "sample", rand), "pbrl_p8": (8, True, "auto", follow)},
+    )
     c = _campaign(tmp_path, "cheetah", "halfcheetah", "sac", {"pbrl_p4": (4, True, "auto", [1.0, 2.0, 3.0, 4.0])})
     out = tmp_path / "combined"
     assert main(["report", str(a), str(b), str(c), "--out", str(out), "--reps", "200"]) == 0
     text = (out / "report.md").read_text()
-    table = text[text.index("## The paper's table"):]
+    table = text[text.index("## The paper's table") :]
     cells = [re.split(r"(?<!\\)\|", line) for line in table.splitlines() if line.startswith("| ") and "---" not in line]
     rows = {c[1].strip(): [x.strip() for x in c[2:5]] for c in cells}
     ppo_humanoid = rows["Humanoid"][0]
@@ -66,7 +100,9 @@ def test_report_over_two_campaigns_fills_the_paper_table(tmp_path):
         assert got_base == pytest.approx(_p_improvement(scores, base), abs=0.006)
         assert got_rand == pytest.approx(_p_improvement(scores, rand), abs=0.006)
     assert "*paper: PBRL better*" in ppo_humanoid
-    assert rows["Humanoid"][1].startswith("not run<br>*paper: comparable (PBRL with 4 members below")  # SAC on Humanoid: no campaign here
+    assert rows["Humanoid"][1].startswith(
+        "not run<br>*paper: comparable (PBRL with 4 members below"
+    )  # SAC on Humanoid: no campaign here
     assert "franka_nut_pick" not in text and rows["Franka Nut Pick"][0].startswith("not run")
     # a task outside the paper is an extra row; P(>) needs equal agent counts and a reference run
     assert "no baseline run" in rows["halfcheetah (not in the paper)"][1]

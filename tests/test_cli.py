@@ -14,11 +14,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_train_then_plot(tmp_path, capsys):
-    code = main([
-        "train", str(ROOT / "configs/ppo/pendulum.yaml"), "name=cli", f"train.run_dir={tmp_path}",
-        "train.total_env_steps=4096", "population.n_start=1024", "population.n_evo=1024", "train.progress=false",
-        "env.envs_per_member=4", "ppo.minibatch_size=64",
-    ])
+    code = main(
+        [
+            "train",
+            str(ROOT / "configs/ppo/pendulum.yaml"),
+            "name=cli",
+            f"train.run_dir={tmp_path}",
+            "train.total_env_steps=4096",
+            "population.n_start=1024",
+            "population.n_evo=1024",
+            "train.progress=false",
+            "env.envs_per_member=4",
+            "ppo.minibatch_size=64",
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     run = tmp_path / "cli"
@@ -29,7 +38,15 @@ def test_train_then_plot(tmp_path, capsys):
     assert summary["env_steps_per_member"] == 4096 and summary["evolutions"] == 3
     members = read_member_scalars(run / "run.rrd")
     assert set(members.member.unique()) == {0, 1, 2, 3}
-    for metric in ("episode_return", "loss_objective", "kl_approx", "lr", "hp/kl_threshold", "hp/entropy_coeff", "hp/actor_variance"):
+    for metric in (
+        "episode_return",
+        "loss_objective",
+        "kl_approx",
+        "lr",
+        "hp/kl_threshold",
+        "hp/entropy_coeff",
+        "hp/actor_variance",
+    ):
         assert metric in set(members.metric), metric
     events = read_events(run / "run.rrd")
     lineage = [json.loads(line) for line in (run / "lineage.jsonl").read_text().splitlines()]
@@ -38,7 +55,9 @@ def test_train_then_plot(tmp_path, capsys):
     assert len(lineage) == len(evaluations) == 3 and len(events) == 6
     # the logged hyperparameter of a replaced member changes right at its evolution
     first = lineage[0]
-    hp = members[(members.metric == "hp/kl_threshold") & (members.member == first["child"])].set_index("iteration").value
+    hp = (
+        members[(members.metric == "hp/kl_threshold") & (members.member == first["child"])].set_index("iteration").value
+    )
     assert hp.loc[first["iteration"]] == pytest.approx(first["new_hyperparameters"]["kl_threshold"], rel=1e-6)
 
     assert main(["plot", str(run), "--out", str(tmp_path / "plots")]) == 0
@@ -50,8 +69,16 @@ def test_train_then_plot(tmp_path, capsys):
 
 
 def test_second_run_with_same_name_does_not_overwrite(tmp_path):
-    args = ["train", "name=same", f"train.run_dir={tmp_path}", "train.total_env_steps=256", "train.progress=false",
-            "env.envs_per_member=4", "ppo.minibatch_size=64", "ppo.horizon=64"]
+    args = [
+        "train",
+        "name=same",
+        f"train.run_dir={tmp_path}",
+        "train.total_env_steps=256",
+        "train.progress=false",
+        "env.envs_per_member=4",
+        "ppo.minibatch_size=64",
+        "ppo.horizon=64",
+    ]
     assert main(args) == 0 and main(args) == 0
     assert (tmp_path / "same" / "run.rrd").exists() and (tmp_path / "same-1" / "run.rrd").exists()
 
@@ -70,7 +97,10 @@ def test_second_run_with_same_name_does_not_overwrite(tmp_path):
 def test_bad_config_fails_before_training(tmp_path, override, message):
     result = subprocess.run(
         [sys.executable, "-m", "pbrl_torchrl.cli", "train", override, f"train.run_dir={tmp_path}"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert result.returncode == 2, result.stderr[-2000:]
     assert message in result.stderr

@@ -26,8 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV_KINDS = {
     "gym": ("configs/{algorithm}/pendulum.yaml", ["env.kwargs={max_episode_steps: 20}"]),  # gymnasium.make's own option
     "dmc": ("configs/{algorithm}/dmc_cheetah_run.yaml", ["env.kwargs={time_limit: 0.2}"]),  # 20-step episodes
-    "engine": ("configs/{algorithm}/pendulum.yaml", ["env.name=halfcheetah", "env.kwargs={max_episode_steps: 20, nthread: 1}"]),
-    "plugin": ("examples/extensions/point_mass.yaml", ["env.kwargs={max_episode_steps: 20}"]),  # its plugin sits beside it
+    "engine": (
+        "configs/{algorithm}/pendulum.yaml",
+        ["env.name=halfcheetah", "env.kwargs={max_episode_steps: 20, nthread: 1}"],
+    ),
+    "plugin": (
+        "examples/extensions/point_mass.yaml",
+        ["env.kwargs={max_episode_steps: 20}"],
+    ),  # its plugin sits beside it
 }
 # algorithm -> overrides that make its update tiny; every kind above supports every algorithm here
 ALGORITHMS = {
@@ -36,9 +42,17 @@ ALGORITHMS = {
     "ddpg": ["ddpg.hidden=[16]", "ddpg.batch_size=16", "ddpg.buffer_size=512", "ddpg.epochs=1", "ddpg.warmup_steps=4"],
 }
 STEPS = 160  # per member: 4 PPO iterations of 2 envs x 20 steps, 80 off-policy ones; 3 evolutions
-COMMON = ["population.size=2", "env.envs_per_member=2", f"train.total_env_steps={STEPS}", "population.n_start=40",
-          "population.n_evo=40", "population.fitness.episodes=1", "train.progress=false", "train.log_flush_every=1",
-          "train.checkpoint_every=0"]
+COMMON = [
+    "population.size=2",
+    "env.envs_per_member=2",
+    f"train.total_env_steps={STEPS}",
+    "population.n_start=40",
+    "population.n_evo=40",
+    "population.fitness.episodes=1",
+    "train.progress=false",
+    "train.log_flush_every=1",
+    "train.checkpoint_every=0",
+]
 CELLS = [(kind, algorithm) for kind in ENV_KINDS for algorithm in ALGORITHMS]
 
 
@@ -53,7 +67,10 @@ class Cell:
         self.run = root / "runs" / "cell"
 
     def train(self, name: str = "cell", extra: list[str] = ()) -> Path:
-        assert main(["train", self.recipe, *self.overrides, f"train.run_dir={self.root / 'runs'}", f"name={name}", *extra]) == 0
+        assert (
+            main(["train", self.recipe, *self.overrides, f"train.run_dir={self.root / 'runs'}", f"name={name}", *extra])
+            == 0
+        )
         return self.root / "runs" / name
 
 
@@ -108,8 +125,12 @@ def _evaluate_fresh(policy: Path, plugin: Path, tmp: Path) -> str:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "XDG_STATE_HOME": str(tmp / "state")}
     command = [sys.executable, "-m", "pbrl_torchrl.cli", "evaluate", str(policy), "--trials", "2"]
     refused = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp, timeout=300)
-    assert refused.returncode == 2 and "--plugin FILE" in refused.stderr and str(plugin) in refused.stderr, refused.stderr
-    done = subprocess.run([*command, "--plugin", str(plugin)], capture_output=True, text=True, env=env, cwd=tmp, timeout=300)
+    assert refused.returncode == 2 and "--plugin FILE" in refused.stderr and str(plugin) in refused.stderr, (
+        refused.stderr
+    )
+    done = subprocess.run(
+        [*command, "--plugin", str(plugin)], capture_output=True, text=True, env=env, cwd=tmp, timeout=300
+    )
     assert done.returncode == 0, done.stderr
     assert f"pbrl: importing plugin {plugin}" in done.stderr  # announced, as every import of a plugin is
     return done.stdout
@@ -126,7 +147,9 @@ def evaluate(cell: Cell, tmp: Path, capsys) -> None:
         out = capsys.readouterr().out
     assert "mean episode return (the task has no success key)" in out
     assert "| Algorithm" in out and "Mean return +- std" in out and "Success rate" not in out
-    row = [line for line in out.splitlines() if line.startswith("|") and "member 0" in line]  # the table row, not the lineage
+    row = [
+        line for line in out.splitlines() if line.startswith("|") and "member 0" in line
+    ]  # the table row, not the lineage
     assert len(row) == 1 and row[0].split("|")[3].strip() == "2", out
 
 
@@ -147,8 +170,15 @@ def campaign_and_report(cell: Cell, tmp: Path, capsys) -> None:
     import yaml
 
     protocol = tmp / "protocol.yaml"
-    protocol.write_text(yaml.safe_dump({"base": cell.recipe, "overrides": cell.overrides,
-                                        "variants": [{"name": "pbrl", "runs": 1, "overrides": []}]}))
+    protocol.write_text(
+        yaml.safe_dump(
+            {
+                "base": cell.recipe,
+                "overrides": cell.overrides,
+                "variants": [{"name": "pbrl", "runs": 1, "overrides": []}],
+            }
+        )
+    )
     out = tmp / "campaign"
     assert main(["campaign", str(protocol), "--out", str(out), "--episodes", "1"]) == 0
     assert main(["report", str(out), "--reps", "50"]) == 0
@@ -170,9 +200,17 @@ def replay(cell: Cell, tmp: Path, capsys) -> None:
     assert json.loads((replayed / "summary.json").read_text())["evolutions"] == 0
 
 
-COMMANDS = {"train --resume": resume, "plot": plot, "export --member best": export_best, "export --member K": export_member,
-            "evaluate": evaluate, "config": config, "read_member_scalars": readback, "campaign + report": campaign_and_report,
-            "replay --member best": replay}
+COMMANDS = {
+    "train --resume": resume,
+    "plot": plot,
+    "export --member best": export_best,
+    "export --member K": export_member,
+    "evaluate": evaluate,
+    "config": config,
+    "read_member_scalars": readback,
+    "campaign + report": campaign_and_report,
+    "replay --member best": replay,
+}
 
 
 def _env_kind_tests(kind: str) -> type:

@@ -15,21 +15,45 @@ BAD = [
     (["population.quantile=0"], "population.quantile must be in (0, 0.5], got 0.0"),
     (["population.n_evo=0"], "population.n_evo must be > 0"),
     (["population.n_start=-1"], "population.n_start must be >= 0"),
-    (["population.n_evo=1.5"], "population.n_evo must be a whole number of env steps or a fraction in (0, 1) of train.total_env_steps, got 1.5"),
-    (["population.fitness.window=recent"], "population.fitness.window must be one of 'episodes', 'env_steps', 'evolution'; got 'recent'"),
+    (
+        ["population.n_evo=1.5"],
+        "population.n_evo must be a whole number of env steps or a fraction in (0, 1) of train.total_env_steps, got 1.5",
+    ),
+    (
+        ["population.fitness.window=recent"],
+        "population.fitness.window must be one of 'episodes', 'env_steps', 'evolution'; got 'recent'",
+    ),
     (["population.fitness.last=0"], "population.fitness.last must be > 0"),
-    (["population.mutation=gauss"], "population.mutation must be one of 'dexpbt', 'pb2', 'perturb', 'resample'; got 'gauss'"),
+    (
+        ["population.mutation=gauss"],
+        "population.mutation must be one of 'dexpbt', 'pb2', 'perturb', 'resample'; got 'gauss'",
+    ),
     (["population.ready_after_episodes=-1"], "population.ready_after_episodes must be >= 0, got -1"),
-    (["population.fitness.child_window=copy"], "population.fitness.child_window must be one of 'inherit', 'empty'; got 'copy'"),
-    (["replay.run=runs/x"], "replay.run needs population.evolve=false (a replay follows its schedule with evolution off), got 'runs/x'"),
+    (
+        ["population.fitness.child_window=copy"],
+        "population.fitness.child_window must be one of 'inherit', 'empty'; got 'copy'",
+    ),
+    (
+        ["replay.run=runs/x"],
+        "replay.run needs population.evolve=false (a replay follows its schedule with evolution off), got 'runs/x'",
+    ),
     (["population.init=random"], "population.init must be one of 'auto', 'sample', 'default'; got 'random'"),
     (["population.evolve=maybe"], "population.evolve must be true or false, got 'maybe'"),
     (["population.perturb_low=1.3"], "population.perturb_low/perturb_high need 0 < low < high"),
     (["population.dexpbt_prob=1.5"], "population.dexpbt_prob must be in [0, 1], got 1.5"),
     (["population.dexpbt_mu_min=0.9"], "population.dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max"),
-    (["population.hyperparameters={kl_threshold: {low: 0.02, high: 0.01, default: 0.01}}"], "population.hyperparameters.kl_threshold: low (0.02) must be < high (0.01)"),
-    (["population.hyperparameters={entropy_coeff: {low: 0, high: 0.01, default: 0.001, scale: log}}"], "log scale needs low > 0"),
-    (["population.hyperparameters={entropy_coeff: {low: 0.1, high: 0.2, default: 0.1, scale: exp}}"], "scale must be one of 'linear', 'log'; got 'exp'"),
+    (
+        ["population.hyperparameters={kl_threshold: {low: 0.02, high: 0.01, default: 0.01}}"],
+        "population.hyperparameters.kl_threshold: low (0.02) must be < high (0.01)",
+    ),
+    (
+        ["population.hyperparameters={entropy_coeff: {low: 0, high: 0.01, default: 0.001, scale: log}}"],
+        "log scale needs low > 0",
+    ),
+    (
+        ["population.hyperparameters={entropy_coeff: {low: 0.1, high: 0.2, default: 0.1, scale: exp}}"],
+        "scale must be one of 'linear', 'log'; got 'exp'",
+    ),
     (["population.hyperparameters={entropy_coeff: {low: 0.1}}"], "population.hyperparameters.entropy_coeff: "),
     (["env.envs_per_member=0"], "env.envs_per_member must be > 0"),
     (["env.kwargs=[terrain]"], "env.kwargs must be a mapping, got ['terrain']"),
@@ -129,9 +153,11 @@ def test_initial_hyperparameters_follow_init():
     from pbrl_torchrl.recipes.builders import initial_hyperparameters
 
     space = ppo_hyperparameter_space()
+
     def draw(*overrides):
         cfg = load_config(None, ["population.size=3", *overrides])
         return initial_hyperparameters(space, cfg.population, cfg.seed)["actor_variance"].tolist()
+
     defaults = [1.0, 1.0, 1.0]
     assert draw() != defaults and draw("population.init=default") == defaults  # auto, evolving: prior draws
     assert draw("population.evolve=false") == defaults  # auto, baseline: the defaults
@@ -170,9 +196,11 @@ def test_env_kwargs_are_checked_before_torch_is_imported():
     import subprocess
     import sys
 
-    code = ("import sys\nfrom pbrl_torchrl.recipes.config import ConfigError, load_config\n"
-            "try:\n    load_config(None, ['env.kwargs={2: x}'])\nexcept ConfigError as err:\n    print(err)\n"
-            "print('torch' in sys.modules)")
+    code = (
+        "import sys\nfrom pbrl_torchrl.recipes.config import ConfigError, load_config\n"
+        "try:\n    load_config(None, ['env.kwargs={2: x}'])\nexcept ConfigError as err:\n    print(err)\n"
+        "print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
     assert out[:2] == ["env.kwargs keys must be option names (strings such as action_mode), got 2", "False"]
 

@@ -58,7 +58,9 @@ def test_exported_file_loads_without_pbrl(run_dir, tmp_path):
         "import sys, torch; sys.modules['pbrl_torchrl'] = None; sys.modules['torchrl'] = None; "
         f"m = torch.export.load({str(out)!r}).module(); print(tuple(m(torch.zeros(3, {ppo.obs_dim})).shape))"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)  # a loaded machine is slow to start torch
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )  # a loaded machine is slow to start torch
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "(3, 7)"
 
@@ -103,15 +105,22 @@ def test_offpolicy_export_round_trip_matches_live_member(algorithm, tmp_path):
 
     from pbrl_torchrl.recipes.algorithms import build_algorithm
 
-    cfg = load_config(f"configs/{algorithm}/franka_nut_pick_cpu.yaml",
-                      overrides=[f"{algorithm}.hidden=[32,16]", "env.envs_per_member=2", f"{algorithm}.buffer_size=64"])
+    cfg = load_config(
+        f"configs/{algorithm}/franka_nut_pick_cpu.yaml",
+        overrides=[f"{algorithm}.hidden=[32,16]", "env.envs_per_member=2", f"{algorithm}.buffer_size=64"],
+    )
     algo = build_algorithm(cfg, make_env("franka_nut_pick", num_envs=1, seed=0, **env_kwargs(cfg)))
     n_obs = algo.obs_dim
     g = torch.Generator().manual_seed(0)
     algo.normalizer.state["mean"].copy_(torch.randn(2, n_obs, generator=g, dtype=torch.float64))
     algo.normalizer.state["var"].copy_(torch.rand(2, n_obs, generator=g, dtype=torch.float64) + 0.1)
     algo.normalizer.state["count"].fill_(100.0)
-    state = {"format": "test", "algorithm_name": algorithm, "config": config_to_dict(cfg), "algorithm": algo.state_dict()}
+    state = {
+        "format": "test",
+        "algorithm_name": algorithm,
+        "config": config_to_dict(cfg),
+        "algorithm": algo.state_dict(),
+    }
     CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
     out = tmp_path / f"{algorithm}.pt2"
     assert export_main([str(tmp_path), "--member", "1", "--out", str(out)]) == 0
@@ -130,8 +139,18 @@ def test_best_and_worst_on_tasks_without_a_success_key_rank_by_evaluated_return(
     from pbrl_torchrl.deploy.export import evaluate_members, population_from_state, rank_members
     from pbrl_torchrl.recipes.algorithms import build_algorithm
 
-    cfg = load_config(None, [f"env.name={env_name}", "population.size=3", "ppo.hidden=[8]", "env.envs_per_member=2",
-                             "ppo.horizon=8", "ppo.minibatch_size=16"] + (["env.kwargs={max_episode_steps: 20}"] if env_name == "halfcheetah" else []))
+    cfg = load_config(
+        None,
+        [
+            f"env.name={env_name}",
+            "population.size=3",
+            "ppo.hidden=[8]",
+            "env.envs_per_member=2",
+            "ppo.horizon=8",
+            "ppo.minibatch_size=16",
+        ]
+        + (["env.kwargs={max_episode_steps: 20}"] if env_name == "halfcheetah" else []),
+    )
     algo = build_algorithm(cfg, make_env(cfg.env.name, num_envs=1, seed=0, **env_kwargs(cfg)))
     state = {"format": "test", "algorithm_name": "ppo", "config": config_to_dict(cfg), "algorithm": algo.state_dict()}
     CheckpointManager(tmp_path / "checkpoints").save(state, iteration=1, env_steps=100)
@@ -139,7 +158,10 @@ def test_best_and_worst_on_tasks_without_a_success_key_rank_by_evaluated_return(
     assert rates is None and returns.shape == (3,) and len(set(returns.tolist())) == 3
     assert rank_members(rates, returns) == sorted(range(3), key=lambda i: float(returns[i]))
     for which, expected in (("best", int(returns.argmax())), ("worst", int(returns.argmin()))):
-        assert export_main([str(tmp_path), "--member", which, "--episodes", "2", "--out", str(tmp_path / f"{which}.pt2")]) == 0
+        assert (
+            export_main([str(tmp_path), "--member", which, "--episodes", "2", "--out", str(tmp_path / f"{which}.pt2")])
+            == 0
+        )
         info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         assert info["member"] == expected and info["sim_success_rates"] is None
         assert info["sim_mean_returns"] == pytest.approx(returns.tolist())

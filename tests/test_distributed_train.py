@@ -19,20 +19,49 @@ from pbrl_torchrl.population.distributed import MemberSlices, PopulationGroup
 from pbrl_torchrl.recipes.distributed import load_rank_state
 
 # the batched engine's halfcheetah: its env state is checkpointed, so a resume can be exact
-TINY = ["env.name=halfcheetah", "env.envs_per_member=4", "env.kwargs={max_episode_steps: 24}", "population.size=4",
-        "population.n_start=64", "population.n_evo=64", "ppo.horizon=16", "ppo.minibatch_size=32", "ppo.hidden=[16,16]",
-        "ppo.epochs=2", "train.checkpoint_every=2", "train.progress=false", "train.rollout_view=false", "seed=3"]
+TINY = [
+    "env.name=halfcheetah",
+    "env.envs_per_member=4",
+    "env.kwargs={max_episode_steps: 24}",
+    "population.size=4",
+    "population.n_start=64",
+    "population.n_evo=64",
+    "ppo.horizon=16",
+    "ppo.minibatch_size=32",
+    "ppo.hidden=[16,16]",
+    "ppo.epochs=2",
+    "train.checkpoint_every=2",
+    "train.progress=false",
+    "train.rollout_view=false",
+    "seed=3",
+]
 STEPS = 64  # per member per iteration
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PBRL_DEBUG": "1"}
 
 
 def pbrl(*args, timeout=240):
-    return subprocess.run([sys.executable, "-m", "pbrl_torchrl.cli", *args], capture_output=True, text=True, timeout=timeout, env=ENV)
+    return subprocess.run(
+        [sys.executable, "-m", "pbrl_torchrl.cli", *args], capture_output=True, text=True, timeout=timeout, env=ENV
+    )
 
 
 def torchrun(*args, nproc=2, timeout=240):
-    return subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
-                           "-m", "pbrl_torchrl.cli", *args], capture_output=True, text=True, timeout=timeout, env=ENV)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            f"--nproc-per-node={nproc}",
+            "-m",
+            "pbrl_torchrl.cli",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ENV,
+    )
 
 
 def final_slices(run: Path) -> list:
@@ -97,13 +126,21 @@ def test_slices_re_cut_for_any_number_of_ranks(run2):
             lo, hi = layout.bounds(rank)
             state = load_rank_state(manager, entry, PopulationGroup(layout, rank), axes)
             assert torch.equal(state["algorithm"]["params"]["entropy_coeff"], params[lo:hi])
-            torch.testing.assert_close(state["pbt"]["fitness"]["recent"], whole["pbt"]["fitness"]["recent"][lo:hi], rtol=0, atol=0, equal_nan=True)
+            torch.testing.assert_close(
+                state["pbt"]["fitness"]["recent"],
+                whole["pbt"]["fitness"]["recent"][lo:hi],
+                rtol=0,
+                atol=0,
+                equal_nan=True,
+            )
     same = load_rank_state(manager, entry, PopulationGroup(MemberSlices(4, 2), 1), axes)
     assert same["rng"] is not None and "resliced_from" not in same  # the same layout: its own slice, exactly
 
 
 def test_resume_on_two_ranks_is_exact_and_on_one_process_continues(run2, tmp_path):
-    straight = torchrun("train", *TINY, f"train.total_env_steps={8 * STEPS}", f"train.run_dir={tmp_path}", "name=straight")
+    straight = torchrun(
+        "train", *TINY, f"train.total_env_steps={8 * STEPS}", f"train.run_dir={tmp_path}", "name=straight"
+    )
     assert straight.returncode == 0, straight.stderr[-3000:]
     again = tmp_path / "again"
     shutil.copytree(run2, again)
@@ -126,7 +163,9 @@ def test_resume_on_two_ranks_is_exact_and_on_one_process_continues(run2, tmp_pat
     assert entry["iteration"] == 8 and "slices" not in entry  # now a one-process run's checkpoint
     from pbrl_torchrl.logging.readback import read_events, run_segments
 
-    assert any("from a checkpoint of 2 slice(s)" in text for text in read_events(run_segments(single / "run.rrd"))["text"])
+    assert any(
+        "from a checkpoint of 2 slice(s)" in text for text in read_events(run_segments(single / "run.rrd"))["text"]
+    )
 
 
 def test_a_missing_slice_is_refused_by_name(run2, tmp_path):
@@ -136,18 +175,33 @@ def test_a_missing_slice_is_refused_by_name(run2, tmp_path):
     (broken / "checkpoints" / entry["slices"][1]["file"]).unlink()
     out = pbrl("train", "--resume", str(broken), f"train.total_env_steps={8 * STEPS}")
     assert out.returncode == 1
-    assert f"checkpoint slice of rank 1 {broken / 'checkpoints' / entry['slices'][1]['file']} named by the manifest is missing" in out.stderr
+    assert (
+        f"checkpoint slice of rank 1 {broken / 'checkpoints' / entry['slices'][1]['file']} named by the manifest is missing"
+        in out.stderr
+    )
     assert not (broken / "run.1.rrd").exists()
 
 
 def test_a_killed_rank_restarts_from_the_last_complete_checkpoint(tmp_path):
-    args = [sys.executable, "-m", "pbrl_torchrl.cli", "train", *TINY, f"train.total_env_steps={40 * STEPS}", "dist.nproc=2",
-            "dist.max_restarts=2", f"train.run_dir={tmp_path}", "name=killed"]
+    args = [
+        sys.executable,
+        "-m",
+        "pbrl_torchrl.cli",
+        "train",
+        *TINY,
+        f"train.total_env_steps={40 * STEPS}",
+        "dist.nproc=2",
+        "dist.max_restarts=2",
+        f"train.run_dir={tmp_path}",
+        "name=killed",
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     run = tmp_path / "killed"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        entries = CheckpointManager(run / "checkpoints").entries() if (run / "checkpoints" / "manifest.json").exists() else []
+        entries = (
+            CheckpointManager(run / "checkpoints").entries() if (run / "checkpoints" / "manifest.json").exists() else []
+        )
         if entries and entries[-1]["iteration"] >= 4 and (run / "dist.json").exists():
             break
         time.sleep(0.05)

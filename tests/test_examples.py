@@ -24,7 +24,9 @@ def test_example_runs(script, tmp_path):
     args = list(EXAMPLES[script])
     if script == "baseline_vs_pbrl.py":
         args += ["--out", str(tmp_path / "compare")]
-    result = subprocess.run([sys.executable, str(ROOT / "examples" / script), *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / script), *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     if script == "baseline_vs_pbrl.py":
         png = tmp_path / "compare" / "episode_return.png"

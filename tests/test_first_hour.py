@@ -17,8 +17,15 @@ from pbrl_torchrl.recipes.config import config_to_dict, load_config
 from pbrl_torchrl.recipes.train import RunSummary, resume
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["env.envs_per_member=4", "ppo.horizon=32", "ppo.minibatch_size=64", "ppo.hidden=[16,16]", "train.progress=false",
-        "ppo.epochs=1", "train.total_env_steps=128"]
+TINY = [
+    "env.envs_per_member=4",
+    "ppo.horizon=32",
+    "ppo.minibatch_size=64",
+    "ppo.hidden=[16,16]",
+    "train.progress=false",
+    "ppo.epochs=1",
+    "train.total_env_steps=128",
+]
 
 
 def test_version_and_help(capsys):
@@ -53,9 +60,18 @@ def test_config_prints_every_key_with_type_default_and_choices(capsys):
     out = capsys.readouterr().out
     rows = {line[2:].split()[0]: line for line in out.splitlines()[1:-1]}
     assert set(rows) == {k for k in _leaf_keys(config_to_dict(load_config(None)))}
-    assert rows["population.size"].startswith("*") and " 8 " in rows["population.size"] and " int " in rows["population.size"]
+    assert (
+        rows["population.size"].startswith("*")
+        and " 8 " in rows["population.size"]
+        and " int " in rows["population.size"]
+    )
     assert "ddpg | ppo | sac" in rows["algorithm"] and "dexpbt | perturb | resample" in rows["population.mutation"]
-    assert "csv" in rows["train.logger"] and "rerun" in rows["train.logger"] and "cuda:<n>" in rows["env.device"] and "gym:<id>" in rows["env.name"]
+    assert (
+        "csv" in rows["train.logger"]
+        and "rerun" in rows["train.logger"]
+        and "cuda:<n>" in rows["env.device"]
+        and "gym:<id>" in rows["env.name"]
+    )
     assert main(["config", "ppo/pendulum", "population.size=8", "--yaml"]) == 0
     dumped = yaml.safe_load(capsys.readouterr().out)
     assert dumped == config_to_dict(load_config(ROOT / "configs/ppo/pendulum.yaml", ["population.size=8"]))
@@ -89,7 +105,9 @@ def test_describe_with_a_fitness():
 
 
 def test_readback_of_a_resumed_run_reads_every_segment(tmp_path):
-    assert main(["train", "ppo/pendulum", *TINY, f"train.run_dir={tmp_path}", "name=r", "train.checkpoint_every=1"]) == 0
+    assert (
+        main(["train", "ppo/pendulum", *TINY, f"train.run_dir={tmp_path}", "name=r", "train.checkpoint_every=1"]) == 0
+    )
     resume(tmp_path / "r", ["train.total_env_steps=512"])
     assert (tmp_path / "r" / "run.1.rrd").exists()
     for path in (tmp_path / "r", tmp_path / "r" / "run.rrd"):
@@ -102,25 +120,63 @@ def test_the_wheel_ships_the_recipes_and_the_license(tmp_path):
     and a missing backend is a failure that names it, not a skip."""
     import importlib.util
 
-    assert importlib.util.find_spec("setuptools") is not None, "setuptools is missing: pip install -e .[test] installs it"
-    result = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(ROOT)],
-                            capture_output=True, text=True, timeout=300)
+    assert importlib.util.find_spec("setuptools") is not None, (
+        "setuptools is missing: pip install -e .[test] installs it"
+    )
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     (wheel,) = tmp_path.glob("pbrl_torchrl-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    shipped = {n.removeprefix("pbrl_torchrl/configs/").removesuffix(".yaml") for n in names if n.startswith("pbrl_torchrl/configs/")}
+    shipped = {
+        n.removeprefix("pbrl_torchrl/configs/").removesuffix(".yaml")
+        for n in names
+        if n.startswith("pbrl_torchrl/configs/")
+    }
     assert set(recipe_names()) | set(recipe_names("protocols")) == shipped
     assert any(n.endswith("licenses/LICENSE") or n.endswith("/LICENSE") for n in names)
 
 
 def test_export_best_member_of_a_gymnasium_run(tmp_path, capsys):
     assert main(["train", "ppo/pendulum", *TINY, f"train.run_dir={tmp_path}", "name=g"]) == 0
-    assert main(["export", str(tmp_path / "g"), "--member", "best", "--episodes", "2", "--out", str(tmp_path / "best.pt2")]) == 0
+    assert (
+        main(
+            ["export", str(tmp_path / "g"), "--member", "best", "--episodes", "2", "--out", str(tmp_path / "best.pt2")]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert (tmp_path / "best.pt2").stat().st_size > 0 and '"agent": "best"' in out
 
 
 def test_the_progress_bar_shows_one_labelled_rate(tmp_path, capsys):
-    assert main(["train", "ppo/pendulum", *TINY, "train.total_env_steps=256", "train.progress=true", f"train.run_dir={tmp_path}"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "ppo/pendulum",
+                *TINY,
+                "train.total_env_steps=256",
+                "train.progress=true",
+                f"train.run_dir={tmp_path}",
+            ]
+        )
+        == 0
+    )
     bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
     assert "population" in bar and "env steps/s" in bar and "step/s" not in bar.replace("env steps/s", ""), bar

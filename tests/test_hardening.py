@@ -22,13 +22,24 @@ from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
 PENDULUM = str(ROOT / "configs/ppo/pendulum.yaml")
-SMALL = ["env.envs_per_member=4", "ppo.horizon=32", "ppo.minibatch_size=64", "ppo.hidden=[16,16]", "train.progress=false",
-         "population.n_start=64", "population.n_evo=64", "train.checkpoint_every=1", "ppo.epochs=1",
-         "env.kwargs={max_episode_steps: 50}"]  # episodes end in every run (an evolution needs a finished one)
+SMALL = [
+    "env.envs_per_member=4",
+    "ppo.horizon=32",
+    "ppo.minibatch_size=64",
+    "ppo.hidden=[16,16]",
+    "train.progress=false",
+    "population.n_start=64",
+    "population.n_evo=64",
+    "train.checkpoint_every=1",
+    "ppo.epochs=1",
+    "env.kwargs={max_episode_steps: 50}",
+]  # episodes end in every run (an evolution needs a finished one)
 
 
 def small(tmp_path, steps=256, *extra, name="r"):
-    return load_config(PENDULUM, SMALL + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}", f"name={name}", *extra])
+    return load_config(
+        PENDULUM, SMALL + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}", f"name={name}", *extra]
+    )
 
 
 # -- 1. the log is durable before a checkpoint is declared ----------------------------------------
@@ -50,9 +61,18 @@ sys.exit(main(sys.argv[2:]))
 def test_kill_right_after_a_checkpoint_loses_no_log_row(tmp_path, flush_every):
     script = tmp_path / "die.py"
     script.write_text(KILL_AFTER_MANIFEST)
-    args = ["train", PENDULUM, *SMALL, "train.total_env_steps=1280", f"train.run_dir={tmp_path}", "name=k",
-            f"train.log_flush_every={flush_every}"]
-    proc = subprocess.run([sys.executable, str(script), "6", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    args = [
+        "train",
+        PENDULUM,
+        *SMALL,
+        "train.total_env_steps=1280",
+        f"train.run_dir={tmp_path}",
+        "name=k",
+        f"train.log_flush_every={flush_every}",
+    ]
+    proc = subprocess.run(
+        [sys.executable, str(script), "6", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     run = tmp_path / "k"
     assert main(["train", "--resume", str(run)]) == 0
@@ -99,7 +119,9 @@ def test_a_killed_segment_gets_its_footer_at_resume(tmp_path):
     rerun = Path(sys.executable).parent / "rerun"  # the CLI rerun-sdk installs
     if not rerun.exists():
         pytest.skip(f"the footers are written, but `rerun rrd verify` was not run: no rerun CLI at {rerun}")
-    verify = subprocess.run([str(rerun), "rrd", "verify", str(run / "run.rrd")], capture_output=True, text=True, timeout=120)
+    verify = subprocess.run(
+        [str(rerun), "rrd", "verify", str(run / "run.rrd")], capture_output=True, text=True, timeout=120
+    )
     assert verify.returncode == 0, verify.stderr[-2000:]
 
 
@@ -132,10 +154,14 @@ def test_a_nan_observation_of_one_member_keeps_every_env_stepping(algorithm, env
     from pbrl_torchrl.recipes.algorithms import build_algorithm
     from pbrl_torchrl.recipes.builders import build_env
 
-    extra = {"ppo": ["ppo.hidden=[16]", "ppo.minibatch_size=8", "ppo.horizon=4"],
-             "sac": ["sac.hidden=[16]", "sac.warmup_steps=0", "sac.buffer_size=64", "sac.batch_size=8"],
-             "ddpg": ["ddpg.hidden=[16]", "ddpg.warmup_steps=0", "ddpg.buffer_size=64", "ddpg.batch_size=8"]}[algorithm]
-    cfg = load_config(None, [f"algorithm={algorithm}", f"env.name={env_name}", "population.size=3", "env.envs_per_member=2", *extra])
+    extra = {
+        "ppo": ["ppo.hidden=[16]", "ppo.minibatch_size=8", "ppo.horizon=4"],
+        "sac": ["sac.hidden=[16]", "sac.warmup_steps=0", "sac.buffer_size=64", "sac.batch_size=8"],
+        "ddpg": ["ddpg.hidden=[16]", "ddpg.warmup_steps=0", "ddpg.buffer_size=64", "ddpg.batch_size=8"],
+    }[algorithm]
+    cfg = load_config(
+        None, [f"algorithm={algorithm}", f"env.name={env_name}", "population.size=3", "env.envs_per_member=2", *extra]
+    )
     env = build_env(cfg)
     algo = build_algorithm(cfg, env)
     policy = algo.policy(deterministic=True)
@@ -168,8 +194,10 @@ def test_a_run_name_is_one_path_component(tmp_path, capsys, name):
 
 
 def test_config_typos_are_reported_before_torch_is_imported(tmp_path):
-    code = ("import sys; from pbrl_torchrl.cli import main; rc = main(['train', 'ppo.epoch=3']); "
-            "print('torch' in sys.modules, 'torchrl' in sys.modules); sys.exit(rc)")
+    code = (
+        "import sys; from pbrl_torchrl.cli import main; rc = main(['train', 'ppo.epoch=3']); "
+        "print('torch' in sys.modules, 'torchrl' in sys.modules); sys.exit(rc)"
+    )
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "did you mean 'ppo.epochs'" in result.stderr
     assert result.stdout.split() == ["False", "False"]  # the seconds of torch imports never happen
@@ -193,7 +221,9 @@ def test_a_build_failure_leaves_no_run_folder(tmp_path, capsys):
     code, err = run_cli(["train", PENDULUM, "env.name=gym:CartPole-v1", f"train.run_dir={tmp_path}", "name=cp"], capsys)
     assert code == 2 and "continuous" in err and "CartPole-v1" in err
     assert not (tmp_path / "cp").exists()
-    code, _ = run_cli(["train", PENDULUM, *SMALL, "train.total_env_steps=128", f"train.run_dir={tmp_path}", "name=cp"], capsys)
+    code, _ = run_cli(
+        ["train", PENDULUM, *SMALL, "train.total_env_steps=128", f"train.run_dir={tmp_path}", "name=cp"], capsys
+    )
     assert code == 0 and (tmp_path / "cp" / "run.rrd").exists() and not (tmp_path / "cp-1").exists()
 
 
@@ -209,7 +239,9 @@ def test_population_too_large_for_memory_is_refused_with_the_estimate(tmp_path, 
     assert code == 2 and "needs about" in err and "GiB" in err and "available" in err and "population.size" in err, err
     monkeypatch.undo()
     monkeypatch.setattr(train_module, "build_algorithm", never)  # the replay's estimate needs the env's sizes
-    code, err = run_cli(["train", "configs/sac/pendulum.yaml", "sac.buffer_size=100000000000", f"train.run_dir={tmp_path}"], capsys)
+    code, err = run_cli(
+        ["train", "configs/sac/pendulum.yaml", "sac.buffer_size=100000000000", f"train.run_dir={tmp_path}"], capsys
+    )
     assert code == 2 and "replay" in err, err
     assert not any(tmp_path.iterdir())
 
@@ -285,8 +317,11 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
         real(obj, f)
 
     monkeypatch.setattr(ck.torch, "save", full_disk)
-    with pytest.raises(CheckpointError, match=r"could not write checkpoint .*ckpt-000000003.pt: No space left on device; "
-                                              r"the previous checkpoint .*ckpt-000000002.pt is intact"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"could not write checkpoint .*ckpt-000000003.pt: No space left on device; "
+        r"the previous checkpoint .*ckpt-000000002.pt is intact",
+    ):
         train(small(tmp_path, 512))
     manager = CheckpointManager(tmp_path / "r" / "checkpoints")
     assert [e["iteration"] for e in manager.entries()] == [1, 2]
@@ -296,7 +331,12 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
 
 def _mount_tmpfs(path: Path, size: str) -> bool:
     path.mkdir(parents=True, exist_ok=True)
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True).returncode == 0
+    return (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True
+        ).returncode
+        == 0
+    )
 
 
 @pytest.fixture
@@ -309,10 +349,24 @@ def small_disk(tmp_path):
 
 
 def test_a_really_full_disk_ends_in_one_message(small_disk):
-    args = ["train", PENDULUM, *SMALL, "ppo.hidden=[64,64]", "train.total_env_steps=4096", f"train.run_dir={small_disk}", "name=full"]
-    result = subprocess.run([sys.executable, "-m", "pbrl_torchrl.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    args = [
+        "train",
+        PENDULUM,
+        *SMALL,
+        "ppo.hidden=[64,64]",
+        "train.total_env_steps=4096",
+        f"train.run_dir={small_disk}",
+        "name=full",
+    ]
+    result = subprocess.run(
+        [sys.executable, "-m", "pbrl_torchrl.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
     assert result.returncode in (1, 2), (result.returncode, result.stderr[-2000:])
-    assert "No space left on device" in result.stderr and "Traceback" not in result.stderr and "panicked" not in result.stderr
+    assert (
+        "No space left on device" in result.stderr
+        and "Traceback" not in result.stderr
+        and "panicked" not in result.stderr
+    )
 
 
 def test_a_read_only_run_folder_is_refused(tmp_path, capsys):

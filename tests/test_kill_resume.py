@@ -19,7 +19,9 @@ def test_repeated_sigkill_then_resume_loses_nothing(tmp_path):
     killed = tmp_path / "killed" / "run"
     requested = int(os.environ.get("PBRL_KILLS", "3"))
     log = kill_repeatedly(killed, kills=requested, seed=1, span=span)
-    assert (log.kills, log.during_startup) == (requested, requested // 3), log  # every kill landed; every third at start-up
+    assert (log.kills, log.during_startup) == (requested, requested // 3), (
+        log
+    )  # every kill landed; every third at start-up
     result = run_to_end(killed, resume=True)
     assert result.returncode == 0, result.stderr[-3000:]
     figures = check_nothing_lost(killed, reference)

@@ -1,18 +1,23 @@
 """PBRL-PPO learns: a small population on Pendulum-v1 goes from random (about -1200) to below -400
 within 50k env steps per member (about 15 s on 2 cores)."""
 
+from pbrl_torchrl.logging import read_member_scalars
 from pbrl_torchrl.recipes.config import load_config
 from pbrl_torchrl.recipes.train import train
-from pbrl_torchrl.logging import read_member_scalars
 
 
 def test_pbrl_ppo_learns_pendulum(tmp_path):
     cfg = load_config(
         "configs/ppo/pendulum.yaml",
         [
-            "population.size=2", "env.envs_per_member=16", "train.total_env_steps=50000",
-            "population.n_start=20000", "population.n_evo=10000", f"train.run_dir={tmp_path}",
-            "train.progress=false", "train.checkpoint_every=0",
+            "population.size=2",
+            "env.envs_per_member=16",
+            "train.total_env_steps=50000",
+            "population.n_start=20000",
+            "population.n_evo=10000",
+            f"train.run_dir={tmp_path}",
+            "train.progress=false",
+            "train.checkpoint_every=0",
         ],
     )
     summary = train(cfg)

@@ -32,7 +32,9 @@ def write_run(path, rid, offset=0.0, iters=10, evolutions=(), members=2):
     half = np.linspace(-SPREAD, SPREAD, members)
     with RunLogger(path, members, recording_id=rid, flush_every=3) as lg:
         for it in range(iters):
-            lg.log_member_scalars(it, 100 * it, {"episode_return": it + offset + half, "loss_objective": np.zeros(members)})
+            lg.log_member_scalars(
+                it, 100 * it, {"episode_return": it + offset + half, "loss_objective": np.zeros(members)}
+            )
             if 100 * it in evolutions:
                 lg.log_event(it, 100 * it, _exploit_text(0, 1))
                 lg.log_event(it, 100 * it, _exploit_text(1, 0))
@@ -147,8 +149,13 @@ def _rliable_ci(values, reps=1000, seed=0, level=0.95):
     np.random.seed(seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        _, intervals = rly.get_interval_estimates({"m": values}, lambda s: np.mean(s, axis=0), reps=reps,
-                                                  confidence_interval_size=level, random_state=np.random.RandomState(seed))
+        _, intervals = rly.get_interval_estimates(
+            {"m": values},
+            lambda s: np.mean(s, axis=0),
+            reps=reps,
+            confidence_interval_size=level,
+            random_state=np.random.RandomState(seed),
+        )
     return intervals["m"][0], intervals["m"][1]
 
 
@@ -161,13 +168,17 @@ def test_bootstrap_ci_is_rliables_bootstrap():
     np.testing.assert_allclose(bootstrap_ci(values.T, axis=1), (lo, hi), rtol=1e-12)  # axis is honoured
     assert (lo < values.mean(axis=0)).all() and (values.mean(axis=0) < hi).all()
     # another level and seed
-    np.testing.assert_allclose(bootstrap_ci(values, n_boot=300, seed=7, level=0.8), _rliable_ci(values, 300, 7, 0.8), rtol=1e-12)
+    np.testing.assert_allclose(
+        bootstrap_ci(values, n_boot=300, seed=7, level=0.8), _rliable_ci(values, 300, 7, 0.8), rtol=1e-12
+    )
     # a run that has not reached an x (NaN) is left out there: only the runs defined at a point are resampled
     values[1, 3] = np.nan
     got_lo, got_hi = bootstrap_ci(values)
     defined = np.delete(np.arange(7), 3)
     np.testing.assert_allclose((got_lo[defined], got_hi[defined]), _rliable_ci(values[:, defined]), rtol=1e-12)
-    np.testing.assert_allclose((got_lo[3], got_hi[3]), np.ravel(_rliable_ci(np.delete(values[:, [3]], 1, axis=0))), rtol=1e-12)
+    np.testing.assert_allclose(
+        (got_lo[3], got_hi[3]), np.ravel(_rliable_ci(np.delete(values[:, [3]], 1, axis=0))), rtol=1e-12
+    )
     values[:, 5] = np.nan  # no run there: no band
     assert np.isnan(bootstrap_ci(values)[0][5])
     with pytest.raises(ValueError):
@@ -231,4 +242,6 @@ def test_library_calls_warn_and_skip_an_empty_segment(tmp_path):
     assert out.stat().st_size > 1000
     with pytest.warns(SkippedSegmentWarning):
         assert [p.name for p in plot_run([good, tmp_path / "run.1.rrd"], tmp_path / "figs")] == [
-            "episode_return.png", "loss_objective.png"]
+            "episode_return.png",
+            "loss_objective.png",
+        ]

@@ -26,11 +26,19 @@ def test_paper_protocol_expands_to_the_paper_runs():
 
 
 def test_small_protocol_runs_and_plots(tmp_path, capsys):
-    code = main([
-        "protocol", str(ROOT / "configs/protocols/pendulum_small.yaml"), f"train.run_dir={tmp_path}",
-        "train.total_env_steps=1024", "train.progress=false", "env.envs_per_member=4", "ppo.minibatch_size=64",
-        "--out", str(tmp_path / "plots"),
-    ])
+    code = main(
+        [
+            "protocol",
+            str(ROOT / "configs/protocols/pendulum_small.yaml"),
+            f"train.run_dir={tmp_path}",
+            "train.total_env_steps=1024",
+            "train.progress=false",
+            "env.envs_per_member=4",
+            "ppo.minibatch_size=64",
+            "--out",
+            str(tmp_path / "plots"),
+        ]
+    )
     assert code == 0
     dirs = sorted(p.name for p in tmp_path.iterdir() if (p / "run.rrd").exists())
     assert dirs == ["pbrl_p2-s0", "pbrl_p2-s1000", "pbrl_p4-s0", "ppo_baseline-s0"]
@@ -39,7 +47,9 @@ def test_small_protocol_runs_and_plots(tmp_path, capsys):
 
 def test_protocol_typo_fails_before_any_run(tmp_path):
     bad = tmp_path / "bad.yaml"
-    bad.write_text(f"base: {ROOT / 'configs/ppo/pendulum.yaml'}\nvariants:\n  - {{name: a, overrides: [population.sise=4]}}\n")
+    bad.write_text(
+        f"base: {ROOT / 'configs/ppo/pendulum.yaml'}\nvariants:\n  - {{name: a, overrides: [population.sise=4]}}\n"
+    )
     with pytest.raises(ConfigError, match="did you mean 'population.size'"):
         load_protocol(bad).configs()
     bad.write_text("variants: []\n")

@@ -17,12 +17,23 @@ from pbrl_torchrl.recipes.config import ConfigError, load_config
 from pbrl_torchrl.recipes.train import PopulationFailedError, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = ["env.envs_per_member=4", "ppo.horizon=64", "ppo.minibatch_size=64", "ppo.hidden=[16,16]", "train.progress=false",
-         "population.n_start=256", "population.n_evo=256", "train.checkpoint_every=1"]
+SMALL = [
+    "env.envs_per_member=4",
+    "ppo.horizon=64",
+    "ppo.minibatch_size=64",
+    "ppo.hidden=[16,16]",
+    "train.progress=false",
+    "population.n_start=256",
+    "population.n_evo=256",
+    "train.checkpoint_every=1",
+]
 
 
 def small_run(tmp_path, steps, *extra, name="r"):
-    return load_config(ROOT / "configs/ppo/pendulum.yaml", SMALL + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}", f"name={name}", *extra])
+    return load_config(
+        ROOT / "configs/ppo/pendulum.yaml",
+        SMALL + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}", f"name={name}", *extra],
+    )
 
 
 def test_checkpoints_rotate_and_resume_continues_the_same_recording(tmp_path, monkeypatch):
@@ -30,7 +41,12 @@ def test_checkpoints_rotate_and_resume_continues_the_same_recording(tmp_path, mo
     run = first.run_dir
     manager = CheckpointManager(run / "checkpoints")
     assert [e["iteration"] for e in manager.entries()] == [2, 3, 4]  # newest 3 of 4 kept
-    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["ckpt-000000002.pt", "ckpt-000000003.pt", "ckpt-000000004.pt", "manifest.json"]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "ckpt-000000002.pt",
+        "ckpt-000000003.pt",
+        "ckpt-000000004.pt",
+        "manifest.json",
+    ]
     _, state = manager.load_latest()
     saved = state["algorithm"]["params"]
     loaded = {}
@@ -158,7 +174,16 @@ def test_checkpoint_cannot_run_code(tmp_path):
     run, manager, _ = corrupt_setup(tmp_path)
     evil = run / "checkpoints" / "ckpt-000000050.pt"
     torch.save({"format": "pbrl_torchrl.run.v1", "x": Payload()}, evil)
-    entries = manager.entries() + [{"file": evil.name, "iteration": 50, "env_steps": 0, "sha256": sha256_file(evil), "bytes": evil.stat().st_size, "written_at": 0}]
+    entries = manager.entries() + [
+        {
+            "file": evil.name,
+            "iteration": 50,
+            "env_steps": 0,
+            "sha256": sha256_file(evil),
+            "bytes": evil.stat().st_size,
+            "written_at": 0,
+        }
+    ]
     manager._write_manifest(entries)
     Path("/tmp/pbrl_pwned").unlink(missing_ok=True)
     with pytest.raises(CheckpointError, match="cannot be loaded safely"):
@@ -195,8 +220,20 @@ def test_sigkill_at_any_point_then_resume_finishes(tmp_path, kill_mid_write):
     script = tmp_path / "killer.py"
     script.write_text(KILLER)
     overrides = SMALL + [f"train.run_dir={tmp_path}", "name=crash", "train.total_env_steps=4096"]
-    proc = subprocess.Popen([sys.executable, str(script), str(ROOT / "configs/ppo/pendulum.yaml"), "x", "2.0" if kill_mid_write else "0.0", *overrides],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(script),
+            str(ROOT / "configs/ppo/pendulum.yaml"),
+            "x",
+            "2.0" if kill_mid_write else "0.0",
+            *overrides,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     run = tmp_path / "crash"
     if kill_mid_write:
         writes = 0
@@ -240,7 +277,10 @@ def test_whole_population_failure_stops_with_last_good_checkpoint(tmp_path, monk
         return data
 
     monkeypatch.setattr(PopulationPPO, "prepare", poisoned)
-    with pytest.raises(PopulationFailedError, match="every member of the population failed .* last good checkpoint is .*ckpt-000000002.pt"):
+    with pytest.raises(
+        PopulationFailedError,
+        match="every member of the population failed .* last good checkpoint is .*ckpt-000000002.pt",
+    ):
         train(small_run(tmp_path, 2048, name="fail"))
     manager = CheckpointManager(tmp_path / "fail" / "checkpoints")
     entry, state = manager.load_latest()

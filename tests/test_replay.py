@@ -22,12 +22,36 @@ def hp(kl, ent, var):
 # member 2's line: member 0 (initial) -> 1 at step 64 -> 0 at step 100 -> 2 at step 200; 32 steps per
 # iteration, so 100 (inside an iteration) takes effect from the iteration that starts at 128
 LINEAGE = [
-    {"iteration": 2, "env_steps": 64, "child": 1, "parent": 0, "child_fitness": -900.0, "parent_fitness": -500.0,
-     "old_hyperparameters": hp(0.015, 1e-3, 0.9), "new_hyperparameters": hp(0.0101, 5e-4, 0.61)},
-    {"iteration": 3, "env_steps": 100, "child": 0, "parent": 1, "child_fitness": -800.0, "parent_fitness": -400.0,
-     "old_hyperparameters": hp(0.012, 2e-4, 0.5), "new_hyperparameters": hp(0.0133, 5e-4, 0.45)},
-    {"iteration": 6, "env_steps": 200, "child": 2, "parent": 0, "child_fitness": -700.0, "parent_fitness": -300.0,
-     "old_hyperparameters": hp(0.009, 7e-4, 0.8), "new_hyperparameters": hp(0.0155, 5e-4, 0.37)},
+    {
+        "iteration": 2,
+        "env_steps": 64,
+        "child": 1,
+        "parent": 0,
+        "child_fitness": -900.0,
+        "parent_fitness": -500.0,
+        "old_hyperparameters": hp(0.015, 1e-3, 0.9),
+        "new_hyperparameters": hp(0.0101, 5e-4, 0.61),
+    },
+    {
+        "iteration": 3,
+        "env_steps": 100,
+        "child": 0,
+        "parent": 1,
+        "child_fitness": -800.0,
+        "parent_fitness": -400.0,
+        "old_hyperparameters": hp(0.012, 2e-4, 0.5),
+        "new_hyperparameters": hp(0.0133, 5e-4, 0.45),
+    },
+    {
+        "iteration": 6,
+        "env_steps": 200,
+        "child": 2,
+        "parent": 0,
+        "child_fitness": -700.0,
+        "parent_fitness": -300.0,
+        "old_hyperparameters": hp(0.009, 7e-4, 0.8),
+        "new_hyperparameters": hp(0.0155, 5e-4, 0.37),
+    },
 ]
 
 
@@ -47,9 +71,25 @@ def test_the_replay_follows_the_schedule_at_every_iteration(source_run, tmp_path
     assert index == 2 and [s["from_env_steps"] for s in history["schedule"]] == [0, 64, 100, 200]
     assert history["ancestors"] == [0, 1, 0, 2]
     assert history["schedule"][0]["hyperparameters"] == hp(0.012, 2e-4, 0.5)  # member 0 before its first replacement
-    code = main(["replay", str(source_run), "--member", "best", "--seeds", "2", "env.envs_per_member=2", "ppo.horizon=16",
-                 "ppo.minibatch_size=32", "ppo.hidden=[16]", "train.total_env_steps=320", "train.logger=csv",
-                 "train.rollout_view=false", "train.progress=false", "population.fitness.source=training"])
+    code = main(
+        [
+            "replay",
+            str(source_run),
+            "--member",
+            "best",
+            "--seeds",
+            "2",
+            "env.envs_per_member=2",
+            "ppo.horizon=16",
+            "ppo.minibatch_size=32",
+            "ppo.hidden=[16]",
+            "train.total_env_steps=320",
+            "train.logger=csv",
+            "train.rollout_view=false",
+            "train.progress=false",
+            "population.fitness.source=training",
+        ]
+    )
     assert code == 0
     out = tmp_path / "src_replay_m2"
     saved = load_config(out / "config.yaml")
@@ -91,7 +131,10 @@ def test_the_comparison_protocols_expand_and_their_replay_follows_pbrl_p8(task):
     replay, source = runs["pbrl_p8_replay"], runs["pbrl_p8"]
     assert replay.replay.run == source.name and not replay.population.evolve and replay.population.size == 8
     assert replay.train.total_env_steps == source.train.total_env_steps and replay.env == source.env
-    assert runs["pbrl_p8_pb2"].population.mutation == "pb2" and runs["pbrl_p8_pb2"].population.fitness.source == "evaluation"
+    assert (
+        runs["pbrl_p8_pb2"].population.mutation == "pb2"
+        and runs["pbrl_p8_pb2"].population.fitness.source == "evaluation"
+    )
 
 
 def test_the_campaign_starts_a_replay_only_after_its_source(capsys):

@@ -13,9 +13,20 @@ from pbrl_torchrl.recipes.config import load_config
 from pbrl_torchrl.recipes.train import resume, train
 
 OVERRIDES = [
-    "env.name=halfcheetah", "env.envs_per_member=4", "env.kwargs={max_episode_steps: 24}", "population.size=4",
-    "population.n_start=64", "population.n_evo=32", "ppo.horizon=16", "ppo.minibatch_size=32", "ppo.hidden=[16,16]",
-    "ppo.epochs=2", "train.progress=false", "train.checkpoint_every=1", "train.keep_checkpoints=20", "seed=3",
+    "env.name=halfcheetah",
+    "env.envs_per_member=4",
+    "env.kwargs={max_episode_steps: 24}",
+    "population.size=4",
+    "population.n_start=64",
+    "population.n_evo=32",
+    "ppo.horizon=16",
+    "ppo.minibatch_size=32",
+    "ppo.hidden=[16,16]",
+    "ppo.epochs=2",
+    "train.progress=false",
+    "train.checkpoint_every=1",
+    "train.keep_checkpoints=20",
+    "seed=3",
 ]
 
 
@@ -26,15 +37,22 @@ def final_state(run_dir: Path):
 PB2 = ["population.mutation=pb2", "population.ready_after_episodes=1", "population.fitness.child_window=empty"]
 
 
-@pytest.mark.parametrize("source,scheme", [("training", []), ("evaluation", []), ("evaluation", PB2)],
-                         ids=["training", "evaluation", "evaluation-pb2-ready-window"])
+@pytest.mark.parametrize(
+    "source,scheme",
+    [("training", []), ("evaluation", []), ("evaluation", PB2)],
+    ids=["training", "evaluation", "evaluation-pb2-ready-window"],
+)
 def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, source, scheme):
     """With fitness from deterministic evaluations too: the evaluations' seeds and the last
     evaluated returns continue across the resume. With PB2 (and a ready window, children's
     windows empty): its GP history continues across the resume too."""
     extra = [f"population.fitness.source={source}", "population.fitness.episodes=2", *scheme]
-    full = train(load_config(None, OVERRIDES + extra + ["train.total_env_steps=640", f"train.run_dir={tmp_path}", "name=full"]))
-    part = train(load_config(None, OVERRIDES + extra + ["train.total_env_steps=256", f"train.run_dir={tmp_path}", "name=part"]))
+    full = train(
+        load_config(None, OVERRIDES + extra + ["train.total_env_steps=640", f"train.run_dir={tmp_path}", "name=full"])
+    )
+    part = train(
+        load_config(None, OVERRIDES + extra + ["train.total_env_steps=256", f"train.run_dir={tmp_path}", "name=part"])
+    )
     assert part.iterations == 4
     resumed = resume(part.run_dir, ["train.total_env_steps=640"])
     assert resumed.iterations == full.iterations == 10
@@ -84,9 +102,19 @@ def test_resume_mid_episode_keeps_plai_targets(tmp_path):
     """Franka nut pick under PLAI: the integrated pose targets are part of the checkpoint, so a run
     resumed in the middle of its 120-step episodes continues them bit-identically."""
     over = [
-        "env.name=franka_nut_pick", "env.envs_per_member=2", "env.kwargs={nthread: 1}", "population.size=2",
-        "population.evolve=false", "ppo.horizon=8", "ppo.minibatch_size=8", "ppo.hidden=[16]", "ppo.epochs=1",
-        "train.progress=false", "train.checkpoint_every=1", "train.rollout_view=false", "seed=5",
+        "env.name=franka_nut_pick",
+        "env.envs_per_member=2",
+        "env.kwargs={nthread: 1}",
+        "population.size=2",
+        "population.evolve=false",
+        "ppo.horizon=8",
+        "ppo.minibatch_size=8",
+        "ppo.hidden=[16]",
+        "ppo.epochs=1",
+        "train.progress=false",
+        "train.checkpoint_every=1",
+        "train.rollout_view=false",
+        "seed=5",
     ]
     full = train(load_config(None, over + ["train.total_env_steps=48", f"train.run_dir={tmp_path}", "name=full"]))
     part = train(load_config(None, over + ["train.total_env_steps=24", f"train.run_dir={tmp_path}", "name=part"]))

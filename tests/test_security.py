@@ -20,9 +20,19 @@ from pbrl_torchrl.recipes.plugins import PluginRefused, record_path, remember, r
 
 ROOT = Path(__file__).resolve().parents[1]
 PENDULUM = ROOT / "configs/ppo/pendulum.yaml"
-SMALL = ["env.envs_per_member=4", "ppo.horizon=32", "ppo.minibatch_size=64", "ppo.hidden=[16,16]", "train.progress=false",
-         "population.n_start=64", "population.n_evo=64", "train.checkpoint_every=1", "ppo.epochs=1", "population.size=2",
-         "env.kwargs={max_episode_steps: 50}"]
+SMALL = [
+    "env.envs_per_member=4",
+    "ppo.horizon=32",
+    "ppo.minibatch_size=64",
+    "ppo.hidden=[16,16]",
+    "train.progress=false",
+    "population.n_start=64",
+    "population.n_evo=64",
+    "train.checkpoint_every=1",
+    "ppo.epochs=1",
+    "population.size=2",
+    "env.kwargs={max_episode_steps: 50}",
+]
 
 
 def plugin(folder: Path, name: str, marker: Path) -> Path:
@@ -162,7 +172,9 @@ def test_a_protocol_variant_follows_the_same_rule(tmp_path, monkeypatch):
 
 # -- run folders: resume, plot, export, readback ---------------------------------------------------
 def _train_small(tmp_path, *args) -> Path:
-    assert main(["train", *args, *SMALL, "train.total_env_steps=128", f"train.run_dir={tmp_path / 'runs'}", "name=r"]) == 0
+    assert (
+        main(["train", *args, *SMALL, "train.total_env_steps=128", f"train.run_dir={tmp_path / 'runs'}", "name=r"]) == 0
+    )
     return tmp_path / "runs" / "r"
 
 
@@ -230,7 +242,9 @@ def test_a_campaign_of_your_protocol_trusts_its_plugins_and_refuses_a_swapped_co
     stored = out / "configs" / f"{runs[0].name}.yaml"
     # a worker is a fresh process in another directory: the record lets it import the plugin
     code = f"from pbrl_torchrl.recipes.config import load_config; print(load_config({str(stored)!r}).plugins)"
-    worker = subprocess.run([sys.executable, "-c", code], cwd=_empty(tmp_path / "elsewhere"), capture_output=True, text=True, timeout=120)
+    worker = subprocess.run(
+        [sys.executable, "-c", code], cwd=_empty(tmp_path / "elsewhere"), capture_output=True, text=True, timeout=120
+    )
     assert worker.returncode == 0 and str(mine.resolve()) in worker.stdout, worker.stderr[-2000:]
     marker = tmp_path / "ran_swapped"
     evil = plugin(tmp_path / "outside", "sec_swapped", marker)
@@ -280,12 +294,14 @@ def _graph_edit(edit):
         graph = json.loads(entries["models/model.json"])
         edit(graph)
         entries["models/model.json"] = json.dumps(graph).encode()
+
     return change
 
 
 def _meta(value):
     def change(entries):
         entries["extra/meta.json"] = value if isinstance(value, bytes) else json.dumps(value).encode()
+
     return change
 
 
@@ -298,6 +314,7 @@ def _pickled_weight(marker):
         buffer = io.BytesIO()
         torch.save(_Payload(marker), buffer)
         entries[f"data/weights/{first['path_name']}"] = buffer.getvalue()
+
     return change
 
 
@@ -306,12 +323,14 @@ def _pickled_inputs(marker):
         buffer = io.BytesIO()
         torch.save(_Payload(marker), buffer)
         entries["data/sample_inputs/model.pt"] = buffer.getvalue()
+
     return change
 
 
 def _first_node(key, value):
     def edit(graph):
         graph["graph_module"]["graph"]["nodes"][0][key] = value
+
     return edit
 
 
@@ -319,36 +338,68 @@ def _symbolic(marker):
     def edit(graph):
         sizes = graph["graph_module"]["graph"]["tensor_values"]["obs"]["sizes"]
         sizes[0]["as_expr"]["expr_str"] = f"__import__('pathlib').Path({str(marker)!r}).touch()"
+
     return edit
 
 
 def _defaultdict_spec(graph):
     sig = graph["graph_module"]["module_call_graph"][0]["signature"]
-    sig["in_spec"] = json.dumps([1, {"type": "collections.defaultdict", "context": json.dumps(
-        {"default_factory_module": "os", "default_factory_name": "getcwd", "dict_context": []}), "children_spec": []}])
+    sig["in_spec"] = json.dumps(
+        [
+            1,
+            {
+                "type": "collections.defaultdict",
+                "context": json.dumps(
+                    {"default_factory_module": "os", "default_factory_name": "getcwd", "dict_context": []}
+                ),
+                "children_spec": [],
+            },
+        ]
+    )
 
 
 CRAFTED = {
     "a zip of something else": (lambda entries: entries.update({"hello.txt": b"hi"}), "unexpected entry"),
     "meta.json not JSON": (_meta(b"{not json"), "meta.json is not JSON"),
-    "meta.json huge": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "pad": "x" * 100_000}), "meta.json is"),
+    "meta.json huge": (
+        _meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "pad": "x" * 100_000}),
+        "meta.json is",
+    ),
     "meta.json not an object": (_meta([1, 2]), "not an object"),
     "meta.json without env": (_meta({"obs_dim": 3, "action_dim": 1}), "is not a task name"),
-    "env imports a module": (_meta({"env": "gym:evil_module:Evil-v0", "obs_dim": 3, "action_dim": 1}), "is not a task name"),
+    "env imports a module": (
+        _meta({"env": "gym:evil_module:Evil-v0", "obs_dim": 3, "action_dim": 1}),
+        "is not a task name",
+    ),
     # a task no test registers (point_mass is registered in-process by the command-matrix tests)
-    "env is a plugin's task": (_meta({"env": "someones_plugin_task", "obs_dim": 3, "action_dim": 1}), "pass it with --plugin FILE"),
-    "env_kwargs not plain": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "env_kwargs": [1]}), "env_kwargs"),
+    "env is a plugin's task": (
+        _meta({"env": "someones_plugin_task", "obs_dim": 3, "action_dim": 1}),
+        "pass it with --plugin FILE",
+    ),
+    "env_kwargs not plain": (
+        _meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 1, "env_kwargs": [1]}),
+        "env_kwargs",
+    ),
     "wrong action size": (_meta({"env": "gym:Pendulum-v1", "obs_dim": 3, "action_dim": 4}), "not to (4,) actions"),
     "no meta.json": (lambda entries: entries.pop("extra/meta.json"), "no pbrl_torchrl metadata"),
     "pickled weight": (_pickled_weight, "is pickled"),
     "pickled sample inputs": (_pickled_inputs, "sample inputs are not plain tensors"),
     "a node calls os.system": (_graph_edit(_first_node("target", "torch.os.system")), "is not a tensor operation"),
-    "a node reads a file": (_graph_edit(_first_node("target", "torch.ops.aten.from_file.default")), "is not a tensor operation"),
+    "a node reads a file": (
+        _graph_edit(_first_node("target", "torch.ops.aten.from_file.default")),
+        "is not a tensor operation",
+    ),
     "guards_code": (_graph_edit(lambda g: g.update(guards_code=["__import__('os')"])), "guards_code"),
     "an evaluated shape": (lambda m: _graph_edit(_symbolic(m)), "symbolic shape"),
     "a pytree type to import": (_graph_edit(_defaultdict_spec), "pytree spec names type"),
-    "an enum to import": (_graph_edit(lambda g: g.update(extra={"__enum__": True, "fqn": "os:sep", "name": "x"})), "enum"),
-    "an AOTInductor library": (lambda entries: entries.update({"data/aotinductor/model/model.so": b"\x7fELF"}), "unexpected entry"),
+    "an enum to import": (
+        _graph_edit(lambda g: g.update(extra={"__enum__": True, "fqn": "os:sep", "name": "x"})),
+        "enum",
+    ),
+    "an AOTInductor library": (
+        lambda entries: entries.update({"data/aotinductor/model/model.so": b"\x7fELF"}),
+        "unexpected entry",
+    ),
 }
 
 
@@ -376,7 +427,11 @@ def test_files_that_are_not_zip_archives_or_are_pickles_are_refused(exported, tm
     (tmp_path / "noise.pt2").write_bytes(os.urandom(4096))
     torch.save({"weights": _Payload(marker)}, tmp_path / "pickle.pt2")  # torch.save's own zip
     (tmp_path / "raw.pt2").write_bytes(pickle.dumps(_Payload(marker)))
-    for name, expected in (("noise", "not a zip archive"), ("pickle", "unexpected entry"), ("raw", "not a zip archive")):
+    for name, expected in (
+        ("noise", "not a zip archive"),
+        ("pickle", "unexpected entry"),
+        ("raw", "not a zip archive"),
+    ):
         with pytest.raises(CheckpointError, match=expected):
             load_exported(tmp_path / f"{name}.pt2")
     assert not marker.exists()
@@ -394,7 +449,9 @@ def test_local_ranks_talk_over_loopback_unless_you_chose_an_interface(own, monke
     from pbrl_torchrl.recipes.distributed import launch_local, loopback_interface
 
     seen = {}
-    monkeypatch.setattr(torch.distributed.run, "run", lambda args: seen.update(ifname=os.environ.get("GLOO_SOCKET_IFNAME")))
+    monkeypatch.setattr(
+        torch.distributed.run, "run", lambda args: seen.update(ifname=os.environ.get("GLOO_SOCKET_IFNAME"))
+    )
     if own is None:
         monkeypatch.delenv("GLOO_SOCKET_IFNAME", raising=False)
     else:

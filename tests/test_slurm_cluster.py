@@ -19,9 +19,19 @@ import yaml
 pytest.importorskip("submitit")
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["env.envs_per_member=2", "ppo.horizon=100", "ppo.minibatch_size=100", "ppo.epochs=1", "ppo.hidden=[16]",
-        "population.n_start=0.2", "population.n_evo=0.2", "train.checkpoint_every=1", "train.log_flush_every=1",
-        "train.rollout_view=false", "population.size=2"]
+TINY = [
+    "env.envs_per_member=2",
+    "ppo.horizon=100",
+    "ppo.minibatch_size=100",
+    "ppo.epochs=1",
+    "ppo.hidden=[16]",
+    "population.n_start=0.2",
+    "population.n_evo=0.2",
+    "train.checkpoint_every=1",
+    "train.log_flush_every=1",
+    "train.rollout_view=false",
+    "population.size=2",
+]
 
 
 @pytest.fixture(scope="module")
@@ -37,25 +47,36 @@ def slurm():
 
 
 def _pbrl(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "pbrl_torchrl.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "pbrl_torchrl.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _protocol(tmp_path: Path, name: str, variants: list[dict], steps: int) -> Path:
     path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump({
-        "base": str(ROOT / "configs/ppo/pendulum.yaml"),
-        "overrides": [*TINY, f"train.total_env_steps={steps}"],
-        "launcher": {"cpus_per_rank": 1, "time_min": 20, "mem_gb": 2},
-        "variants": variants,
-    }))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "base": str(ROOT / "configs/ppo/pendulum.yaml"),
+                "overrides": [*TINY, f"train.total_env_steps={steps}"],
+                "launcher": {"cpus_per_rank": 1, "time_min": 20, "mem_gb": 2},
+                "variants": variants,
+            }
+        )
+    )
     return path
 
 
 def test_campaign_on_slurm_cancelled_job_resumes_and_reports(slurm, tmp_path):
-    proto = _protocol(tmp_path, "pendulum", [
-        {"name": "baseline", "runs": 2, "overrides": ["population.evolve=false"]},
-        {"name": "pbrl", "runs": 2, "overrides": []}], steps=3000)
+    proto = _protocol(
+        tmp_path,
+        "pendulum",
+        [
+            {"name": "baseline", "runs": 2, "overrides": ["population.evolve=false"]},
+            {"name": "pbrl", "runs": 2, "overrides": []},
+        ],
+        steps=3000,
+    )
     out = tmp_path / "campaign"
     # 1. submit the four runs (2 CPUs: two jobs run, two wait) and return
     first = _pbrl("campaign", proto, "--out", out, "--launcher", "slurm", "--episodes", "2")
@@ -72,8 +93,9 @@ def test_campaign_on_slurm_cancelled_job_resumes_and_reports(slurm, tmp_path):
     assert manifest.is_file(), (out / "logs" / "baseline-s0.log").read_text()[-3000:]
     cancelled = jobs["baseline-s0"]["job_id"]
     subprocess.run(["scancel", cancelled], check=True)
-    while subprocess.run(["squeue", "-h", "-j", cancelled, "-o", "%T"], capture_output=True, text=True).stdout.strip() \
-            not in ("", "CANCELLED"):
+    while subprocess.run(
+        ["squeue", "-h", "-j", cancelled, "-o", "%T"], capture_output=True, text=True
+    ).stdout.strip() not in ("", "CANCELLED"):
         time.sleep(0.2)
     assert not (out / "runs" / "baseline-s0" / "evaluation.json").exists()
     killed_at = json.loads(manifest.read_text())["entries"][-1]["iteration"]
@@ -120,7 +142,9 @@ def test_a_two_rank_run_trains_inside_one_job(slurm, tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr + (out / "logs" / "pbrl-s0.log").read_text()[-3000:]
     script = next((out / "slurm").glob("*/*_submission.sh")).read_text()
     assert "#SBATCH --cpus-per-task=2" in script and "#SBATCH --ntasks-per-node=1" in script
-    assert [p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")] == ["pbrl-s0"]  # .elastic: torchrun's marker
+    assert [p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")] == [
+        "pbrl-s0"
+    ]  # .elastic: torchrun's marker
     latest = json.loads((out / "runs" / "pbrl-s0" / "checkpoints" / "manifest.json").read_text())["entries"][-1]
     assert latest["world_size"] == 2 and len(latest["slices"]) == 2
     assert (out / "runs" / "pbrl-s0" / "evaluation.json").is_file()

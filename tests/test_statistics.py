@@ -31,7 +31,9 @@ def test_point_estimates_are_mean_iqm_and_best():
 
 def test_intervals_equal_a_numpy_bootstrap_with_the_same_draws():
     est = aggregate_estimates({"x": X}, reps=400, seed=11)["x"]
-    lo, hi = numpy_bootstrap(lambda s: np.array([s.mean(), scipy.stats.trim_mean(s.ravel(), 0.25), s.max()]), [X], 400, 11)
+    lo, hi = numpy_bootstrap(
+        lambda s: np.array([s.mean(), scipy.stats.trim_mean(s.ravel(), 0.25), s.max()]), [X], 400, 11
+    )
     for i, name in enumerate(("mean", "iqm", "best")):
         assert est[name][1:] == pytest.approx((lo[i], hi[i])), name
     assert est["mean"][1] < X.mean() < est["mean"][2]
@@ -50,7 +52,9 @@ def test_matches_rliable_called_directly():
     from rliable import metrics
 
     np.random.seed(5)
-    points, intervals = rly.get_interval_estimates({"x": X.reshape(-1, 1)}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=200)
+    points, intervals = rly.get_interval_estimates(
+        {"x": X.reshape(-1, 1)}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=200
+    )
     est = aggregate_estimates({"x": X}, reps=200, seed=5)["x"]["iqm"]
     assert est == pytest.approx((points["x"][0], intervals["x"][0, 0], intervals["x"][1, 0]))
 

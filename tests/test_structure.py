@@ -37,8 +37,11 @@ def parse_imports(source: str, module: str, is_package: bool = False) -> list[tu
 
     def visit(node, at_import):
         for child in ast.iter_child_nodes(node):
-            runs = at_import and not isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)) \
+            runs = (
+                at_import
+                and not isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
                 and not _type_checking(child)
+            )
             if isinstance(child, ast.Import):
                 found.extend((a.name, at_import) for a in child.names)
             elif isinstance(child, ast.ImportFrom):
@@ -67,8 +70,11 @@ def module_imports(module: str, at_import_only: bool = False) -> set[str]:
     """The package's modules that ``module`` imports (a package's ``__init__`` is the package's name)."""
     path = MODULES[module]
     names = parse_imports(path.read_text(), module, path.name == "__init__.py")
-    return {_owning_module(n) for n, at_import in names
-            if (n == PACKAGE or n.startswith(PACKAGE + ".")) and (at_import or not at_import_only)} - {module}
+    return {
+        _owning_module(n)
+        for n, at_import in names
+        if (n == PACKAGE or n.startswith(PACKAGE + ".")) and (at_import or not at_import_only)
+    } - {module}
 
 
 def top_package(module: str) -> str:
@@ -90,18 +96,38 @@ def package_imports(package: str) -> set[str]:
 
 def test_the_import_checker_sees_absolute_relative_aliased_and_lazy_imports():
     """A checker that found no imports would pass every rule below: it must see these."""
-    assert module_imports("pbrl_torchrl.recipes.run", at_import_only=True) >= {"pbrl_torchrl.recipes.memory", "pbrl_torchrl.checkpoint"}
+    assert module_imports("pbrl_torchrl.recipes.run", at_import_only=True) >= {
+        "pbrl_torchrl.recipes.memory",
+        "pbrl_torchrl.checkpoint",
+    }
     assert "pbrl_torchrl.recipes.train" in module_imports("pbrl_torchrl.cli")  # inside a function
     assert "pbrl_torchrl.recipes.train" not in module_imports("pbrl_torchrl.cli", at_import_only=True)
-    assert "pbrl_torchrl.logging.rerun_logger" in module_imports("pbrl_torchrl.logging.torchrl_logger")  # from .rerun_logger
+    assert "pbrl_torchrl.logging.rerun_logger" in module_imports(
+        "pbrl_torchrl.logging.torchrl_logger"
+    )  # from .rerun_logger
     assert {"pbrl_torchrl.logging.readback", "pbrl_torchrl.logging.segments"} <= module_imports("pbrl_torchrl.logging")
     assert {"recipes", "experiments", "logging"} <= package_imports("cli")
-    fake = "from ..recipes import train\nfrom pbrl_torchrl import recipes\nfrom . import view\nimport pbrl_torchrl.recipes.config as c\n" \
-           "from pbrl_torchrl.logging import read_events\nif TYPE_CHECKING:\n    from pbrl_torchrl import errors\n"
+    fake = (
+        "from ..recipes import train\nfrom pbrl_torchrl import recipes\nfrom . import view\nimport pbrl_torchrl.recipes.config as c\n"
+        "from pbrl_torchrl.logging import read_events\nif TYPE_CHECKING:\n    from pbrl_torchrl import errors\n"
+    )
     assert parse_imports(fake, "pbrl_torchrl.deploy.export") == [
-        ("pbrl_torchrl.recipes.train", True), ("pbrl_torchrl.recipes", True), ("pbrl_torchrl.deploy.view", True),
-        ("pbrl_torchrl.recipes.config", True), ("pbrl_torchrl.logging", True), ("pbrl_torchrl.errors", False)]
-    assert len(MODULES) > 50 and {"population", "objectives", "recipes", "logging", "cli", "deploy", "experiments"} <= set(TOP)
+        ("pbrl_torchrl.recipes.train", True),
+        ("pbrl_torchrl.recipes", True),
+        ("pbrl_torchrl.deploy.view", True),
+        ("pbrl_torchrl.recipes.config", True),
+        ("pbrl_torchrl.logging", True),
+        ("pbrl_torchrl.errors", False),
+    ]
+    assert len(MODULES) > 50 and {
+        "population",
+        "objectives",
+        "recipes",
+        "logging",
+        "cli",
+        "deploy",
+        "experiments",
+    } <= set(TOP)
 
 
 def test_import_directions():
@@ -140,17 +166,28 @@ def test_the_loop_imports_the_run_state_and_lifecycle_not_the_other_way():
     assert life not in module_imports(state) and state not in module_imports(life)
     assert "pbrl_torchrl.population.group" in module_imports("pbrl_torchrl.population.pbt")
     assert "pbrl_torchrl.population.pbt" not in module_imports("pbrl_torchrl.population.group")
-    assert module_imports("pbrl_torchrl.population.group") <= {"pbrl_torchrl.errors", "pbrl_torchrl.population.members",
-                                                                "pbrl_torchrl.population.fitness"}
+    assert module_imports("pbrl_torchrl.population.group") <= {
+        "pbrl_torchrl.errors",
+        "pbrl_torchrl.population.members",
+        "pbrl_torchrl.population.fitness",
+    }
 
 
 def test_the_light_modules_import_no_framework_at_import_time():
     """registry.py, errors.py, atomic.py, checks.py, objectives/settings.py, recipes/config.py and
     its loader recipes/yaml_loader.py (and the algorithm registry config.py reads) are checked before the framework imports: nothing they
     import at import time, transitively with the packages' __init__ files, imports torch."""
-    light = ["pbrl_torchrl.registry", "pbrl_torchrl.errors", "pbrl_torchrl.atomic", "pbrl_torchrl.objectives.settings",
-             "pbrl_torchrl.recipes.config", "pbrl_torchrl.recipes.algorithms", "pbrl_torchrl.recipes.plugins",
-             "pbrl_torchrl.recipes.yaml_loader", "pbrl_torchrl.checks"]
+    light = [
+        "pbrl_torchrl.registry",
+        "pbrl_torchrl.errors",
+        "pbrl_torchrl.atomic",
+        "pbrl_torchrl.objectives.settings",
+        "pbrl_torchrl.recipes.config",
+        "pbrl_torchrl.recipes.algorithms",
+        "pbrl_torchrl.recipes.plugins",
+        "pbrl_torchrl.recipes.yaml_loader",
+        "pbrl_torchrl.checks",
+    ]
     seen, todo = set(), list(light)
     while todo:
         module = todo.pop()
@@ -236,7 +273,11 @@ def test_every_config_field_is_declared_once():
     declared.pop("seed")  # seed (the run: weights, PBT) and env.seed (the envs; null: the run's)
     for name, owners in declared.items():
         roots = [c for c in owners if not any(c is not o and issubclass(c, o) for o in owners)]
-        problems.extend([f"{name!r} is declared in unrelated classes {sorted(c.__name__ for c in roots)}"] if len(roots) != 1 else [])
+        problems.extend(
+            [f"{name!r} is declared in unrelated classes {sorted(c.__name__ for c in roots)}"]
+            if len(roots) != 1
+            else []
+        )
         if len(roots) != 1:
             continue
         assert all(issubclass(c, roots[0]) for c in owners)  # the rest only change its default

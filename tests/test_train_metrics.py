@@ -17,7 +17,9 @@ def test_episode_end_info_is_the_mean_over_finished_episodes():
     success[1, 0] = 1.0  # a success flag on a step that is not an episode end does not count
     success[2, 1] = 1.0  # member 1: no episode ends
     terms = torch.arange(n * k * T, dtype=torch.float32).reshape(n * k, T, 1)
-    batch = TensorDict({"next": {"done": done, "info": {"success": success}, "reward_terms": {"reach": terms}}}, [n * k, T])
+    batch = TensorDict(
+        {"next": {"done": done, "info": {"success": success}, "reward_terms": {"reach": terms}}}, [n * k, T]
+    )
     m = _env_metrics(batch, n)
     torch.testing.assert_close(m["info/success"], torch.tensor([2 / 6, 1 / 6]))
     assert m["episode_end/success"][0].item() == 0.5

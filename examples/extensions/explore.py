@@ -29,6 +29,8 @@ class TuneExplore(Mutation):
         for name in space.names:
             resample = torch.rand(m, generator=generator, dtype=torch.float64) < self.resample_probability
             up = torch.rand(m, generator=generator, dtype=torch.float64) < 0.5
-            factor = torch.where(up, torch.tensor(self.high, dtype=torch.float64), torch.tensor(self.low, dtype=torch.float64))
+            factor = torch.where(
+                up, torch.tensor(self.high, dtype=torch.float64), torch.tensor(self.low, dtype=torch.float64)
+            )
             out[name] = torch.where(resample, fresh.get(name), parents.get(name) * factor)
         return TensorDict(out, batch_size=parents.batch_size)

@@ -24,5 +24,14 @@ def build_td3(cfg, env):
     space = apply_space_overrides(ddpg_hyperparameter_space(), cfg.population)
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     obs_dim, action_dim = env_dims(env)
-    return PopulationDDPG(cfg.population.size, obs_dim, action_dim, cfg.env.envs_per_member, cfg.td3, hp,
-                          space=space, seed=cfg.seed, device=cfg.env.device)
+    return PopulationDDPG(
+        cfg.population.size,
+        obs_dim,
+        action_dim,
+        cfg.env.envs_per_member,
+        cfg.td3,
+        hp,
+        space=space,
+        seed=cfg.seed,
+        device=cfg.env.device,
+    )

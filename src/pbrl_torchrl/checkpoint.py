@@ -57,7 +57,9 @@ def load_plain_into_(target: TensorDictBase, plain: dict) -> None:
             load_plain_into_(live, value)
         else:
             if live.shape != value.shape:
-                raise ValueError(f"checkpoint entry {key!r} has shape {tuple(value.shape)}, live state {tuple(live.shape)}")
+                raise ValueError(
+                    f"checkpoint entry {key!r} has shape {tuple(value.shape)}, live state {tuple(live.shape)}"
+                )
             live.data.copy_(value)
 
 
@@ -127,13 +129,19 @@ class CheckpointManager:
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise CheckpointError(f"checkpoint manifest {self.manifest_path} is corrupt: {err}") from None
         except OSError as err:
-            raise CheckpointError(f"checkpoint manifest {self.manifest_path} cannot be read: {err.strerror or err}") from None
+            raise CheckpointError(
+                f"checkpoint manifest {self.manifest_path} cannot be read: {err.strerror or err}"
+            ) from None
         if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
             found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
-            raise CheckpointError(f"{self.manifest_path}: not a checkpoint manifest (format {found!r}, expected {MANIFEST_FORMAT!r})")
+            raise CheckpointError(
+                f"{self.manifest_path}: not a checkpoint manifest (format {found!r}, expected {MANIFEST_FORMAT!r})"
+            )
         entries = manifest.get("entries")
         if not isinstance(entries, list) or not all(isinstance(e, dict) and _ENTRY_KEYS <= set(e) for e in entries):
-            raise CheckpointError(f"{self.manifest_path} is corrupt: 'entries' must be a list of entries with keys {sorted(_ENTRY_KEYS)}")
+            raise CheckpointError(
+                f"{self.manifest_path} is corrupt: 'entries' must be a list of entries with keys {sorted(_ENTRY_KEYS)}"
+            )
         return list(entries)
 
     def _write_manifest(self, entries: list[dict]) -> None:
@@ -150,17 +158,25 @@ class CheckpointManager:
             self.directory.mkdir(parents=True, exist_ok=True)
             path = save_atomic(state, target)
             entry = {
-                "file": path.name, "iteration": int(iteration), "env_steps": int(env_steps),
-                "sha256": sha256_file(path), "bytes": path.stat().st_size, "written_at": _time.time(),
+                "file": path.name,
+                "iteration": int(iteration),
+                "env_steps": int(env_steps),
+                "sha256": sha256_file(path),
+                "bytes": path.stat().st_size,
+                "written_at": _time.time(),
             }
             entries = [e for e in self.entries() if e["file"] != path.name] + [entry]
-            keep = entries[-self.keep_last:]
+            keep = entries[-self.keep_last :]
             self._write_manifest(keep)
         except OSError as err:
             listed = [e["file"] for e in self._entries_or_empty() if e["file"] != target.name]
             if target.name not in listed:  # complete but never listed: it must not linger
                 target.unlink(missing_ok=True)
-            kept = f"the previous checkpoint {self.directory / listed[-1]} is intact" if listed else "no earlier checkpoint exists"
+            kept = (
+                f"the previous checkpoint {self.directory / listed[-1]} is intact"
+                if listed
+                else "no earlier checkpoint exists"
+            )
             raise CheckpointError(f"could not write checkpoint {target}: {err.strerror or err}; {kept}") from None
         self.remove_unlisted(listed_files(keep))  # no longer named by the durable manifest: safe to delete
         return path
@@ -174,27 +190,41 @@ class CheckpointManager:
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
             path = save_atomic(state, target)
-            return {"file": path.name, "rank": int(rank), "members": [int(members[0]), int(members[1])],
-                    "sha256": sha256_file(path), "bytes": path.stat().st_size}
+            return {
+                "file": path.name,
+                "rank": int(rank),
+                "members": [int(members[0]), int(members[1])],
+                "sha256": sha256_file(path),
+                "bytes": path.stat().st_size,
+            }
         except OSError as err:
             target.unlink(missing_ok=True)
-            raise CheckpointError(f"rank {rank}: could not write checkpoint slice {target}: {err.strerror or err}") from None
+            raise CheckpointError(
+                f"rank {rank}: could not write checkpoint slice {target}: {err.strerror or err}"
+            ) from None
 
     def commit_slices(self, slices: list[dict], *, iteration: int, env_steps: int) -> dict:
         """Lists a checkpoint made of every rank's slice (one process calls this, after all slices
         are durable), then prunes like :meth:`save`. Returns the entry."""
         slices = sorted(slices, key=lambda r: r["rank"])
         entry = {
-            "file": slices[0]["file"], "iteration": int(iteration), "env_steps": int(env_steps),
-            "sha256": slices[0]["sha256"], "bytes": sum(r["bytes"] for r in slices), "written_at": _time.time(),
-            "world_size": len(slices), "slices": slices,
+            "file": slices[0]["file"],
+            "iteration": int(iteration),
+            "env_steps": int(env_steps),
+            "sha256": slices[0]["sha256"],
+            "bytes": sum(r["bytes"] for r in slices),
+            "written_at": _time.time(),
+            "world_size": len(slices),
+            "slices": slices,
         }
         try:
             entries = [e for e in self.entries() if e["iteration"] != entry["iteration"]] + [entry]
-            keep = entries[-self.keep_last:]
+            keep = entries[-self.keep_last :]
             self._write_manifest(keep)
         except OSError as err:
-            raise CheckpointError(f"could not list checkpoint {iteration} in {self.manifest_path}: {err.strerror or err}") from None
+            raise CheckpointError(
+                f"could not list checkpoint {iteration} in {self.manifest_path}: {err.strerror or err}"
+            ) from None
         self.remove_unlisted(listed_files(keep))
         return entry
 
@@ -220,7 +250,9 @@ class CheckpointManager:
             raise CheckpointError(f"checkpoint {what}{path} named by the manifest is missing")
         size = path.stat().st_size
         if size != record["bytes"]:
-            raise CheckpointError(f"checkpoint {what}{path} is truncated or altered: {size} bytes, the manifest says {record['bytes']}")
+            raise CheckpointError(
+                f"checkpoint {what}{path} is truncated or altered: {size} bytes, the manifest says {record['bytes']}"
+            )
         if sha256_file(path) != record["sha256"]:
             raise CheckpointError(f"checkpoint {what}{path} fails its SHA-256 check (corrupt or tampered)")
 

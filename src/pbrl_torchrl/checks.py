@@ -45,7 +45,7 @@ def in_range(name: str, value: float, low: float, high: float, *, low_open: bool
         raise ValueError(f"{name} must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def literal_fields(cls: type) -> tuple[tuple[str, tuple[Any, ...]], ...]:
     """``(field, allowed values)`` of each field of the dataclass ``cls`` typed with a ``Literal``:
     the allowed values are read from the type, so they are written once. A class whose type hints

@@ -26,8 +26,9 @@ def _launch_ranks(args: argparse.Namespace, nproc: int, max_restarts: int) -> in
     """``dist.nproc=R`` outside torchrun: the same command on R local ranks via torchrun's launcher."""
     from pbrl_torchrl.recipes.distributed import launch_local
 
-    again = (["--resume", args.resume] if args.resume is not None else []) + \
-        [a for a in [args.config, *args.overrides] if a is not None]
+    again = (["--resume", args.resume] if args.resume is not None else []) + [
+        a for a in [args.config, *args.overrides] if a is not None
+    ]
     _say(f"pbrl train: launching {nproc} local ranks (torchrun --standalone --nproc-per-node {nproc})")
     launch_local(nproc, max_restarts, again)
     return 0
@@ -76,9 +77,15 @@ def _train(args: argparse.Namespace) -> int:
 
 def _replay_arguments(rl: argparse.ArgumentParser) -> None:
     rl.add_argument("run", help="a finished PBT run folder (holds lineage.jsonl, config.yaml)")
-    rl.add_argument("overrides", nargs="*", help="key.sub=value overrides of the run's recipe (e.g. train.total_env_steps=...)")
-    rl.add_argument("--member", default="best", help="'best' (its final evaluation, else its summary) or a member index")
-    rl.add_argument("--seeds", type=int, default=4, help="fresh agents, trained as one population with evolution off (default 4)")
+    rl.add_argument(
+        "overrides", nargs="*", help="key.sub=value overrides of the run's recipe (e.g. train.total_env_steps=...)"
+    )
+    rl.add_argument(
+        "--member", default="best", help="'best' (its final evaluation, else its summary) or a member index"
+    )
+    rl.add_argument(
+        "--seeds", type=int, default=4, help="fresh agents, trained as one population with evolution off (default 4)"
+    )
     _trust_flag(rl)
 
 
@@ -91,11 +98,15 @@ def _replay(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seeds must be >= 1 (fresh agents trained on the schedule), got {args.seeds}")
     cfg = replay_config(args.run, args.member, args.seeds, ["dist.nproc=1", *args.overrides])
     if cfg.dist.nproc > 1:
-        raise ConfigError("pbrl replay trains on one process; over ranks use `pbrl train RECIPE replay.run=RUN "
-                          "population.evolve=false dist.nproc=R`")
+        raise ConfigError(
+            "pbrl replay trains on one process; over ranks use `pbrl train RECIPE replay.run=RUN "
+            "population.evolve=false dist.nproc=R`"
+        )
     segments = cfg.replay.schedule
-    _say(f"pbrl replay: member {cfg.replay.member} of {args.run}: {len(segments)} schedule segment(s), "
-         f"{args.seeds} fresh agent(s), evolution off")
+    _say(
+        f"pbrl replay: member {cfg.replay.member} of {args.run}: {len(segments)} schedule segment(s), "
+        f"{args.seeds} fresh agent(s), evolution off"
+    )
     for segment in segments:
         values = ", ".join(f"{k} {v:.4g}" for k, v in segment["hyperparameters"].items())
         _say(f"  from env step {segment['from_env_steps']}: {values}")
@@ -161,7 +172,9 @@ def _protocol(args: argparse.Namespace) -> int:
     runs = load_protocol(args.protocol).configs(args.overrides)
     dirs = []
     for i, (variant, cfg) in enumerate(runs):
-        print(f"[{i + 1}/{len(runs)}] {variant}: {cfg.name} (population {cfg.population.size}, evolve={cfg.population.evolve})")
+        print(
+            f"[{i + 1}/{len(runs)}] {variant}: {cfg.name} (population {cfg.population.size}, evolve={cfg.population.evolve})"
+        )
         summary = train(cfg)
         print(summary.describe())
         dirs.append(str(summary.run_dir))
@@ -177,9 +190,16 @@ def _campaign(args: argparse.Namespace) -> int:
 
     protocol = resolve_config_path(args.protocol)
     out = Path(args.out) if args.out else Path("campaigns") / Path(protocol).stem
-    flags = {"partition": args.partition, "account": args.account, "qos": args.qos, "cpus_per_rank": args.cpus_per_rank,
-             "gpus_per_rank": args.gpus_per_rank, "mem_gb": args.mem_gb, "time_min": args.time_min,
-             "extra_sbatch": args.sbatch or None}
+    flags = {
+        "partition": args.partition,
+        "account": args.account,
+        "qos": args.qos,
+        "cpus_per_rank": args.cpus_per_rank,
+        "gpus_per_rank": args.gpus_per_rank,
+        "mem_gb": args.mem_gb,
+        "time_min": args.time_min,
+        "extra_sbatch": args.sbatch or None,
+    }
     resources = launcher_config(load_protocol(protocol).launcher, flags, where=f"protocol {protocol}")
     if args.dry_run:
         from pbrl_torchrl.experiments.plan import campaign_plan, format_plan
@@ -188,11 +208,24 @@ def _campaign(args: argparse.Namespace) -> int:
         return 0
     from pbrl_torchrl.experiments.campaign import run_campaign
 
-    runs = run_campaign(protocol, out, workers=args.workers, overrides=args.overrides, episodes=args.episodes,
-                        ranks=args.ranks, say=_say, launcher=args.launcher, resources=resources, wait=args.wait)
+    runs = run_campaign(
+        protocol,
+        out,
+        workers=args.workers,
+        overrides=args.overrides,
+        episodes=args.episodes,
+        ranks=args.ranks,
+        say=_say,
+        launcher=args.launcher,
+        resources=resources,
+        wait=args.wait,
+    )
     failed = [r.name for r in runs if r.status == "failed"]
     if failed:
-        print(f"pbrl campaign: {len(failed)} run(s) failed: {', '.join(failed)}; run the same command again to retry them", file=sys.stderr)
+        print(
+            f"pbrl campaign: {len(failed)} run(s) failed: {', '.join(failed)}; run the same command again to retry them",
+            file=sys.stderr,
+        )
         return 1
     if args.launcher == "slurm" and not args.wait:
         _say(f"pbrl campaign: submitted; follow with `pbrl campaign status {out}`, then `pbrl report {out}`")
@@ -236,7 +269,9 @@ def _plot(args: argparse.Namespace) -> int:
         return 2
     missing = [str(r) for r in runs if not (r / "run.rrd").is_file()]
     if missing:
-        print(f"pbrl plot: no run.rrd in {', '.join(missing)} (pass run directories, e.g. runs/<name>)", file=sys.stderr)
+        print(
+            f"pbrl plot: no run.rrd in {', '.join(missing)} (pass run directories, e.g. runs/<name>)", file=sys.stderr
+        )
         return 2
     loaded: dict[Path, list[RunData]] = {}
     for run in runs:
@@ -246,13 +281,17 @@ def _plot(args: argparse.Namespace) -> int:
     metrics = logged_metrics([r for rs in loaded.values() for r in rs])
     if args.metric not in metrics:
         if not metrics:
-            print(f"pbrl plot: no metric {args.metric!r}: nothing is logged yet in {', '.join(map(str, runs))}",
-                  file=sys.stderr)
+            print(
+                f"pbrl plot: no metric {args.metric!r}: nothing is logged yet in {', '.join(map(str, runs))}",
+                file=sys.stderr,
+            )
             return 2
         close = difflib.get_close_matches(args.metric, metrics, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
-        print(f"pbrl plot: no metric {args.metric!r} in these runs{hint}; logged metrics: {', '.join(metrics)}",
-              file=sys.stderr)
+        print(
+            f"pbrl plot: no metric {args.metric!r} in these runs{hint}; logged metrics: {', '.join(metrics)}",
+            file=sys.stderr,
+        )
         return 2
     out = Path(args.out) if args.out else runs[0] / "plots"
     out.mkdir(parents=True, exist_ok=True)
@@ -298,9 +337,12 @@ def _label(run: Path) -> str:
 
 
 def _trust_flag(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trust-plugins", action="store_true",
-                        help="import plugin files from anywhere (default: only beside the config, in the current "
-                             "directory, in installed packages, or ones your own runs imported; docs/security.md)")
+    parser.add_argument(
+        "--trust-plugins",
+        action="store_true",
+        help="import plugin files from anywhere (default: only beside the config, in the current "
+        "directory, in installed packages, or ones your own runs imported; docs/security.md)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -310,10 +352,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pbrl_torchrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a population from a recipe YAML")
-    t.add_argument("config", nargs="?", default=None, help="recipe YAML, or a shipped recipe name (`pbrl recipes`); defaults if omitted")
+    t.add_argument(
+        "config",
+        nargs="?",
+        default=None,
+        help="recipe YAML, or a shipped recipe name (`pbrl recipes`); defaults if omitted",
+    )
     t.add_argument("overrides", nargs="*", help="key.sub=value overrides, e.g. population.size=8")
-    t.add_argument("--resume", metavar="RUN_DIR", default=None,
-                   help="continue RUN_DIR from its newest verified checkpoint (only train.* keys may be overridden)")
+    t.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        default=None,
+        help="continue RUN_DIR from its newest verified checkpoint (only train.* keys may be overridden)",
+    )
     _trust_flag(t)
     t.set_defaults(func=_train)
     p = sub.add_parser("plot", help="write PNG learning curves from run directories")
@@ -322,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: <first run>/plots)")
     p.add_argument("--label-by-dir", action="store_true", help="label curves by run folder instead of config")
     p.set_defaults(func=_plot)
-    c = sub.add_parser("config", help="print the resolved config: every key, its value, type, default and allowed values")
+    c = sub.add_parser(
+        "config", help="print the resolved config: every key, its value, type, default and allowed values"
+    )
     c.add_argument("config", nargs="?", default=None, help="recipe YAML or shipped recipe name (default: the defaults)")
     c.add_argument("overrides", nargs="*", help="key.sub=value overrides")
     c.add_argument("--yaml", action="store_true", help="print the resolved config as YAML (a recipe you can train)")
@@ -333,27 +386,53 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("action", nargs="?", choices=["list", "show"], default="list")
     rc.add_argument("name", nargs="?", default=None, help="with show: a recipe name, e.g. ppo/humanoid")
     rc.set_defaults(func=_recipes)
-    r = sub.add_parser("protocol", help="run a protocol YAML (variants x seeds, e.g. the paper's |P| sweep) and plot it")
+    r = sub.add_parser(
+        "protocol", help="run a protocol YAML (variants x seeds, e.g. the paper's |P| sweep) and plot it"
+    )
     r.add_argument("protocol", help="protocol YAML (configs/protocols/...)")
     r.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
     r.add_argument("--metric", default="episode_return")
     r.add_argument("--out", default=None)
     _trust_flag(r)
     r.set_defaults(func=_protocol)
-    cp = sub.add_parser("campaign", help="train every variant x seed of a protocol, several runs at once or as SLURM jobs, "
-                                         "resumable; `pbrl campaign status DIR`; then `pbrl report`")
-    cp.add_argument("protocol", help="protocol YAML, or a shipped one (`pbrl recipes`: protocols/...); "
-                                     "or `status DIR`: each run's state, job id and last log line")
+    cp = sub.add_parser(
+        "campaign",
+        help="train every variant x seed of a protocol, several runs at once or as SLURM jobs, "
+        "resumable; `pbrl campaign status DIR`; then `pbrl report`",
+    )
+    cp.add_argument(
+        "protocol",
+        help="protocol YAML, or a shipped one (`pbrl recipes`: protocols/...); "
+        "or `status DIR`: each run's state, job id and last log line",
+    )
     cp.add_argument("overrides", nargs="*", help="key.sub=value overrides applied to every run")
     cp.add_argument("--out", default=None, help="campaign folder (default: campaigns/<protocol name>)")
-    cp.add_argument("--workers", type=int, default=1, help="runs trained at once, one process and one torch thread each (default 1)")
-    cp.add_argument("--episodes", type=int, default=16, help="deterministic evaluation episodes per member after training (default 16)")
-    cp.add_argument("--ranks", type=int, default=None,
-                    help="torch.distributed ranks per run (dist.nproc; default: each config's, 1): --workers x --ranks processes at once")
-    cp.add_argument("--launcher", choices=["local", "slurm"], default="local",
-                    help="local: a pool of --workers processes here (default); slurm: one job per run (docs/cluster.md)")
-    cp.add_argument("--dry-run", action="store_true",
-                    help="print the plan (runs, resources, memory and GPU-hour estimates) and create nothing")
+    cp.add_argument(
+        "--workers", type=int, default=1, help="runs trained at once, one process and one torch thread each (default 1)"
+    )
+    cp.add_argument(
+        "--episodes",
+        type=int,
+        default=16,
+        help="deterministic evaluation episodes per member after training (default 16)",
+    )
+    cp.add_argument(
+        "--ranks",
+        type=int,
+        default=None,
+        help="torch.distributed ranks per run (dist.nproc; default: each config's, 1): --workers x --ranks processes at once",
+    )
+    cp.add_argument(
+        "--launcher",
+        choices=["local", "slurm"],
+        default="local",
+        help="local: a pool of --workers processes here (default); slurm: one job per run (docs/cluster.md)",
+    )
+    cp.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the plan (runs, resources, memory and GPU-hour estimates) and create nothing",
+    )
     cp.add_argument("--wait", action="store_true", help="with --launcher slurm: return once every job has ended")
     sl = cp.add_argument_group("SLURM resources (override the protocol's launcher: section)")
     sl.add_argument("--partition", default=None)
@@ -363,18 +442,33 @@ def build_parser() -> argparse.ArgumentParser:
     sl.add_argument("--gpus-per-rank", type=int, default=None)
     sl.add_argument("--mem-gb", type=float, default=None, help="memory per job")
     sl.add_argument("--time-min", type=int, default=None, help="time limit per job; a run needing longer is requeued")
-    sl.add_argument("--sbatch", action="append", default=None, metavar="OPTION",
-                    help="an extra sbatch option, e.g. --sbatch=--constraint=a100 (repeatable)")
+    sl.add_argument(
+        "--sbatch",
+        action="append",
+        default=None,
+        metavar="OPTION",
+        help="an extra sbatch option, e.g. --sbatch=--constraint=a100 (repeatable)",
+    )
     _trust_flag(cp)
     cp.set_defaults(func=_campaign)
-    rl = sub.add_parser("replay", help="train fresh agents (evolution off) on one PBT member's hyperparameter schedule, "
-                        "read from its run's lineage.jsonl (Ray Tune's PopulationBasedTrainingReplay)")
+    rl = sub.add_parser(
+        "replay",
+        help="train fresh agents (evolution off) on one PBT member's hyperparameter schedule, "
+        "read from its run's lineage.jsonl (Ray Tune's PopulationBasedTrainingReplay)",
+    )
     _replay_arguments(rl)
     rl.set_defaults(func=_replay)
-    rp = sub.add_parser("report", help="write DIR/report.md with learning curves, statistics (rliable), the paper's table "
-                                       "and lineage plots of one or several campaigns")
-    rp.add_argument("campaign", nargs="+", help="campaign folder(s) (each holds campaign.json); several: one report over all")
-    rp.add_argument("--out", default=None, help="where report.md goes (default: the campaign folder; needed for several)")
+    rp = sub.add_parser(
+        "report",
+        help="write DIR/report.md with learning curves, statistics (rliable), the paper's table "
+        "and lineage plots of one or several campaigns",
+    )
+    rp.add_argument(
+        "campaign", nargs="+", help="campaign folder(s) (each holds campaign.json); several: one report over all"
+    )
+    rp.add_argument(
+        "--out", default=None, help="where report.md goes (default: the campaign folder; needed for several)"
+    )
     rp.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
     rp.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
     rp.set_defaults(func=_report)
@@ -385,15 +479,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Subcommands with their own argument parsers (the deployment tools).
 _DELEGATED = {
-    "export": ("pbrl_torchrl.deploy.cli", "export_main", "export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2)"),
-    "evaluate": ("pbrl_torchrl.deploy.cli", "evaluate_main", "run N trials of an exported policy in the deployment variant of its task"),
+    "export": (
+        "pbrl_torchrl.deploy.cli",
+        "export_main",
+        "export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2)",
+    ),
+    "evaluate": (
+        "pbrl_torchrl.deploy.cli",
+        "evaluate_main",
+        "run N trials of an exported policy in the deployment variant of its task",
+    ),
 }
 
 
 def _dispatch(argv: list[str]) -> int:
     if argv and argv[0] == "replay":  # overrides may follow the options: parsed intermixed
-        replay = argparse.ArgumentParser(prog="pbrl replay", description="train fresh agents (evolution off) on one PBT "
-                                         "member's hyperparameter schedule, read from its run's lineage.jsonl")
+        replay = argparse.ArgumentParser(
+            prog="pbrl replay",
+            description="train fresh agents (evolution off) on one PBT "
+            "member's hyperparameter schedule, read from its run's lineage.jsonl",
+        )
         _replay_arguments(replay)
         args = replay.parse_intermixed_args(argv[1:])
         args.func = _replay
@@ -431,20 +536,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prefix}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{prefix}: interrupted (a run continues from its last checkpoint with `pbrl train --resume runs/<name>`)", file=sys.stderr)
+        print(
+            f"{prefix}: interrupted (a run continues from its last checkpoint with `pbrl train --resume runs/<name>`)",
+            file=sys.stderr,
+        )
         return 130
     except BrokenPipeError:  # `pbrl recipes | head`: the reader left; not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except MemoryError:
-        print(f"{prefix}: error: out of memory; reduce population.size, env.envs_per_member or the networks", file=sys.stderr)
+        print(
+            f"{prefix}: error: out of memory; reduce population.size, env.envs_per_member or the networks",
+            file=sys.stderr,
+        )
         return 1
     except OSError as err:
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(f"{prefix}: error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
     except Exception as err:  # a bug or an unforeseen input: still one line, with the way to see more
-        print(f"{prefix}: internal error: {type(err).__name__}: {err} (run with PBRL_DEBUG=1 for the traceback)", file=sys.stderr)
+        print(
+            f"{prefix}: internal error: {type(err).__name__}: {err} (run with PBRL_DEBUG=1 for the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

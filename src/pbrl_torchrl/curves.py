@@ -78,8 +78,9 @@ def interval_estimates(score_dict: Mapping[str, Any], func: Callable, reps: int,
     try:
         with warnings.catch_warnings():  # arch deprecates RandomState; rliable still passes one
             warnings.simplefilter("ignore", FutureWarning)
-            return rly.get_interval_estimates(score_dict, func, reps=reps, confidence_interval_size=level,
-                                              random_state=np.random.RandomState(seed))
+            return rly.get_interval_estimates(
+                score_dict, func, reps=reps, confidence_interval_size=level, random_state=np.random.RandomState(seed)
+            )
     finally:
         np.random.set_state(saved)
 
@@ -134,8 +135,9 @@ class Curve:
     evolutions: np.ndarray
 
 
-def label_curve(runs: Sequence[Any], metric: str, x: str, band: Band, grid_points: int, ci_level: float,
-                n_boot: int) -> Curve | None:
+def label_curve(
+    runs: Sequence[Any], metric: str, x: str, band: Band, grid_points: int, ci_level: float, n_boot: int
+) -> Curve | None:
     """The curve of one label: the mean over its runs of each run's population mean. Several runs:
     the band is a ``ci_level`` bootstrap CI of that mean across runs (the runs are the independent
     replicates; a PBT population's members copy each other). One run: the spread over its

@@ -126,8 +126,17 @@ def _mark_evolutions(ax: Axes, xs: np.ndarray, grid: np.ndarray, curve: np.ndarr
     xs = xs[(xs >= gx[0]) & (xs <= gx[-1])]
     if len(xs) == 0:
         return False
-    ax.plot(xs, np.interp(xs, gx, gy), color=color, gid=EVOLUTION_GID, label="_nolegend_", zorder=3,
-            markeredgecolor="black", alpha=0.8, **_EVOLUTION_MARKER)
+    ax.plot(
+        xs,
+        np.interp(xs, gx, gy),
+        color=color,
+        gid=EVOLUTION_GID,
+        label="_nolegend_",
+        zorder=3,
+        markeredgecolor="black",
+        alpha=0.8,
+        **_EVOLUTION_MARKER,
+    )
     return True
 
 
@@ -140,8 +149,17 @@ def _mark_evolutions_on_axis(ax: Axes, xs: np.ndarray, logged_x: pd.Series) -> b
     xs = xs[(xs >= logged_x.min()) & (xs <= logged_x.max())]
     if len(xs) == 0:
         return False
-    ax.plot(xs, np.full(len(xs), 0.03), transform=ax.get_xaxis_transform(), color="black", alpha=0.8,
-            gid=EVOLUTION_GID, label="_nolegend_", zorder=3, **_EVOLUTION_MARKER)
+    ax.plot(
+        xs,
+        np.full(len(xs), 0.03),
+        transform=ax.get_xaxis_transform(),
+        color="black",
+        alpha=0.8,
+        gid=EVOLUTION_GID,
+        label="_nolegend_",
+        zorder=3,
+        **_EVOLUTION_MARKER,
+    )
     return True
 
 
@@ -241,8 +259,14 @@ def plot_runs(
     Returns ``out``.
     """
     return plot_tasks(
-        {title or "": runs}, metric=metric, out=out, x=x, band=band, grid_points=grid_points,
-        ci_level=ci_level, n_boot=n_boot,
+        {title or "": runs},
+        metric=metric,
+        out=out,
+        x=x,
+        band=band,
+        grid_points=grid_points,
+        ci_level=ci_level,
+        n_boot=n_boot,
     )
 
 

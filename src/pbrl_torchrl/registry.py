@@ -51,7 +51,9 @@ class Registry(Generic[T]):
         def add(target: T) -> T:
             old = self._entries.get(key)
             if old is not None and old.obj is not target:
-                raise ValueError(f"{self.kind} {name!r} is already registered (by {getattr(old.obj, '__module__', '?')})")
+                raise ValueError(
+                    f"{self.kind} {name!r} is already registered (by {getattr(old.obj, '__module__', '?')})"
+                )
             self._entries[key] = Entry(key, target, dict(meta))
             return target
 
@@ -89,35 +91,48 @@ class Registry(Generic[T]):
 # -- the package's extension points --------------------------------------------------------------
 #: batched-engine tasks (``make_env(name, ...)``); ``gym:<id>`` and ``dmc:<domain>-<task>`` are name
 #: families handled by ``pbrl_torchrl.envs.registry`` itself
-TASKS: Registry = Registry("env", builtin={
-    "ant": "pbrl_torchrl.envs.tasks.ant",
-    "halfcheetah": "pbrl_torchrl.envs.tasks.halfcheetah",
-    "humanoid": "pbrl_torchrl.envs.tasks.humanoid",
-    "quadruped_terrain": "pbrl_torchrl.envs.tasks.quadruped_terrain",
-    "franka_nut_pick": "pbrl_torchrl.envs.tasks.franka_nut_pick",
-    "shadow_hand": "pbrl_torchrl.envs.tasks.shadow_hand",
-}, hint=" or 'gym:<gymnasium id>' (e.g. 'gym:Pendulum-v1') or 'dmc:<domain>-<task>' (e.g. 'dmc:cheetah-run')")
+TASKS: Registry = Registry(
+    "env",
+    builtin={
+        "ant": "pbrl_torchrl.envs.tasks.ant",
+        "halfcheetah": "pbrl_torchrl.envs.tasks.halfcheetah",
+        "humanoid": "pbrl_torchrl.envs.tasks.humanoid",
+        "quadruped_terrain": "pbrl_torchrl.envs.tasks.quadruped_terrain",
+        "franka_nut_pick": "pbrl_torchrl.envs.tasks.franka_nut_pick",
+        "shadow_hand": "pbrl_torchrl.envs.tasks.shadow_hand",
+    },
+    hint=" or 'gym:<gymnasium id>' (e.g. 'gym:Pendulum-v1') or 'dmc:<domain>-<task>' (e.g. 'dmc:cheetah-run')",
+)
 
 #: population algorithms: ``builder(cfg, env) -> PopulationAlgorithm``, meta ``config`` = the
 #: class of its config section (for the built-ins, the ``RunConfig`` field of the same name)
-ALGORITHMS: Registry = Registry("algorithm", builtin={
-    "ppo": "pbrl_torchrl.recipes.builders",
-    "sac": "pbrl_torchrl.recipes.offpolicy",
-    "ddpg": "pbrl_torchrl.recipes.offpolicy",
-})
+ALGORITHMS: Registry = Registry(
+    "algorithm",
+    builtin={
+        "ppo": "pbrl_torchrl.recipes.builders",
+        "sac": "pbrl_torchrl.recipes.offpolicy",
+        "ddpg": "pbrl_torchrl.recipes.offpolicy",
+    },
+)
 
 #: mutation schemes: a ``Mutation`` subclass with ``from_config(population_config)``
-MUTATIONS: Registry = Registry("mutation scheme", builtin={
-    "perturb": "pbrl_torchrl.population.mutation",
-    "resample": "pbrl_torchrl.population.mutation",
-    "dexpbt": "pbrl_torchrl.population.mutation",
-    "pb2": "pbrl_torchrl.population.pb2",
-})
+MUTATIONS: Registry = Registry(
+    "mutation scheme",
+    builtin={
+        "perturb": "pbrl_torchrl.population.mutation",
+        "resample": "pbrl_torchrl.population.mutation",
+        "dexpbt": "pbrl_torchrl.population.mutation",
+        "pb2": "pbrl_torchrl.population.pb2",
+    },
+)
 
 #: run loggers (``train.logger``): classes implementing :class:`pbrl_torchrl.logging.base.RunLog` with a
 #: classmethod ``open_run(run_dir, num_members, *, flush_every, resume_from, recording_id=None)``
 #: returning ``(logger, notes)`` (see :func:`pbrl_torchrl.logging.base.register_logger`)
-LOGGERS: Registry = Registry("logger", builtin={
-    "rerun": "pbrl_torchrl.logging.rerun_logger",
-    "csv": "pbrl_torchrl.logging.csv_logger",
-})
+LOGGERS: Registry = Registry(
+    "logger",
+    builtin={
+        "rerun": "pbrl_torchrl.logging.rerun_logger",
+        "csv": "pbrl_torchrl.logging.csv_logger",
+    },
+)

@@ -10,11 +10,14 @@ from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.recipes.config import ConfigError, load_config
 
 
-@pytest.mark.parametrize("overrides,message", [
-    (["env.physics=gpu"], "env.physics must be one of 'mjbatch', 'warp'; got 'gpu'"),
-    (["env.physics=warp", "env.name=gym:Pendulum-v1"], "env.physics='warp' runs the batched-engine tasks"),
-    (["env.physics=warp", "env.name=humanoid", "env.device=mps"], "env.device='mps'"),
-])
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        (["env.physics=gpu"], "env.physics must be one of 'mjbatch', 'warp'; got 'gpu'"),
+        (["env.physics=warp", "env.name=gym:Pendulum-v1"], "env.physics='warp' runs the batched-engine tasks"),
+        (["env.physics=warp", "env.name=humanoid", "env.device=mps"], "env.device='mps'"),
+    ],
+)
 def test_bad_backend_config_is_rejected_naming_the_key(overrides, message):
     with pytest.raises(ConfigError) as err:
         load_config(None, overrides)
@@ -34,7 +37,9 @@ def test_make_env_rejects_an_unknown_backend():
 
 def test_missing_mujoco_warp_gives_the_install_hint(monkeypatch):
     monkeypatch.setitem(sys.modules, "mujoco_warp", None)  # as if not installed: import raises ImportError
-    with pytest.raises(ImportError, match=r"needs MuJoCo Warp, which is not installed: pip install 'pbrl_torchrl\[warp\]'"):
+    with pytest.raises(
+        ImportError, match=r"needs MuJoCo Warp, which is not installed: pip install 'pbrl_torchrl\[warp\]'"
+    ):
         make_env("halfcheetah", num_envs=1, backend="warp")
 
 

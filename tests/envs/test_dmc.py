@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from dm_control import suite  # noqa: E402
 
 import pbrl_torchrl.envs.dmc  # noqa: F401  (first: it chooses dm_control's headless GL backend)
-from dm_control import suite  # noqa: E402
 from pbrl_torchrl.envs import check_env_name, make_env
 
 SEED = 7
@@ -32,7 +32,11 @@ def test_dm_control_is_imported_headless_without_a_warning():
     code = "from pbrl_torchrl.envs import make_env; make_env('dmc:cartpole-balance', num_envs=1, seed=0).reset(); import os; print(os.environ['MUJOCO_GL'])"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "disable" and "GLFW" not in result.stderr and "DISPLAY" not in result.stderr, result.stderr
+    assert result.stdout.strip() == "disable" and "GLFW" not in result.stderr and "DISPLAY" not in result.stderr, (
+        result.stderr
+    )
+
+
 CASES = [  # (task, envs, steps, task kwargs, episode length)
     # past dm_control's own 1000-step time limit: 6-8 s on the shared 2-core machine, hence slow (CI runs it)
     pytest.param("cheetah-run", 1, 1010, {}, 1000, id="cheetah-run", marks=pytest.mark.slow),
@@ -61,7 +65,9 @@ def test_matches_dm_control(name: str, num_envs: int, steps: int, kwargs: dict, 
     domain, task = name.split("-", 1)
     env = make_env(f"dmc:{name}", num_envs=num_envs, seed=SEED, **kwargs)
     refs = [
-        suite.load(domain, task, task_kwargs={"random": SEED + j, **kwargs}, environment_kwargs={"flat_observation": True})
+        suite.load(
+            domain, task, task_kwargs={"random": SEED + j, **kwargs}, environment_kwargs={"flat_observation": True}
+        )
         for j in range(num_envs)
     ]
     act_dim = refs[0].action_spec().shape[0]
@@ -89,7 +95,9 @@ def test_matches_dm_control(name: str, num_envs: int, steps: int, kwargs: dict, 
         theirs["last"].append(np.array([[ts.last()] for ts in steps_]))
         theirs["return"].append(returns[:, None].copy())
         # dm_control's time limit ends an episode; the seeded RandomState then draws the next start
-        theirs["root"].append(np.stack([_flat(ref.reset()) if ts.last() else _flat(ts) for ref, ts in zip(refs, steps_)]))
+        theirs["root"].append(
+            np.stack([_flat(ref.reset()) if ts.last() else _flat(ts) for ref, ts in zip(refs, steps_)])
+        )
         returns[[ts.last() for ts in steps_]] = 0.0
     rec = {k: torch.stack(v) for k, v in ours.items()}
     ref = {k: np.stack(v) for k, v in theirs.items()}

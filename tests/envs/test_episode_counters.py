@@ -9,7 +9,9 @@ from pbrl_torchrl.envs import make_env
 
 def test_episode_return_and_length_at_done_match_torchrl_transforms():
     env = make_env("halfcheetah", num_envs=3, seed=0, max_episode_steps=7)
-    env = TransformedEnv(env, Compose(RewardSum(in_keys=["reward"], out_keys=["ref_return"]), StepCounter(step_count_key="ref_steps")))
+    env = TransformedEnv(
+        env, Compose(RewardSum(in_keys=["reward"], out_keys=["ref_return"]), StepCounter(step_count_key="ref_steps"))
+    )
     collector = Collector(env, None, frames_per_batch=3 * 20, total_frames=3 * 20)
     batch = next(iter(collector))
     collector.shutdown()

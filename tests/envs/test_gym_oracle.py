@@ -56,7 +56,9 @@ def test_matches_gymnasium_v5(name: str, gym_id: str, terms: tuple[str, ...]) ->
 
     td = env.reset()
     sync(list(range(B)), [g.reset(seed=100 + i)[0] for i, g in enumerate(gyms)])
-    ours: dict[str, list] = {k: [] for k in ("qpos", "obs64", "obs", "reward", "terminated", "truncated", "unstable", *terms)}
+    ours: dict[str, list] = {
+        k: [] for k in ("qpos", "obs64", "obs", "reward", "terminated", "truncated", "unstable", *terms)
+    }
     theirs: dict[str, list] = {k: [] for k in ("qpos", "obs", "reward", "terminated", "truncated", *terms)}
     n_done = 0
     for _ in range(STEPS):
@@ -66,8 +68,13 @@ def test_matches_gymnasium_v5(name: str, gym_id: str, terms: tuple[str, ...]) ->
         nxt = td["next"]
         ours["qpos"].append(env.physics.views["qpos"].clone())
         ours["obs64"].append(env.task.observation(env.physics.views))
-        for key, out_key in (("obs", "observation"), ("reward", "reward"), ("terminated", "terminated"),
-                             ("truncated", "truncated"), ("unstable", ("info", "unstable"))):
+        for key, out_key in (
+            ("obs", "observation"),
+            ("reward", "reward"),
+            ("terminated", "terminated"),
+            ("truncated", "truncated"),
+            ("unstable", ("info", "unstable")),
+        ):
             ours[key].append(nxt[out_key].reshape(B, -1).clone())
         for term in terms:
             ours[term].append(nxt["reward_terms", term].reshape(B, 1).clone())

@@ -141,7 +141,11 @@ def run_oracle(name: str, steps: int = STEPS, edit=None, **kw) -> dict[str, floa
     out: dict[str, float] = {}
     for key, values in errs.items():
         x = torch.cat(values).double()
-        out[key], out[key + "_q95"], out[key + "_q50"] = float(x.max()), float(torch.quantile(x, 0.95)), float(x.median())
+        out[key], out[key + "_q95"], out[key + "_q50"] = (
+            float(x.max()),
+            float(torch.quantile(x, 0.95)),
+            float(x.median()),
+        )
     out.update(reset_obs=reset_obs, terminated_mismatch=term_mismatch / (steps * cpu.num_envs), resets=resets)
     return out
 
@@ -157,8 +161,6 @@ def test_oracle_matches_cpu_engine(name: str) -> None:
     assert w["terminated_mismatch"] <= 0.01  # only envs within float32 noise of a health threshold
     if name == "humanoid" or (FULL and name == "ant"):
         assert w["resets"] > 0  # random actions make them fall: the reset path was exercised
-
-
 
 
 def test_humanoid_model_changes_are_reported() -> None:
@@ -328,12 +330,12 @@ def test_unbatchable_model_field_names_the_field() -> None:
 
 def test_unsupported_feature_error_names_it() -> None:
     """MuJoCo Warp has no noslip solver for the discrete integrator: refused, naming the feature."""
-    import mujoco
 
     from pbrl_torchrl.envs.engine.warp_backend import WarpBackend
 
     model = mujoco.MjModel.from_xml_string(
-        '<mujoco><option noslip_iterations="2"/><worldbody><body><freejoint/><geom size=".1"/></body></worldbody></mujoco>')
+        '<mujoco><option noslip_iterations="2"/><worldbody><body><freejoint/><geom size=".1"/></body></worldbody></mujoco>'
+    )
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
     with pytest.raises(NotImplementedError, match="MuJoCo Warp .* cannot run this model: noslip solver"):
         WarpBackend(model, 2, DEVICE)

@@ -114,7 +114,12 @@ def test_population_scalars_and_events(tmp_path):
 
     ev = read_events(path)
     assert list(ev.columns) == ["iteration", "env_steps", "text", "level"]
-    assert ev["text"].tolist() == ["exploit: m0 <- m2 at 3", "exploit: m0 <- m2 at 7", "exploit: m0 <- m2 at 11", "done"]
+    assert ev["text"].tolist() == [
+        "exploit: m0 <- m2 at 3",
+        "exploit: m0 <- m2 at 7",
+        "exploit: m0 <- m2 at 11",
+        "done",
+    ]
     assert ev["level"].tolist() == ["INFO", "INFO", "INFO", "WARN"]
     assert ev["iteration"].tolist() == [3, 7, 11, 11]
     assert recording_id(path) == "run-a"
@@ -229,9 +234,7 @@ _KILLED_WRITER = textwrap.dedent(
 
 def test_file_of_killed_writer_reads_back(tmp_path):
     path = tmp_path / "killed.rrd"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _KILLED_WRITER, str(path)], stdout=subprocess.PIPE, text=True
-    )
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         assert line.strip() == "flushed", line
@@ -309,9 +312,11 @@ def test_the_old_class_names_still_import_with_a_deprecation_warning():
     from pbrl_torchrl.logging.rerun_logger import RerunRunLog
     from pbrl_torchrl.objectives.settings import PPOSettings
 
-    for module, old, new in [(logging_pkg, "RunLogger", RerunRunLog),
-                             (importlib.import_module("pbrl_torchrl.logging.rerun_logger"), "RunLogger", RerunRunLog),
-                             (importlib.import_module("pbrl_torchrl.logging.csv_logger"), "CsvRunLogger", CsvRunLog),
-                             (importlib.import_module("pbrl_torchrl.recipes.config"), "PPOConfig", PPOSettings)]:
+    for module, old, new in [
+        (logging_pkg, "RunLogger", RerunRunLog),
+        (importlib.import_module("pbrl_torchrl.logging.rerun_logger"), "RunLogger", RerunRunLog),
+        (importlib.import_module("pbrl_torchrl.logging.csv_logger"), "CsvRunLogger", CsvRunLog),
+        (importlib.import_module("pbrl_torchrl.recipes.config"), "PPOConfig", PPOSettings),
+    ]:
         with pytest.warns(DeprecationWarning, match=f"{old} is deprecated: use .*{new.__name__}"):
             assert getattr(module, old) is new

@@ -29,10 +29,24 @@ def _rollout_rows(path) -> collections.Counter:
 
 
 def _tiny(tmp_path, name, *overrides):
-    cfg = load_config("configs/ppo/halfcheetah.yaml", overrides=[
-        "env.name=halfcheetah", "population.size=2", "env.envs_per_member=4", "ppo.horizon=16",
-        "ppo.minibatch_size=32", "ppo.hidden=[16]", "train.total_env_steps=256", "train.progress=false",
-        "train.threads=1", "train.checkpoint_every=0", f"train.run_dir={tmp_path}", f"name={name}", *overrides])
+    cfg = load_config(
+        "configs/ppo/halfcheetah.yaml",
+        overrides=[
+            "env.name=halfcheetah",
+            "population.size=2",
+            "env.envs_per_member=4",
+            "ppo.horizon=16",
+            "ppo.minibatch_size=32",
+            "ppo.hidden=[16]",
+            "train.total_env_steps=256",
+            "train.progress=false",
+            "train.threads=1",
+            "train.checkpoint_every=0",
+            f"train.run_dir={tmp_path}",
+            f"name={name}",
+            *overrides,
+        ],
+    )
     return train(cfg)
 
 
@@ -79,9 +93,19 @@ def _tensors(tree, prefix="") -> dict:
 
 
 def test_gym_runs_have_no_view(tmp_path):
-    cfg = load_config("configs/ppo/pendulum.yaml", overrides=[
-        "population.size=2", "env.envs_per_member=2", "ppo.horizon=16", "ppo.minibatch_size=16",
-        "train.total_env_steps=32", "train.progress=false", "train.checkpoint_every=0", f"train.run_dir={tmp_path}"])
+    cfg = load_config(
+        "configs/ppo/pendulum.yaml",
+        overrides=[
+            "population.size=2",
+            "env.envs_per_member=2",
+            "ppo.horizon=16",
+            "ppo.minibatch_size=16",
+            "train.total_env_steps=32",
+            "train.progress=false",
+            "train.checkpoint_every=0",
+            f"train.run_dir={tmp_path}",
+        ],
+    )
     summary = train(cfg)
     assert _rollout_rows(summary.run_dir / "run.rrd") == collections.Counter()
 
@@ -90,8 +114,14 @@ def test_quadruped_rollout_draws_terrain_and_robot(tmp_path):
     from pbrl_torchrl.envs import make_env
     from pbrl_torchrl.logging.rollout import log_rollout
 
-    env = make_env("quadruped_terrain", num_envs=1, seed=0, nthread=1, action_mode="unit",
-                   terrain=dict(num_levels=2, tile_size=2.0, border=1.0))
+    env = make_env(
+        "quadruped_terrain",
+        num_envs=1,
+        seed=0,
+        nthread=1,
+        action_mode="unit",
+        terrain=dict(num_levels=2, tile_size=2.0, border=1.0),
+    )
     rec = rr.RecordingStream("pbrl-test", recording_id="quadruped-view")
     rec.save(str(tmp_path / "q.rrd"))
     summary = log_rollout(rec, lambda obs: torch.zeros(obs.shape[0], 12), env, path="rollout/q", steps=20)

@@ -35,6 +35,7 @@ def _rows(path: Path) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for chunk in store.stream():
         out.setdefault(chunk.entity_path, []).extend(chunk.to_record_batch().to_pylist())
+
     def order(r: dict) -> tuple:
         t = r.get("video_time")
         return r.get("iteration") or 0, 0.0 if t is None else t.total_seconds()
@@ -113,7 +114,9 @@ def test_scalars_text_media_round_trip(tmp_path):
 
     if _rerun_cli() is None:
         pytest.skip("the rows read back, but `rerun rrd verify` was not run: no rerun CLI next to python or on PATH")
-    res = subprocess.run([_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)  # the viewer's own loader
+    res = subprocess.run(
+        [_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60
+    )  # the viewer's own loader
     assert res.returncode == 0, res.stdout + res.stderr
 
 
@@ -130,7 +133,11 @@ def test_wraps_a_run_logger_without_closing_it(tmp_path):
     run.log_population_scalars(2, 200, {"best_fitness": 4.0})
     run.close()
     pop = read_population_scalars(path)
-    assert pop.values.tolist() == [[1, 100, "best_fitness", 3.0], [2, 200, "best_fitness", 4.0], [1, 100, "r_training", 0.5]]
+    assert pop.values.tolist() == [
+        [1, 100, "best_fitness", 3.0],
+        [2, 200, "best_fitness", 4.0],
+        [1, 100, "r_training", 0.5],
+    ]
     mem = read_member_scalars(path)
     assert mem[["iteration", "env_steps", "member", "value"]].values.tolist() == [[2, 200, 0, 1e-3], [2, 200, 1, 2e-3]]
 
@@ -153,14 +160,29 @@ def test_torchrl_trainer_logs_into_the_rrd(tmp_path):
     frames = n * k * T
     env = make_env("gym:Pendulum-v1", num_envs=n * k, seed=0)
     space = ppo_hyperparameter_space()
-    ppo = PopulationPPO(n, 3, 1, PPOSettings(hidden=[8], minibatch_size=k * T, epochs=1), space.sample(n, torch.Generator().manual_seed(0)))
-    collector = Collector(env, ppo.policy(), frames_per_batch=frames, total_frames=frames * batches, auto_register_policy_transforms=False)
+    ppo = PopulationPPO(
+        n,
+        3,
+        1,
+        PPOSettings(hidden=[8], minibatch_size=k * T, epochs=1),
+        space.sample(n, torch.Generator().manual_seed(0)),
+    )
+    collector = Collector(
+        env, ppo.policy(), frames_per_batch=frames, total_frames=frames * batches, auto_register_policy_transforms=False
+    )
     stepper = PopulationPPOStepper(ppo)
     logger = _SpyLogger("trainer", str(tmp_path), num_members=n)
     trainer = Trainer(
-        collector=collector, total_frames=frames * batches, frame_skip=1, optim_steps_per_batch=1,
-        loss_module=ppo.loss, optimization_stepper=stepper, progress_bar=False, log_interval=0,
-        save_trainer_interval=10**9, logger=logger,
+        collector=collector,
+        total_frames=frames * batches,
+        frame_skip=1,
+        optim_steps_per_batch=1,
+        loss_module=ppo.loss,
+        optimization_stepper=stepper,
+        progress_bar=False,
+        log_interval=0,
+        save_trainer_interval=10**9,
+        logger=logger,
     )
     LogScalar(("next", "reward"), "r_training").register(trainer)
     # per-member metrics are skipped by Trainer._log (ndim > 0): log them as member scalars
@@ -175,9 +197,14 @@ def test_torchrl_trainer_logs_into_the_rrd(tmp_path):
     assert {"r_training", "r_training_std", "optim_steps", "loss_objective"} <= names
     # the Trainer logs every key once per batch at step = collected_frames
     assert sorted(c[2] for c in scalar_calls if c[0] == "r_training") == [frames * (b + 1) for b in range(batches)]
-    expected = pd.DataFrame(
-        [(s, s, logger.metric_names[nm], v) for nm, v, s in scalar_calls], columns=["iteration", "env_steps", "metric", "value"]
-    ).sort_values(["metric", "iteration"], kind="stable").reset_index(drop=True)
+    expected = (
+        pd.DataFrame(
+            [(s, s, logger.metric_names[nm], v) for nm, v, s in scalar_calls],
+            columns=["iteration", "env_steps", "metric", "value"],
+        )
+        .sort_values(["metric", "iteration"], kind="stable")
+        .reset_index(drop=True)
+    )
     pd.testing.assert_frame_equal(read_population_scalars(path), expected)
 
     mem = read_member_scalars(path)

@@ -12,9 +12,13 @@ import warnings
 
 import pytest
 import torch
-from fused_oracle import ACT as OFF_ACT, K as OFF_K, N as OFF_N, OBS as OFF_OBS, batch as off_batch, perturb_targets_
-from ppo_batches import ACT, N, OBS, random_batch
-from tensordict import TensorDict
+from fused_oracle import ACT as OFF_ACT
+from fused_oracle import OBS as OFF_OBS
+from fused_oracle import K as OFF_K
+from fused_oracle import N as OFF_N
+from fused_oracle import batch as off_batch
+from fused_oracle import perturb_targets_
+from ppo_batches import ACT, OBS, N, random_batch
 
 from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.ddpg import PopulationDDPG, ddpg_hyperparameter_space
@@ -46,8 +50,9 @@ def make_sac(seed=0):
 def make_ddpg(seed=0):
     space = ddpg_hyperparameter_space()
     hp = space.sample(OFF_N, torch.Generator().manual_seed(1))
-    settings = DDPGSettings(hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2,
-                            target_policy_smoothing=True)
+    settings = DDPGSettings(
+        hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, target_policy_smoothing=True
+    )
     algo = PopulationDDPG(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, hp, space=space, seed=seed)
     perturb_targets_(algo)
     return algo
@@ -93,7 +98,9 @@ def pair(request):
     for algo in (eager, compiled):
         mutate_(algo, torch.Generator().manual_seed(3))
         with torch.no_grad():
-            first = next(p for p in (algo.optimizer.params if hasattr(algo, "optimizer") else algo.optimizers["actor"].params))
+            first = next(
+                p for p in (algo.optimizer.params if hasattr(algo, "optimizer") else algo.optimizers["actor"].params)
+            )
             first[2].fill_(float("nan"))  # member 2 fails at its next step
     for i in range(steps, steps + 2):
         update_both(i)
@@ -125,7 +132,11 @@ def test_losses_and_gradients_equal_on_one_sample(pair):
         torch.manual_seed(7)
         out = loss(sample.clone())
         terms = ("loss_objective", "loss_critic", "loss_entropy") if record["name"] == "ppo" else algo.loss_terms
-        params = algo.optimizer.params if record["name"] == "ppo" else [p for o in algo.optimizers.values() for p in o.params]
+        params = (
+            algo.optimizer.params
+            if record["name"] == "ppo"
+            else [p for o in algo.optimizers.values() for p in o.params]
+        )
         for p in params:
             p.grad = None
         sum(out[t] for t in terms).sum().backward()
@@ -148,8 +159,10 @@ def test_compiled_policy_forward_equals_eager(pair):
     obs = torch.randn(compiled.num_members, 3, compiled.obs_dim, generator=torch.Generator().manual_seed(4))
     before = stats.graphs
     for _ in range(2):
-        outs = [algo.actor_mean_and_scale(obs) if record["name"] == "ppo" else (algo.act(obs, deterministic=True),)
-                for algo in (eager, compiled)]
+        outs = [
+            algo.actor_mean_and_scale(obs) if record["name"] == "ppo" else (algo.act(obs, deterministic=True),)
+            for algo in (eager, compiled)
+        ]
     assert stats.graphs == before + 1  # one graph for this shape, reused
     for a, b in zip(*outs):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5, equal_nan=True)
@@ -176,16 +189,28 @@ def test_a_failing_backend_warns_once_and_runs_eagerly():
 
 # -- the training loop: train.compile over a run with evolutions, a failed member, and a resume --
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
-RUN = ["env.envs_per_member=4", "ppo.horizon=64", "ppo.minibatch_size=64", "ppo.epochs=2", "ppo.hidden=[16,16]",
-       "train.progress=false", "train.rollout_view=false", "population.n_start=256", "population.n_evo=256",
-       "population.fitness.source=training", "train.checkpoint_every=1"]
+RUN = [
+    "env.envs_per_member=4",
+    "ppo.horizon=64",
+    "ppo.minibatch_size=64",
+    "ppo.epochs=2",
+    "ppo.hidden=[16,16]",
+    "train.progress=false",
+    "train.rollout_view=false",
+    "population.n_start=256",
+    "population.n_evo=256",
+    "population.fitness.source=training",
+    "train.checkpoint_every=1",
+]
 
 
 def run_config(tmp_path, name, steps, *extra):
     from pbrl_torchrl.recipes.config import load_config
 
-    return load_config(ROOT / "configs/ppo/pendulum.yaml", RUN + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}",
-                                                              f"name={name}", *extra])
+    return load_config(
+        ROOT / "configs/ppo/pendulum.yaml",
+        RUN + [f"train.total_env_steps={steps}", f"train.run_dir={tmp_path}", f"name={name}", *extra],
+    )
 
 
 @pytest.fixture
@@ -193,7 +218,9 @@ def aot_eager_runs(monkeypatch):
     monkeypatch.setattr("pbrl_torchrl.objectives.compile.DEFAULT_BACKEND", BACKEND)
 
 
-def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eager(tmp_path, monkeypatch, aot_eager_runs):
+def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eager(
+    tmp_path, monkeypatch, aot_eager_runs
+):
     """The whole loop with train.compile=all against train.compile=false: 4 iterations (member 1
     fails at the second), a resume to 6 (3 evolutions in all), the same final checkpoint (1e-5),
     and a graph count that exploits, mutations, the failure and the resume did not raise."""
@@ -217,7 +244,9 @@ def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eag
         first = train(run_config(tmp_path, name, 256 * 4, f"train.compile={mode}"))
         second = resume(tmp_path / name, ["train.total_env_steps=1536"])
         assert second.iterations == 6 and second.evolutions >= 3
-        lineage = [json.loads(line) for line in (tmp_path / name / "lineage.jsonl").read_text().splitlines() if line.strip()]
+        lineage = [
+            json.loads(line) for line in (tmp_path / name / "lineage.jsonl").read_text().splitlines() if line.strip()
+        ]
         assert 1 in [event["child"] for event in lineage]  # the failed member was replaced
         if mode == "all":  # per process: the update's 2 graphs and the policy's for its [n, k] observations
             for summary in (first, second):

@@ -2,16 +2,23 @@
 
 import pytest
 import torch
+from ppo_batches import N, random_batch
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
 from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 
-from ppo_batches import N, random_batch
-
 
 def make_ppo(fused=True):
     space = ppo_hyperparameter_space()
-    return PopulationPPO(N, 3, 2, PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, fused_update=fused), space.sample(N, torch.Generator().manual_seed(0)), space=space, seed=0)
+    return PopulationPPO(
+        N,
+        3,
+        2,
+        PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, fused_update=fused),
+        space.sample(N, torch.Generator().manual_seed(0)),
+        space=space,
+        seed=0,
+    )
 
 
 @pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
@@ -62,12 +69,17 @@ def test_nan_gradient_in_one_member_is_skipped_on_that_step(fused):
     healthy = [0, 2, 3]
     for key, p in ppo.params.items(True, True):
         assert torch.equal(p[1], before.get(key)[1]), f"failed member 1 was updated: {key}"
-        assert torch.equal(p[healthy], twin.params.get(key)[healthy]), f"healthy members differ from the unpoisoned run: {key}"
-    changed = [key for key, p in twin.params.items(True, True) if p.requires_grad and not torch.equal(p[1], before.get(key)[1])]
+        assert torch.equal(p[healthy], twin.params.get(key)[healthy]), (
+            f"healthy members differ from the unpoisoned run: {key}"
+        )
+    changed = [
+        key for key, p in twin.params.items(True, True) if p.requires_grad and not torch.equal(p[1], before.get(key)[1])
+    ]
     assert changed, "the unpoisoned twin's member 1 did not move: the step would prove nothing"
     for key, s in ppo.optimizer.state.items(True, True):
         assert torch.equal(s[1], adam_before.get(key)[1]), f"failed member 1's optimizer state {key} changed"
         assert torch.equal(s[healthy], twin.optimizer.state.get(key)[healthy]), f"healthy optimizer state {key} differs"
+
 
 @pytest.mark.parametrize("fused", [True, False], ids=["fused", "torchrl"])
 def test_failed_member_gets_minus_inf_fitness_and_is_replaced_next_evolution(fused):

@@ -4,39 +4,58 @@ and the learned log-std, with per-member coefficients; and a member's gradient s
 
 import pytest
 import torch
+from ppo_batches import random_batch
 from tensordict import TensorDict
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
-
-from ppo_batches import random_batch
 
 N, OBS, ACT, B = 4, 3, 2, 64
 KEYS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction")
 
 
 def make(fused, action_std="fixed", loss_critic_type="l2", normalize_advantage=True, activation="elu"):
-    hp = TensorDict({
-        "kl_threshold": torch.tensor([0.008, 0.01, 0.012, 0.016], dtype=torch.float64),
-        "entropy_coeff": torch.tensor([1e-4, 3e-3, 1e-2, 5e-2], dtype=torch.float64),
-        "actor_variance": torch.tensor([0.3, 0.5, 0.8, 1.0], dtype=torch.float64),
-    }, [N])
-    settings = PPOSettings(hidden=[16, 8], minibatch_size=32, epochs=2, action_std=action_std, fused_update=fused,
-                           loss_critic_type=loss_critic_type, normalize_advantage=normalize_advantage, activation=activation,
-                           critic_coeff=0.7)
+    hp = TensorDict(
+        {
+            "kl_threshold": torch.tensor([0.008, 0.01, 0.012, 0.016], dtype=torch.float64),
+            "entropy_coeff": torch.tensor([1e-4, 3e-3, 1e-2, 5e-2], dtype=torch.float64),
+            "actor_variance": torch.tensor([0.3, 0.5, 0.8, 1.0], dtype=torch.float64),
+        },
+        [N],
+    )
+    settings = PPOSettings(
+        hidden=[16, 8],
+        minibatch_size=32,
+        epochs=2,
+        action_std=action_std,
+        fused_update=fused,
+        loss_critic_type=loss_critic_type,
+        normalize_advantage=normalize_advantage,
+        activation=activation,
+        critic_coeff=0.7,
+    )
     return PopulationPPO(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=0)
 
 
 def minibatch(seed=0):
     g = torch.Generator().manual_seed(seed)
-    return TensorDict({
-        "observation": torch.randn(N, B, OBS, generator=g), "action": torch.randn(N, B, ACT, generator=g),
-        "action_log_prob": torch.randn(N, B, generator=g) - 3, "advantage": torch.randn(N, B, 1, generator=g) * 2 + 0.3,
-        "value_target": torch.randn(N, B, 1, generator=g),
-    }, [N, B])
+    return TensorDict(
+        {
+            "observation": torch.randn(N, B, OBS, generator=g),
+            "action": torch.randn(N, B, ACT, generator=g),
+            "action_log_prob": torch.randn(N, B, generator=g) - 3,
+            "advantage": torch.randn(N, B, 1, generator=g) * 2 + 0.3,
+            "value_target": torch.randn(N, B, 1, generator=g),
+        },
+        [N, B],
+    )
 
 
-CASES = [dict(), dict(action_std="learned"), dict(loss_critic_type="smooth_l1", activation="tanh"),
-         dict(normalize_advantage=False, activation="relu", loss_critic_type="l1")]
+CASES = [
+    dict(),
+    dict(action_std="learned"),
+    dict(loss_critic_type="smooth_l1", activation="tanh"),
+    dict(normalize_advantage=False, activation="relu", loss_critic_type="l1"),
+]
 
 
 @pytest.mark.parametrize("case", CASES, ids=["fixed", "learned", "smooth_l1-tanh", "raw-adv-relu-l1"])
@@ -48,7 +67,9 @@ def test_fused_loss_and_gradients_equal_the_vmapped_torchrl_loss(case):
         out = algo.minibatch_loss(data)
         (out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]).sum().backward()
         outs.append(out)
-        grads.append({k: p.grad.clone() for k, p in algo.params.items(True, True) if getattr(p, "grad", None) is not None})
+        grads.append(
+            {k: p.grad.clone() for k, p in algo.params.items(True, True) if getattr(p, "grad", None) is not None}
+        )
     assert type(fused.minibatch_loss).__name__ == "FusedPPOLoss" and ref.minibatch_loss is ref.loss
     for key in KEYS:
         torch.testing.assert_close(outs[0][key], outs[1][key], atol=1e-5, rtol=1e-5, msg=key)

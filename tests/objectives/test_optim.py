@@ -1,6 +1,6 @@
 """PopulationAdam == torch.optim.Adam per member; per-member clipping == clip_grad_norm_ per member."""
-import pytest
 
+import pytest
 import torch
 
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
@@ -68,15 +68,24 @@ def test_kl_adaptive_lr_rule():
     expected = torch.tensor([1e-3 / 1.5, 1.5e-3, 1e-3, 1.5e-6, 1e-2, 1e-3])
     torch.testing.assert_close(new, expected)
     # bounds
-    assert adapt_learning_rate(torch.tensor([1e-6]), torch.tensor([1.0]), torch.tensor([0.01])).item() == pytest.approx(1e-6, rel=1e-6)
-    assert adapt_learning_rate(torch.tensor([1e-2]), torch.tensor([0.0]), torch.tensor([0.01])).item() == pytest.approx(1e-2, rel=1e-6)
+    assert adapt_learning_rate(torch.tensor([1e-6]), torch.tensor([1.0]), torch.tensor([0.01])).item() == pytest.approx(
+        1e-6, rel=1e-6
+    )
+    assert adapt_learning_rate(torch.tensor([1e-2]), torch.tensor([0.0]), torch.tensor([0.01])).item() == pytest.approx(
+        1e-2, rel=1e-6
+    )
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_finite_per_member_flags_exactly_the_members_with_a_non_finite_value(bad):
     """The float64-sum check against an elementwise isfinite, member by member."""
     g = torch.Generator().manual_seed(0)
-    tensors = [torch.randn(6, 5, 4, generator=g), None, torch.randn(6, 3, generator=g) * 1e30, torch.randn(6, generator=g)]
+    tensors = [
+        torch.randn(6, 5, 4, generator=g),
+        None,
+        torch.randn(6, 3, generator=g) * 1e30,
+        torch.randn(6, generator=g),
+    ]
     tensors[0][1, 2, 3] = bad
     tensors[2][4, 0] = bad
     tensors[3][4] = -bad  # member 4: +inf and -inf (or NaN twice) in different tensors

@@ -9,42 +9,49 @@ import math
 
 import pytest
 import torch
+from ppo_batches import random_batch
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
 from pbrl_torchrl.population import exploit_
 
-from ppo_batches import random_batch
-
 N, OBS, ACT, B = 3, 5, 2, 48
 
 
 def make_ppo(action_std="learned", entropy=(1e-3, 5e-3, 1e-2), seed=0, **kw):
-    hp = TensorDict({
-        "kl_threshold": torch.tensor([0.008, 0.01, 0.016], dtype=torch.float64),
-        "entropy_coeff": torch.tensor(entropy, dtype=torch.float64),
-        "actor_variance": torch.tensor([0.3, 0.6, 1.0], dtype=torch.float64),
-    }, [N])
+    hp = TensorDict(
+        {
+            "kl_threshold": torch.tensor([0.008, 0.01, 0.016], dtype=torch.float64),
+            "entropy_coeff": torch.tensor(entropy, dtype=torch.float64),
+            "actor_variance": torch.tensor([0.3, 0.6, 1.0], dtype=torch.float64),
+        },
+        [N],
+    )
     settings = PPOSettings(hidden=[16], action_std=action_std, critic_coeff=0.5, **kw)
     return PopulationPPO(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=seed)
 
 
 def make_data(seed=0):
     g = torch.Generator().manual_seed(seed)
-    return TensorDict({
-        "observation": torch.randn(N, B, OBS, generator=g),
-        "action": torch.randn(N, B, ACT, generator=g),
-        "action_log_prob": torch.randn(N, B, generator=g) - 3,
-        "advantage": torch.randn(N, B, 1, generator=g),
-        "value_target": torch.randn(N, B, 1, generator=g),
-    }, [N, B])
+    return TensorDict(
+        {
+            "observation": torch.randn(N, B, OBS, generator=g),
+            "action": torch.randn(N, B, ACT, generator=g),
+            "action_log_prob": torch.randn(N, B, generator=g) - 3,
+            "advantage": torch.randn(N, B, 1, generator=g),
+            "value_target": torch.randn(N, B, 1, generator=g),
+        },
+        [N, B],
+    )
 
 
 def stacked_grads(ppo, data):
     out = ppo.loss(data)
     (out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]).sum().backward()
-    return out, {k: p.grad.clone() for k, p in ppo.loss.params.items(True, True) if getattr(p, "grad", None) is not None}
+    return out, {
+        k: p.grad.clone() for k, p in ppo.loss.params.items(True, True) if getattr(p, "grad", None) is not None
+    }
 
 
 def test_learned_log_std_starts_at_the_members_variance():
@@ -61,16 +68,27 @@ def test_learned_std_loss_and_gradients_match_torchrl_clip_ppo_loss():
     assert any(k[-1] == "log_std" for k in grads), "the log-std got no gradient"
     for i in range(N):
         member = ppo.loss.member_networks(i)
-        ref = ClipPPOLoss(member["actor_network"], member["critic_network"], clip_epsilon=0.2, entropy_bonus=True,
-                          entropy_coeff=float(ppo.hyperparameters["entropy_coeff"][i]), critic_coeff=0.5, loss_critic_type="l2",
-                          normalize_advantage=ppo.settings.normalize_advantage)
+        ref = ClipPPOLoss(
+            member["actor_network"],
+            member["critic_network"],
+            clip_epsilon=0.2,
+            entropy_bonus=True,
+            entropy_coeff=float(ppo.hyperparameters["entropy_coeff"][i]),
+            critic_coeff=0.5,
+            loss_critic_type="l2",
+            normalize_advantage=ppo.settings.normalize_advantage,
+        )
         ref_out = ref(data[i])
         for key in ("loss_objective", "loss_critic", "loss_entropy"):
-            torch.testing.assert_close(out[key][i], ref_out[key].reshape(()), atol=1e-5, rtol=1e-5, msg=f"member {i} {key}")
+            torch.testing.assert_close(
+                out[key][i], ref_out[key].reshape(()), atol=1e-5, rtol=1e-5, msg=f"member {i} {key}"
+            )
         (ref_out["loss_objective"] + ref_out["loss_critic"] + ref_out["loss_entropy"]).backward()
         ref_params = TensorDict.from_module(ref)
         for key, grad in grads.items():
-            torch.testing.assert_close(grad[i], ref_params.get(key).grad, atol=1e-5, rtol=1e-4, msg=f"member {i} grad {key}")
+            torch.testing.assert_close(
+                grad[i], ref_params.get(key).grad, atol=1e-5, rtol=1e-4, msg=f"member {i} grad {key}"
+            )
 
 
 @pytest.mark.parametrize("action_std,acts", [("fixed", False), ("learned", True)])

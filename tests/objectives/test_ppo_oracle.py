@@ -64,13 +64,17 @@ def test_population_loss_matches_torchrl_per_member(normalize_advantage):
     out = ppo.loss(data)
     total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
     total.sum().backward()
-    stacked_grads = {k: p.grad.clone() for k, p in ppo.loss.params.items(True, True) if getattr(p, "grad", None) is not None}
+    stacked_grads = {
+        k: p.grad.clone() for k, p in ppo.loss.params.items(True, True) if getattr(p, "grad", None) is not None
+    }
     assert stacked_grads, "no gradient reached the stacked parameters"
     for i in range(N):
         ref = reference_loss(ppo, i)
         ref_out = ref(data[i])
         for key in ("loss_objective", "loss_critic", "loss_entropy"):
-            torch.testing.assert_close(out[key][i], ref_out[key].reshape(()), atol=1e-5, rtol=1e-5, msg=f"member {i} {key}")
+            torch.testing.assert_close(
+                out[key][i], ref_out[key].reshape(()), atol=1e-5, rtol=1e-5, msg=f"member {i} {key}"
+            )
         ref_total = ref_out["loss_objective"] + ref_out["loss_critic"] + ref_out["loss_entropy"]
         ref_total.backward()
         ref_params = TensorDict.from_module(ref)

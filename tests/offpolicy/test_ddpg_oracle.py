@@ -9,7 +9,12 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space, make_deterministic_actor
+from pbrl_torchrl.objectives.ddpg import (
+    DDPGSettings,
+    PopulationDDPG,
+    ddpg_hyperparameter_space,
+    make_deterministic_actor,
+)
 from pbrl_torchrl.objectives.offpolicy import make_q_critic
 
 N, OBS, ACT, K, B, GAMMA = 3, 4, 2, 2, 40, 0.9
@@ -29,7 +34,9 @@ VARIANTS = {
 
 def make_population(variant):
     hp = TensorDict({k: torch.tensor(v, dtype=torch.float64) for k, v in HP.items()}, [N])
-    settings = DDPGSettings(hidden=HIDDEN, activation="elu", batch_size=B, buffer_size=200, gamma=GAMMA, **VARIANTS[variant])
+    settings = DDPGSettings(
+        hidden=HIDDEN, activation="elu", batch_size=B, buffer_size=200, gamma=GAMMA, **VARIANTS[variant]
+    )
     ddpg = PopulationDDPG(N, OBS, ACT, K, settings, hp, space=ddpg_hyperparameter_space(), seed=0)
     with torch.no_grad():
         g = torch.Generator().manual_seed(5)
@@ -65,9 +72,15 @@ def reference(ddpg, i, variant):
     actor = make_deterministic_actor(OBS, ACT, HIDDEN, "elu")
     critic = make_q_critic(OBS, ACT, HIDDEN, "elu")
     if v["double_q"]:
-        ref = TD3Loss(actor, critic, bounds=(-1.0, 1.0), num_qvalue_nets=2,
-                      policy_noise=v.get("policy_noise", 0.2) if v["target_policy_smoothing"] else 0.0,
-                      noise_clip=v.get("noise_clip", 0.5), loss_function="l2")
+        ref = TD3Loss(
+            actor,
+            critic,
+            bounds=(-1.0, 1.0),
+            num_qvalue_nets=2,
+            policy_noise=v.get("policy_noise", 0.2) if v["target_policy_smoothing"] else 0.0,
+            noise_clip=v.get("noise_clip", 0.5),
+            loss_function="l2",
+        )
         critic_key = "qvalue_network_params"
     else:
         ref = DDPGLoss(actor, critic, loss_function="l2", delay_actor=True, delay_value=True)
@@ -80,7 +93,7 @@ def reference(ddpg, i, variant):
     for key in keys:
         ref_params.get(key).data.copy_(ddpg.params.get(key)[i])
     opts = [
-        torch.optim.Adam(list(getattr(ref, "actor_network_params").values(True, True)), lr=HP["actor_lr"][i], foreach=False),
+        torch.optim.Adam(list(ref.actor_network_params.values(True, True)), lr=HP["actor_lr"][i], foreach=False),
         torch.optim.Adam(list(getattr(ref, critic_key).values(True, True)), lr=HP["critic_lr"][i], foreach=False),
     ]
     return ref, opts, updater, keys
@@ -103,13 +116,19 @@ def test_population_ddpg_loss_matches_torchrl_per_member(variant):
         ref, _, _, _ = reference(ddpg, i, variant)
         torch.manual_seed(77)
         ref_out = ref(data[i].clone())
-        torch.testing.assert_close(out["loss_actor"][i], ref_out["loss_actor"], atol=1e-5, rtol=1e-5, msg=f"{variant} member {i} actor")
-        torch.testing.assert_close(out["loss_qvalue"][i], critic_loss(ref_out), atol=1e-5, rtol=1e-5, msg=f"{variant} member {i} critic")
+        torch.testing.assert_close(
+            out["loss_actor"][i], ref_out["loss_actor"], atol=1e-5, rtol=1e-5, msg=f"{variant} member {i} actor"
+        )
+        torch.testing.assert_close(
+            out["loss_qvalue"][i], critic_loss(ref_out), atol=1e-5, rtol=1e-5, msg=f"{variant} member {i} critic"
+        )
         torch.testing.assert_close(out["q_value"][i], ref_out["pred_value"].mean(), atol=1e-5, rtol=1e-5)
         (ref_out["loss_actor"] + critic_loss(ref_out)).backward()
         ref_params = TensorDict.from_module(ref)
         for key, grad in grads.items():
-            torch.testing.assert_close(grad[i], ref_params.get(key).grad, atol=1e-5, rtol=1e-4, msg=f"{variant} member {i} grad {key}")
+            torch.testing.assert_close(
+                grad[i], ref_params.get(key).grad, atol=1e-5, rtol=1e-4, msg=f"{variant} member {i} grad {key}"
+            )
 
 
 @pytest.mark.parametrize("variant", ["td3_smoothing", "ddpg_single_critic"])
@@ -132,5 +151,10 @@ def test_gradient_steps_match_torchrl_loss_adam_and_softupdate(variant):
     for i, (ref, _, _, keys) in enumerate(refs):
         ref_params = TensorDict.from_module(ref)
         for key in keys:  # online and target weights
-            torch.testing.assert_close(ddpg.params.get(key)[i], ref_params.get(key).data, atol=1e-5, rtol=1e-4,
-                                       msg=f"{variant} member {i} {key} after 3 steps")
+            torch.testing.assert_close(
+                ddpg.params.get(key)[i],
+                ref_params.get(key).data,
+                atol=1e-5,
+                rtol=1e-4,
+                msg=f"{variant} member {i} {key} after 3 steps",
+            )

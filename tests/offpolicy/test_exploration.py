@@ -47,7 +47,9 @@ def test_noise_module_adds_each_envs_sigma_and_clamps():
     # statistically too: many action dims, the empirical std of env i is sigma_i
     wide = MixedGaussianNoise(hp, N, generator=torch.Generator().manual_seed(1), low=-100, high=100)
     sample = wide.add_noise(torch.zeros(N, K, 20000))
-    torch.testing.assert_close(sample.std(-1), mixed_sigmas(hp["sigma_min"], hp["sigma_max"], K).float(), rtol=0.03, atol=0)
+    torch.testing.assert_close(
+        sample.std(-1), mixed_sigmas(hp["sigma_min"], hp["sigma_max"], K).float(), rtol=0.03, atol=0
+    )
     # clamped to [-1, 1] near the bounds
     near = noise.add_noise(torch.full((N * K, ACT), 0.99))
     assert near.max() <= 1.0 and near.min() >= -1.0 and (near == 1.0).any()
@@ -74,8 +76,13 @@ def test_mutated_and_exploited_bounds_take_effect_at_the_next_step():
     ddpg.apply_hyperparameters()
     assert ddpg.noise_sigmas()[0, -1].item() == pytest.approx(0.6)
     # exploit: member 1 copies member 2 and gets mutated bounds
-    new = TensorDict({k: torch.tensor([v], dtype=torch.float64) for k, v in
-                      {"actor_lr": 2.5e-4, "critic_lr": 2.5e-4, "sigma_min": 0.07, "sigma_max": 0.9}.items()}, [1])
+    new = TensorDict(
+        {
+            k: torch.tensor([v], dtype=torch.float64)
+            for k, v in {"actor_lr": 2.5e-4, "critic_lr": 2.5e-4, "sigma_min": 0.07, "sigma_max": 0.9}.items()
+        },
+        [1],
+    )
     exploit_(ddpg, torch.tensor([1]), torch.tensor([2]), new)
     torch.testing.assert_close(ddpg.noise_sigmas()[1], torch.linspace(0.07, 0.9, K, dtype=torch.float64))
     det, act, eps = noise_of_next_step()
@@ -96,9 +103,19 @@ def test_warmup_actions_are_uniform_then_the_actor_takes_over():
     many = torch.stack([policy(obs.clone())["action"] for _ in range(200)])
     assert many.min() >= -1 and many.max() <= 1 and many.min() < -0.95 and many.max() > 0.95
     # after `warmup_steps` stored per-env steps, the noisy actor acts
-    step = TensorDict({"observation": obs["observation"], "action": act, "next": {
-        "observation": obs["observation"], "reward": torch.zeros(N * K, 1),
-        "done": torch.zeros(N * K, 1, dtype=torch.bool), "terminated": torch.zeros(N * K, 1, dtype=torch.bool)}}, [N * K])
+    step = TensorDict(
+        {
+            "observation": obs["observation"],
+            "action": act,
+            "next": {
+                "observation": obs["observation"],
+                "reward": torch.zeros(N * K, 1),
+                "done": torch.zeros(N * K, 1, dtype=torch.bool),
+                "terminated": torch.zeros(N * K, 1, dtype=torch.bool),
+            },
+        },
+        [N * K],
+    )
     for _ in range(3):
         ddpg.update(step.unsqueeze(-1))
     assert not ddpg.in_warmup
@@ -106,7 +123,9 @@ def test_warmup_actions_are_uniform_then_the_actor_takes_over():
     state = ddpg.generator.get_state()
     noisy = policy(obs.clone())["action"]
     ddpg.generator.set_state(state)
-    eps = torch.randn(N, K, ACT, generator=ddpg.generator)  # the actor's action plus each env's noise, not a uniform draw
+    eps = torch.randn(
+        N, K, ACT, generator=ddpg.generator
+    )  # the actor's action plus each env's noise, not a uniform draw
     expected = (det.reshape(N, K, ACT) + ddpg.noise_sigmas().float().unsqueeze(-1) * eps).clamp(-1, 1)
     torch.testing.assert_close(noisy, expected.reshape(N * K, ACT))
     assert not torch.equal(noisy, det)

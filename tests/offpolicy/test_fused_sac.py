@@ -5,7 +5,7 @@ the random draws in the same order (both paths run from the same global RNG stat
 
 import pytest
 import torch
-from fused_oracle import ACT, K, N, OBS, assert_fused_matches_reference, batch, perturb_targets_
+from fused_oracle import ACT, OBS, K, N, assert_fused_matches_reference, batch, perturb_targets_
 
 from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
 from pbrl_torchrl.objectives.sac import PopulationSAC, sac_hyperparameter_space
@@ -15,7 +15,9 @@ from pbrl_torchrl.objectives.settings import SACSettings
 def make(fused, **kw):
     space = sac_hyperparameter_space(target_entropy=(-4.0, -1.0, -3.0))
     hp = space.sample(N, torch.Generator().manual_seed(1))  # different lrs and target entropies
-    settings = SACSettings(hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused, **kw)
+    settings = SACSettings(
+        hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused, **kw
+    )
     algo = PopulationSAC(N, OBS, ACT, K, settings, hp, space=space, seed=0)
     perturb_targets_(algo)
     with torch.no_grad():  # members with different alphas
@@ -23,8 +25,12 @@ def make(fused, **kw):
     return algo
 
 
-CASES = [{}, {"loss_function": "smooth_l1", "activation": "relu"}, {"loss_function": "l1", "activation": "tanh"},
-         {"reward_scale": 0.1, "n_step": 1, "log_std_min": -2.0, "log_std_max": 1.0}]
+CASES = [
+    {},
+    {"loss_function": "smooth_l1", "activation": "relu"},
+    {"loss_function": "l1", "activation": "tanh"},
+    {"reward_scale": 0.1, "n_step": 1, "log_std_min": -2.0, "log_std_max": 1.0},
+]
 
 
 @pytest.mark.parametrize("kw", CASES, ids=["l2_elu", "smooth_l1_relu", "l1_tanh", "nstep1_scaled_logstd"])

@@ -4,7 +4,7 @@ hyperparameters, for each critic distance and activation, with and without targe
 
 import pytest
 import torch
-from fused_oracle import ACT, K, N, OBS, assert_fused_matches_reference, perturb_targets_
+from fused_oracle import ACT, OBS, K, N, assert_fused_matches_reference, perturb_targets_
 
 from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
@@ -13,14 +13,21 @@ from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
 def make(fused, **kw):
     space = ddpg_hyperparameter_space()
     hp = space.sample(N, torch.Generator().manual_seed(1))  # different learning rates per member
-    settings = DDPGSettings(hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused, **kw)
+    settings = DDPGSettings(
+        hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused, **kw
+    )
     algo = PopulationDDPG(N, OBS, ACT, K, settings, hp, space=space, seed=0)
     perturb_targets_(algo)
     return algo
 
 
-CASES = [{}, {"loss_function": "smooth_l1", "activation": "relu"}, {"loss_function": "l1", "activation": "tanh"},
-         {"target_policy_smoothing": True, "policy_noise": 0.3, "noise_clip": 0.4}, {"reward_scale": 0.1, "n_step": 1}]
+CASES = [
+    {},
+    {"loss_function": "smooth_l1", "activation": "relu"},
+    {"loss_function": "l1", "activation": "tanh"},
+    {"target_policy_smoothing": True, "policy_noise": 0.3, "noise_clip": 0.4},
+    {"reward_scale": 0.1, "n_step": 1},
+]
 
 
 @pytest.mark.parametrize("kw", CASES, ids=["td3_l2_elu", "smooth_l1_relu", "l1_tanh", "smoothing", "nstep1_scaled"])

@@ -97,20 +97,24 @@ def make_stream(n, k, T, obs_dim, seed=0):
 
 def step_batch(stream, t):
     n, k = stream["term"].shape[:2]
-    return TensorDict(
-        {
-            "observation": stream["obs"][:, :, t],
-            "action": stream["action"][:, :, t],
-            "next": {
-                "observation": stream["next_obs"][:, :, t],
-                "reward": stream["reward"][:, :, t, None],
-                "done": stream["done"][:, :, t, None],
-                "terminated": stream["term"][:, :, t, None],
-                "truncated": stream["trunc"][:, :, t, None],
+    return (
+        TensorDict(
+            {
+                "observation": stream["obs"][:, :, t],
+                "action": stream["action"][:, :, t],
+                "next": {
+                    "observation": stream["next_obs"][:, :, t],
+                    "reward": stream["reward"][:, :, t, None],
+                    "done": stream["done"][:, :, t, None],
+                    "terminated": stream["term"][:, :, t, None],
+                    "truncated": stream["trunc"][:, :, t, None],
+                },
             },
-        },
-        [n, k],
-    ).reshape(n * k).unsqueeze(-1)  # the collector's flat [n * k, T=1] layout
+            [n, k],
+        )
+        .reshape(n * k)
+        .unsqueeze(-1)
+    )  # the collector's flat [n * k, T=1] layout
 
 
 def reference_transition(stream, m, e, t, n_step, gamma):
@@ -259,9 +263,22 @@ def test_truncation_without_a_usable_final_observation_is_stored_as_terminal():
             done[:] = True
             nxt_obs[0] = float("nan")  # member 0, env 0: non-finite final observation
             unstable[3] = True  # member 1, env 1: engine reset after an unstable simulation
-        rb.extend(TensorDict({"observation": obs, "action": torch.zeros(n * k, 1, 1), "next": {
-            "observation": nxt_obs, "reward": torch.ones(n * k, 1, 1), "done": done,
-            "terminated": torch.zeros(n * k, 1, 1, dtype=torch.bool), "info": {"unstable": unstable}}}, [n * k, 1]))
+        rb.extend(
+            TensorDict(
+                {
+                    "observation": obs,
+                    "action": torch.zeros(n * k, 1, 1),
+                    "next": {
+                        "observation": nxt_obs,
+                        "reward": torch.ones(n * k, 1, 1),
+                        "done": done,
+                        "terminated": torch.zeros(n * k, 1, 1, dtype=torch.bool),
+                        "info": {"unstable": unstable},
+                    },
+                },
+                [n * k, 1],
+            )
+        )
     stored = rb.storage._storage
     assert stored["terminated"][2, :, :, 0].tolist() == [[True, False], [False, True]]
     assert stored["truncated"][2, :, :, 0].tolist() == [[False, True], [True, False]]

@@ -14,11 +14,21 @@ def filled(steps: int, capacity: int = 4000) -> PopulationReplayBuffer:
     rb = PopulationReplayBuffer(N, K, OBS, ACT, capacity=capacity)
     g = torch.Generator().manual_seed(0)
     obs = torch.randn(N * K, steps, OBS, generator=g)
-    rb.extend(TensorDict({
-        "observation": obs, "action": torch.rand(N * K, steps, ACT, generator=g),
-        "next": {"observation": obs + 1, "reward": torch.randn(N * K, steps, 1, generator=g),
-                 "done": torch.zeros(N * K, steps, 1, dtype=torch.bool), "terminated": torch.zeros(N * K, steps, 1, dtype=torch.bool)},
-    }, [N * K, steps]))
+    rb.extend(
+        TensorDict(
+            {
+                "observation": obs,
+                "action": torch.rand(N * K, steps, ACT, generator=g),
+                "next": {
+                    "observation": obs + 1,
+                    "reward": torch.randn(N * K, steps, 1, generator=g),
+                    "done": torch.zeros(N * K, steps, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(N * K, steps, 1, dtype=torch.bool),
+                },
+            },
+            [N * K, steps],
+        )
+    )
     return rb
 
 
@@ -36,7 +46,9 @@ def test_checkpoint_file_grows_with_the_filled_rows_not_the_capacity(tmp_path):
     data_bytes = []
     for capacity in (400, 40_000):  # the side ring of final observations scales with capacity: subtract it
         rb = filled(20, capacity=capacity)
-        with_data = CheckpointManager(tmp_path / f"{capacity}a").save(rb.state_dict(include_data=True), iteration=1, env_steps=1)
+        with_data = CheckpointManager(tmp_path / f"{capacity}a").save(
+            rb.state_dict(include_data=True), iteration=1, env_steps=1
+        )
         without = CheckpointManager(tmp_path / f"{capacity}b").save(rb.state_dict(), iteration=1, env_steps=1)
         data_bytes.append(with_data.stat().st_size - without.stat().st_size)
     filled_rows = sum(v[: rb.size].nbytes for v in rb._data.values(True, True))

@@ -69,8 +69,14 @@ def reference_loss(sac, i, with_updater=False):
     optionally its SoftUpdate (built first: constructing it copies the online weights into the targets)."""
     actor = make_tanh_normal_actor(OBS, ACT, HIDDEN, "elu")
     critic = make_q_critic(OBS, ACT, HIDDEN, "elu")
-    ref = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=math.exp(LOG_ALPHA[i]),
-                  target_entropy=HP["target_entropy"][i])
+    ref = SACLoss(
+        actor,
+        critic,
+        num_qvalue_nets=2,
+        loss_function="l2",
+        alpha_init=math.exp(LOG_ALPHA[i]),
+        target_entropy=HP["target_entropy"][i],
+    )
     ref.make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
     updater = SoftUpdate(ref, tau=sac.settings.tau) if with_updater else None
     ref_params = TensorDict.from_module(ref)
@@ -119,11 +125,17 @@ def test_gradient_steps_match_torchrl_loss_adam_and_softupdate():
     for i in range(N):
         ref, updater = reference_loss(sac, i, with_updater=True)
         refs.append(ref)
-        opts.append([
-            torch.optim.Adam(list(ref.actor_network_params.values(True, True)), lr=HP["actor_lr"][i], foreach=False),
-            torch.optim.Adam(list(ref.qvalue_network_params.values(True, True)), lr=HP["critic_lr"][i], foreach=False),
-            torch.optim.Adam([ref.log_alpha], lr=0.005, foreach=False),
-        ])
+        opts.append(
+            [
+                torch.optim.Adam(
+                    list(ref.actor_network_params.values(True, True)), lr=HP["actor_lr"][i], foreach=False
+                ),
+                torch.optim.Adam(
+                    list(ref.qvalue_network_params.values(True, True)), lr=HP["critic_lr"][i], foreach=False
+                ),
+                torch.optim.Adam([ref.log_alpha], lr=0.005, foreach=False),
+            ]
+        )
         updaters.append(updater)
     for step in range(3):
         data = nstep_batch(10 + step)
@@ -142,8 +154,13 @@ def test_gradient_steps_match_torchrl_loss_adam_and_softupdate():
         ref_params = TensorDict.from_module(refs[i])
         for key in ref_params.keys(True, True):
             if key[0].endswith("network_params") or key == "log_alpha":
-                torch.testing.assert_close(sac.params.get(key)[i], ref_params.get(key).data, atol=1e-5, rtol=1e-4,
-                                           msg=f"member {i} {key} after 3 steps")
+                torch.testing.assert_close(
+                    sac.params.get(key)[i],
+                    ref_params.get(key).data,
+                    atol=1e-5,
+                    rtol=1e-4,
+                    msg=f"member {i} {key} after 3 steps",
+                )
     assert torch.equal(sac.optimizers["actor"].state["step"], torch.full((N,), 3.0, dtype=torch.float64))
 
 
@@ -161,11 +178,11 @@ def test_collection_policy_is_a_tanh_normal_sample_of_each_members_actor():
     for i in range(N):
         ref = reference_loss(sac, i)
         with ref.actor_network_params.to_module(ref.actor_network):
-            td = ref.actor_network.module[0](TensorDict({"observation": obs[i * K:(i + 1) * K]}, [K]))
+            td = ref.actor_network.module[0](TensorDict({"observation": obs[i * K : (i + 1) * K]}, [K]))
         loc, scale = td["loc"], td["scale"]
         assert scale.log().min() >= -5 - 1e-5 and scale.log().max() <= 5 + 1e-5
-        torch.testing.assert_close(det[i * K:(i + 1) * K], torch.tanh(loc))
-        torch.testing.assert_close(action[i * K:(i + 1) * K], torch.tanh(loc + scale * eps[i]))
+        torch.testing.assert_close(det[i * K : (i + 1) * K], torch.tanh(loc))
+        torch.testing.assert_close(action[i * K : (i + 1) * K], torch.tanh(loc + scale * eps[i]))
 
 
 def test_target_entropy_hyperparameter_reaches_the_loss_and_alpha_moves_toward_it():

@@ -56,8 +56,17 @@ def test_config_names_the_fitness_source_and_episode_count():
 
 
 def small_population(seed: int = 0):
-    cfg = load_config(None, ["env.name=halfcheetah", "env.kwargs={max_episode_steps: 30}", "population.size=3",
-                             "ppo.hidden=[16,16]", f"seed={seed}", "train.total_env_steps=1000"])
+    cfg = load_config(
+        None,
+        [
+            "env.name=halfcheetah",
+            "env.kwargs={max_episode_steps: 30}",
+            "population.size=3",
+            "ppo.hidden=[16,16]",
+            f"seed={seed}",
+            "train.total_env_steps=1000",
+        ],
+    )
     env = make_env(cfg.env.name, num_envs=3, seed=cfg.seed, **env_kwargs(cfg))
     algo = build_algorithm(cfg, env)
     env.close()
@@ -146,9 +155,9 @@ def test_the_evaluation_envs_are_built_on_the_training_device_and_physics(physic
 
     monkeypatch.setattr(pbrl_torchrl.envs, "make_env", spy)
     try:
-        rates, returns = evaluate_members(algo, cfg, 2, seed=3)
+        _, returns = evaluate_members(algo, cfg, 2, seed=3)
     except Stop:
-        rates, returns = None, None
+        returns = None
     assert calls[0]["device"] == cfg.env.device and calls[0]["num_envs"] == 3 * 2 and calls[0]["seed"] == 3
     assert calls[0].get("backend", "mjbatch") == physics
     if physics == "mjbatch":

@@ -4,7 +4,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from pbrl_torchrl.population import FitnessTracker, Hyperparameter, HyperparameterSpace, PerturbMutation, PopulationTrainer
+from pbrl_torchrl.population import (
+    FitnessTracker,
+    Hyperparameter,
+    HyperparameterSpace,
+    PerturbMutation,
+    PopulationTrainer,
+)
 
 
 def ends(member, returns):

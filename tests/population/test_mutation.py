@@ -4,17 +4,30 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from pbrl_torchrl.population import DexPBTMutation, Hyperparameter, HyperparameterSpace, PerturbMutation, ResampleMutation
+from pbrl_torchrl.population import (
+    DexPBTMutation,
+    Hyperparameter,
+    HyperparameterSpace,
+    PerturbMutation,
+    ResampleMutation,
+)
 
 N = 20000
 
 
 def space(low=0.0001, high=100.0, scale="linear"):
-    return HyperparameterSpace([Hyperparameter("x", low, high, min(max(1.0, low), high), scale=scale), Hyperparameter("y", 1e-4, 1e-2, 1e-3, scale="log")])
+    return HyperparameterSpace(
+        [
+            Hyperparameter("x", low, high, min(max(1.0, low), high), scale=scale),
+            Hyperparameter("y", 1e-4, 1e-2, 1e-3, scale="log"),
+        ]
+    )
 
 
 def parents(x=1.0, y=1e-3):
-    return TensorDict({"x": torch.full((N,), x, dtype=torch.float64), "y": torch.full((N,), y, dtype=torch.float64)}, [N])
+    return TensorDict(
+        {"x": torch.full((N,), x, dtype=torch.float64), "y": torch.full((N,), y, dtype=torch.float64)}, [N]
+    )
 
 
 def gen(seed=0):
@@ -103,15 +116,23 @@ def test_prior_sample_log_scale_matches_independent_computation():
     g = torch.Generator().manual_seed(11)
     got = s.sample(5, g)["lr"]
     u = torch.rand(5, generator=torch.Generator().manual_seed(11), dtype=torch.float64)
-    expected = torch.tensor([math.exp(math.log(1e-4) + ui * (math.log(1e-2) - math.log(1e-4))) for ui in u.tolist()], dtype=torch.float64)
+    expected = torch.tensor(
+        [math.exp(math.log(1e-4) + ui * (math.log(1e-2) - math.log(1e-4))) for ui in u.tolist()], dtype=torch.float64
+    )
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("mutation", [PerturbMutation(), ResampleMutation(), DexPBTMutation()], ids=["perturb", "resample", "dexpbt"])
+@pytest.mark.parametrize(
+    "mutation", [PerturbMutation(), ResampleMutation(), DexPBTMutation()], ids=["perturb", "resample", "dexpbt"]
+)
 def test_a_frozen_hyperparameter_is_inherited_and_the_others_mutate_exactly_as_before(mutation):
     free = HyperparameterSpace([Hyperparameter("x", 0.1, 10.0, 1.0), Hyperparameter("y", 0.1, 10.0, 1.0)])
-    frozen = HyperparameterSpace([Hyperparameter("x", 0.1, 10.0, 1.0), Hyperparameter("y", 0.1, 10.0, 1.0, mutable=False)])
-    parents = TensorDict({"x": torch.tensor([2.0, 3.0], dtype=torch.float64), "y": torch.tensor([4.0, 5.0], dtype=torch.float64)}, [2])
+    frozen = HyperparameterSpace(
+        [Hyperparameter("x", 0.1, 10.0, 1.0), Hyperparameter("y", 0.1, 10.0, 1.0, mutable=False)]
+    )
+    parents = TensorDict(
+        {"x": torch.tensor([2.0, 3.0], dtype=torch.float64), "y": torch.tensor([4.0, 5.0], dtype=torch.float64)}, [2]
+    )
     a = mutation(parents, free, torch.Generator().manual_seed(3))
     b = mutation(parents, frozen, torch.Generator().manual_seed(3))
     assert torch.equal(b["y"], parents["y"]) and not torch.equal(a["y"], parents["y"])

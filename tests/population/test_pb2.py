@@ -31,7 +31,12 @@ def run(mutation, seed):
     distances, chosen = [], []
     for t in range(EVOLUTIONS):
         unit = to_unit(torch.stack([hp["a"], hp["b"]], 1), SPACE, ["a", "b"])
-        fitness = fitness + 1 - 4 * ((unit - optimum(t)) ** 2).sum(1) + 0.05 * torch.randn(N, generator=noise, dtype=torch.float64)
+        fitness = (
+            fitness
+            + 1
+            - 4 * ((unit - optimum(t)) ** 2).sum(1)
+            + 0.05 * torch.randn(N, generator=noise, dtype=torch.float64)
+        )
         plan = plan_exploit(fitness, 0.25, gen)
         mutation.observe(t * 1000, hp, fitness, plan, SPACE)
         new = mutation(hp[plan.parents].clone(), SPACE, gen)
@@ -137,8 +142,20 @@ def test_a_resumed_population_trainer_with_pb2_continues_bit_identically():
     def trainer():
         members = Members()
         events = []
-        return members, PopulationTrainer(members, SPACE, PB2Mutation(candidates=32), n_start=0, n_evo=1, seed=4,
-                                          fitness_window="evolution", on_event=lambda *e: events.append(e[2])), events
+        return (
+            members,
+            PopulationTrainer(
+                members,
+                SPACE,
+                PB2Mutation(candidates=32),
+                n_start=0,
+                n_evo=1,
+                seed=4,
+                fitness_window="evolution",
+                on_event=lambda *e: events.append(e[2]),
+            ),
+            events,
+        )
 
     members, pbt, events = trainer()
     for t in range(6):

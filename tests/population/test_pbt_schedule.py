@@ -61,7 +61,9 @@ def test_flat_batches_count_per_member_steps():
 def test_exploit_copies_state_and_writes_mutated_hyperparameters():
     members = ToyMembers(4)
     events = []
-    pbt = PopulationTrainer(members, SPACE, PerturbMutation(), n_start=0, n_evo=10, seed=1, on_event=lambda *e: events.append(e))
+    pbt = PopulationTrainer(
+        members, SPACE, PerturbMutation(), n_start=0, n_evo=10, seed=1, on_event=lambda *e: events.append(e)
+    )
     plan = pbt.step(batch(4, 1, 10, returns=[5.0, -1.0, 9.0, 2.0], done_at=0))
     assert plan.children.tolist() == [1] and plan.parents.tolist() == [2]
     assert members.weights["w"].tolist() == [0.0, 20.0, 20.0, 30.0]

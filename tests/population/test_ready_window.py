@@ -3,7 +3,13 @@
 import torch
 from tensordict import TensorDict
 
-from pbrl_torchrl.population import FitnessTracker, Hyperparameter, HyperparameterSpace, PerturbMutation, PopulationTrainer
+from pbrl_torchrl.population import (
+    FitnessTracker,
+    Hyperparameter,
+    HyperparameterSpace,
+    PerturbMutation,
+    PopulationTrainer,
+)
 from pbrl_torchrl.population.selection import plan_exploit
 
 SPACE = HyperparameterSpace([Hyperparameter("x", 0.1, 100.0, 1.0)])
@@ -47,8 +53,17 @@ def test_members_not_ready_are_neither_replaced_nor_copied():
     n = 8
 
     def run(ready_episodes):
-        pbt = PopulationTrainer(ToyMembers(n), SPACE, PerturbMutation(), n_start=0, n_evo=4, seed=5,
-                                fitness_window="episodes", fitness_size=2, ready_episodes=ready_episodes)
+        pbt = PopulationTrainer(
+            ToyMembers(n),
+            SPACE,
+            PerturbMutation(),
+            n_start=0,
+            n_evo=4,
+            seed=5,
+            fitness_window="episodes",
+            fitness_size=2,
+            ready_episodes=ready_episodes,
+        )
         returns = torch.Generator().manual_seed(1)
         episodes_since = {}  # child -> episodes finished since it was replaced
         used_fresh = 0
@@ -87,8 +102,16 @@ def test_ready_env_steps_window_and_checkpoint_round_trip():
 
 
 def test_no_ready_window_keeps_the_checkpoint_keys_it_always_had():
-    assert set(FitnessTracker(4, "episodes", 5).state_dict()) == {"last_fitness", "evaluated", "failed", "recent", "window",
-                                                                 "size", "source", "env_steps"}
+    assert set(FitnessTracker(4, "episodes", 5).state_dict()) == {
+        "last_fitness",
+        "evaluated",
+        "failed",
+        "recent",
+        "window",
+        "size",
+        "source",
+        "env_steps",
+    }
 
 
 def test_child_window_inherit_keeps_the_parent_episodes_and_empty_drops_them():

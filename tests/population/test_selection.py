@@ -6,7 +6,24 @@ from pbrl_torchrl.population import plan_exploit, quantile_size, rank_members
 
 @pytest.mark.parametrize(
     "n,expected",
-    [(1, 0), (2, 1), (3, 1), (4, 1), (5, 1), (6, 1), (7, 1), (8, 2), (9, 2), (10, 2), (11, 2), (12, 3), (13, 3), (14, 3), (15, 3), (16, 4)],
+    [
+        (1, 0),
+        (2, 1),
+        (3, 1),
+        (4, 1),
+        (5, 1),
+        (6, 1),
+        (7, 1),
+        (8, 2),
+        (9, 2),
+        (10, 2),
+        (11, 2),
+        (12, 3),
+        (13, 3),
+        (14, 3),
+        (15, 3),
+        (16, 4),
+    ],
 )
 def test_quantile_sizes(n, expected):
     assert quantile_size(n, 0.25) == expected

@@ -24,8 +24,11 @@ from pbrl_torchrl.envs.transforms import PLAI
 
 # Nut straight below a fixed, gripper-down start pose: for scripted grasps.
 SCRIPTED = dict(
-    ee_pos_mean=(0.5, 0.0, 0.12), ee_pos_std=(0, 0, 0), ee_rot_std=(0, 0, 0),
-    nut_pos_mean=(0.5, 0.0, 0.0065), nut_pos_range=(0, 0, 0),
+    ee_pos_mean=(0.5, 0.0, 0.12),
+    ee_pos_std=(0, 0, 0),
+    ee_rot_std=(0, 0, 0),
+    nut_pos_mean=(0.5, 0.0, 0.0065),
+    nut_pos_range=(0, 0, 0),
 )
 
 
@@ -80,8 +83,17 @@ def test_reset_randomization_ranges():
 
 
 def test_start_above_the_nut_option():
-    env = make_env("franka_nut_pick", num_envs=32, seed=0, nthread=1, plai=False, ee_pos_relative_to_nut=True,
-                   ee_pos_mean=(0.0, 0.0, 0.08), ee_pos_std=(0.01, 0.01, 0.01), ee_rot_std=(0.1, 0.1, 0.3))
+    env = make_env(
+        "franka_nut_pick",
+        num_envs=32,
+        seed=0,
+        nthread=1,
+        plai=False,
+        ee_pos_relative_to_nut=True,
+        ee_pos_mean=(0.0, 0.0, 0.08),
+        ee_pos_std=(0.01, 0.01, 0.01),
+        ee_rot_std=(0.1, 0.1, 0.3),
+    )
     env.reset()
     task, v = env.task, env.physics.views
     offset = task.ee_pos(v) - task.nut_pos(v)
@@ -201,7 +213,9 @@ def test_plai_integrates_from_previous_target():
         assert rotation_distance(reached, target_q).max() < 1e-5
         torch.testing.assert_close(env_a[:, 6], a[:, 6])  # gripper passes through
     # a partial reset re-anchors only the masked env
-    plai._reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, [2]), TensorDict({"observation": obs(p0, q0)}, [2]))
+    plai._reset(
+        TensorDict({"_reset": torch.tensor([[True], [False]])}, [2]), TensorDict({"observation": obs(p0, q0)}, [2])
+    )
     torch.testing.assert_close(plai.target_pos[0], p0[0].double())
     torch.testing.assert_close(plai.target_pos[1], target_p[1])
 
@@ -249,7 +263,14 @@ def _scripted(env, close: torch.Tensor, steps: int = 120):
         goal[:, 2] = 0.0065 if t < 45 else 0.15
         grip = torch.ones(n) if t < 30 else torch.where(close, -1.0, 1.0)
         e = pose_error(goal, q0, task.ee_pos(v), task.ee_quat(v))
-        a = torch.cat([(e[:, :3] / task.pos_action_scale).clamp(-1, 1), (e[:, 3:] / task.rot_action_scale).clamp(-1, 1), grip[:, None]], 1)
+        a = torch.cat(
+            [
+                (e[:, :3] / task.pos_action_scale).clamp(-1, 1),
+                (e[:, 3:] / task.rot_action_scale).clamp(-1, 1),
+                grip[:, None],
+            ],
+            1,
+        )
         td["action"] = a.float()
         out, td = env.step_and_maybe_reset(td)
         infos.append(out["next", "info"].clone())
@@ -277,8 +298,14 @@ def test_scripted_grasp_phase_closes_and_lifts_after_a_policy_reach():
         goal = nut.clone()
         goal[1, 2] = 0.12  # env 1 never goes down
         e = pose_error(goal, q0, task.ee_pos(v), task.ee_quat(v))
-        a = torch.cat([(e[:, :3] / task.pos_action_scale).clamp(-1, 1), (e[:, 3:] / task.rot_action_scale).clamp(-1, 1),
-                       torch.ones(2, 1, dtype=torch.float64)], 1)  # the policy keeps the gripper open
+        a = torch.cat(
+            [
+                (e[:, :3] / task.pos_action_scale).clamp(-1, 1),
+                (e[:, 3:] / task.rot_action_scale).clamp(-1, 1),
+                torch.ones(2, 1, dtype=torch.float64),
+            ],
+            1,
+        )  # the policy keeps the gripper open
         if t >= 75:
             a = -a  # ignored: the scripted phase has taken over
         td["action"] = a.float()
@@ -302,7 +329,9 @@ def test_success_detector_rejects_a_lift_with_one_finger_off():
     right_env1 = [True, True, True, False, True, True, True]  # env 1 loses the right finger mid-lift
     firsts = []
     for h, r1 in zip(heights, right_env1):
-        task.update_detector(torch.tensor([z0 + h, z0 + h], dtype=torch.float64), torch.tensor([True, True]), torch.tensor([True, r1]))
+        task.update_detector(
+            torch.tensor([z0 + h, z0 + h], dtype=torch.float64), torch.tensor([True, True]), torch.tensor([True, r1])
+        )
         firsts.append(task.new_success.clone())
     assert task.success.tolist() == [True, False]
     assert task.lost.tolist() == [False, True]

@@ -35,7 +35,10 @@ def test_specs_and_keys(env):
 
 
 def test_terrain_seeded():
-    a, b = generate_terrain(TerrainConfig(num_levels=3, tile_size=2.0, seed=3)), generate_terrain(TerrainConfig(num_levels=3, tile_size=2.0, seed=3))
+    a, b = (
+        generate_terrain(TerrainConfig(num_levels=3, tile_size=2.0, seed=3)),
+        generate_terrain(TerrainConfig(num_levels=3, tile_size=2.0, seed=3)),
+    )
     c = generate_terrain(TerrainConfig(num_levels=3, tile_size=2.0, seed=4))
     assert np.array_equal(a.heights, b.heights) and not np.array_equal(a.heights, c.heights)
 
@@ -50,6 +53,7 @@ def test_rollout_reproducible():
             _, td = e.step_and_maybe_reset(td)
             obs.append(td["observation"].clone())
         return torch.stack(obs)
+
     assert torch.equal(run(), run())
 
 
@@ -129,7 +133,7 @@ def test_reward_terms_by_hand():
             "ang_vel_xy": (ang[:2] ** 2).sum(),
             "torque": (v["actuator_force"][i].numpy() ** 2).sum(),
             "joint_acc": (((0.2 - qvel[i, 6:].numpy()) / dt) ** 2).sum(),
-            "action_rate": 12 * 0.3 ** 2,
+            "action_rate": 12 * 0.3**2,
             "collision": float((sd[i, task._coll_adr.numpy()] > 0).sum()),
             "feet_air_time": float(((air_t - 0.5) * first).sum()) * float(np.linalg.norm(cmd[:2]) > 0.1),
             "stumble": float((np.linalg.norm(force[i, :, :2], axis=1) > 5 * np.abs(force[i, :, 2])).any()),

@@ -39,11 +39,14 @@ def _hand_inputs():
     return goal_dist, rot_dist, rot_dist < 0.3, torch.randn(64, 20, generator=g, dtype=torch.float64)
 
 
-@pytest.mark.parametrize(("name", "task_cls", "bad"), [
-    ("quadruped_terrain", QuadrupedTerrainTask, "feet_airtime"),
-    ("franka_nut_pick", FrankaNutPickTask, "reach_bonus"),
-    ("shadow_hand", ShadowHandTask, "rotation"),
-])
+@pytest.mark.parametrize(
+    ("name", "task_cls", "bad"),
+    [
+        ("quadruped_terrain", QuadrupedTerrainTask, "feet_airtime"),
+        ("franka_nut_pick", FrankaNutPickTask, "reach_bonus"),
+        ("shadow_hand", ShadowHandTask, "rotation"),
+    ],
+)
 def test_unknown_term_is_rejected_by_name(name, task_cls, bad):
     with pytest.raises(ValueError, match=f"unknown reward term\\(s\\) '{bad}'") as err:
         make_env(name, num_envs=1, seed=0, reward_scales={bad: 1.0})

@@ -1,6 +1,5 @@
 """Shadow Hand cube reorientation: specs, seeding, reward terms, goal success/resample, fall reset."""
 
-
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs

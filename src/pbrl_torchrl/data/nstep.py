@@ -34,7 +34,9 @@ class NStepReturns(NamedTuple):
     end: torch.Tensor  # [...] int64, index (0..n-1) of the last step inside the window (= steps - 1)
 
 
-def nstep_returns(reward: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor, gamma: float) -> NStepReturns:
+def nstep_returns(
+    reward: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor, gamma: float
+) -> NStepReturns:
     """n-step returns of windows ``[..., n]`` (oldest step first, one env's consecutive steps).
 
     ``terminated[..., l]`` / ``truncated[..., l]`` flag that step ``l`` ended the episode (the
@@ -42,12 +44,17 @@ def nstep_returns(reward: torch.Tensor, terminated: torch.Tensor, truncated: tor
     is both terminated and truncated, termination wins (no bootstrap), as in gymnasium.
     """
     if not (reward.shape == terminated.shape == truncated.shape):
-        raise ValueError(f"reward {tuple(reward.shape)}, terminated {tuple(terminated.shape)} and truncated {tuple(truncated.shape)} differ")
+        raise ValueError(
+            f"reward {tuple(reward.shape)}, terminated {tuple(terminated.shape)} and truncated {tuple(truncated.shape)} differ"
+        )
     n = reward.shape[-1]
     done = (terminated | truncated).to(torch.int64)
     # step l is inside the window iff no episode end happened at steps 0..l-1
     inside = (torch.cumsum(done, -1) - done) == 0
-    discounts = torch.pow(torch.as_tensor(gamma, dtype=reward.dtype, device=reward.device), torch.arange(n, device=reward.device, dtype=reward.dtype))
+    discounts = torch.pow(
+        torch.as_tensor(gamma, dtype=reward.dtype, device=reward.device),
+        torch.arange(n, device=reward.device, dtype=reward.dtype),
+    )
     returns = (reward * discounts * inside).sum(-1)
     steps = inside.sum(-1)
     end = (steps - 1).unsqueeze(-1)

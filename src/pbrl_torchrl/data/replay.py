@@ -85,7 +85,9 @@ class PopulationReplayBuffer:
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
         if capacity < envs_per_member * (n_step + 1):
-            raise ValueError(f"capacity {capacity} must hold at least n_step + 1 = {n_step + 1} steps of {envs_per_member} envs")
+            raise ValueError(
+                f"capacity {capacity} must hold at least n_step + 1 = {n_step + 1} steps of {envs_per_member} envs"
+            )
         if not 0 < final_obs_fraction <= 1:
             raise ValueError(f"final_obs_fraction must be in (0, 1], got {final_obs_fraction}")
         self.num_members = n = num_members
@@ -147,7 +149,9 @@ class PopulationReplayBuffer:
     def bytes_per_transition(self) -> float:
         """Storage bytes per transition per member, side ring included (amortized)."""
         main = sum(t.element_size() * t[0, 0, 0].numel() for t in self._data.values(True, True))
-        side = sum(t.element_size() * t[0].numel() for t in self.finals.values(True, True)) / (self.steps_capacity * self.envs_per_member)
+        side = sum(t.element_size() * t[0].numel() for t in self.finals.values(True, True)) / (
+            self.steps_capacity * self.envs_per_member
+        )
         return main + side
 
     # -- writing -------------------------------------------------------------------------------
@@ -204,7 +208,9 @@ class PopulationReplayBuffer:
         starts = torch.cumsum(counts, 0) - counts
         rank = torch.arange(member.numel(), device=self.device) - starts[member]
         slot = (self.finals["cursor"][member] + rank) % self.final_capacity
-        self.finals["observation"][member, slot] = final_obs[member, env].to(self.device, self.finals["observation"].dtype)
+        self.finals["observation"][member, slot] = final_obs[member, env].to(
+            self.device, self.finals["observation"].dtype
+        )
         self.finals["owner"][member, slot] = step_id * self.envs_per_member + env
         self.finals["cursor"].add_(counts)
 
@@ -218,7 +224,9 @@ class PopulationReplayBuffer:
         ``steps_to_next_obs`` (read by TorchRL's TD(0) estimator as the bootstrap's discount power).
         """
         if not self.can_sample():
-            raise RuntimeError(f"replay holds {self.size} steps; sampling {self.n_step}-step returns needs {self.n_step + 1}")
+            raise RuntimeError(
+                f"replay holds {self.size} steps; sampling {self.n_step}-step returns needs {self.n_step + 1}"
+            )
         n, k, steps = self.num_members, self.envs_per_member, self.n_step
         size = self.size
         oldest = self.written - size  # step id of the oldest stored step

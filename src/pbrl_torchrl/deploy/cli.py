@@ -10,16 +10,31 @@ import torch
 
 
 def export_main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="pbrl export", description="Export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2).")
+    p = argparse.ArgumentParser(
+        prog="pbrl export", description="Export one member of a PPO, SAC or DDPG run as a self-contained policy (.pt2)."
+    )
     p.add_argument("run_dir", help="run directory (holds checkpoints/)")
-    p.add_argument("--member", default="best", help="'best', 'worst' or a member index; best/worst rank a fresh deterministic "
-                   "evaluation of every member (--episodes each): success rate where the task has one, else mean episode return")
+    p.add_argument(
+        "--member",
+        default="best",
+        help="'best', 'worst' or a member index; best/worst rank a fresh deterministic "
+        "evaluation of every member (--episodes each): success rate where the task has one, else mean episode return",
+    )
     p.add_argument("--out", required=True, help="output file (.pt2)")
     p.add_argument("--episodes", type=int, default=16, help="episodes per member for best/worst selection")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--trust-plugins", action="store_true", help="import the run's plugin files from anywhere (docs/security.md)")
+    p.add_argument(
+        "--trust-plugins", action="store_true", help="import the run's plugin files from anywhere (docs/security.md)"
+    )
     a = p.parse_args(argv)
-    from pbrl_torchrl.deploy.export import export_member, load_run, member_module, evaluate_members, population_from_state, rank_members
+    from pbrl_torchrl.deploy.export import (
+        evaluate_members,
+        export_member,
+        load_run,
+        member_module,
+        population_from_state,
+        rank_members,
+    )
     from pbrl_torchrl.recipes.plugins import trusting_plugins
 
     torch.set_num_threads(1)
@@ -39,11 +54,18 @@ def export_main(argv: list[str] | None = None) -> int:
         if not 0 <= member < algo.num_members:
             p.error(f"--member {member} is out of range for a population of {algo.num_members}")
     meta = {
-        "env": cfg.env.name, "env_kwargs": env_kwargs(cfg), "algorithm": f"PBRL-{cfg.algorithm.upper()}"
-        if cfg.population.evolve and cfg.population.size > 1 else cfg.algorithm.upper(),
-        "agent": label, "member": member, "obs_dim": algo.obs_dim, "action_dim": algo.action_dim,
+        "env": cfg.env.name,
+        "env_kwargs": env_kwargs(cfg),
+        "algorithm": f"PBRL-{cfg.algorithm.upper()}"
+        if cfg.population.evolve and cfg.population.size > 1
+        else cfg.algorithm.upper(),
+        "agent": label,
+        "member": member,
+        "obs_dim": algo.obs_dim,
+        "action_dim": algo.action_dim,
         "sim_success_rates": None if rates is None else rates.tolist(),
-        "sim_mean_returns": None if returns is None else returns.tolist(), "run": config.get("name"),
+        "sim_mean_returns": None if returns is None else returns.tolist(),
+        "run": config.get("name"),
         "plugins": list(cfg.plugins),  # a hint for `pbrl evaluate --plugin`; evaluate never imports from it
     }
     provenance = member_provenance(state, algo, member)
@@ -58,7 +80,14 @@ def export_main(argv: list[str] | None = None) -> int:
         write_text_atomic(sidecar, json.dumps(provenance, indent=1))
         meta["provenance_file"] = sidecar.name
     path = export_member(member_module(algo, member), a.out, meta)
-    print(json.dumps({"exported": str(path), **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")}}))
+    print(
+        json.dumps(
+            {
+                "exported": str(path),
+                **{k: meta[k] for k in ("algorithm", "agent", "member", "sim_success_rates", "sim_mean_returns")},
+            }
+        )
+    )
     return 0
 
 
@@ -88,7 +117,10 @@ def print_provenance(path: str, meta: dict) -> None:
         try:
             provenance = json.loads(sidecar.read_text())
         except (OSError, ValueError) as err:
-            print(f"pbrl evaluate: warning: {path}: its provenance file {sidecar} is unreadable ({type(err).__name__})", file=sys.stderr)
+            print(
+                f"pbrl evaluate: warning: {path}: its provenance file {sidecar} is unreadable ({type(err).__name__})",
+                file=sys.stderr,
+            )
             return
     if provenance is None:
         return
@@ -99,15 +131,24 @@ def print_provenance(path: str, meta: dict) -> None:
 
 
 def evaluate_main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="pbrl evaluate", description="Run N trials of exported policies in the deployment variant of their task.")
+    p = argparse.ArgumentParser(
+        prog="pbrl evaluate", description="Run N trials of exported policies in the deployment variant of their task."
+    )
     p.add_argument("policies", nargs="+", help="exported policy files (.pt2)")
     p.add_argument("--trials", type=int, default=30)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-deployment", action="store_true", help="evaluate in the training variant instead")
-    p.add_argument("--view", metavar="DIR", default=None, help="also save one rollout per policy as DIR/<policy>.rrd (Rerun)")
-    p.add_argument("--plugin", action="append", default=[], metavar="FILE_OR_MODULE",
-                   help="import this plugin first (repeatable): the policy's task is one a plugin registers. You name it, "
-                   "so it is imported wherever it lies (announced on stderr); nothing in a .pt2 is ever imported")
+    p.add_argument(
+        "--view", metavar="DIR", default=None, help="also save one rollout per policy as DIR/<policy>.rrd (Rerun)"
+    )
+    p.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="FILE_OR_MODULE",
+        help="import this plugin first (repeatable): the policy's task is one a plugin registers. You name it, "
+        "so it is imported wherever it lies (announced on stderr); nothing in a .pt2 is ever imported",
+    )
     a = p.parse_args(argv)
     from pbrl_torchrl.deploy.evaluate import deployment_variant, evaluate_policy, format_table, table_row
     from pbrl_torchrl.deploy.export import load_exported
@@ -122,22 +163,33 @@ def evaluate_main(argv: list[str] | None = None) -> int:
     for path in a.policies:
         policy, meta = load_exported(path)
         env_name = meta["env"]
-        results = evaluate_policy(policy, env_name, a.trials, a.seed, deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
+        results = evaluate_policy(
+            policy, env_name, a.trials, a.seed, deployment=not a.no_deployment, **meta.get("env_kwargs", {})
+        )
         variant = "deployment variant" if deployment_variant(env_name) and not a.no_deployment else "training variant"
         measure = "success rate" if results.success is not None else "mean episode return (the task has no success key)"
         print(f"{path}: {env_name}, {variant}, {a.trials} trials: {measure}")
         print_provenance(path, meta)
         rows.append(table_row(meta.get("algorithm", "?"), meta.get("agent", path), results))
         if a.view and not is_engine_task(env_name):
-            print(f"pbrl evaluate: warning: --view draws the registered (batched-engine) tasks only; {env_name} has no "
-                  "rollout view", file=sys.stderr)
+            print(
+                f"pbrl evaluate: warning: --view draws the registered (batched-engine) tasks only; {env_name} has no "
+                "rollout view",
+                file=sys.stderr,
+            )
         elif a.view:
             from pathlib import Path
 
             from pbrl_torchrl.deploy.view import log_policy_rollout
 
-            rrd = log_policy_rollout(policy, meta["env"], Path(a.view) / f"{Path(path).stem}.rrd", seed=a.seed,
-                                     deployment=not a.no_deployment, **meta.get("env_kwargs", {}))
+            rrd = log_policy_rollout(
+                policy,
+                meta["env"],
+                Path(a.view) / f"{Path(path).stem}.rrd",
+                seed=a.seed,
+                deployment=not a.no_deployment,
+                **meta.get("env_kwargs", {}),
+            )
             print(f"rollout view: {rrd}")
     print(format_table(rows))
     return 0

@@ -30,7 +30,9 @@ class TrialResults(NamedTuple):
 
 
 @torch.no_grad()
-def evaluate_policy(policy, env_name: str, trials: int = 30, seed: int = 0, deployment: bool = True, **env_kwargs) -> TrialResults:
+def evaluate_policy(
+    policy, env_name: str, trials: int = 30, seed: int = 0, deployment: bool = True, **env_kwargs
+) -> TrialResults:
     """``trials`` episodes of ``policy`` (raw observation -> action), one per env, all in parallel,
     in the deployment variant of ``env_name`` (Franka: success at the episode end; Shadow Hand:
     consecutive successes) or, with ``deployment=False``, in the training variant."""
@@ -45,7 +47,9 @@ def evaluate_policy(policy, env_name: str, trials: int = 30, seed: int = 0, depl
         return td.set("action", policy(td["observation"]).to(torch.float32))
 
     try:
-        return TrialResults(*play_episodes(env, act, task_info(env_name).get("success_key"), episode_step_limit(env, env_name)))
+        return TrialResults(
+            *play_episodes(env, act, task_info(env_name).get("success_key"), episode_step_limit(env, env_name))
+        )
     finally:
         env.close()
 
@@ -71,12 +75,30 @@ def format_table(rows: list[dict]) -> str:
     returns = [r for r in rows if "successes" not in r]
     tables = []
     if success:
-        tables.append(_table(("Algorithm", "Agent", "Successful trials", "Success rate"), [
-            (r["algorithm"], r["agent"], f"{r['successes']}/{r['trials']}", f"{100 * r['successes'] / r['trials']:.1f}%")
-            for r in success]))
+        tables.append(
+            _table(
+                ("Algorithm", "Agent", "Successful trials", "Success rate"),
+                [
+                    (
+                        r["algorithm"],
+                        r["agent"],
+                        f"{r['successes']}/{r['trials']}",
+                        f"{100 * r['successes'] / r['trials']:.1f}%",
+                    )
+                    for r in success
+                ],
+            )
+        )
     if returns:
-        tables.append(_table(("Algorithm", "Agent", "Trials", "Mean return +- std"), [
-            (r["algorithm"], r["agent"], str(r["trials"]), f"{r['mean_return']:.4g} +- {r['std_return']:.3g}") for r in returns]))
+        tables.append(
+            _table(
+                ("Algorithm", "Agent", "Trials", "Mean return +- std"),
+                [
+                    (r["algorithm"], r["agent"], str(r["trials"]), f"{r['mean_return']:.4g} +- {r['std_return']:.3g}")
+                    for r in returns
+                ],
+            )
+        )
     return "\n\n".join(tables)
 
 

@@ -21,6 +21,7 @@ from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.modules.member_policy import ExportedPolicy, member_module  # noqa: F401  (the export API)
 from pbrl_torchrl.recipes.evaluation import episode_step_limit, evaluate_members  # noqa: F401  (the export API)
 
+
 def load_run(run_dir: str | Path) -> tuple[dict, dict]:
     """``(config dict, checkpoint state)`` of a run's newest verified checkpoint."""
     from pbrl_torchrl.checkpoint import CheckpointError
@@ -61,6 +62,7 @@ def population_from_state(config: dict, state: dict | None):
 def rank_members(rates: torch.Tensor | None, returns: torch.Tensor) -> list[int]:
     """Members from worst to best: by success rate where the task has one (ties by mean return),
     else by mean return: what ``--member best|worst`` picks."""
+
     def key(i: int) -> tuple[float, float]:
         return (float(rates[i]) if rates is not None else 0.0, float(returns[i]))
 
@@ -81,15 +83,17 @@ def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
     """``(callable obs -> action, metadata)`` of an exported policy. The file is checked first
     (:func:`pbrl_torchrl.deploy.pt2.checked_archive`): ``torch.export.load`` alone would run code
     from a crafted file, and ``pbrl evaluate`` is meant for policies received from others."""
+    import logging
+
     from pbrl_torchrl.checkpoint import CheckpointError
     from pbrl_torchrl.deploy.pt2 import checked_archive
     from pbrl_torchrl.envs.registry import check_env_name
 
-    import logging
-
     path = Path(path)
     if not path.exists():
-        raise CheckpointError(f"exported policy {str(path)!r} does not exist (make one with `pbrl export RUN --out FILE.pt2`)")
+        raise CheckpointError(
+            f"exported policy {str(path)!r} does not exist (make one with `pbrl export RUN --out FILE.pt2`)"
+        )
     if not path.is_file():
         raise CheckpointError(f"exported policy {str(path)!r} is not a file (pass the .pt2 that `pbrl export` wrote)")
     archive, meta = checked_archive(path)
@@ -98,9 +102,11 @@ def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
     except ValueError as err:
         plugins = meta.get("plugins") if isinstance(meta.get("plugins"), list) else []
         named = ", ".join(repr(p[:200]) for p in plugins[:4] if isinstance(p, str)) or "the plugin that registers it"
-        raise CheckpointError(f"{str(path)!r}: its task cannot be built here: {err}. If a plugin registers it (the run "
-                              f"that made this policy imported {named}), read that file and pass it with "
-                              "--plugin FILE; nothing is imported from the policy file itself") from None
+        raise CheckpointError(
+            f"{str(path)!r}: its task cannot be built here: {err}. If a plugin registers it (the run "
+            f"that made this policy imported {named}), read that file and pass it with "
+            "--plugin FILE; nothing is imported from the policy file itself"
+        ) from None
     export_log = logging.getLogger("torch.export")
     level = export_log.level
     export_log.setLevel(logging.CRITICAL)  # torch.export logs a traceback at WARNING before it raises
@@ -110,11 +116,15 @@ def load_exported(path: str | Path) -> tuple[torch.nn.Module, dict]:
             action = module(torch.zeros(1, meta["obs_dim"]))
     except Exception as err:  # torch.export raises runtime errors of several kinds on a foreign graph
         first = str(err).splitlines()[0] if str(err) else ""
-        raise CheckpointError(f"{str(path)!r} is not an exported policy (.pt2 from `pbrl export`): {type(err).__name__}: {first}") from None
+        raise CheckpointError(
+            f"{str(path)!r} is not an exported policy (.pt2 from `pbrl export`): {type(err).__name__}: {first}"
+        ) from None
     finally:
         export_log.setLevel(level)
     if not isinstance(action, torch.Tensor) or tuple(action.shape) != (1, meta["action_dim"]):
         shape = tuple(action.shape) if isinstance(action, torch.Tensor) else type(action).__name__
-        raise CheckpointError(f"{str(path)!r}: the policy maps an observation of {meta['obs_dim']} to {shape}, "
-                              f"not to ({meta['action_dim']},) actions as its meta.json says")
+        raise CheckpointError(
+            f"{str(path)!r}: the policy maps an observation of {meta['obs_dim']} to {shape}, "
+            f"not to ({meta['action_dim']},) actions as its meta.json says"
+        )
     return module, meta

@@ -31,12 +31,23 @@ MAX_GRAPH_BYTES = 32 << 20
 MAX_ENTRIES = 4096
 
 # the entries a torch.export archive of a plain policy holds, below its one top folder
-_ENTRY_RES = [re.compile(p) for p in (
-    r"archive_format", r"archive_version", r"byteorder", r"\.data/version", r"\.data/serialization_id",
-    r"models/model\.json", r"data/sample_inputs/model\.pt", r"extra/meta\.json",
-    r"data/weights/model_weights_config\.json", r"data/weights/weight_\d+",
-    r"data/constants/model_constants_config\.json", r"data/constants/tensor_\d+",
-)]
+_ENTRY_RES = [
+    re.compile(p)
+    for p in (
+        r"archive_format",
+        r"archive_version",
+        r"byteorder",
+        r"\.data/version",
+        r"\.data/serialization_id",
+        r"models/model\.json",
+        r"data/sample_inputs/model\.pt",
+        r"extra/meta\.json",
+        r"data/weights/model_weights_config\.json",
+        r"data/weights/weight_\d+",
+        r"data/constants/model_constants_config\.json",
+        r"data/constants/tensor_\d+",
+    )
+]
 _TARGET_RE = re.compile(r"^(torch\.ops\.aten\.[a-z0-9_]+\.[A-Za-z0-9_]+|_operator\.getitem)$")
 _BLOCKED_OPS = ("from_file",)  # aten ops that read files
 _SYMBOL_RE = re.compile(r"^[a-z]{1,4}\d{1,9}$")
@@ -44,15 +55,39 @@ _SYMBOL_RE = re.compile(r"^[a-z]{1,4}\d{1,9}$")
 # quoted symbol names, numbers and arithmetic; no attribute access, no other names, no powers
 _EXPR_TOKEN = re.compile(r"\s+|[A-Za-z_][A-Za-z0-9_]*|'[a-z]{1,4}\d{1,9}'|\d{1,20}(?:\.\d{1,20})?|[-+*/(),=]")
 _EXPR_NAMES = {
-    "Symbol", "Integer", "Float", "Rational", "Add", "Mul", "Max", "Min", "Mod", "FloorDiv", "CeilDiv",
-    "ModularIndexing", "CleanDiv", "PythonMod", "integer", "positive", "nonnegative", "negative", "real", "finite",
-    "precision", "True", "False", "oo", "int_oo",
+    "Symbol",
+    "Integer",
+    "Float",
+    "Rational",
+    "Add",
+    "Mul",
+    "Max",
+    "Min",
+    "Mod",
+    "FloorDiv",
+    "CeilDiv",
+    "ModularIndexing",
+    "CleanDiv",
+    "PythonMod",
+    "integer",
+    "positive",
+    "nonnegative",
+    "negative",
+    "real",
+    "finite",
+    "precision",
+    "True",
+    "False",
+    "oo",
+    "int_oo",
 }
 _SPEC_TYPES = {None, "builtins.tuple", "builtins.list", "builtins.dict"}
 
 
 def _refuse(path: Path, why: str) -> CheckpointError:
-    return CheckpointError(f"{str(path)!r} is not an exported policy pbrl can load safely (.pt2 from `pbrl export`): {why}")
+    return CheckpointError(
+        f"{str(path)!r} is not an exported policy pbrl can load safely (.pt2 from `pbrl export`): {why}"
+    )
 
 
 def checked_archive(path: str | Path) -> tuple[io.BytesIO, dict]:
@@ -80,7 +115,10 @@ def checked_archive(path: str | Path) -> tuple[io.BytesIO, dict]:
     try:
         inputs = torch.load(io.BytesIO(contents["data/sample_inputs/model.pt"]), weights_only=True)
     except Exception as err:  # weights_only refuses anything that is not plain tensors and containers
-        raise _refuse(path, f"its sample inputs are not plain tensors ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+        raise _refuse(
+            path,
+            f"its sample inputs are not plain tensors ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})",
+        ) from None
     if not isinstance(inputs, (tuple, dict)):
         raise _refuse(path, "its sample inputs are not a tuple")
     _check_graph(path, contents["models/model.json"])
@@ -108,12 +146,21 @@ def _entries(path: Path, infos: list[zipfile.ZipInfo]) -> dict[str, zipfile.ZipI
     for info in infos:
         name = info.filename.split("/", 1)[1]
         if info.is_dir() or not any(r.fullmatch(name) for r in _ENTRY_RES):
-            raise _refuse(path, f"unexpected entry {info.filename!r} (a policy holds a graph, weights and meta.json only)")
+            raise _refuse(
+                path, f"unexpected entry {info.filename!r} (a policy holds a graph, weights and meta.json only)"
+            )
         if name in entries:
             raise _refuse(path, f"entry {info.filename!r} appears twice")
         entries[name] = info
-    required = ("archive_format", "archive_version", "models/model.json", "data/sample_inputs/model.pt", "extra/meta.json",
-                "data/weights/model_weights_config.json", "data/constants/model_constants_config.json")
+    required = (
+        "archive_format",
+        "archive_version",
+        "models/model.json",
+        "data/sample_inputs/model.pt",
+        "extra/meta.json",
+        "data/weights/model_weights_config.json",
+        "data/constants/model_constants_config.json",
+    )
     missing = [r for r in required if r not in entries]
     if missing:
         what = "no pbrl_torchrl metadata (meta.json)" if missing == ["extra/meta.json"] else f"no {', '.join(missing)}"
@@ -137,12 +184,24 @@ def _check_meta(path: Path, blob: bytes) -> dict:
     if not isinstance(meta, dict):
         raise _refuse(path, f"meta.json holds {type(meta).__name__}, not an object")
     env = meta.get("env")
-    if not isinstance(env, str) or not re.fullmatch(r"(gym:|dmc:)?[A-Za-z0-9][A-Za-z0-9_./-]{0,199}", env) or ".." in env:
-        raise _refuse(path, f"meta.json env {str(env)[:80]!r} is not a task name (a built-in task, gym:<id> or dmc:<domain>-<task>)")
+    if (
+        not isinstance(env, str)
+        or not re.fullmatch(r"(gym:|dmc:)?[A-Za-z0-9][A-Za-z0-9_./-]{0,199}", env)
+        or ".." in env
+    ):
+        raise _refuse(
+            path,
+            f"meta.json env {str(env)[:80]!r} is not a task name (a built-in task, gym:<id> or dmc:<domain>-<task>)",
+        )
     kwargs = meta.get("env_kwargs", {})
-    if not isinstance(kwargs, dict) or not all(isinstance(k, str) and k.isidentifier() for k in kwargs) \
-            or not all(_plain(v, 3) for v in kwargs.values()):
-        raise _refuse(path, "meta.json env_kwargs is not a mapping of option names to numbers, strings or lists of them")
+    if (
+        not isinstance(kwargs, dict)
+        or not all(isinstance(k, str) and k.isidentifier() for k in kwargs)
+        or not all(_plain(v, 3) for v in kwargs.values())
+    ):
+        raise _refuse(
+            path, "meta.json env_kwargs is not a mapping of option names to numbers, strings or lists of them"
+        )
     for key in ("obs_dim", "action_dim"):
         value = meta.get(key)
         if not (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 1 << 20):
@@ -223,8 +282,11 @@ def _walk(path: Path, value: Any, key: str = "") -> None:
 
 def _check_expr(path: Path, expr: str) -> None:
     tokens = _EXPR_TOKEN.findall(expr)
-    ok = len(expr) <= 1000 and "".join(tokens) == expr and all(
-        not (t[0].isalpha() or t[0] == "_") or t in _EXPR_NAMES for t in tokens)
+    ok = (
+        len(expr) <= 1000
+        and "".join(tokens) == expr
+        and all(not (t[0].isalpha() or t[0] == "_") or t in _EXPR_NAMES for t in tokens)
+    )
     if not ok:
         raise _refuse(path, f"symbolic shape {expr[:80]!r} is not plain arithmetic (torch would eval it)")
 

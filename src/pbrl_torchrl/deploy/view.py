@@ -10,8 +10,15 @@ import torch
 
 
 @torch.no_grad()
-def log_policy_rollout(policy, env_name: str, rrd_path: str | Path, steps: int | None = None, seed: int = 0,
-                       deployment: bool = False, **env_kwargs) -> Path:
+def log_policy_rollout(
+    policy,
+    env_name: str,
+    rrd_path: str | Path,
+    steps: int | None = None,
+    seed: int = 0,
+    deployment: bool = False,
+    **env_kwargs,
+) -> Path:
     """Runs one env with ``policy`` (raw obs -> action) and saves a Rerun recording to ``rrd_path``."""
     from pbrl_torchrl.deploy.evaluate import deployment_variant
     from pbrl_torchrl.envs import make_env

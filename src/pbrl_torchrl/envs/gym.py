@@ -57,8 +57,12 @@ def _check_continuous_actions(env_id: str, probe) -> None:
     finally:
         probe.close()
     if not isinstance(space, gym.spaces.Box):
-        raise ValueError(f"gym:{env_id} has a {type(space).__name__} action space ({space}); only continuous "
-                         "(Box) action spaces are supported (PPO, SAC and DDPG here act in [-1, 1])")
+        raise ValueError(
+            f"gym:{env_id} has a {type(space).__name__} action space ({space}); only continuous "
+            "(Box) action spaces are supported (PPO, SAC and DDPG here act in [-1, 1])"
+        )
     if not (np.isfinite(space.low).all() and np.isfinite(space.high).all()):
-        raise ValueError(f"gym:{env_id} has an unbounded action space ({space}); actions are scaled from [-1, 1], "
-                         "so every action dimension needs finite bounds")
+        raise ValueError(
+            f"gym:{env_id} has an unbounded action space ({space}); actions are scaled from [-1, 1], "
+            "so every action dimension needs finite bounds"
+        )

@@ -9,7 +9,8 @@ Three families of names:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable, Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Protocol
 
 from pbrl_torchrl.registry import TASKS
 
@@ -28,8 +29,9 @@ class EnvFactory(Protocol):
     def __call__(self, *, num_envs: int, device: str = "cpu", seed: int | None = None, **kwargs) -> EnvBase: ...
 
 
-def register_env(name: str, *, success_key: tuple[str, ...] | None = None,
-                 deployment: dict | None = None) -> Callable[[EnvFactory], EnvFactory]:
+def register_env(
+    name: str, *, success_key: tuple[str, ...] | None = None, deployment: dict | None = None
+) -> Callable[[EnvFactory], EnvFactory]:
     """Decorator registering ``factory`` under ``name`` (case-insensitive, unique), with what the
     task declares about itself:
 
@@ -59,14 +61,14 @@ def check_env_name(name: str) -> None:
         import gymnasium as gym
 
         try:
-            gym.spec(name[len("gym:"):])
+            gym.spec(name[len("gym:") :])
         except gym.error.Error as err:
-            raise ValueError(f"unknown gymnasium env id {name[len('gym:'):]!r}: {err}") from None
+            raise ValueError(f"unknown gymnasium env id {name[len('gym:') :]!r}: {err}") from None
         return
     if name.startswith("dmc:"):
         from pbrl_torchrl.envs.dmc import parse_dmc_name  # imports dm_control (and MuJoCo), not torch
 
-        parse_dmc_name(name[len("dmc:"):])
+        parse_dmc_name(name[len("dmc:") :])
         return
     TASKS.check(name)
 
@@ -79,10 +81,10 @@ def make_env(name: str, *, num_envs: int, device: str = "cpu", seed: int | None 
     if name.startswith("gym:"):
         from pbrl_torchrl.envs.gym import make_gym_env
 
-        return make_gym_env(name[len("gym:"):], num_envs=num_envs, device=device, seed=seed, **kwargs)
+        return make_gym_env(name[len("gym:") :], num_envs=num_envs, device=device, seed=seed, **kwargs)
     if name.startswith("dmc:"):
         from pbrl_torchrl.envs.dmc import make_dmc_env
 
-        return make_dmc_env(name[len("dmc:"):], num_envs=num_envs, device=device, seed=seed, **kwargs)
+        return make_dmc_env(name[len("dmc:") :], num_envs=num_envs, device=device, seed=seed, **kwargs)
     factory = TASKS.get(name).obj
     return factory(num_envs=num_envs, device=device, seed=seed, **kwargs)

@@ -27,9 +27,10 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 from pbrl_torchrl.recipes.config import ConfigError
 
@@ -62,8 +63,9 @@ class CampaignRun:
         return out / "runs" / self.name
 
 
-def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[str] | None = None,
-                  ranks: int | None = None) -> list[CampaignRun]:
+def plan_campaign(
+    protocol_path: str | Path, out: str | Path, overrides: list[str] | None = None, ranks: int | None = None
+) -> list[CampaignRun]:
     """Validates every run's config and writes the campaign folder's protocol copy and configs.
 
     ``ranks``: torch.distributed ranks per run (None: each config's ``dist.nproc``). Refuses a
@@ -80,13 +82,17 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
     nprocs = [cfg.dist.nproc if ranks is None else ranks for _, cfg in configs]
     for (variant, cfg), nproc in zip(configs, nprocs):  # before the folder is made
         if nproc > cfg.population.size:
-            raise ConfigError(f"--ranks {nproc} > population.size {cfg.population.size} of run {cfg.name} (variant "
-                              f"{variant}): every rank holds at least one member; use --ranks <= the smallest population")
+            raise ConfigError(
+                f"--ranks {nproc} > population.size {cfg.population.size} of run {cfg.name} (variant "
+                f"{variant}): every rank holds at least one member; use --ranks <= the smallest population"
+            )
     text = Path(protocol_path).read_text()
     stored = out / "protocol.yaml"
     if stored.is_file() and stored.read_text() != text:
-        raise ConfigError(f"{out} holds a campaign of another protocol ({stored} differs from {protocol_path}); "
-                          "use a new --out folder")
+        raise ConfigError(
+            f"{out} holds a campaign of another protocol ({stored} differs from {protocol_path}); "
+            "use a new --out folder"
+        )
     (out / "configs").mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
@@ -100,8 +106,21 @@ def plan_campaign(protocol_path: str | Path, out: str | Path, overrides: list[st
         if not path.is_file():  # a resumed campaign keeps the configs its runs started with
             dump_config(cfg, path)
         pop = cfg.population
-        runs.append(CampaignRun(cfg.name, variant, cfg.env.name, cfg.algorithm, pop.size, pop.evolve and pop.size > 1,
-                                pop.mutation, cfg.seed, ranks=nproc, fitness=pop.fitness.source, after=cfg.replay.run or None))
+        runs.append(
+            CampaignRun(
+                cfg.name,
+                variant,
+                cfg.env.name,
+                cfg.algorithm,
+                pop.size,
+                pop.evolve and pop.size > 1,
+                pop.mutation,
+                cfg.seed,
+                ranks=nproc,
+                fitness=pop.fitness.source,
+                after=cfg.replay.run or None,
+            )
+        )
     return runs
 
 
@@ -131,7 +150,9 @@ def _write_index(out: Path, protocol_path: str | Path, runs: list[CampaignRun]) 
 def read_index(out: str | Path) -> dict:
     path = Path(out) / INDEX
     if not path.is_file():
-        raise ConfigError(f"{out} is not a campaign folder (no {INDEX}); run `pbrl campaign PROTOCOL --out {out}` first")
+        raise ConfigError(
+            f"{out} is not a campaign folder (no {INDEX}); run `pbrl campaign PROTOCOL --out {out}` first"
+        )
     return json.loads(path.read_text())
 
 
@@ -145,7 +166,7 @@ def run_campaign(
     ranks: int | None = None,
     say: Callable[[str], None] = print,
     launcher: str = "local",
-    resources: "LauncherConfig | None" = None,
+    resources: LauncherConfig | None = None,
     wait: bool = False,
     make_executor: Callable | None = None,
     query: Callable | None = None,
@@ -182,7 +203,9 @@ def run_campaign(
     if launcher == "slurm":
         from pbrl_torchrl.experiments.launchers import slurm_executor, squeue_states, submit_runs, wait_for_jobs
 
-        say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to run as SLURM jobs{on_ranks}")
+        say(
+            f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to run as SLURM jobs{on_ranks}"
+        )
         make_executor = make_executor or (lambda run: slurm_executor(out, resources, run.ranks, run.name))
         query = query or squeue_states
         submit_runs(out, runs, episodes=episodes, make_executor=make_executor, launcher="slurm", query=query, say=say)
@@ -190,13 +213,22 @@ def run_campaign(
             wait_for_jobs(out, runs, query, say=say)
             _write_index(out, protocol_path, runs)
         return runs
-    say(f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s){on_ranks}")
+    say(
+        f"pbrl campaign: {len(runs)} runs in {out} ({len(runs) - len(todo)} done), {len(todo)} to train with {workers} worker(s){on_ranks}"
+    )
     _run_pool(out, protocol_path, runs, todo, workers, episodes, say)
     return runs
 
 
-def _run_pool(out: Path, protocol_path: str | Path, runs: list[CampaignRun], todo: list[CampaignRun], workers: int,
-              episodes: int, say: Callable[[str], None]) -> None:
+def _run_pool(
+    out: Path,
+    protocol_path: str | Path,
+    runs: list[CampaignRun],
+    todo: list[CampaignRun],
+    workers: int,
+    episodes: int,
+    say: Callable[[str], None],
+) -> None:
     """``--launcher local``: ``workers`` worker processes at a time until every run has ended."""
     from pbrl_torchrl.experiments.launchers import record_job, worker_command, worker_env
 
@@ -211,7 +243,11 @@ def _run_pool(out: Path, protocol_path: str | Path, runs: list[CampaignRun], tod
                     break
                 log = open(out / "logs" / f"{run.name}.log", "a")
                 cmd = worker_command(out, run.name, episodes, run.ranks)
-                running[run.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), run, time.time())
+                running[run.name] = (
+                    subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env),
+                    run,
+                    time.time(),
+                )
                 log.close()
                 record_job(out, run.name, "local", str(running[run.name][0].pid))
                 say(f"  started {run.name} ({run.variant}, {run.task}, |P|={run.population}, seed {run.seed})")
@@ -222,7 +258,11 @@ def _run_pool(out: Path, protocol_path: str | Path, runs: list[CampaignRun], tod
                 del running[name]
                 run.status = "done" if proc.returncode == 0 else "failed"
                 _write_index(out, protocol_path, runs)
-                what = "done" if proc.returncode == 0 else f"FAILED (exit {proc.returncode}; see {out / 'logs' / (name + '.log')})"
+                what = (
+                    "done"
+                    if proc.returncode == 0
+                    else f"FAILED (exit {proc.returncode}; see {out / 'logs' / (name + '.log')})"
+                )
                 say(f"  {name}: {what} in {time.time() - start:.0f} s")
     finally:  # interrupted: stop the workers; their runs resume from their checkpoints next time
         for proc, _, _ in running.values():
@@ -277,8 +317,13 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int = EVALUATION_SEED) -> d
     config, state = load_run(run_dir)
     cfg, algo = population_from_state(config, state)
     rates, returns = evaluate_members(algo, cfg, episodes, seed)
-    result = {"episodes_per_member": episodes, "seed": seed, "env_steps_per_member": int(state["pbt"]["env_steps"]) if "pbt" in state else None,
-              "mean_return": returns.tolist(), "success_rate": None if rates is None else rates.tolist()}
+    result = {
+        "episodes_per_member": episodes,
+        "seed": seed,
+        "env_steps_per_member": int(state["pbt"]["env_steps"]) if "pbt" in state else None,
+        "mean_return": returns.tolist(),
+        "success_rate": None if rates is None else rates.tolist(),
+    }
     write_text_atomic(run_dir / "evaluation.json", json.dumps(result, indent=2))
     return result
 
@@ -308,8 +353,13 @@ def _worker(config_path: str, run_dir: str, episodes: int, ranks: int = 1) -> in
         return 0
     if (folder / "config.yaml").is_file():
         try:
-            print(resume(folder, on_start=lambda d: print(f"pbrl campaign: resuming {d} from its newest checkpoint",
-                                                          flush=True)).describe(), flush=True)
+            print(
+                resume(
+                    folder,
+                    on_start=lambda d: print(f"pbrl campaign: resuming {d} from its newest checkpoint", flush=True),
+                ).describe(),
+                flush=True,
+            )
         except RunAlreadyComplete as done:
             print(done, flush=True)
     else:

@@ -30,21 +30,44 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from pbrl_torchrl.errors import ConfigError
 from pbrl_torchrl.recipes.launcher_config import LauncherConfig
 
 __all__ = [
-    "ACTIVE_STATES", "RUNNING_STATES", "CampaignJob", "JOBS", "read_jobs", "record_job", "slurm_executor",
-    "squeue_states", "submit_runs", "wait_for_jobs", "worker_command",
+    "ACTIVE_STATES",
+    "RUNNING_STATES",
+    "CampaignJob",
+    "JOBS",
+    "read_jobs",
+    "record_job",
+    "slurm_executor",
+    "squeue_states",
+    "submit_runs",
+    "wait_for_jobs",
+    "worker_command",
 ]
 
 JOBS = "jobs.json"
 #: SLURM job states in which a job still holds or waits for its run (it is not resubmitted)
-ACTIVE_STATES = frozenset({"PENDING", "CONFIGURING", "RUNNING", "COMPLETING", "REQUEUED", "REQUEUE_HOLD",
-                           "REQUEUE_FED", "RESIZING", "SUSPENDED", "STAGE_OUT", "SIGNALING"})
+ACTIVE_STATES = frozenset(
+    {
+        "PENDING",
+        "CONFIGURING",
+        "RUNNING",
+        "COMPLETING",
+        "REQUEUED",
+        "REQUEUE_HOLD",
+        "REQUEUE_FED",
+        "RESIZING",
+        "SUSPENDED",
+        "STAGE_OUT",
+        "SIGNALING",
+    }
+)
 RUNNING_STATES = frozenset({"RUNNING", "COMPLETING", "CONFIGURING", "STAGE_OUT", "SIGNALING"})
 StateQuery = Callable[[list[str]], dict[str, str]]
 
@@ -54,8 +77,15 @@ StateQuery = Callable[[list[str]], dict[str, str]]
 
 def worker_command(out: Path, name: str, episodes: int, ranks: int) -> list[str]:
     """The process that trains (or resumes) and evaluates one run of the campaign in ``out``."""
-    return [sys.executable, "-m", "pbrl_torchrl.experiments.campaign", str(out / "configs" / f"{name}.yaml"),
-            str(out / "runs" / name), str(episodes), str(ranks)]
+    return [
+        sys.executable,
+        "-m",
+        "pbrl_torchrl.experiments.campaign",
+        str(out / "configs" / f"{name}.yaml"),
+        str(out / "runs" / name),
+        str(episodes),
+        str(ranks),
+    ]
 
 
 def worker_env() -> dict[str, str]:
@@ -85,7 +115,9 @@ class CampaignJob:
         job_id = os.environ.get("SLURM_JOB_ID") or os.environ.get("SUBMITIT_LOCAL_JOB_ID", "?")
         restarts = os.environ.get("SLURM_RESTART_COUNT", "0")
         with open(log_path, "a") as log:
-            log.write(f"pbrl campaign: job {job_id} (restart {restarts}) on {socket.gethostname()} starts {self.name}\n")
+            log.write(
+                f"pbrl campaign: job {job_id} (restart {restarts}) on {socket.gethostname()} starts {self.name}\n"
+            )
             log.flush()
             start = time.time()
             self._proc = subprocess.Popen(self.command, stdout=log, stderr=subprocess.STDOUT, env=worker_env())
@@ -95,8 +127,10 @@ class CampaignJob:
             finally:
                 self._stop_worker()
             used = resource.getrusage(resource.RUSAGE_CHILDREN)  # the worker and its ranks, reaped
-            log.write(f"pbrl campaign: job {job_id}: worker exit {code} after {time.time() - start:.0f} s, "
-                      f"{used.ru_utime + used.ru_stime:.1f} CPU-s\n")
+            log.write(
+                f"pbrl campaign: job {job_id}: worker exit {code} after {time.time() - start:.0f} s, "
+                f"{used.ru_utime + used.ru_stime:.1f} CPU-s\n"
+            )
         if code != 0:
             raise RuntimeError(f"run {self.name} failed (worker exit {code}; see {log_path})")
         return code
@@ -129,10 +163,14 @@ class CampaignJob:
         import submitit
 
         with open(Path(self.out) / "logs" / f"{self.name}.log", "a") as log:
-            log.write(f"pbrl campaign: job {os.environ.get('SLURM_JOB_ID') or os.environ.get('SUBMITIT_LOCAL_JOB_ID', '?')} is timed out or preempted; "
-                      "stopping the run and requeueing it (it resumes from its newest checkpoint)\n")
+            log.write(
+                f"pbrl campaign: job {os.environ.get('SLURM_JOB_ID') or os.environ.get('SUBMITIT_LOCAL_JOB_ID', '?')} is timed out or preempted; "
+                "stopping the run and requeueing it (it resumes from its newest checkpoint)\n"
+            )
         self._stop_worker()
-        return submitit.helpers.DelayedSubmission(type(self)(self.out, self.name, self.episodes, self.ranks, self.command))
+        return submitit.helpers.DelayedSubmission(
+            type(self)(self.out, self.name, self.episodes, self.ranks, self.command)
+        )
 
 
 # --- the jobs index ---------------------------------------------------------------------------------
@@ -151,8 +189,13 @@ def record_job(out: str | Path, name: str, launcher: str, job_id: str) -> None:
     jobs = read_jobs(out)
     previous = jobs.get(name)
     history = [*previous.get("history", []), previous["job_id"]] if previous else []
-    jobs[name] = {"launcher": launcher, "job_id": str(job_id), "host": socket.gethostname(),
-                  "submitted": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "history": history}
+    jobs[name] = {
+        "launcher": launcher,
+        "job_id": str(job_id),
+        "host": socket.gethostname(),
+        "submitted": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "history": history,
+    }
     write_text_atomic(Path(out) / JOBS, json.dumps(jobs, indent=2, sort_keys=True))
 
 
@@ -164,8 +207,10 @@ def squeue_states(job_ids: list[str]) -> dict[str, str]:
     if not job_ids:
         return {}
     if shutil.which("squeue") is None:
-        raise ConfigError("squeue is not on PATH: run `pbrl campaign ... --launcher slurm` and `pbrl campaign status` "
-                          "on a SLURM login node")
+        raise ConfigError(
+            "squeue is not on PATH: run `pbrl campaign ... --launcher slurm` and `pbrl campaign status` "
+            "on a SLURM login node"
+        )
     proc = subprocess.run(["squeue", "-h", "-o", "%i %T", "-j", ",".join(job_ids)], capture_output=True, text=True)
     # squeue exits 1 ("Invalid job id specified") when every id has left its memory: all ended
     states = {}
@@ -191,8 +236,13 @@ def slurm_executor(out: Path, resources: LauncherConfig, ranks: int, name: str):
 
     executor = submitit.SlurmExecutor(folder=out / "slurm" / "%j", max_num_timeout=resources.max_requeues)
     params: dict[str, Any] = dict(
-        job_name=f"pbrl-{name}"[:64], nodes=1, ntasks_per_node=1, cpus_per_task=ranks * resources.cpus_per_rank,
-        time=resources.time_min, signal_delay_s=resources.signal_delay_s, stderr_to_stdout=True,
+        job_name=f"pbrl-{name}"[:64],
+        nodes=1,
+        ntasks_per_node=1,
+        cpus_per_task=ranks * resources.cpus_per_rank,
+        time=resources.time_min,
+        signal_delay_s=resources.signal_delay_s,
+        stderr_to_stdout=True,
         additional_parameters={"requeue": True, **_sbatch_options(resources.extra_sbatch)},
     )
     if resources.gpus_per_rank:
@@ -208,8 +258,16 @@ def slurm_executor(out: Path, resources: LauncherConfig, ranks: int, name: str):
     return executor
 
 
-def submit_runs(out: Path, runs: list, *, episodes: int, make_executor: Callable[[Any], Any], launcher: str,
-                query: StateQuery, say: Callable[[str], None] = print) -> dict[str, Any]:
+def submit_runs(
+    out: Path,
+    runs: list,
+    *,
+    episodes: int,
+    make_executor: Callable[[Any], Any],
+    launcher: str,
+    query: StateQuery,
+    say: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """Submits one job per run that is neither done nor held by a queued or running job; returns
     the submitted jobs by run name. ``make_executor(run)`` gives a submitit executor."""
     jobs = read_jobs(out)
@@ -224,16 +282,21 @@ def submit_runs(out: Path, runs: list, *, episodes: int, make_executor: Callable
             say(f"  {run.name}: job {job_id} is {state.lower()}; not resubmitted")
             continue
         if job_id is not None:
-            say(f"  {run.name}: job {job_id} ended without finishing the run; submitting it again (it resumes from its checkpoint)")
+            say(
+                f"  {run.name}: job {job_id} ended without finishing the run; submitting it again (it resumes from its checkpoint)"
+            )
         job = make_executor(run).submit(CampaignJob(out, run.name, episodes, run.ranks))
         record_job(out, run.name, launcher, job.job_id)
         submitted[run.name] = job
-        say(f"  submitted {run.name} ({run.variant}, {run.task}, |P|={run.population}, seed {run.seed}) as job {job.job_id}")
+        say(
+            f"  submitted {run.name} ({run.variant}, {run.task}, |P|={run.population}, seed {run.seed}) as job {job.job_id}"
+        )
     return submitted
 
 
-def wait_for_jobs(out: Path, runs: list, query: StateQuery, *, poll_s: float = 10.0,
-                  say: Callable[[str], None] = print) -> None:
+def wait_for_jobs(
+    out: Path, runs: list, query: StateQuery, *, poll_s: float = 10.0, say: Callable[[str], None] = print
+) -> None:
     """Blocks until no run of ``runs`` has a queued or running job, then marks each done or failed.
     Asks the scheduler every 0.5 s at first, then less often, up to every ``poll_s`` (squeue is a
     request to the controller: a campaign of hundreds of runs must not flood it)."""

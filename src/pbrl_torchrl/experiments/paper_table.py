@@ -10,7 +10,8 @@ made only at equal agent counts (|P| = 4 x 2 runs and 8 x 1 against the 8 baseli
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from pbrl_torchrl.experiments.statistics import improvement_probabilities
 
@@ -21,17 +22,27 @@ VariantData = Any
 __all__ = ["PAPER_TASKS", "PAPER_DIRECTIONS", "paper_table"]
 
 #: the paper's tasks as this package names them (its "Anymal Terrain" is quadruped_terrain, on a Go1)
-PAPER_TASKS = {"humanoid": "Humanoid", "quadruped_terrain": "Anymal Terrain (quadruped_terrain)",
-               "shadow_hand": "Shadow Hand", "franka_nut_pick": "Franka Nut Pick"}
+PAPER_TASKS = {
+    "humanoid": "Humanoid",
+    "quadruped_terrain": "Anymal Terrain (quadruped_terrain)",
+    "shadow_hand": "Shadow Hand",
+    "franka_nut_pick": "Franka Nut Pick",
+}
 ALGORITHMS = ("ppo", "sac", "ddpg")
 #: what the paper reports, PBRL against its baseline, per (task, algorithm) (Sect. IV-B, Fig. 3)
 PAPER_DIRECTIONS = {
-    ("humanoid", "ppo"): "PBRL better", ("quadruped_terrain", "ppo"): "PBRL better (significant)",
-    ("shadow_hand", "ppo"): "PBRL better", ("franka_nut_pick", "ppo"): "on par",
-    ("humanoid", "sac"): "comparable (PBRL with 4 members below, 8 above)", ("quadruped_terrain", "sac"): "PBRL better",
-    ("shadow_hand", "sac"): "PBRL better (remarkable)", ("franka_nut_pick", "sac"): "PBRL better (remarkable)",
-    ("humanoid", "ddpg"): "PBRL better (significant)", ("quadruped_terrain", "ddpg"): "PBRL better (significant)",
-    ("shadow_hand", "ddpg"): "PBRL better (significant)", ("franka_nut_pick", "ddpg"): "PBRL better (significant)",
+    ("humanoid", "ppo"): "PBRL better",
+    ("quadruped_terrain", "ppo"): "PBRL better (significant)",
+    ("shadow_hand", "ppo"): "PBRL better",
+    ("franka_nut_pick", "ppo"): "on par",
+    ("humanoid", "sac"): "comparable (PBRL with 4 members below, 8 above)",
+    ("quadruped_terrain", "sac"): "PBRL better",
+    ("shadow_hand", "sac"): "PBRL better (remarkable)",
+    ("franka_nut_pick", "sac"): "PBRL better (remarkable)",
+    ("humanoid", "ddpg"): "PBRL better (significant)",
+    ("quadruped_terrain", "ddpg"): "PBRL better (significant)",
+    ("shadow_hand", "ddpg"): "PBRL better (significant)",
+    ("franka_nut_pick", "ddpg"): "PBRL better (significant)",
 }
 
 
@@ -52,8 +63,9 @@ def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
             for ref in refs:
                 p = None
                 if ref.scores.size == v.scores.size:
-                    p = improvement_probabilities({v.name: v.scores, ref.name: ref.scores}, ref.name, reps=reps,
-                                                  seed=seed)[v.name]
+                    p = improvement_probabilities(
+                        {v.name: v.scores, ref.name: ref.scores}, ref.name, reps=reps, seed=seed
+                    )[v.name]
                 bits.append(f"P(> {label} {ref.name}) {_p(p)}")
             if not refs:
                 bits.append(f"no {label} run")
@@ -65,11 +77,16 @@ def paper_table(variants: Sequence[VariantData], reps: int = 2000, seed: int = 0
     """Markdown lines: the paper's 4 x 3 table filled where ``variants`` have runs, then any other
     task of the campaigns as extra rows (not in the paper)."""
     tasks = list(PAPER_TASKS) + [t for t in dict.fromkeys(v.task for v in variants) if t not in PAPER_TASKS]
-    lines = ["## The paper's table", "",
-             "Each cell: every PBRL variant's probability of improvement over the no-PBT baseline and over random "
-             "search (95% stratified-bootstrap interval; > 0.5: PBRL's agents tend to score higher), then what the "
-             "paper reports for the cell. Scores and budgets are this report's, not the paper's.", "",
-             "| task | " + " | ".join(a.upper() for a in ALGORITHMS) + " |", "|---|" + "---|" * len(ALGORITHMS)]
+    lines = [
+        "## The paper's table",
+        "",
+        "Each cell: every PBRL variant's probability of improvement over the no-PBT baseline and over random "
+        "search (95% stratified-bootstrap interval; > 0.5: PBRL's agents tend to score higher), then what the "
+        "paper reports for the cell. Scores and budgets are this report's, not the paper's.",
+        "",
+        "| task | " + " | ".join(a.upper() for a in ALGORITHMS) + " |",
+        "|---|" + "---|" * len(ALGORITHMS),
+    ]
     for task in tasks:
         cells = []
         for algo in ALGORITHMS:

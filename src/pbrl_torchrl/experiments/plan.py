@@ -56,8 +56,9 @@ def _dims(cfg, cache: dict = _DIMS) -> tuple[int, int]:
     return cache[key]
 
 
-def campaign_plan(protocol_path: str | Path, overrides: list[str] | None, ranks: int | None,
-                  resources: LauncherConfig) -> list[PlannedRun]:
+def campaign_plan(
+    protocol_path: str | Path, overrides: list[str] | None, ranks: int | None, resources: LauncherConfig
+) -> list[PlannedRun]:
     """Every run of the protocol with its checked config, resources and estimates (no files written)."""
     from pbrl_torchrl.recipes.config import ConfigError
     from pbrl_torchrl.recipes.memory import MemoryEstimate, env_bytes_per_env, population_estimate
@@ -76,8 +77,22 @@ def campaign_plan(protocol_path: str | Path, overrides: list[str] | None, ranks:
         hours = None
         if resources.env_steps_per_s is not None:
             hours = n * steps / resources.env_steps_per_s / 3600 * max(gpus, 1)
-        planned.append(PlannedRun(cfg.name, variant, cfg.env.name, cfg.algorithm, n, k, steps, nproc,
-                                  cfg.env.device, cfg.env.physics, memory, hours))
+        planned.append(
+            PlannedRun(
+                cfg.name,
+                variant,
+                cfg.env.name,
+                cfg.algorithm,
+                n,
+                k,
+                steps,
+                nproc,
+                cfg.env.device,
+                cfg.env.physics,
+                memory,
+                hours,
+            )
+        )
     return planned
 
 
@@ -88,24 +103,35 @@ def _gib(b: float) -> str:
 def format_plan(runs: list[PlannedRun], out: Path, launcher: str, resources: LauncherConfig | None = None) -> str:
     lines = [f"pbrl campaign --dry-run: {len(runs)} runs into {out} with --launcher {launcher}; nothing was created"]
     if resources is not None and launcher == "slurm":
-        where = ", ".join(f"{k} {getattr(resources, k)}" for k in ("partition", "account", "qos") if getattr(resources, k))
-        lines.append(f"  each job: 1 node, {resources.cpus_per_rank} CPU(s) and {resources.gpus_per_rank} GPU(s) per rank, "
-                     f"{'memory ' + str(resources.mem_gb) + ' GB' if resources.mem_gb else 'the partition default memory'}, "
-                     f"time limit {resources.time_min} min (then requeued, up to {resources.max_requeues} times)"
-                     + (f", {where}" if where else ""))
+        where = ", ".join(
+            f"{k} {getattr(resources, k)}" for k in ("partition", "account", "qos") if getattr(resources, k)
+        )
+        lines.append(
+            f"  each job: 1 node, {resources.cpus_per_rank} CPU(s) and {resources.gpus_per_rank} GPU(s) per rank, "
+            f"{'memory ' + str(resources.mem_gb) + ' GB' if resources.mem_gb else 'the partition default memory'}, "
+            f"time limit {resources.time_min} min (then requeued, up to {resources.max_requeues} times)"
+            + (f", {where}" if where else "")
+        )
     total_hours = 0.0
     for r in runs:
         gpus = r.ranks * (resources.gpus_per_rank if resources else 0)
         mem = ", ".join(f"{k} {_gib(v)}" for k, v in r.memory.items() if v)
-        hours = "GPU-hours: no measured throughput (set launcher.env_steps_per_s)" if r.gpu_hours is None else \
-            f"estimate {r.gpu_hours:.1f} GPU-hours (launcher.env_steps_per_s)"
+        hours = (
+            "GPU-hours: no measured throughput (set launcher.env_steps_per_s)"
+            if r.gpu_hours is None
+            else f"estimate {r.gpu_hours:.1f} GPU-hours (launcher.env_steps_per_s)"
+        )
         total_hours += r.gpu_hours or 0.0
-        lines.append(f"  {r.name}: {r.algorithm} on {r.task} ({r.physics}, {r.device}), |P|={r.population} x "
-                     f"{r.envs_per_member} envs, {r.env_steps_per_member:,} env steps per member; {r.ranks} rank(s), "
-                     f"{gpus} GPU(s); memory about {_gib(r.memory_total)} ({mem}); {hours}")
+        lines.append(
+            f"  {r.name}: {r.algorithm} on {r.task} ({r.physics}, {r.device}), |P|={r.population} x "
+            f"{r.envs_per_member} envs, {r.env_steps_per_member:,} env steps per member; {r.ranks} rank(s), "
+            f"{gpus} GPU(s); memory about {_gib(r.memory_total)} ({mem}); {hours}"
+        )
     if runs and all(r.gpu_hours is not None for r in runs):
         lines.append(f"  total: estimate {total_hours:.0f} GPU-hours")
     elif runs:
-        lines.append("  total GPU-hours: unknown; docs/benchmarks.md has no GPU throughput for these tasks yet: train one run, "
-                     "read env_steps_per_s in its summary.json and set launcher.env_steps_per_s")
+        lines.append(
+            "  total GPU-hours: unknown; docs/benchmarks.md has no GPU throughput for these tasks yet: train one run, "
+            "read env_steps_per_s in its summary.json and set launcher.env_steps_per_s"
+        )
     return "\n".join(lines)

@@ -32,12 +32,12 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from pbrl_torchrl.curves import aligned_member_curves, bootstrap_ci, member_series
 from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.experiments.statistics import (
     aggregate_estimates,
     improvement_probabilities,
 )
-from pbrl_torchrl.curves import aligned_member_curves, bootstrap_ci, member_series
 from pbrl_torchrl.logging.readback import evolution_steps, load_runs
 from pbrl_torchrl.plotting import PAPER_STYLE
 
@@ -126,8 +126,18 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
     for info in index["runs"]:
         folder = out / "runs" / info["name"]
         key = (info["task"], info["variant"])
-        v = variants.setdefault(key, VariantData(info["task"], info["variant"], info["algorithm"], info["population"],
-                                                 info["evolve"], info["mutation"], _fitness_source(folder, info)))
+        v = variants.setdefault(
+            key,
+            VariantData(
+                info["task"],
+                info["variant"],
+                info["algorithm"],
+                info["population"],
+                info["evolve"],
+                info["mutation"],
+                _fitness_source(folder, info),
+            ),
+        )
         if not (folder / "evaluation.json").is_file():
             notes.append(f"{info['name']}: not finished (status {info.get('status')}), left out")
             continue
@@ -135,13 +145,28 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
         runs, skipped = load_runs(segment_paths(folder / "run.rrd"))
         notes += [f"{info['name']}: unreadable segment {p} ({why})" for p, why in skipped]
         lineage_path = folder / "lineage.jsonl"
-        lineage = [json.loads(line) for line in lineage_path.read_text().splitlines() if line.strip()] if lineage_path.is_file() else []
-        v.runs.append(RunRecord(info["name"], folder, info, json.loads((folder / "evaluation.json").read_text()),
-                                json.loads((folder / "summary.json").read_text()), lineage,
-                                runs[0].members if runs else None, runs[0].events if runs else None))
+        lineage = (
+            [json.loads(line) for line in lineage_path.read_text().splitlines() if line.strip()]
+            if lineage_path.is_file()
+            else []
+        )
+        v.runs.append(
+            RunRecord(
+                info["name"],
+                folder,
+                info,
+                json.loads((folder / "evaluation.json").read_text()),
+                json.loads((folder / "summary.json").read_text()),
+                lineage,
+                runs[0].members if runs else None,
+                runs[0].events if runs else None,
+            )
+        )
     done = [v for v in variants.values() if v.runs]
     if not done:
-        raise ReportError(f"no finished run in {out}: run `pbrl campaign` to the end first (finished runs hold evaluation.json)")
+        raise ReportError(
+            f"no finished run in {out}: run `pbrl campaign` to the end first (finished runs hold evaluation.json)"
+        )
     return index, done, notes
 
 
@@ -180,8 +205,12 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _variant_curve(v: VariantData, metric: str = "episode_return"):
-    series = [s for r in v.runs if r.members is not None
-              for s in member_series(r.members[r.members["metric"] == metric], "env_steps")]
+    series = [
+        s
+        for r in v.runs
+        if r.members is not None
+        for s in member_series(r.members[r.members["metric"] == metric], "env_steps")
+    ]
     return aligned_member_curves(series)
 
 
@@ -201,9 +230,18 @@ def learning_curves(variants: list[VariantData], path: Path, seed: int = 0) -> P
                 lo, hi = bootstrap_ci(values, axis=0, seed=seed)
                 ax.plot(grid, mean, color=color, label=v.label(), marker="o" if len(grid) == 1 else None)
                 ax.fill_between(grid, lo, hi, color=color, alpha=0.2, linewidth=0)
-                marks = np.unique(np.concatenate([evolution_steps(r.events) for r in v.runs if r.events is not None] or [np.zeros(0)]))
+                marks = np.unique(
+                    np.concatenate([evolution_steps(r.events) for r in v.runs if r.events is not None] or [np.zeros(0)])
+                )
                 if len(marks):
-                    ax.plot(marks, np.interp(marks, grid, np.nan_to_num(mean)), "|", color=color, markersize=10, markeredgewidth=1.5)
+                    ax.plot(
+                        marks,
+                        np.interp(marks, grid, np.nan_to_num(mean)),
+                        "|",
+                        color=color,
+                        markersize=10,
+                        markeredgewidth=1.5,
+                    )
             ax.set_title(f"{task}: mean episode return, 95% CI over agents")
             ax.set_xlabel("environment steps per member")
             ax.legend(fontsize=8, loc="best")
@@ -246,8 +284,12 @@ def lineage_figure(run: RunRecord, path: Path) -> Path | None:
         for m in range(n):
             ax.hlines(m, 0, end, color=_COLORS[m % len(_COLORS)], linewidth=1.5)
         for e in run.lineage:
-            ax.annotate("", xy=(e["env_steps"], e["child"]), xytext=(e["env_steps"], e["parent"]),
-                        arrowprops={"arrowstyle": "->", "color": _COLORS[e["parent"] % len(_COLORS)], "linewidth": 1.2})
+            ax.annotate(
+                "",
+                xy=(e["env_steps"], e["child"]),
+                xytext=(e["env_steps"], e["parent"]),
+                arrowprops={"arrowstyle": "->", "color": _COLORS[e["parent"] % len(_COLORS)], "linewidth": 1.2},
+            )
         ax.set_yticks(range(n), [f"member {m}" for m in range(n)])
         ax.set_xlabel("environment steps per member")
         ax.set_title(f"{run.name}: lineage (arrow: parent -> replaced member)")
@@ -268,14 +310,22 @@ def _log_rrd(variants: list[VariantData], path: Path) -> Path:
             mean = np.nanmean(values, axis=0) if len(grid) else np.zeros(0)
         ok = np.isfinite(mean)
         if ok.any():
-            rec.send_columns(f"curves/{v.task}/{v.name}", indexes=[rr.TimeColumn("env_steps", sequence=grid[ok].astype(np.int64))],
-                             columns=rr.Scalars.columns(scalars=mean[ok]))
+            rec.send_columns(
+                f"curves/{v.task}/{v.name}",
+                indexes=[rr.TimeColumn("env_steps", sequence=grid[ok].astype(np.int64))],
+                columns=rr.Scalars.columns(scalars=mean[ok]),
+            )
         for r in v.runs:
             if r.lineage:
                 origins = [[e["env_steps"], e["parent"]] for e in r.lineage]
                 vectors = [[0.0, e["child"] - e["parent"]] for e in r.lineage]
-                rec.log(f"lineage/{r.name}", rr.Arrows2D(origins=origins, vectors=vectors,
-                                                          labels=[f"{e['parent']}->{e['child']}" for e in r.lineage]), static=True)
+                rec.log(
+                    f"lineage/{r.name}",
+                    rr.Arrows2D(
+                        origins=origins, vectors=vectors, labels=[f"{e['parent']}->{e['child']}" for e in r.lineage]
+                    ),
+                    static=True,
+                )
     rec.flush()
     rec.disconnect()
     return path
@@ -316,22 +366,30 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
     out.mkdir(parents=True, exist_ok=True)
     indexes, variants, notes = load_campaigns(outs)
     protocols = ", ".join(f"`{i['protocol']}`" for i in indexes)
-    lines = [f"# Campaign report: {' + '.join(o.name for o in outs)}", "",
-             f"Protocol{'s' if len(indexes) > 1 else ''} {protocols}; written {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} "
-             f"({platform.processor() or 'cpu'}), Python {platform.python_version()}.", ""]
+    lines = [
+        f"# Campaign report: {' + '.join(o.name for o in outs)}",
+        "",
+        f"Protocol{'s' if len(indexes) > 1 else ''} {protocols}; written {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} "
+        f"({platform.processor() or 'cpu'}), Python {platform.python_version()}.",
+        "",
+    ]
     runs = [r for v in variants for r in v.runs]
     budget = sorted({r.summary["env_steps_per_member"] for r in runs})
     wall = sum(r.summary.get("wall_time_s", 0.0) for r in runs)
     ev = runs[0].evaluation
-    lines += [f"- {len(runs)} finished runs, {budget} env steps per member, {wall / 60:.1f} min of training in all.",
-              f"- Scores: every member's final deterministic evaluation, {ev['episodes_per_member']} episodes each "
-              f"(evaluation seed {ev['seed']}, the same for every run): success rate where the task has one, else mean return.",
-              f"- Intervals: 95% stratified bootstrap over agents (rliable, {reps} resamples, seed {seed}); P(> B) is the "
-              "probability that a random agent of the variant scores above a random agent of the no-PBT variant B (Mann-Whitney; "
-              "compared only at equal agent counts).",
-              "- Agents of one PBT population are not independent (they copy each other's weights), so their intervals are "
-              "optimistic compared with independent seeds.", "",
-              "![learning curves](learning_curves.png)", ""]
+    lines += [
+        f"- {len(runs)} finished runs, {budget} env steps per member, {wall / 60:.1f} min of training in all.",
+        f"- Scores: every member's final deterministic evaluation, {ev['episodes_per_member']} episodes each "
+        f"(evaluation seed {ev['seed']}, the same for every run): success rate where the task has one, else mean return.",
+        f"- Intervals: 95% stratified bootstrap over agents (rliable, {reps} resamples, seed {seed}); P(> B) is the "
+        "probability that a random agent of the variant scores above a random agent of the no-PBT variant B (Mann-Whitney; "
+        "compared only at equal agent counts).",
+        "- Agents of one PBT population are not independent (they copy each other's weights), so their intervals are "
+        "optimistic compared with independent seeds.",
+        "",
+        "![learning curves](learning_curves.png)",
+        "",
+    ]
     learning_curves(variants, out / "learning_curves.png", seed=seed)
     from pbrl_torchrl.experiments.paper_table import paper_table
 
@@ -346,9 +404,12 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
             same = {v.name: v.scores for v in group if v.algorithm == b.algorithm and v.scores.size == b.scores.size}
             probs[b.name] = improvement_probabilities(same, b.name, reps=reps, seed=seed)
         head = " | ".join(f"P(> {b.name}) [95% CI]" for b in bases)
-        lines += [f"## {task} (score: final {score_name})", "",
-                  f"| variant | algorithm | \\|P\\| x runs | mutation | fitness | mean [95% CI] | IQM [95% CI] | best agent [95% CI] | {head} | evolutions per run |",
-                  "|---|---|---|---|---|---|---|---|" + "---|" * len(bases) + "---|"]
+        lines += [
+            f"## {task} (score: final {score_name})",
+            "",
+            f"| variant | algorithm | \\|P\\| x runs | mutation | fitness | mean [95% CI] | IQM [95% CI] | best agent [95% CI] | {head} | evolutions per run |",
+            "|---|---|---|---|---|---|---|---|" + "---|" * len(bases) + "---|",
+        ]
         for v in group:
             e = estimates[v.name]
             cells = []
@@ -356,24 +417,39 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
                 p = probs[b.name].get(v.name)
                 cells.append("-" if v is b else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]" if p is not None else "n/a")
             evos = sorted({r.summary.get("evolutions", 0) for r in v.runs})
-            lines.append(f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {v.mutation if v.evolve else '-'} | "
-                         f"{v.fitness if v.evolve else '-'} | "
-                         f"{_interval(e['mean'], score_name)} | {_interval(e['iqm'], score_name)} | {_interval(e['best'], score_name)} | "
-                         f"{' | '.join(cells)} | {', '.join(map(str, evos))} |")
+            lines.append(
+                f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {v.mutation if v.evolve else '-'} | "
+                f"{v.fitness if v.evolve else '-'} | "
+                f"{_interval(e['mean'], score_name)} | {_interval(e['iqm'], score_name)} | {_interval(e['best'], score_name)} | "
+                f"{' | '.join(cells)} | {', '.join(map(str, evos))} |"
+            )
         for (size, source), schemes in scheme_comparisons(group).items():
             where = f"|P| = {size}" + (f", fitness from {source} episodes" if source != "training" else "")
-            lines += ["", f"Mutation schemes on {task} at {where} (the variants of a scheme pooled):", "",
-                      "| mutation | variants | agents | mean [95% CI] | IQM [95% CI] | best agent [95% CI] |", "|---|---|---|---|---|---|"]
+            lines += [
+                "",
+                f"Mutation schemes on {task} at {where} (the variants of a scheme pooled):",
+                "",
+                "| mutation | variants | agents | mean [95% CI] | IQM [95% CI] | best agent [95% CI] |",
+                "|---|---|---|---|---|---|",
+            ]
             for scheme, members in schemes.items():
                 pooled = np.concatenate([v.scores for v in members])
                 est = aggregate_estimates({scheme: pooled}, reps=reps, seed=seed)[scheme]
-                lines.append(f"| {scheme} | {', '.join(v.name for v in members)} | {pooled.size} | {_interval(est['mean'], score_name)} | "
-                             f"{_interval(est['iqm'], score_name)} | {_interval(est['best'], score_name)} |")
+                lines.append(
+                    f"| {scheme} | {', '.join(v.name for v in members)} | {pooled.size} | {_interval(est['mean'], score_name)} | "
+                    f"{_interval(est['iqm'], score_name)} | {_interval(est['best'], score_name)} |"
+                )
         lines += [""]
         for v in group:
             for r in v.runs:
-                figs = [f for f in (hyperparameter_figure(r, out / f"hyperparameters-{r.name}.png") if v.evolve else None,
-                                    lineage_figure(r, out / f"lineage-{r.name}.png")) if f is not None]
+                figs = [
+                    f
+                    for f in (
+                        hyperparameter_figure(r, out / f"hyperparameters-{r.name}.png") if v.evolve else None,
+                        lineage_figure(r, out / f"lineage-{r.name}.png"),
+                    )
+                    if f is not None
+                ]
                 if figs:
                     lines += [f"{r.name}: " + " ".join(f"![{f.stem}]({f.name})" for f in figs), ""]
     _log_rrd(variants, out / "report.rrd")

@@ -16,7 +16,7 @@ over independent seeds would be.
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -41,8 +41,13 @@ def aggregate_estimates(
     """``{variant: {"mean"|"iqm"|"best": (point, lo, hi)}}`` from ``scores[variant]`` (one score per agent)."""
     data = {k: np.asarray(v, dtype=np.float64).reshape(-1, 1) for k, v in scores.items()}
     points, intervals = _interval_estimates(data, _aggregate, reps, seed, level)
-    return {k: {name: (float(points[k][i]), float(intervals[k][0, i]), float(intervals[k][1, i]))
-                for i, name in enumerate(AGGREGATES)} for k in data}
+    return {
+        k: {
+            name: (float(points[k][i]), float(intervals[k][0, i]), float(intervals[k][1, i]))
+            for i, name in enumerate(AGGREGATES)
+        }
+        for k in data
+    }
 
 
 def improvement_probabilities(

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import os
 import socket
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from pbrl_torchrl.experiments.campaign import read_index
 from pbrl_torchrl.experiments.launchers import ACTIVE_STATES, RUNNING_STATES, StateQuery, read_jobs, squeue_states
@@ -80,6 +80,8 @@ def format_status(statuses: list[RunStatus]) -> str:
     rows = [f"{'run':<{width}}  {'state':<8} {'job':<10} last log line"]
     for s in statuses:
         rows.append(f"{s.name:<{width}}  {s.state:<8} {s.job_id or '-':<10} {s.last_line[:100]}")
-    counts: Mapping[str, int] = {k: sum(s.state == k for s in statuses) for k in ("done", "running", "queued", "failed", "pending")}
+    counts: Mapping[str, int] = {
+        k: sum(s.state == k for s in statuses) for k in ("done", "running", "queued", "failed", "pending")
+    }
     rows.append(", ".join(f"{v} {k}" for k, v in counts.items() if v))
     return "\n".join(rows)

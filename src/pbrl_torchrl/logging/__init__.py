@@ -2,6 +2,9 @@
 
 from typing import TYPE_CHECKING
 
+from .base import RolloutViewLog, RunLog, open_run_log, register_logger
+from .blueprint import make_blueprint
+from .paths import APPLICATION_ID
 from .readback import (
     group_segments,
     read_events,
@@ -13,9 +16,6 @@ from .readback import (
     run_segments,
     segment_paths,
 )
-from .base import RolloutViewLog, RunLog, open_run_log, register_logger
-from .blueprint import make_blueprint
-from .paths import APPLICATION_ID
 from .rerun_logger import RerunRunLog, member_name
 from .segments import compact_rrd, next_segment_path
 
@@ -31,8 +31,11 @@ def __getattr__(name: str):
     if name in _DEPRECATED:
         import warnings
 
-        warnings.warn(f"pbrl_torchrl.logging.{name} is deprecated: use pbrl_torchrl.logging.{_DEPRECATED[name]} "
-                      "(the same class)", DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            f"pbrl_torchrl.logging.{name} is deprecated: use pbrl_torchrl.logging.{_DEPRECATED[name]} (the same class)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         name = _DEPRECATED[name]
         if name == "RerunRunLog":
             return RerunRunLog

@@ -64,8 +64,17 @@ def register_logger(name: str):
     return LOGGERS.register(name)
 
 
-def open_run_log(name: str, run_dir: Path, num_members: int, *, flush_every: int, resume_from: int | None = None,
-                 recording_id: str | None = None) -> tuple[RunLog, list[str]]:
+def open_run_log(
+    name: str,
+    run_dir: Path,
+    num_members: int,
+    *,
+    flush_every: int,
+    resume_from: int | None = None,
+    recording_id: str | None = None,
+) -> tuple[RunLog, list[str]]:
     """Opens the registered logger ``name`` for a new run (``resume_from=None``) or a resumed one."""
     cls = LOGGERS.get(name).obj
-    return cls.open_run(Path(run_dir), num_members, flush_every=flush_every, resume_from=resume_from, recording_id=recording_id)
+    return cls.open_run(
+        Path(run_dir), num_members, flush_every=flush_every, resume_from=resume_from, recording_id=recording_id
+    )

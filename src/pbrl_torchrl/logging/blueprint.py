@@ -58,9 +58,13 @@ def make_blueprint(
         tabs = [
             rrb.Vertical(
                 rrb.Spatial3DView(origin=f"/{r.strip('/')}", name=r.strip("/")),
-                rrb.TimeSeriesView(origin=f"/{r.strip('/')}", name=f"{r.strip('/')} reward", contents=[
-                    "$origin/reward", "$origin/reward_terms/**", "$origin/info/**"]),
-                row_shares=[3, 1], name=r.strip("/"),
+                rrb.TimeSeriesView(
+                    origin=f"/{r.strip('/')}",
+                    name=f"{r.strip('/')} reward",
+                    contents=["$origin/reward", "$origin/reward_terms/**", "$origin/info/**"],
+                ),
+                row_shares=[3, 1],
+                name=r.strip("/"),
             )
             for r in rollouts
         ]

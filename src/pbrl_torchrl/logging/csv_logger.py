@@ -21,16 +21,20 @@ from pbrl_torchrl.logging.base import register_logger
 
 __all__ = ["CsvRunLog"]
 
-_FILES = {"members": ["iteration", "env_steps", "metric", "member", "value"],
-          "population": ["iteration", "env_steps", "metric", "value"],
-          "events": ["iteration", "env_steps", "level", "text"]}
+_FILES = {
+    "members": ["iteration", "env_steps", "metric", "member", "value"],
+    "population": ["iteration", "env_steps", "metric", "value"],
+    "events": ["iteration", "env_steps", "level", "text"],
+}
 
 
 @register_logger("csv")
 class CsvRunLog:
     supports_rollout_views = False
 
-    def __init__(self, run_dir: str | Path, num_members: int, recording_id: str | None = None, flush_every: int = 25) -> None:
+    def __init__(
+        self, run_dir: str | Path, num_members: int, recording_id: str | None = None, flush_every: int = 25
+    ) -> None:
         self.run_dir = Path(run_dir)
         self.num_members = num_members
         self.recording_id = recording_id or uuid.uuid4().hex
@@ -47,8 +51,15 @@ class CsvRunLog:
         self._closed = False
 
     @classmethod
-    def open_run(cls, run_dir: Path, num_members: int, *, flush_every: int, resume_from: int | None,
-                 recording_id: str | None = None) -> tuple["CsvRunLog", list[str]]:
+    def open_run(
+        cls,
+        run_dir: Path,
+        num_members: int,
+        *,
+        flush_every: int,
+        resume_from: int | None,
+        recording_id: str | None = None,
+    ) -> tuple[CsvRunLog, list[str]]:
         notes = []
         if resume_from is not None:  # rows a killed process wrote past the checkpoint did not happen
             for name in _FILES:
@@ -96,6 +107,10 @@ def __getattr__(name: str):
     if name == "CsvRunLogger":
         import warnings
 
-        warnings.warn("pbrl_torchrl.logging.csv_logger.CsvRunLogger is deprecated: use pbrl_torchrl.logging.csv_logger.CsvRunLog (the same class)", DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            "pbrl_torchrl.logging.csv_logger.CsvRunLogger is deprecated: use pbrl_torchrl.logging.csv_logger.CsvRunLog (the same class)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return CsvRunLog
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

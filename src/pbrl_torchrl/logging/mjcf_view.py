@@ -60,8 +60,16 @@ class MjcfRolloutLogger:
         joints: restrict to these joint names (default: every joint).
     """
 
-    def __init__(self, rec, model_xml_or_path: str | os.PathLike, prefix: str = "robot", timeline: str = "step",
-                 frame_prefix: str | None = None, asset_dir: str | None = None, joints: Sequence[str] | None = None):
+    def __init__(
+        self,
+        rec,
+        model_xml_or_path: str | os.PathLike,
+        prefix: str = "robot",
+        timeline: str = "step",
+        frame_prefix: str | None = None,
+        asset_dir: str | None = None,
+        joints: Sequence[str] | None = None,
+    ):
         self.rec = _recording(rec)
         self.prefix = prefix.strip("/")
         self.timeline = timeline
@@ -79,8 +87,12 @@ class MjcfRolloutLogger:
             fp = frame_prefix if frame_prefix is not None else self.prefix.replace("/", "_") + "/"
             # static frames under the robot's own prefix: the default /tf_static is shared, so a
             # second robot (or a later rollout view) would replace the first one's fixed offsets
-            self.tree = rr.mjcf.MjcfTree.from_file_path(src, entity_path_prefix=self.prefix, frame_prefix=fp,
-                                                        static_transform_entity_path=f"{self.prefix}/tf_static")
+            self.tree = rr.mjcf.MjcfTree.from_file_path(
+                src,
+                entity_path_prefix=self.prefix,
+                frame_prefix=fp,
+                static_transform_entity_path=f"{self.prefix}/tf_static",
+            )
             self.tree.log_to_recording(self.rec)
         except BaseException:
             self.close()
@@ -122,4 +134,6 @@ def heightfield_mesh(heights: np.ndarray, spacing: float, origin=(0.0, 0.0, 0.0)
     z = verts[:, 2]
     shade = ((z - z.min()) / max(float(np.ptp(z)), 1e-6) * 120 + 80).astype(np.uint8)
     colors = np.stack([shade, shade, (shade * 0.9).astype(np.uint8)], 1)
-    return rr.Mesh3D(vertex_positions=verts.astype(np.float32), triangle_indices=tri.astype(np.uint32), vertex_colors=colors)
+    return rr.Mesh3D(
+        vertex_positions=verts.astype(np.float32), triangle_indices=tri.astype(np.uint32), vertex_colors=colors
+    )

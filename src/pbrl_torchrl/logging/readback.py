@@ -27,6 +27,7 @@ import pandas as pd
 import pyarrow as pa
 
 from .paths import EVENTS_PATH, MEMBER_LEAF, MEMBERS_ROOT, POPULATION_ROOT
+
 # the segment listing lives with the other file-level operations; named here too, as before
 from .segments import group_segments, open_reader, readable_segments, recording_id, run_segments, segment_paths
 
@@ -176,8 +177,7 @@ def read_run(paths: PathsLike, overlap: Overlap = "truncate") -> dict[str, pd.Da
         ids = {str(p): recording_id(p) for p in paths}
         if len(set(ids.values())) > 1:
             raise ValueError(
-                f"segments of one run must share a recording id, got {ids}; "
-                "use group_segments() to split several runs"
+                f"segments of one run must share a recording id, got {ids}; use group_segments() to split several runs"
             )
     segs = [_read_file(p) for p in paths]
     if overlap == "truncate" and len(segs) > 1:
@@ -264,7 +264,7 @@ def load_runs(paths: Path | str | Sequence[Path | str]) -> tuple[list[RunData], 
     """
     skipped: list[tuple[Path, str]] = []
     groups: dict[str, list[Path]] = {}
-    for p in ([Path(paths)] if isinstance(paths, (str, Path)) else [Path(q) for q in paths]):
+    for p in [Path(paths)] if isinstance(paths, (str, Path)) else [Path(q) for q in paths]:
         try:
             rid = recording_id(p)
         except Exception as err:  # any unreadable segment is reported and left out, never fatal

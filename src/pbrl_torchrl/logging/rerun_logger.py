@@ -63,9 +63,16 @@ import rerun.blueprint as rrb
 
 from pbrl_torchrl.logging.base import register_logger
 from pbrl_torchrl.logging.blueprint import BlueprintTracker, make_blueprint, member_colors
-from pbrl_torchrl.logging.paths import APPLICATION_ID, EVENTS_PATH, MEMBER_LEAF, MEMBERS_ROOT, POPULATION_ROOT, ROLLOUT_PREFIX
-from pbrl_torchrl.logging.segments import compact_rrd, next_segment_path, recording_id as read_recording_id, repair_segments, \
-    rollout_paths, segment_paths
+from pbrl_torchrl.logging.paths import (
+    APPLICATION_ID,
+    EVENTS_PATH,
+    MEMBER_LEAF,
+    MEMBERS_ROOT,
+    POPULATION_ROOT,
+    ROLLOUT_PREFIX,
+)
+from pbrl_torchrl.logging.segments import compact_rrd, next_segment_path, repair_segments, rollout_paths, segment_paths
+from pbrl_torchrl.logging.segments import recording_id as read_recording_id
 
 __all__ = ["RerunRunLog", "member_name", "compact_rrd"]  # compact_rrd: from .segments, named here as before
 
@@ -104,9 +111,7 @@ def member_name(index: int, num_members: int) -> str:
 
 def _check_metric(name: str) -> str:
     if not isinstance(name, str) or not _METRIC_RE.match(name):
-        raise ValueError(
-            f"metric name {name!r} must match {_METRIC_RE.pattern} (letters, digits, _ . -, '/' to nest)"
-        )
+        raise ValueError(f"metric name {name!r} must match {_METRIC_RE.pattern} (letters, digits, _ . -, '/' to nest)")
     if any(MEMBER_LEAF.match(part) for part in name.split("/")):
         raise ValueError(f"metric name {name!r} has a part that looks like a member name (m<digits>)")
     return name
@@ -135,8 +140,15 @@ class RerunRunLog:
     supports_rollout_views = True
 
     @classmethod
-    def open_run(cls, run_dir: Path, num_members: int, *, flush_every: int, resume_from: int | None,
-                 recording_id: str | None = None) -> tuple["RerunRunLog", list[str]]:
+    def open_run(
+        cls,
+        run_dir: Path,
+        num_members: int,
+        *,
+        flush_every: int,
+        resume_from: int | None,
+        recording_id: str | None = None,
+    ) -> tuple[RerunRunLog, list[str]]:
         """The log of a new run (``run_dir/run.rrd``) or of a resumed one: the next free segment
         ``run.<k>.rrd`` with the run's recording id, after repairing what a killed process left
         (:func:`~pbrl_torchrl.logging.segments.repair_segments`); earlier rollout views stay in the layout."""
@@ -144,7 +156,9 @@ class RerunRunLog:
         earlier = segment_paths(run_dir / "run.rrd")
         if recording_id is None and earlier:
             recording_id = read_recording_id(earlier[0])
-        logger = cls(next_segment_path(run_dir / "run.rrd"), num_members, recording_id=recording_id, flush_every=flush_every)
+        logger = cls(
+            next_segment_path(run_dir / "run.rrd"), num_members, recording_id=recording_id, flush_every=flush_every
+        )
         for segment in earlier:
             for path in rollout_paths(segment):
                 logger.add_rollout(path)
@@ -516,6 +530,10 @@ def __getattr__(name: str):
     if name == "RunLogger":
         import warnings
 
-        warnings.warn("pbrl_torchrl.logging.RunLogger is deprecated: use pbrl_torchrl.logging.RerunRunLog (the same class)", DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            "pbrl_torchrl.logging.RunLogger is deprecated: use pbrl_torchrl.logging.RerunRunLog (the same class)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return RerunRunLog
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -23,7 +23,12 @@ import numpy as np
 import rerun as rr
 import torch
 
-from pbrl_torchrl.logging.mjcf_view import MjcfRolloutLogger, _recording, heightfield_mesh, spec_xml_with_absolute_assets
+from pbrl_torchrl.logging.mjcf_view import (
+    MjcfRolloutLogger,
+    _recording,
+    heightfield_mesh,
+    spec_xml_with_absolute_assets,
+)
 
 __all__ = ["ROLLOUT_ROOT", "ROLLOUT_TIMELINE", "RolloutSummary", "log_rollout", "supports_rollout_view"]
 
@@ -98,8 +103,9 @@ def log_rollout(
     try:
         with warnings.catch_warnings():  # MuJoCo's note on deprecated compiler attributes of the source XML
             warnings.filterwarnings("ignore", message="compiler attribute", category=UserWarning)
-            view = MjcfRolloutLogger(stream, spec_xml_with_absolute_assets(spec, src), prefix=f"{path}/robot",
-                                     timeline=timeline)
+            view = MjcfRolloutLogger(
+                stream, spec_xml_with_absolute_assets(spec, src), prefix=f"{path}/robot", timeline=timeline
+            )
         td = env.reset()
         view.log_step(0, base.physics.views["qpos"][env_index].numpy())
         limit = steps or base.max_episode_steps

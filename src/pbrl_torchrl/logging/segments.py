@@ -74,9 +74,7 @@ def segment_paths(path: str | Path) -> list[Path]:
     out = [path] if path.exists() else []
     stem, suffix = path.stem, path.suffix or ".rrd"
     pat = re.compile(rf"^{re.escape(stem)}\.(\d+){re.escape(suffix)}$")
-    numbered = sorted(
-        (int(m.group(1)), p) for p in path.parent.glob(f"{stem}.*{suffix}") if (m := pat.match(p.name))
-    )
+    numbered = sorted((int(m.group(1)), p) for p in path.parent.glob(f"{stem}.*{suffix}") if (m := pat.match(p.name)))
     return out + [p for _, p in numbered]
 
 
@@ -103,11 +101,16 @@ def readable_segments(paths: Iterable[str | Path]) -> list[Path]:
         try:
             recs = _recordings(p)
         except Exception as err:  # rerun's reader raises RuntimeError/ValueError on short or foreign files
-            warnings.warn(f"{p}: skipped, not a readable .rrd ({str(err).splitlines()[0] if str(err) else type(err).__name__})",
-                          RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"{p}: skipped, not a readable .rrd ({str(err).splitlines()[0] if str(err) else type(err).__name__})",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             continue
         if not recs:
-            warnings.warn(f"{p}: skipped, it holds no recording (an empty segment of a killed run?)", RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"{p}: skipped, it holds no recording (an empty segment of a killed run?)", RuntimeWarning, stacklevel=2
+            )
             continue
         out.append(p)
     return out

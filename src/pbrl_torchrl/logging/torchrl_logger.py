@@ -218,9 +218,7 @@ class TorchRLRerunLogger(Logger):
         ]
 
     @staticmethod
-    def _send_frames(
-        rec: rr.RecordingStream, entity: str, frames: np.ndarray, indexes: list[rr.TimeColumn]
-    ) -> None:
+    def _send_frames(rec: rr.RecordingStream, entity: str, frames: np.ndarray, indexes: list[rr.TimeColumn]) -> None:
         """``frames [T, H, W, C]`` -> T ``rr.Image`` rows in one ``send_columns`` (no time context touched:
         the RerunRunLog's stream is shared)."""
         t, h, w, c = frames.shape
@@ -275,7 +273,9 @@ class TorchRLRerunLogger(Logger):
         if rec is not None:
             rec.log(HPARAMS_PATH, rr.TextDocument(text, media_type="text/markdown"), static=True)
 
-    def log_image(self, name: str, image: Tensor | np.ndarray, step: int | None = None, dataformats: str = "CHW") -> None:
+    def log_image(
+        self, name: str, image: Tensor | np.ndarray, step: int | None = None, dataformats: str = "CHW"
+    ) -> None:
         """``rr.Image`` at ``/images/<name>``; ``dataformats`` is ``"CHW"`` (TorchRL pixels, the default), ``"HWC"`` or ``"HW"``."""
         entity = f"{IMAGES_ROOT}/{self._name(name)}"
         img = _to_numpy(image)
@@ -377,6 +377,10 @@ def __getattr__(name: str):
     if name == "RerunLogger":
         import warnings
 
-        warnings.warn("pbrl_torchrl.logging.RerunLogger is deprecated: use pbrl_torchrl.logging.TorchRLRerunLogger (the same class)", DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            "pbrl_torchrl.logging.RerunLogger is deprecated: use pbrl_torchrl.logging.TorchRLRerunLogger (the same class)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return TorchRLRerunLogger
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -31,8 +31,15 @@ def mixed_sigmas(sigma_min: torch.Tensor, sigma_max: torch.Tensor, envs_per_memb
     return sigma_min + frac * (sigma_max - sigma_min)
 
 
-def uniform_actions(shape: tuple[int, ...], low: float = -1.0, high: float = 1.0, *, generator: torch.Generator | None = None,
-                    device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def uniform_actions(
+    shape: tuple[int, ...],
+    low: float = -1.0,
+    high: float = 1.0,
+    *,
+    generator: torch.Generator | None = None,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
     """Uniform random actions in ``[low, high]`` (the warm-up policy)."""
     u = torch.rand(shape, generator=generator, dtype=dtype)
     return (low + (high - low) * u).to(device)

@@ -16,7 +16,9 @@ from pbrl_torchrl.population.layout import by_member
 class PopulationObservationNorm:
     """Running mean/variance per member over every non-member batch dimension (parallel Welford)."""
 
-    def __init__(self, num_members: int, obs_dim: int, *, clip: float = 10.0, eps: float = 1e-8, enabled: bool = True) -> None:
+    def __init__(
+        self, num_members: int, obs_dim: int, *, clip: float = 10.0, eps: float = 1e-8, enabled: bool = True
+    ) -> None:
         self.num_members = num_members
         self.obs_dim = obs_dim
         self.clip = clip
@@ -60,7 +62,11 @@ class PopulationObservationNorm:
         total = count + batch_count
         delta = batch_mean - self.state["mean"]
         new_mean = self.state["mean"] + delta * (batch_count / total).unsqueeze(-1)
-        m2 = self.state["var"] * count.unsqueeze(-1) + batch_var * batch_count + delta.pow(2) * (count * batch_count / total).unsqueeze(-1)
+        m2 = (
+            self.state["var"] * count.unsqueeze(-1)
+            + batch_var * batch_count
+            + delta.pow(2) * (count * batch_count / total).unsqueeze(-1)
+        )
         self.state["mean"].copy_(new_mean)
         self.state["var"].copy_(m2 / total.unsqueeze(-1))
         self.state["count"].copy_(total)

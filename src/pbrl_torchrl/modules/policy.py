@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -90,7 +90,12 @@ def log_std_entropy(log_std: torch.Tensor) -> torch.Tensor:
 
 
 def make_mlp(in_features: int, out_features: int, hidden: Sequence[int], activation: str) -> MLP:
-    return MLP(in_features=in_features, out_features=out_features, num_cells=list(hidden), activation_class=activation_class(activation))
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=list(hidden),
+        activation_class=activation_class(activation),
+    )
 
 
 def copy_member_params_(module: nn.Module, stacked, member: int) -> nn.Module:

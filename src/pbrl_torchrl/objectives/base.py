@@ -10,7 +10,8 @@ itself is each algorithm's own.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -33,8 +34,18 @@ class StackedPopulation(MemberFaults):
     #: re-slicing a checkpoint over another number of processes (recipes/distributed.py)
     STATE_MEMBER_AXES: dict[str, int | None] = {"generator": None}
 
-    def _build_members(self, num_members: int, obs_dim: int, action_dim: int, settings: Any, hyperparameters: TensorDict,
-                       space: HyperparameterSpace, *, seed: int, device: str | torch.device) -> None:
+    def _build_members(
+        self,
+        num_members: int,
+        obs_dim: int,
+        action_dim: int,
+        settings: Any,
+        hyperparameters: TensorDict,
+        space: HyperparameterSpace,
+        *,
+        seed: int,
+        device: str | torch.device,
+    ) -> None:
         """Sets the population's sizes, settings and hyperparameters; builds the stacked member
         losses (``self._make_member_loss(i)``, reduced by ``self._reduce_member_loss``), the
         observation statistics, the fault flags and the generator (``seed + 10_007``)."""

@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -56,7 +57,10 @@ class CompileStats:
     regions: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("mode", "backend", "graphs", "compile_s", "first_step_s", "fallback", "regions")}
+        return {
+            k: getattr(self, k)
+            for k in ("mode", "backend", "graphs", "compile_s", "first_step_s", "fallback", "regions")
+        }
 
 
 def _inner_backend(backend: str | Callable, cuda_graphs: bool) -> Callable:
@@ -167,8 +171,9 @@ def _current(algo, names) -> dict[str, Any]:
     return {name: algo.__dict__.get(name, getattr(algo, name)) for name in names}
 
 
-def compile_population(algo, mode: str | bool, *, backend: str | Callable | None = None,
-                       cuda_graphs: bool | None = None) -> CompileStats:
+def compile_population(
+    algo, mode: str | bool, *, backend: str | Callable | None = None, cuda_graphs: bool | None = None
+) -> CompileStats:
     """Compiles ``algo``'s fused update step in place (``mode``: ``False``, ``"update"``,
     ``"all"``) and returns its :class:`CompileStats` (also ``algo.compile_stats``).
 
@@ -194,9 +199,12 @@ def compile_population(algo, mode: str | bool, *, backend: str | Callable | None
     step_name = "train_step" if hasattr(algo, "train_step") else "gradient_step"
     loss = getattr(algo, loss_attr, None)
     if not hasattr(loss, "compute") or not hasattr(algo, "apply_gradients") or not hasattr(algo, step_name):
-        stats.fallback = ("the update uses the reference (vmapped TorchRL) loss, which torch.compile cannot trace "
-                          "(the algorithm's fused_update: true compiles)" if loss is not None else
-                          f"{type(algo).__name__} has no fused update step to compile")
+        stats.fallback = (
+            "the update uses the reference (vmapped TorchRL) loss, which torch.compile cannot trace "
+            "(the algorithm's fused_update: true compiles)"
+            if loss is not None
+            else f"{type(algo).__name__} has no fused update step to compile"
+        )
         _warn_line(f"train.compile={mode}: {stats.fallback}; the update runs eagerly")
         return stats
     compiler = _Compiler(stats, backend, cuda_graphs)
@@ -209,7 +217,9 @@ def compile_population(algo, mode: str | bool, *, backend: str | Callable | None
         if forward is not None:
             attr, fn, takes_params = forward
             eager_attr = _current(algo, (attr,))[attr]
-            eager_on_obs = (lambda obs: eager_attr(algo.params["actor_network_params"], obs)) if takes_params else eager_attr
+            eager_on_obs = (
+                (lambda obs: eager_attr(algo.params["actor_network_params"], obs)) if takes_params else eager_attr
+            )
             guarded = _GuardedCall(compiler(fn, f"{type(algo).__name__}.policy"), eager_on_obs, stats)
             # the off-policy actor is called with the live actor weights, which the fused forward reads itself
             setattr(algo, attr, (lambda params, obs: guarded(obs)) if takes_params else guarded)
@@ -226,17 +236,21 @@ def fused_policy_forward(algo, loss) -> tuple[str, Callable, bool] | None:
     activation = ACTIVATIONS[algo.settings.activation]
     kind = type(loss).__name__
     if kind == "FusedPPOLoss":
+
         def ppo_forward(obs: torch.Tensor):
             loc = stacked_mlp(loss.actor, obs, activation)
             scale_param = loss.params.get(loss.scale_key)  # the learned log-std [n, act] or the fixed variance [n]
             scale = scale_param.exp().unsqueeze(1) if loss.learned_std else scale_param.sqrt().view(-1, 1, 1)
             return loc, scale.expand_as(loc)
+
         return "actor_mean_and_scale", ppo_forward, False
     if kind == "FusedSACLoss":
+
         def sac_forward(obs: torch.Tensor):
             loc, raw = stacked_mlp(loss.actor, obs, activation).chunk(2, dim=-1)  # BoundedLogStdHead
             log_std = loss.log_std_min + 0.5 * (loss.log_std_max - loss.log_std_min) * (torch.tanh(raw) + 1)
             return loc, log_std.exp()
+
         return "_vmapped_actor", sac_forward, True
     if kind == "FusedTD3Loss":
         return "_vmapped_actor", lambda obs: torch.tanh(stacked_mlp(loss.actor, obs, activation)), True

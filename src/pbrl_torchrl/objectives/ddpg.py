@@ -19,7 +19,7 @@ the smoothing noise inside ``vmap(randomness="same")`` is one draw shared by the
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -31,8 +31,8 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise
 from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
-from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
+from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import DDPGSettings
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 
@@ -64,15 +64,23 @@ def make_ddpg_loss(actor: Actor, critic, settings: DDPGSettings, reduction: str 
     """The TorchRL loss the population vmaps (also the oracle tests' reference)."""
     if settings.double_q:
         loss = TD3Loss(
-            actor, critic, bounds=(-1.0, 1.0), num_qvalue_nets=2,
+            actor,
+            critic,
+            bounds=(-1.0, 1.0),
+            num_qvalue_nets=2,
             policy_noise=settings.policy_noise if settings.target_policy_smoothing else 0.0,
-            noise_clip=settings.noise_clip, loss_function=settings.loss_function,
-            delay_actor=True, delay_qvalue=True, reduction=reduction,
+            noise_clip=settings.noise_clip,
+            loss_function=settings.loss_function,
+            delay_actor=True,
+            delay_qvalue=True,
+            reduction=reduction,
         )
     else:
         if settings.target_policy_smoothing:
             raise ValueError("target_policy_smoothing needs double_q=True (TorchRL's DDPGLoss has no smoothing)")
-        loss = DDPGLoss(actor, critic, loss_function=settings.loss_function, delay_actor=True, delay_value=True, reduction=reduction)
+        loss = DDPGLoss(
+            actor, critic, loss_function=settings.loss_function, delay_actor=True, delay_value=True, reduction=reduction
+        )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=settings.gamma)
     return loss
 
@@ -87,12 +95,31 @@ class PopulationDDPG(OffPolicyPopulation):
     loss_terms = ("loss_actor", "loss_qvalue")
     metric_names = ("loss_actor", "loss_qvalue", "q_value", "target_value", "grad_norm_actor", "grad_norm_critic")
 
-    def __init__(self, num_members: int, obs_dim: int, action_dim: int, envs_per_member: int, settings: DDPGSettings,
-                 hyperparameters: TensorDict, *, space: HyperparameterSpace | None = None, seed: int = 0,
-                 device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self,
+        num_members: int,
+        obs_dim: int,
+        action_dim: int,
+        envs_per_member: int,
+        settings: DDPGSettings,
+        hyperparameters: TensorDict,
+        *,
+        space: HyperparameterSpace | None = None,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+    ) -> None:
         self.critic_key = "qvalue_network_params" if settings.double_q else "value_network_params"
-        super().__init__(num_members, obs_dim, action_dim, envs_per_member, settings, hyperparameters,
-                         space=space or ddpg_hyperparameter_space(), seed=seed, device=device)
+        super().__init__(
+            num_members,
+            obs_dim,
+            action_dim,
+            envs_per_member,
+            settings,
+            hyperparameters,
+            space=space or ddpg_hyperparameter_space(),
+            seed=seed,
+            device=device,
+        )
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self.noise = MixedGaussianNoise(self, num_members, generator=self.generator)
@@ -107,7 +134,9 @@ class PopulationDDPG(OffPolicyPopulation):
 
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
         return {
-            "actor": PopulationAdam(self._parameters_under("actor_network_params"), lr=self.hyperparameters["actor_lr"]),
+            "actor": PopulationAdam(
+                self._parameters_under("actor_network_params"), lr=self.hyperparameters["actor_lr"]
+            ),
             "critic": PopulationAdam(self._parameters_under(self.critic_key), lr=self.hyperparameters["critic_lr"]),
         }
 

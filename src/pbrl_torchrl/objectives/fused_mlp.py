@@ -9,13 +9,22 @@ differentiate them directly, so optimizers, exploit and checkpoints are the same
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 
-__all__ = ["ACTIVATIONS", "DISTANCES", "LOG_SQRT_2PI", "stacked_layers", "stacked_mlp", "td0_target", "twin_critic_loss", "twin_q"]
+__all__ = [
+    "ACTIVATIONS",
+    "DISTANCES",
+    "LOG_SQRT_2PI",
+    "stacked_layers",
+    "stacked_mlp",
+    "td0_target",
+    "twin_critic_loss",
+    "twin_q",
+]
 
 ACTIVATIONS = {"elu": F.elu, "relu": F.relu, "tanh": torch.tanh}
 DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}  # TorchRL's distance_loss names
@@ -47,8 +56,13 @@ def twin_q(layers: Layers, obs: torch.Tensor, action: torch.Tensor, activation, 
     ``detach`` holds the critics' weights fixed (the actor losses), gradients still reach ``action``."""
     n, b = obs.shape[:2]
     x = torch.cat([obs, action], -1).unsqueeze(1).expand(n, 2, b, -1).reshape(n * 2, b, -1)
-    flat = [((w.detach() if detach else w).reshape(n * 2, *w.shape[2:]),
-             (c.detach() if detach else c).reshape(n * 2, *c.shape[2:])) for w, c in layers]
+    flat = [
+        (
+            (w.detach() if detach else w).reshape(n * 2, *w.shape[2:]),
+            (c.detach() if detach else c).reshape(n * 2, *c.shape[2:]),
+        )
+        for w, c in layers
+    ]
     return stacked_mlp(flat, x, activation).reshape(n, 2, b)
 
 

@@ -81,11 +81,14 @@ class FusedPPOLoss:
         value = stacked_mlp(self.critic, obs, self.activation)
         loss_critic = self.critic_coeff * self.distance(minibatch.get("value_target"), value, reduction="none")
         n = obs.shape[0]
-        return TensorDict({
-            "loss_objective": -gain.reshape(n, -1).mean(1),
-            "loss_critic": loss_critic.reshape(n, -1).mean(1),
-            "loss_entropy": -self.params.get("entropy_coeff") * entropy,
-            "entropy": entropy.detach(),
-            "kl_approx": (prev - log_prob).detach().mean(1),
-            "clip_fraction": (clipped != log_weight).to(log_weight.dtype).reshape(n, -1).mean(1).detach(),
-        }, batch_size=[n])
+        return TensorDict(
+            {
+                "loss_objective": -gain.reshape(n, -1).mean(1),
+                "loss_critic": loss_critic.reshape(n, -1).mean(1),
+                "loss_entropy": -self.params.get("entropy_coeff") * entropy,
+                "entropy": entropy.detach(),
+                "kl_approx": (prev - log_prob).detach().mean(1),
+                "clip_fraction": (clipped != log_weight).to(log_weight.dtype).reshape(n, -1).mean(1).detach(),
+            },
+            batch_size=[n],
+        )

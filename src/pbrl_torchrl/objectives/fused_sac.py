@@ -113,9 +113,12 @@ class FusedSACLoss:
         loss_actor = (alpha * log_prob - q_policy).mean(1)
         target_entropy = self.params.get("_target_entropy").view(n, 1)
         loss_alpha = (-log_alpha.view(n, 1) * (log_prob.detach() + target_entropy)).mean(1)
-        return TensorDict({
-            "loss_actor": loss_actor,
-            "loss_qvalue": loss_qvalue,
-            "loss_alpha": loss_alpha,
-            "alpha": alpha.view(n),
-        }, batch_size=[n])
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_qvalue": loss_qvalue,
+                "loss_alpha": loss_alpha,
+                "alpha": alpha.view(n),
+            },
+            batch_size=[n],
+        )

@@ -20,7 +20,15 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, stacked_layers, stacked_mlp, td0_target, twin_critic_loss, twin_q
+from pbrl_torchrl.objectives.fused_mlp import (
+    ACTIVATIONS,
+    DISTANCES,
+    stacked_layers,
+    stacked_mlp,
+    td0_target,
+    twin_critic_loss,
+    twin_q,
+)
 
 __all__ = ["FusedTD3Loss"]
 
@@ -76,9 +84,12 @@ class FusedTD3Loss:
             target = td0_target(self.params, sample, next_value)
         current = twin_q(self.critics, obs, action, self.activation)  # [n, 2, B]
         loss_qvalue = twin_critic_loss(self.distance, current, target)
-        return TensorDict({
-            "loss_actor": loss_actor,
-            "loss_qvalue": loss_qvalue,
-            "q_value": current.detach().reshape(n, -1).mean(1),
-            "target_value": target.reshape(n, -1).mean(1),
-        }, batch_size=[n])
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_qvalue": loss_qvalue,
+                "q_value": current.detach().reshape(n, -1).mean(1),
+                "target_value": target.reshape(n, -1).mean(1),
+            },
+            batch_size=[n],
+        )

@@ -10,7 +10,7 @@ learning rates and step counts, observation statistics and its own replay slice.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -36,15 +36,15 @@ def make_q_critic(obs_dim: int, action_dim: int, hidden: Sequence[int], activati
     return ValueOperator(make_mlp(obs_dim + action_dim, 1, hidden, activation), in_keys=["observation", "action"])
 
 
-
-
 # -- helpers ---------------------------------------------------------------------------------------
 def _first(key) -> str:
     return key[0] if isinstance(key, tuple) else key
 
 
 @torch.no_grad()
-def soft_update_(pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float, members: torch.Tensor | None = None) -> None:
+def soft_update_(
+    pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float, members: torch.Tensor | None = None
+) -> None:
     """``target <- (1 - tau) * target + tau * online`` on stacked tensors, in place (only for the
     members with ``members[i]`` when given).
 
@@ -59,7 +59,9 @@ def soft_update_(pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float,
     if members is None:
         torch._foreach_lerp_(list(targets), list(online), tau)
         return
-    moved = torch._foreach_lerp(list(targets), list(online), tau)  # out of place: the rest keep their values bit for bit
+    moved = torch._foreach_lerp(
+        list(targets), list(online), tau
+    )  # out of place: the rest keep their values bit for bit
     for target, new in zip(targets, moved):
         target.copy_(torch.where(_member_view(members.to(target.device), target), new, target))
 
@@ -80,7 +82,9 @@ class OffPolicyPolicy(PopulationPolicy):
         obs = tensordict.get("observation")
         lead = obs.shape[:-1]
         if not self.deterministic and algo.in_warmup:
-            action = uniform_actions((*lead, algo.action_dim), generator=algo.generator, device=obs.device, dtype=obs.dtype)
+            action = uniform_actions(
+                (*lead, algo.action_dim), generator=algo.generator, device=obs.device, dtype=obs.dtype
+            )
         else:
             action = algo.act(self.member_observations(obs), deterministic=self.deterministic)
             action = finite_actions(action.reshape(*lead, -1))  # a failed member must not break its envs
@@ -118,12 +122,21 @@ class OffPolicyPopulation(StackedPopulation):
         device: str | torch.device = "cpu",
     ) -> None:
         self.envs_per_member = envs_per_member
-        self._build_members(num_members, obs_dim, action_dim, settings, hyperparameters, space, seed=seed, device=device)
+        self._build_members(
+            num_members, obs_dim, action_dim, settings, hyperparameters, space, seed=seed, device=device
+        )
         # what gradient_step differentiates: the vmapped TorchRL loss, or a subclass's fused one
         self.update_loss = self.loss
         self.replay = PopulationReplayBuffer(
-            num_members, envs_per_member, obs_dim, action_dim, settings.buffer_size,
-            n_step=settings.n_step, gamma=settings.gamma, final_obs_fraction=settings.final_obs_fraction, device=self.device,
+            num_members,
+            envs_per_member,
+            obs_dim,
+            action_dim,
+            settings.buffer_size,
+            n_step=settings.n_step,
+            gamma=settings.gamma,
+            final_obs_fraction=settings.final_obs_fraction,
+            device=self.device,
         )
         self.optimizers: dict[str, PopulationAdam] = self._make_optimizers()
         self._target_pairs = self._find_target_pairs()
@@ -154,7 +167,8 @@ class OffPolicyPopulation(StackedPopulation):
     def _parameters_under(self, prefix: str) -> list[torch.Tensor]:
         """The stacked trainable tensors whose key starts with ``prefix`` (e.g. ``actor_network_params``)."""
         return [
-            p for key, p in self.params.items(True, True)
+            p
+            for key, p in self.params.items(True, True)
             if _first(key) == prefix and isinstance(p, nn.Parameter) and p.requires_grad
         ]
 
@@ -163,7 +177,7 @@ class OffPolicyPopulation(StackedPopulation):
         for key, target in self.params.items(True, True):
             head = _first(key)
             if head.startswith("target_"):
-                source_key = (head[len("target_"):], *key[1:]) if isinstance(key, tuple) else head[len("target_"):]
+                source_key = (head[len("target_") :], *key[1:]) if isinstance(key, tuple) else head[len("target_") :]
                 pairs.append((target.data, self.params.get(source_key).data))
         if not pairs:
             raise RuntimeError("the loss has no target parameters")
@@ -238,7 +252,9 @@ class OffPolicyPopulation(StackedPopulation):
         norms = {}
         if self.settings.max_grad_norm > 0:
             for name in ("actor", "critic"):
-                norms[f"grad_norm_{name}"] = clip_grad_norm_per_member_(self.optimizers[name].params, self.settings.max_grad_norm)
+                norms[f"grad_norm_{name}"] = clip_grad_norm_per_member_(
+                    self.optimizers[name].params, self.settings.max_grad_norm
+                )
         # masked, not branched on ``healthy`` (no host sync): a stopped member's weights,
         # optimizer state and targets stay exactly as they were
         for opt in self.optimizers.values():
@@ -289,8 +305,10 @@ class OffPolicyPopulation(StackedPopulation):
             load_plain_into_(opt.state, state["optimizers"][name])
 
     def _extra_state_dict(self) -> dict:
-        return {"gradient_steps": torch.tensor(self.gradient_steps),
-                "replay": self.replay.state_dict(include_data=self.settings.checkpoint_replay)}
+        return {
+            "gradient_steps": torch.tensor(self.gradient_steps),
+            "replay": self.replay.state_dict(include_data=self.settings.checkpoint_replay),
+        }
 
     def _load_extra_state_dict(self, state: dict) -> None:
         self.gradient_steps = int(state["gradient_steps"])

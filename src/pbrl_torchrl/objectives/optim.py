@@ -8,7 +8,7 @@ member inherits its parent's Adam moments *and* step), so the update is written 
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict
@@ -70,7 +70,9 @@ class PopulationAdam:
         live = [i for i, p in enumerate(self.params) if p.grad is not None]
         if not live:
             return
-        params = [self.params[i] for i in live]  # in place under no_grad, as torch.optim does (no .data: torch.compile traces it)
+        params = [
+            self.params[i] for i in live
+        ]  # in place under no_grad, as torch.optim does (no .data: torch.compile traces it)
         grads = [self.params[i].grad for i in live]
         exp_avgs = [self.state["exp_avg", str(i)] for i in live]
         exp_avg_sqs = [self.state["exp_avg_sq", str(i)] for i in live]

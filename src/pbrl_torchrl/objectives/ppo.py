@@ -19,11 +19,18 @@ from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.policy import (
-    PopulationPolicy, copy_member_params_, finite_actions, gaussian_entropy, log_std_entropy, make_gaussian_actor, make_mlp, make_value_critic,
+    PopulationPolicy,
+    copy_member_params_,
+    finite_actions,
+    gaussian_entropy,
+    log_std_entropy,
+    make_gaussian_actor,
+    make_mlp,
+    make_value_critic,
 )
-from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
+from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, zero_members_
 from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.stacked import find_key
@@ -108,26 +115,41 @@ class PopulationPPO(StackedPopulation):
         device: str | torch.device = "cpu",
     ) -> None:
         self.learned_std = settings.action_std == "learned"
-        self._build_members(num_members, obs_dim, action_dim, settings, hyperparameters,
-                            space or ppo_hyperparameter_space(action_std=settings.action_std), seed=seed, device=device)
+        self._build_members(
+            num_members,
+            obs_dim,
+            action_dim,
+            settings,
+            hyperparameters,
+            space or ppo_hyperparameter_space(action_std=settings.action_std),
+            seed=seed,
+            device=device,
+        )
         self._actor_params_key = "actor_network_params"
         # the fixed variance (a buffer PBT rewrites) or the learned log-std (a trained parameter)
-        self._variance_key = find_key(self.params, "log_std" if self.learned_std else "variance", under="actor_network_params")
+        self._variance_key = find_key(
+            self.params, "log_std" if self.learned_std else "variance", under="actor_network_params"
+        )
         self._actor_mean_module = self.loss.base.actor_network.module[0]
         self.gae = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=None, differentiable=False)
         self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         # the update's loss: batched matmuls over the same stacked parameters, or the reference
-        self.minibatch_loss = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std) \
-            if settings.fused_update else self.loss
+        self.minibatch_loss = (
+            FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std)
+            if settings.fused_update
+            else self.loss
+        )
         self.apply_hyperparameters()
 
     # -- construction ------------------------------------------------------------------------
     def _make_member_loss(self, member: int) -> ClipPPOLoss:
         s = self.settings
         variance = float(self.hyperparameters["actor_variance"][member])
-        actor = make_gaussian_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, variance, learned_std=self.learned_std)
+        actor = make_gaussian_actor(
+            self.obs_dim, self.action_dim, s.hidden, s.activation, variance, learned_std=self.learned_std
+        )
         critic = make_value_critic(self.obs_dim, s.hidden, s.activation)
         # entropy_bonus=False: TorchRL's entropy path has a data-dependent branch (isfinite check)
         # that vmap cannot trace; a state-independent Gaussian's entropy is analytic (and, with a
@@ -180,7 +202,9 @@ class PopulationPPO(StackedPopulation):
         ``nn.Module`` on *normalized* observations, weights copied (for export and rollout views)."""
         s = self.settings
         mlp = make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
-        return copy_member_params_(mlp, self.params["actor_network_params"]["module", "0", "module", "0"], member).eval()
+        return copy_member_params_(
+            mlp, self.params["actor_network_params"]["module", "0", "module", "0"], member
+        ).eval()
 
     def policy(self, deterministic: bool = False) -> PopulationGaussianPolicy:
         """A TensorDict module for TorchRL collectors (``Collector(env, ppo.policy())``)."""
@@ -216,7 +240,15 @@ class PopulationPPO(StackedPopulation):
         update), so log-probabilities stay consistent with what the actor saw.
         """
         batch = as_member_major(batch, self.num_members)
-        data = batch.select("observation", "action", "action_log_prob", ("next", "observation"), ("next", "reward"), ("next", "done"), ("next", "terminated")).clone()
+        data = batch.select(
+            "observation",
+            "action",
+            "action_log_prob",
+            ("next", "observation"),
+            ("next", "reward"),
+            ("next", "done"),
+            ("next", "terminated"),
+        ).clone()
         data.set("observation", self.normalizer.normalize(data["observation"]))
         data.set(("next", "observation"), self.normalizer.normalize(data["next", "observation"]))
         if self.settings.reward_scale != 1.0:
@@ -272,7 +304,7 @@ class PopulationPPO(StackedPopulation):
         for _ in range(s.epochs):
             order = torch.argsort(torch.rand(self.num_members, per_member, generator=self.generator), dim=1)
             for j in range(num_minibatches):
-                idx = order[:, j * mb:(j + 1) * mb]
+                idx = order[:, j * mb : (j + 1) * mb]
                 minibatch = data[members, idx]
                 out, norms, active = self.train_step(minibatch)
                 grad_norm_sum += torch.where(active, norms, 0.0)

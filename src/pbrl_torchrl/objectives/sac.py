@@ -20,7 +20,7 @@ numbers. The collection policy samples outside ``vmap``, independently per membe
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -71,10 +71,18 @@ class BoundedLogStdHead(nn.Module):
         return loc, log_std.exp()
 
 
-def make_tanh_normal_actor(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str,
-                           log_std_min: float = -5.0, log_std_max: float = 5.0) -> ProbabilisticActor:
+def make_tanh_normal_actor(
+    obs_dim: int,
+    action_dim: int,
+    hidden: Sequence[int],
+    activation: str,
+    log_std_min: float = -5.0,
+    log_std_max: float = 5.0,
+) -> ProbabilisticActor:
     """``observation -> (loc, scale) -> TanhNormal`` on ``[-1, 1]`` (TorchRL's ProbabilisticActor)."""
-    net = nn.Sequential(make_mlp(obs_dim, 2 * action_dim, hidden, activation), BoundedLogStdHead(log_std_min, log_std_max))
+    net = nn.Sequential(
+        make_mlp(obs_dim, 2 * action_dim, hidden, activation), BoundedLogStdHead(log_std_min, log_std_max)
+    )
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
@@ -100,13 +108,40 @@ class PopulationSAC(OffPolicyPopulation):
 
     critic_key = "qvalue_network_params"
     loss_terms = ("loss_actor", "loss_qvalue", "loss_alpha")
-    metric_names = ("loss_actor", "loss_qvalue", "loss_alpha", "q_value", "entropy", "grad_norm_actor", "grad_norm_critic")
+    metric_names = (
+        "loss_actor",
+        "loss_qvalue",
+        "loss_alpha",
+        "q_value",
+        "entropy",
+        "grad_norm_actor",
+        "grad_norm_critic",
+    )
 
-    def __init__(self, num_members: int, obs_dim: int, action_dim: int, envs_per_member: int, settings: SACSettings,
-                 hyperparameters: TensorDict, *, space: HyperparameterSpace | None = None, seed: int = 0,
-                 device: str | torch.device = "cpu") -> None:
-        super().__init__(num_members, obs_dim, action_dim, envs_per_member, settings, hyperparameters,
-                         space=space or sac_hyperparameter_space(), seed=seed, device=device)
+    def __init__(
+        self,
+        num_members: int,
+        obs_dim: int,
+        action_dim: int,
+        envs_per_member: int,
+        settings: SACSettings,
+        hyperparameters: TensorDict,
+        *,
+        space: HyperparameterSpace | None = None,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        super().__init__(
+            num_members,
+            obs_dim,
+            action_dim,
+            envs_per_member,
+            settings,
+            hyperparameters,
+            space=space or sac_hyperparameter_space(),
+            seed=seed,
+            device=device,
+        )
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self._vmapped_diag = torch.vmap(self._member_diagnostics, (0, 0, 0, 0))
@@ -115,14 +150,20 @@ class PopulationSAC(OffPolicyPopulation):
 
     def _make_member_loss(self, member: int) -> SACLoss:
         s = self.settings
-        actor = make_tanh_normal_actor(self.obs_dim, self.action_dim, s.hidden, s.activation, s.log_std_min, s.log_std_max)
+        actor = make_tanh_normal_actor(
+            self.obs_dim, self.action_dim, s.hidden, s.activation, s.log_std_min, s.log_std_max
+        )
         critic = make_q_critic(self.obs_dim, self.action_dim, s.hidden, s.activation)
         return make_sac_loss(actor, critic, float(self.hyperparameters["target_entropy"][member]), s)
 
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
         return {
-            "actor": PopulationAdam(self._parameters_under("actor_network_params"), lr=self.hyperparameters["actor_lr"]),
-            "critic": PopulationAdam(self._parameters_under("qvalue_network_params"), lr=self.hyperparameters["critic_lr"]),
+            "actor": PopulationAdam(
+                self._parameters_under("actor_network_params"), lr=self.hyperparameters["actor_lr"]
+            ),
+            "critic": PopulationAdam(
+                self._parameters_under("qvalue_network_params"), lr=self.hyperparameters["critic_lr"]
+            ),
             "alpha": PopulationAdam([self.params["log_alpha"]], lr=self.settings.alpha_lr),
         }
 
@@ -189,13 +230,25 @@ class PopulationSAC(OffPolicyPopulation):
         return {"alpha": self.alpha, "alpha_lr": self.optimizers["alpha"].lr}
 
 
-def make_sac_loss(actor: ProbabilisticActor, critic: ValueOperator, target_entropy: float, settings: SACSettings,
-                  reduction: str = "none") -> SACLoss:
+def make_sac_loss(
+    actor: ProbabilisticActor,
+    critic: ValueOperator,
+    target_entropy: float,
+    settings: SACSettings,
+    reduction: str = "none",
+) -> SACLoss:
     """TorchRL's ``SACLoss`` as the population uses it (also the oracle tests' reference)."""
     kwargs = {"scalar_output_mode": "exclude"} if reduction == "none" else {}
     loss = SACLoss(
-        actor, critic, num_qvalue_nets=2, loss_function=settings.loss_function, alpha_init=settings.initial_alpha,
-        target_entropy=target_entropy, delay_qvalue=True, reduction=reduction, **kwargs,
+        actor,
+        critic,
+        num_qvalue_nets=2,
+        loss_function=settings.loss_function,
+        alpha_init=settings.initial_alpha,
+        target_entropy=target_entropy,
+        delay_qvalue=True,
+        reduction=reduction,
+        **kwargs,
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=settings.gamma)
     _ = loss.target_entropy  # creates the lazily registered `_target_entropy` buffer, so it is stacked

@@ -25,7 +25,15 @@ Activation = Literal["elu", "relu", "tanh"]
 LossType = Literal["l2", "l1", "smooth_l1"]
 ActionStd = Literal["fixed", "learned"]
 
-__all__ = ["AlgorithmSettings", "PPOSettings", "OffPolicySettings", "SACSettings", "DDPGSettings", "Activation", "LossType"]
+__all__ = [
+    "AlgorithmSettings",
+    "PPOSettings",
+    "OffPolicySettings",
+    "SACSettings",
+    "DDPGSettings",
+    "Activation",
+    "LossType",
+]
 
 
 def _hidden(name: str, hidden: list[int]) -> None:
@@ -92,7 +100,9 @@ class PPOSettings(AlgorithmSettings):
         for name in ("min_lr", "initial_lr", "max_lr", "lr_factor"):
             _finite(name, getattr(self, name))
         if not 0 < self.min_lr <= self.initial_lr <= self.max_lr:
-            raise ValueError(f"initial_lr, min_lr, max_lr need 0 < min_lr <= initial_lr <= max_lr, got {self.min_lr}, {self.initial_lr}, {self.max_lr}")
+            raise ValueError(
+                f"initial_lr, min_lr, max_lr need 0 < min_lr <= initial_lr <= max_lr, got {self.min_lr}, {self.initial_lr}, {self.max_lr}"
+            )
         if not self.lr_factor > 1:
             raise ValueError(f"lr_factor must be > 1, got {self.lr_factor}")
 

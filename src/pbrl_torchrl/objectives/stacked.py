@@ -10,7 +10,7 @@ exactly TorchRL's loss evaluated with member ``i``'s weights and coefficients on
 from __future__ import annotations
 
 import copy
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase

@@ -17,21 +17,34 @@ from pbrl_torchrl.population.group import (
     PeerLostError,
     PlanMismatchError,
     PopulationGroup,
+    _leaves,  # noqa: F401  (benchmarks/bench_distributed.py)
     pack_rows,
     packed_size,
     unpack_rows_,
 )
-from pbrl_torchrl.population.group import _leaves  # noqa: F401  (benchmarks/bench_distributed.py)
 
-__all__ = ["LocalGroup", "MemberSlices", "MemberState", "PeerLostError", "PlanMismatchError", "PopulationGroup",
-           "DistributedPopulationTrainer", "pack_rows", "packed_size", "unpack_rows_"]
+__all__ = [
+    "LocalGroup",
+    "MemberSlices",
+    "MemberState",
+    "PeerLostError",
+    "PlanMismatchError",
+    "PopulationGroup",
+    "DistributedPopulationTrainer",  # noqa: F822 (deprecated, given by __getattr__ below)
+    "pack_rows",
+    "packed_size",
+    "unpack_rows_",
+]
 
 
 def __getattr__(name: str) -> Any:
     if name == "DistributedPopulationTrainer":
         from pbrl_torchrl.population.pbt import PopulationTrainer
 
-        warnings.warn("DistributedPopulationTrainer is PopulationTrainer(..., group=group) now; the old name will be removed",
-                      DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            "DistributedPopulationTrainer is PopulationTrainer(..., group=group) now; the old name will be removed",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return PopulationTrainer
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -62,9 +62,17 @@ class FitnessTracker:
         ready_episodes, ready_env_steps: the ready window of a replaced member (0, 0: always ready).
     """
 
-    def __init__(self, num_members: int, window: FitnessWindow = "episodes", size: int = 100,
-                 source: FitnessSource = "training", *, child_window: ChildWindow = "inherit",
-                 ready_episodes: int = 0, ready_env_steps: int = 0) -> None:
+    def __init__(
+        self,
+        num_members: int,
+        window: FitnessWindow = "episodes",
+        size: int = 100,
+        source: FitnessSource = "training",
+        *,
+        child_window: ChildWindow = "inherit",
+        ready_episodes: int = 0,
+        ready_env_steps: int = 0,
+    ) -> None:
         if child_window not in CHILD_WINDOWS:
             raise ValueError(f"child_window must be one of {', '.join(map(repr, CHILD_WINDOWS))}; got {child_window!r}")
         for name, value in (("ready_episodes", ready_episodes), ("ready_env_steps", ready_env_steps)):
@@ -112,11 +120,13 @@ class FitnessTracker:
         if self.window == "episodes":
             for m in member.unique().tolist():
                 mine = returns[member == m]
-                self.recent[m] = torch.cat([self.recent[m], mine])[-self.size:]
+                self.recent[m] = torch.cat([self.recent[m], mine])[-self.size :]
             self._remember()
             return
         sums = torch.zeros(1, self.num_members, dtype=torch.float64).index_add_(1, member, returns.view(1, -1))
-        counts = torch.zeros(1, self.num_members, dtype=torch.long).index_add_(1, member, torch.ones_like(member).view(1, -1))
+        counts = torch.zeros(1, self.num_members, dtype=torch.long).index_add_(
+            1, member, torch.ones_like(member).view(1, -1)
+        )
         if self.window == "evolution" and len(self.batch_steps):  # one running sum is enough
             self.batch_sums += sums
             self.batch_counts += counts
@@ -127,7 +137,11 @@ class FitnessTracker:
         self.batch_counts = torch.cat([self.batch_counts, counts])
         if self.window == "env_steps":  # forget batches that left the window
             keep = self.batch_steps > self.env_steps - self.size
-            self.batch_steps, self.batch_sums, self.batch_counts = self.batch_steps[keep], self.batch_sums[keep], self.batch_counts[keep]
+            self.batch_steps, self.batch_sums, self.batch_counts = (
+                self.batch_steps[keep],
+                self.batch_sums[keep],
+                self.batch_counts[keep],
+            )
         self._remember()
 
     def _remember(self) -> None:
@@ -160,12 +174,16 @@ class FitnessTracker:
         ``evaluation``; a NaN entry falls back to the window). Only the ``evolution`` window starts
         empty again; the rolling windows roll on."""
         if (evaluated is not None) != (self.source == "evaluation"):
-            raise ValueError(f"fitness source {self.source!r}: close_window needs evaluated returns exactly "
-                             "when the source is 'evaluation'")
+            raise ValueError(
+                f"fitness source {self.source!r}: close_window needs evaluated returns exactly "
+                "when the source is 'evaluation'"
+            )
         if evaluated is not None:
             evaluated = evaluated.detach().reshape(-1).double().cpu()
             if evaluated.numel() != self.num_members:
-                raise ValueError(f"evaluated returns have {evaluated.numel()} entries, the population has {self.num_members} members")
+                raise ValueError(
+                    f"evaluated returns have {evaluated.numel()} entries, the population has {self.num_members} members"
+                )
             self.evaluated.copy_(evaluated)
         fit = self.fitness()
         self.last_fitness = fit.clone()
@@ -205,7 +223,9 @@ class FitnessTracker:
     def ready(self) -> torch.Tensor:
         """``[n]`` bool: members that may be replaced or copied (every member unless it is a child
         still inside its ready window)."""
-        served = (self.episodes_since >= self.ready_episodes) & (self.env_steps - self.replaced_at >= self.ready_env_steps)
+        served = (self.episodes_since >= self.ready_episodes) & (
+            self.env_steps - self.replaced_at >= self.ready_env_steps
+        )
         self.fresh &= ~served
         return ~self.fresh
 
@@ -226,14 +246,29 @@ class FitnessTracker:
 
     #: member axis of each tensor of :meth:`state_dict` (None: population-level); re-slicing a
     #: population over a different number of processes uses it
-    STATE_MEMBER_AXES = {"last_fitness": 0, "evaluated": 0, "failed": 0, "recent": 0, "batch_sums": 1, "batch_counts": 1, "batch_steps": None,
-                         "fresh": 0, "replaced_at": 0, "episodes_since": 0}
+    STATE_MEMBER_AXES = {
+        "last_fitness": 0,
+        "evaluated": 0,
+        "failed": 0,
+        "recent": 0,
+        "batch_sums": 1,
+        "batch_counts": 1,
+        "batch_steps": None,
+        "fresh": 0,
+        "replaced_at": 0,
+        "episodes_since": 0,
+    }
 
-    _STATE = {"episodes": ("recent",), "env_steps": ("batch_steps", "batch_sums", "batch_counts"),
-              "evolution": ("batch_steps", "batch_sums", "batch_counts")}
+    _STATE = {
+        "episodes": ("recent",),
+        "env_steps": ("batch_steps", "batch_sums", "batch_counts"),
+        "evolution": ("batch_steps", "batch_sums", "batch_counts"),
+    }
 
     def state_dict(self) -> dict:
-        state = {k: getattr(self, k).clone() for k in ("last_fitness", "evaluated", "failed", *self._STATE[self.window])}
+        state = {
+            k: getattr(self, k).clone() for k in ("last_fitness", "evaluated", "failed", *self._STATE[self.window])
+        }
         if self.has_ready_window:  # absent otherwise: a run without one writes the checkpoints it always wrote
             state.update({k: getattr(self, k).clone() for k in ("fresh", "replaced_at", "episodes_since")})
         return {**state, "window": self.window, "size": self.size, "source": self.source, "env_steps": self.env_steps}
@@ -242,8 +277,10 @@ class FitnessTracker:
         self.last_fitness.copy_(state["last_fitness"])
         self.failed.copy_(state["failed"])
         if state.get("source", "training") != self.source:
-            raise ValueError(f"checkpoint's fitness source is {state.get('source', 'training')!r}, this run's is "
-                             f"{self.source!r}: resume with the run's own config")
+            raise ValueError(
+                f"checkpoint's fitness source is {state.get('source', 'training')!r}, this run's is "
+                f"{self.source!r}: resume with the run's own config"
+            )
         if "evaluated" in state:  # absent from checkpoints written before the evaluation source
             self.evaluated.copy_(state["evaluated"])
         if "window" not in state:  # a checkpoint of 0.1.0: one "since the last evolution" sum

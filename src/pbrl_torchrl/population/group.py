@@ -22,8 +22,9 @@ naming the operation, within the process group's timeout, instead of a hang.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.distributed as dist
@@ -57,8 +58,10 @@ class MemberSlices:
         if self.world_size < 1:
             raise ValueError(f"world size must be >= 1, got {self.world_size}")
         if self.num_members < self.world_size:
-            raise ValueError(f"population.size ({self.num_members}) must be >= the number of ranks ({self.world_size}): "
-                             "every rank holds at least one member")
+            raise ValueError(
+                f"population.size ({self.num_members}) must be >= the number of ranks ({self.world_size}): "
+                "every rank holds at least one member"
+            )
 
     def bounds(self, rank: int) -> tuple[int, int]:
         """``[lo, hi)``: the global member indices rank ``rank`` holds."""
@@ -86,7 +89,9 @@ class MemberSlices:
 
     def owners(self) -> torch.Tensor:
         """``[n]``: the rank of every member."""
-        return torch.repeat_interleave(torch.arange(self.world_size), torch.tensor([self.size(r) for r in range(self.world_size)]))
+        return torch.repeat_interleave(
+            torch.arange(self.world_size), torch.tensor([self.size(r) for r in range(self.world_size)])
+        )
 
 
 class PopulationGroup:
@@ -99,7 +104,9 @@ class PopulationGroup:
         group: the process group (default: the world).
     """
 
-    def __init__(self, slices: MemberSlices, rank: int, *, device: str | torch.device = "cpu", group: Any = None) -> None:
+    def __init__(
+        self, slices: MemberSlices, rank: int, *, device: str | torch.device = "cpu", group: Any = None
+    ) -> None:
         if not 0 <= rank < slices.world_size:
             raise ValueError(f"rank {rank} is outside a world of {slices.world_size}")
         self.slices = slices
@@ -114,7 +121,7 @@ class PopulationGroup:
         self._buffers: dict[tuple[str, int], torch.Tensor] = {}
 
     @classmethod
-    def single(cls, num_members: int) -> "LocalGroup":
+    def single(cls, num_members: int) -> LocalGroup:
         """The world of one: every member in this process, every collective answered locally."""
         return LocalGroup(num_members)
 
@@ -141,7 +148,9 @@ class PopulationGroup:
                 result = fn()
             except PbrlError as err:
                 error = err
-        shared = self.broadcast_object((result, None if error is None else (type(error).__name__, str(error))), what=what)
+        shared = self.broadcast_object(
+            (result, None if error is None else (type(error).__name__, str(error))), what=what
+        )
         if error is not None:
             raise error
         if shared[1] is not None:
@@ -156,9 +165,11 @@ class PopulationGroup:
             if isinstance(err, PbrlError):
                 raise
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise PeerLostError(f"rank {self.rank}/{self.world_size}: {what} failed: another rank stopped or did not "
-                                f"answer in time ({first}); the run resumes from its last complete checkpoint "
-                                "(`pbrl train --resume RUN`, or torchrun --max-restarts)") from None
+            raise PeerLostError(
+                f"rank {self.rank}/{self.world_size}: {what} failed: another rank stopped or did not "
+                f"answer in time ({first}); the run resumes from its last complete checkpoint "
+                "(`pbrl train --resume RUN`, or torchrun --max-restarts)"
+            ) from None
         finally:
             self.seconds_by[what] = self.seconds_by.get(what, 0.0) + time.perf_counter() - start
 
@@ -207,8 +218,10 @@ class PopulationGroup:
             gathered = self.all_gather_rows_equal(value, what)
             if all(torch.equal(g, value) for g in gathered):
                 return
-        raise PlanMismatchError(f"rank {self.rank}: ranks disagree on {what} (their PBT generators or gathered fitness differ); "
-                                "every rank must run the same config and seed")
+        raise PlanMismatchError(
+            f"rank {self.rank}: ranks disagree on {what} (their PBT generators or gathered fitness differ); "
+            "every rank must run the same config and seed"
+        )
 
     def all_gather_rows_equal(self, value: torch.Tensor, what: str) -> list[torch.Tensor]:
         send = value.to(self.device)
@@ -224,7 +237,10 @@ class PopulationGroup:
         keys = list(dict.fromkeys(k for part in parts for k in part))
         out = {}
         for key in keys:
-            rows = [part.get(key, torch.full((self.slices.size(r),), float("nan"), dtype=torch.float64)) for r, part in enumerate(parts)]
+            rows = [
+                part.get(key, torch.full((self.slices.size(r),), float("nan"), dtype=torch.float64))
+                for r, part in enumerate(parts)
+            ]
             out[key] = torch.cat(rows)
         return out
 
@@ -241,8 +257,14 @@ class PopulationGroup:
         dist.destroy_process_group()
 
     # -- exploit across ranks -----------------------------------------------------------------
-    def exploit_(self, members: PopulationMembers, fitness: "FitnessTracker", children: torch.Tensor, parents: torch.Tensor,
-                 new: TensorDictBase) -> dict[str, int]:
+    def exploit_(
+        self,
+        members: PopulationMembers,
+        fitness: FitnessTracker,
+        children: torch.Tensor,
+        parents: torch.Tensor,
+        new: TensorDictBase,
+    ) -> dict[str, int]:
         """Applies an exploit plan (global indices) to this rank's members: every member-state row
         and fitness window of ``parents`` into ``children`` (across ranks where they live apart),
         then the children's ``new`` hyperparameters. Returns bytes sent and received here."""
@@ -350,8 +372,14 @@ class LocalGroup(PopulationGroup):
     def shutdown(self) -> None:
         pass  # no process group was created
 
-    def exploit_(self, members: PopulationMembers, fitness: "FitnessTracker", children: torch.Tensor, parents: torch.Tensor,
-                 new: TensorDictBase) -> dict[str, int]:
+    def exploit_(
+        self,
+        members: PopulationMembers,
+        fitness: FitnessTracker,
+        children: torch.Tensor,
+        parents: torch.Tensor,
+        new: TensorDictBase,
+    ) -> dict[str, int]:
         exploit_(members, children, parents, new)
         fitness.inherit(children, parents)
         return {"bytes_sent": 0, "bytes_received": 0}
@@ -387,7 +415,7 @@ def packed_size(states: MemberState, rows: int) -> int:
 def _typed(buffer: torch.Tensor, offset: int, leaf: torch.Tensor, rows: int) -> torch.Tensor:
     """The bytes of ``rows`` members of ``leaf`` inside ``buffer``, viewed as ``leaf``'s dtype and shape."""
     count = rows * leaf[0].numel() * leaf.element_size()
-    return buffer[offset: offset + count].view(leaf.dtype).view(rows, *leaf.shape[1:])
+    return buffer[offset : offset + count].view(leaf.dtype).view(rows, *leaf.shape[1:])
 
 
 def pack_rows(states: MemberState, rows: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
@@ -398,7 +426,11 @@ def pack_rows(states: MemberState, rows: torch.Tensor, out: torch.Tensor | None 
     leaves = _leaves(states)
     device = leaves[0][1].device if leaves else torch.device("cpu")
     size = packed_size(states, rows.numel())
-    buffer = out if out is not None and out.numel() == size and out.device == device else torch.empty(size, dtype=torch.uint8, device=device)
+    buffer = (
+        out
+        if out is not None and out.numel() == size and out.device == device
+        else torch.empty(size, dtype=torch.uint8, device=device)
+    )
     offset = 0
     for _, leaf in leaves:
         torch.index_select(leaf.data, 0, rows.to(leaf.device), out=_typed(buffer, offset, leaf, rows.numel()))
@@ -409,7 +441,9 @@ def pack_rows(states: MemberState, rows: torch.Tensor, out: torch.Tensor | None 
 def unpack_rows_(states: MemberState, rows: torch.Tensor, buffer: torch.Tensor) -> None:
     """Writes a :func:`pack_rows` buffer into the ``rows`` members of every leaf, in place."""
     if buffer.numel() != packed_size(states, rows.numel()):
-        raise ValueError(f"member buffer has {buffer.numel()} bytes, this rank's state needs {packed_size(states, rows.numel())}")
+        raise ValueError(
+            f"member buffer has {buffer.numel()} bytes, this rank's state needs {packed_size(states, rows.numel())}"
+        )
     offset = 0
     for _, leaf in _leaves(states):
         chunk = _typed(buffer, offset, leaf, rows.numel()).to(leaf.device)

@@ -9,8 +9,9 @@ writes each value where it takes effect (``apply_hyperparameters``).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Literal, Sequence
+from typing import Literal
 
 import torch
 from tensordict import TensorDict
@@ -47,7 +48,9 @@ class Hyperparameter:
         if not self.low < self.high:
             raise ValueError(f"hyperparameter {self.name!r}: low ({self.low}) must be < high ({self.high})")
         if not self.low <= self.default <= self.high:
-            raise ValueError(f"hyperparameter {self.name!r}: default ({self.default}) must lie in [low, high] = [{self.low}, {self.high}]")
+            raise ValueError(
+                f"hyperparameter {self.name!r}: default ({self.default}) must lie in [low, high] = [{self.low}, {self.high}]"
+            )
         if self.scale not in ("linear", "log"):
             raise ValueError(f"hyperparameter {self.name!r}: scale must be 'linear' or 'log', got {self.scale!r}")
         if self.scale == "log" and self.low <= 0:

@@ -21,7 +21,7 @@ def member_envs(member: int, envs_per_member: int) -> slice:
 def by_member(x: torch.Tensor, num_members: int, keep_last: int = 1) -> torch.Tensor:
     """A flat ``[n * k, ...]`` (or ``[n, k, ...]``) tensor as ``[n, -1, *x.shape[-keep_last:]]``:
     member first, everything else of the member in one dimension, the last ``keep_last`` dims kept."""
-    tail = tuple(x.shape[x.dim() - keep_last:]) if keep_last else ()
+    tail = tuple(x.shape[x.dim() - keep_last :]) if keep_last else ()
     return x.reshape(num_members, -1, *tail)
 
 

@@ -8,7 +8,8 @@ along that dimension, identical for every algorithm.
 
 from __future__ import annotations
 
-from typing import Mapping, Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -51,18 +52,24 @@ def copy_members_(state: TensorDictBase | torch.Tensor, src: torch.Tensor, dst: 
     state.apply(_copy, filter_empty=True)
 
 
-def exploit_(members: PopulationMembers, children: torch.Tensor, parents: torch.Tensor, new_hyperparameters: TensorDict) -> None:
+def exploit_(
+    members: PopulationMembers, children: torch.Tensor, parents: torch.Tensor, new_hyperparameters: TensorDict
+) -> None:
     """Copies every per-member state of ``parents`` into ``children``, then writes the children's
     mutated hyperparameters and pushes them to where they take effect."""
     if children.numel() != parents.numel():
         raise ValueError(f"children ({children.numel()}) and parents ({parents.numel()}) differ in length")
     if set(children.tolist()) & set(parents.tolist()):
-        raise ValueError(f"a member cannot be both child and parent: children={children.tolist()}, parents={parents.tolist()}")
+        raise ValueError(
+            f"a member cannot be both child and parent: children={children.tolist()}, parents={parents.tolist()}"
+        )
     for name, state in members.member_state().items():
         leading = state.batch_size[0] if isinstance(state, TensorDictBase) else state.shape[0]
         if leading != members.num_members:
             raise ValueError(f"member state {name!r} has leading size {leading}, expected {members.num_members}")
         copy_members_(state, parents, children)
     for key in new_hyperparameters.keys():
-        members.hyperparameters.get(key)[children] = new_hyperparameters.get(key).to(members.hyperparameters.get(key).dtype)
+        members.hyperparameters.get(key)[children] = new_hyperparameters.get(key).to(
+            members.hyperparameters.get(key).dtype
+        )
     members.apply_hyperparameters()

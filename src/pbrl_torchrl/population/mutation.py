@@ -30,7 +30,7 @@ class Mutation:
     clamp: bool = True
 
     @classmethod
-    def from_config(cls, population: Any) -> "Mutation":
+    def from_config(cls, population: Any) -> Mutation:
         """The operator configured by a ``population:`` section (``PopulationConfig``)."""
         return cls(clamp=population.clamp)
 
@@ -47,7 +47,9 @@ class Mutation:
         raise NotImplementedError
 
     # a scheme with a memory (pb2) overrides these; the others keep none
-    def observe(self, time: int, hyperparameters: TensorDict, fitness: torch.Tensor, plan: Any, space: HyperparameterSpace) -> None:
+    def observe(
+        self, time: int, hyperparameters: TensorDict, fitness: torch.Tensor, plan: Any, space: HyperparameterSpace
+    ) -> None:
         """Called at every evolution before the explore step, with the whole population's
         hyperparameters and ranking fitness and the exploit plan."""
 
@@ -78,7 +80,7 @@ class PerturbMutation(Mutation):
             raise ValueError(f"perturb factors need 0 < low < high, got low={self.low}, high={self.high}")
 
     @classmethod
-    def from_config(cls, population: Any) -> "PerturbMutation":
+    def from_config(cls, population: Any) -> PerturbMutation:
         return cls(population.perturb_low, population.perturb_high, population.perturb_discrete, population.clamp)
 
     def _mutate(self, parents, space, generator):
@@ -87,7 +89,9 @@ class PerturbMutation(Mutation):
         for name in space.names:
             if self.discrete:
                 pick = torch.rand(m, generator=generator, dtype=torch.float64) < 0.5
-                factor = torch.where(pick, torch.tensor(self.low, dtype=torch.float64), torch.tensor(self.high, dtype=torch.float64))
+                factor = torch.where(
+                    pick, torch.tensor(self.low, dtype=torch.float64), torch.tensor(self.high, dtype=torch.float64)
+                )
             else:
                 factor = self.low + torch.rand(m, generator=generator, dtype=torch.float64) * (self.high - self.low)
             out[name] = parents.get(name) * factor
@@ -123,7 +127,7 @@ class DexPBTMutation(Mutation):
             raise ValueError(f"DexPBT needs 1 <= mu_min < mu_max, got mu_min={self.mu_min}, mu_max={self.mu_max}")
 
     @classmethod
-    def from_config(cls, population: Any) -> "DexPBTMutation":
+    def from_config(cls, population: Any) -> DexPBTMutation:
         return cls(population.dexpbt_prob, population.dexpbt_mu_min, population.dexpbt_mu_max, population.clamp)
 
     def _mutate(self, parents, space, generator):

@@ -92,15 +92,19 @@ class PB2Mutation(Mutation):
         if not self.kappa >= 0:
             raise ValueError(f"pb2 kappa must be >= 0, got {self.kappa}")
         if self.candidates < 1 or self.min_rows < 2 or self.max_rows < self.min_rows:
-            raise ValueError(f"pb2 needs candidates >= 1 and 2 <= min_rows <= max_rows, got {self.candidates}, "
-                             f"{self.min_rows}, {self.max_rows}")
+            raise ValueError(
+                f"pb2 needs candidates >= 1 and 2 <= min_rows <= max_rows, got {self.candidates}, "
+                f"{self.min_rows}, {self.max_rows}"
+            )
 
     @classmethod
-    def from_config(cls, population: Any) -> "PB2Mutation":
+    def from_config(cls, population: Any) -> PB2Mutation:
         return cls(perturb_low=population.perturb_low, perturb_high=population.perturb_high, clamp=population.clamp)
 
     # -- history -----------------------------------------------------------------------------
-    def observe(self, time: int, hyperparameters: TensorDictBase, fitness: torch.Tensor, plan: Any, space: HyperparameterSpace) -> None:
+    def observe(
+        self, time: int, hyperparameters: TensorDictBase, fitness: torch.Tensor, plan: Any, space: HyperparameterSpace
+    ) -> None:
         """At an evolution, before the explore step: the interval since the previous evolution
         becomes data (``hyperparameters``: what every member trained with, ``fitness``: now)."""
         names = space.mutable_names
@@ -116,12 +120,17 @@ class PB2Mutation(Mutation):
             values = torch.stack([hyperparameters.get(k).double().cpu() for k in names], 1)
             for i in torch.nonzero(torch.isfinite(change)).flatten().tolist():
                 self.rows.append([float(time), float(change[i]), *values[i].tolist()])
-            self.rows = self.rows[-self.max_rows:]
-        self.previous = {"fitness": fitness.clone(), "children": plan.children.clone().long().cpu(),
-                         "parents": plan.parents.clone().long().cpu()}
+            self.rows = self.rows[-self.max_rows :]
+        self.previous = {
+            "fitness": fitness.clone(),
+            "children": plan.children.clone().long().cpu(),
+            "parents": plan.parents.clone().long().cpu(),
+        }
         self.now = float(time)
         self._keeping = torch.stack([hyperparameters.get(k).double().cpu() for k in names], 1)
-        self._keeping = self._keeping[torch.ones(len(fitness), dtype=torch.bool).index_fill_(0, plan.children.long().cpu(), False)]
+        self._keeping = self._keeping[
+            torch.ones(len(fitness), dtype=torch.bool).index_fill_(0, plan.children.long().cpu(), False)
+        ]
 
     def pop_notes(self) -> list[str]:
         notes, self._notes = self._notes, []
@@ -131,9 +140,13 @@ class PB2Mutation(Mutation):
     def _mutate(self, parents: TensorDict, space: HyperparameterSpace, generator: torch.Generator) -> TensorDict:
         names = space.mutable_names
         if len(self.rows) < self.min_rows or not names:
-            self._notes.append(f"pb2: {len(self.rows)} interval(s) of history, fewer than the {self.min_rows} the GP "
-                               "needs; this evolution explores by perturb")
-            return PerturbMutation(self.perturb_low, self.perturb_high, clamp=self.clamp)._mutate(parents, space, generator)
+            self._notes.append(
+                f"pb2: {len(self.rows)} interval(s) of history, fewer than the {self.min_rows} the GP "
+                "needs; this evolution explores by perturb"
+            )
+            return PerturbMutation(self.perturb_low, self.perturb_high, clamp=self.clamp)._mutate(
+                parents, space, generator
+            )
         data = torch.tensor(self.rows, dtype=torch.float64)
         chosen = self.choose(data, parents, space, names, generator)
         out = {name: parents.get(name).clone() for name in space.names}
@@ -141,8 +154,14 @@ class PB2Mutation(Mutation):
             out[name] = chosen[:, j]
         return TensorDict(out, batch_size=parents.batch_size)
 
-    def choose(self, data: torch.Tensor, parents: TensorDict, space: HyperparameterSpace, names: list[str],
-               generator: torch.Generator) -> torch.Tensor:
+    def choose(
+        self,
+        data: torch.Tensor,
+        parents: TensorDict,
+        space: HyperparameterSpace,
+        names: list[str],
+        generator: torch.Generator,
+    ) -> torch.Tensor:
         """``[m, d]`` new values for the ``m`` children: sequential UCB with pending points."""
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
@@ -162,11 +181,15 @@ class PB2Mutation(Mutation):
             gp.fit(x, y)
         m = parents.batch_size[0]
         parents_unit = to_unit(torch.stack([parents.get(k).double() for k in names], 1), space, names)
-        pending = to_unit(self._keeping, space, names) if self._keeping is not None and len(self._keeping) else torch.zeros(0, d, dtype=torch.float64)
+        pending = (
+            to_unit(self._keeping, space, names)
+            if self._keeping is not None and len(self._keeping)
+            else torch.zeros(0, d, dtype=torch.float64)
+        )
         chosen = []
         for j in range(m):
             cand = torch.rand(self.candidates * d, d, generator=generator, dtype=torch.float64)
-            cand = torch.cat([parents_unit[j:j + 1], cand])
+            cand = torch.cat([parents_unit[j : j + 1], cand])
             xc = np.concatenate([np.full((len(cand), 1), now), cand.numpy()], 1)
             mean = gp.predict(xc)
             if len(pending):  # GP-BUCB: the same kernel conditioned on pending points at their predicted mean
@@ -178,13 +201,18 @@ class PB2Mutation(Mutation):
                 _, std = gp.predict(xc, return_std=True)
             best = int(np.argmax(mean + self.kappa * std))
             chosen.append(cand[best])
-            pending = torch.cat([pending, cand[best:best + 1]])
+            pending = torch.cat([pending, cand[best : best + 1]])
         return from_unit(torch.stack(chosen), space, names)
 
     # -- checkpoints -------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"rows": [list(r) for r in self.rows], "previous": self.previous, "now": self.now, "names": list(self.names),
-                "keeping": self._keeping}
+        return {
+            "rows": [list(r) for r in self.rows],
+            "previous": self.previous,
+            "now": self.now,
+            "names": list(self.names),
+            "keeping": self._keeping,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.rows = [list(r) for r in state["rows"]]

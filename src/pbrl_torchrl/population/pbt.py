@@ -13,7 +13,8 @@ says which members this process holds; a one-process population is the world of 
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -85,7 +86,9 @@ class PopulationTrainer(TrainerHookBase):
     ) -> None:
         self.group = group if group is not None else PopulationGroup.single(members.num_members)
         if members.num_members != self.group.num_local:
-            raise ValueError(f"rank {self.group.rank} holds {self.group.num_local} members, the algorithm has {members.num_members}")
+            raise ValueError(
+                f"rank {self.group.rank} holds {self.group.num_local} members, the algorithm has {members.num_members}"
+            )
         if n_start < 0:
             raise ValueError(f"n_start must be >= 0, got {n_start}")
         if n_evo <= 0:
@@ -104,9 +107,15 @@ class PopulationTrainer(TrainerHookBase):
         self.done_key = done_key
         self.generator = torch.Generator().manual_seed(seed)
         self.evaluator = evaluator
-        self.fitness = FitnessTracker(members.num_members, fitness_window, fitness_size,
-                                      source="training" if evaluator is None else "evaluation", child_window=child_window,
-                                      ready_episodes=ready_episodes, ready_env_steps=ready_env_steps)
+        self.fitness = FitnessTracker(
+            members.num_members,
+            fitness_window,
+            fitness_size,
+            source="training" if evaluator is None else "evaluation",
+            child_window=child_window,
+            ready_episodes=ready_episodes,
+            ready_env_steps=ready_env_steps,
+        )
         self.lineage = LineageTable()
         self.env_steps = 0  # per member
         self.iteration = 0
@@ -143,14 +152,18 @@ class PopulationTrainer(TrainerHookBase):
         if done.any():
             # time (the last batch dim) second, so the episodes reach the window in the order they ended
             order = done.movedim(-1, 1) if done.ndim > 2 else done
-            member = torch.arange(self.num_members, device=done.device).view(-1, *[1] * (done.ndim - 1)).expand_as(order)
+            member = (
+                torch.arange(self.num_members, device=done.device).view(-1, *[1] * (done.ndim - 1)).expand_as(order)
+            )
             chrono = returns.movedim(-1, 1) if returns.ndim > 2 else returns
             self.fitness.observe(member[order], chrono[order])
             # last finished return per member, for logging
             flat_done = done.reshape(self.num_members, -1)
             flat_ret = returns.reshape(self.num_members, -1).double().cpu()
             mean = (flat_ret * flat_done.cpu()).sum(1) / flat_done.cpu().sum(1).clamp_min(1)
-            self.last_episode_returns = torch.where(flat_done.cpu().any(1), mean, torch.tensor(float("nan"), dtype=torch.float64))
+            self.last_episode_returns = torch.where(
+                flat_done.cpu().any(1), mean, torch.tensor(float("nan"), dtype=torch.float64)
+            )
         else:
             self.last_episode_returns = torch.full((self.num_members,), float("nan"), dtype=torch.float64)
 

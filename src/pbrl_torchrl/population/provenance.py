@@ -13,15 +13,16 @@ replay`` trains fresh agents on the schedule.
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 
 class ProvenanceError(ValueError):
     """The lineage cannot give this member's schedule (a member index outside it, missing values)."""
 
 
-def member_history(records: Sequence[Mapping], member: int,
-                   final_hyperparameters: Mapping[int, Mapping[str, float]] | None = None) -> dict:
+def member_history(
+    records: Sequence[Mapping], member: int, final_hyperparameters: Mapping[int, Mapping[str, float]] | None = None
+) -> dict:
     """``{"member", "ancestors", "schedule", "exploits"}`` of ``member``:
 
     - ``ancestors``: the members of its line, root first (``member`` last);
@@ -42,10 +43,20 @@ def member_history(records: Sequence[Mapping], member: int,
                 last = e
         if last is None:
             break
-        segments.append({"from_env_steps": int(last["env_steps"]), "member": current,
-                         "hyperparameters": dict(last["new_hyperparameters"])})
-        exploits.append({k: last[k] for k in ("iteration", "env_steps", "child", "parent", "child_fitness", "parent_fitness")
-                         if k in last})
+        segments.append(
+            {
+                "from_env_steps": int(last["env_steps"]),
+                "member": current,
+                "hyperparameters": dict(last["new_hyperparameters"]),
+            }
+        )
+        exploits.append(
+            {
+                k: last[k]
+                for k in ("iteration", "env_steps", "child", "parent", "child_fitness", "parent_fitness")
+                if k in last
+            }
+        )
         current, before = int(last["parent"]), int(last["env_steps"])
         ancestors.append(current)
     first_as_child = [e for e in events if int(e["child"]) == current]
@@ -54,8 +65,10 @@ def member_history(records: Sequence[Mapping], member: int,
     elif final_hyperparameters is not None and current in final_hyperparameters:
         root = dict(final_hyperparameters[current])
     else:
-        raise ProvenanceError(f"member {current} (the root of member {member}'s line) was never replaced, and its "
-                              "current hyperparameters were not given: its values are not in the lineage")
+        raise ProvenanceError(
+            f"member {current} (the root of member {member}'s line) was never replaced, and its "
+            "current hyperparameters were not given: its values are not in the lineage"
+        )
     segments.append({"from_env_steps": 0, "member": current, "hyperparameters": root})
     return {"member": int(member), "ancestors": ancestors[::-1], "schedule": segments[::-1], "exploits": exploits[::-1]}
 
@@ -73,8 +86,10 @@ def describe(history: Mapping) -> list[str]:
     """Readable lines: the line of ancestors, each exploit, and the schedule."""
     lines = [f"lineage of member {history['member']}: " + " -> ".join(f"member {m}" for m in history["ancestors"])]
     for e in history["exploits"]:
-        lines.append(f"  at env step {e['env_steps']}: member {e['child']} (fitness {e['child_fitness']:.4g}) <- member "
-                     f"{e['parent']} (fitness {e['parent_fitness']:.4g})")
+        lines.append(
+            f"  at env step {e['env_steps']}: member {e['child']} (fitness {e['child_fitness']:.4g}) <- member "
+            f"{e['parent']} (fitness {e['parent_fitness']:.4g})"
+        )
     for s in history["schedule"]:
         values = ", ".join(f"{k} {v:.4g}" for k, v in s["hyperparameters"].items())
         lines.append(f"  from env step {s['from_env_steps']} (member {s['member']}): {values}")

@@ -57,8 +57,9 @@ def rank_members(fitness: torch.Tensor, generator: torch.Generator) -> torch.Ten
     return shuffle[order]
 
 
-def plan_exploit(fitness: torch.Tensor, quantile: float, generator: torch.Generator,
-                 ready: torch.Tensor | None = None) -> ExploitPlan:
+def plan_exploit(
+    fitness: torch.Tensor, quantile: float, generator: torch.Generator, ready: torch.Tensor | None = None
+) -> ExploitPlan:
     """Partitions into top / mid / bottom and draws a uniformly random top parent per bottom member.
     ``ready`` (``[n]`` bool, optional): only ready members enter the top and bottom groups."""
     n = fitness.numel()
@@ -68,7 +69,7 @@ def plan_exploit(fitness: torch.Tensor, quantile: float, generator: torch.Genera
     if ready is not None and not bool(ready.all()):
         eligible = ranking[ready.cpu().bool()[ranking]]
         k = min(k, eligible.numel() // 2)
-    top, bottom = eligible[:k], eligible[eligible.numel() - k:] if k else eligible[:0]
+    top, bottom = eligible[:k], eligible[eligible.numel() - k :] if k else eligible[:0]
     picks = torch.randint(0, max(k, 1), (k,), generator=generator)
     parents = top[picks] if k else top
     keep = torch.isfinite(fitness[parents])  # after the draws, so they do not depend on it

@@ -14,7 +14,8 @@ with it.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from pbrl_torchrl.registry import ALGORITHMS
 
@@ -34,6 +35,6 @@ def register_algorithm(name: str, *, config: type) -> Callable[[Builder], Builde
     return ALGORITHMS.register(name, config=config)
 
 
-def build_algorithm(cfg: "RunConfig", env: "EnvBase") -> "PopulationAlgorithm":
+def build_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationAlgorithm:
     builder: Any = ALGORITHMS.get(cfg.algorithm).obj
     return builder(cfg, env)

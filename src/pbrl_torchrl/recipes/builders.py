@@ -21,7 +21,9 @@ def env_kwargs(cfg: RunConfig) -> dict:
     kwargs = dict(cfg.env.kwargs)
     if is_engine_task(cfg.env.name):  # gym: and dmc: envs scale actions with TorchRL's ActionScaling
         kwargs.setdefault("action_mode", "unit")
-    if cfg.env.physics == "warp":  # evaluation envs (rollout view, export) simulate the training physics on the CPU engine
+    if (
+        cfg.env.physics == "warp"
+    ):  # evaluation envs (rollout view, export) simulate the training physics on the CPU engine
         kwargs.setdefault("warp_model", True)
     return kwargs
 
@@ -54,7 +56,9 @@ def env_dims(env: EnvBase) -> tuple[int, int]:
     """(observation size, action size) of a flat-vector env."""
     obs_spec = env.observation_spec.get("observation", None)
     if obs_spec is None:
-        raise ConfigError(f"env has no 'observation' entry; its observation keys are {list(env.observation_spec.keys())}")
+        raise ConfigError(
+            f"env has no 'observation' entry; its observation keys are {list(env.observation_spec.keys())}"
+        )
     return int(obs_spec.shape[-1]), int(env.full_action_spec["action"].shape[-1])
 
 
@@ -101,5 +105,7 @@ def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[Population
     space = apply_space_overrides(ppo_hyperparameter_space(action_std=cfg.ppo.action_std), cfg.population)
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     # the config section is a PPOSettings (plus the horizon the loop uses)
-    ppo = PopulationPPO(cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device)
+    ppo = PopulationPPO(
+        cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device
+    )
     return ppo, space

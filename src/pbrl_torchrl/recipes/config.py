@@ -18,18 +18,24 @@ import dataclasses
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Any, Literal
 
 import yaml
 
 from pbrl_torchrl.checks import check_literals, non_negative, positive
 from pbrl_torchrl.envs.registry import is_engine_task
-from pbrl_torchrl.errors import ConfigError, PbrlError  # ConfigError lives in errors.py: plugins.py raises it too
+from pbrl_torchrl.errors import ConfigError  # ConfigError lives in errors.py: plugins.py raises it too
+from pbrl_torchrl.objectives.settings import (
+    AlgorithmSettings,
+    DDPGSettings,
+    OffPolicySettings,
+    PPOSettings,
+    SACSettings,
+)
+
 # the loader's public names stay importable from here, as before
 from pbrl_torchrl.recipes.yaml_loader import build, coerce, parse_overrides, read_yaml_mapping, set_dotted
-from pbrl_torchrl.objectives.settings import AlgorithmSettings, DDPGSettings, OffPolicySettings, PPOSettings, SACSettings
 from pbrl_torchrl.registry import ALGORITHMS, LOGGERS, MUTATIONS
-
 
 #: a run name is one path component: it names ``<train.run_dir>/<name>`` and nothing else
 RUN_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+=-]{0,127}$")
@@ -73,7 +79,7 @@ class EnvConfig(_Section):
     envs_per_member: int = 8
     device: str = "cpu"
     kwargs: dict = field(default_factory=dict)
-    seed: Optional[int] = None  # seeds the envs; null: the run's seed (weights and envs from one seed)
+    seed: int | None = None  # seeds the envs; null: the run's seed (weights and envs from one seed)
     # physics backend of the batched-engine tasks: CPU mujoco.batch, or MuJoCo Warp on env.device
     # (docs/engine.md); not named "backend", which is dist.backend's
     physics: Literal["mjbatch", "warp"] = "mjbatch"
@@ -91,11 +97,15 @@ class EnvConfig(_Section):
             if not isinstance(key, str):
                 raise ValueError(f"kwargs keys must be option names (strings such as action_mode), got {key!r}")
             if key in RESERVED_ENV_KWARGS:
-                raise ValueError(f"kwargs may not set {key!r}: the run sets it "
-                                 f"({'env.envs_per_member' if key == 'num_envs' else 'env.seed'})")
+                raise ValueError(
+                    f"kwargs may not set {key!r}: the run sets it "
+                    f"({'env.envs_per_member' if key == 'num_envs' else 'env.seed'})"
+                )
         if self.physics == "warp" and (self.device == "mps" or not is_engine_task(self.name)):
-            raise ValueError(f"physics='warp' runs the batched-engine tasks on env.device 'cpu' or 'cuda[:i]'; "
-                             f"got env.name={self.name!r}, env.device={self.device!r} (use env.physics=mjbatch)")
+            raise ValueError(
+                f"physics='warp' runs the batched-engine tasks on env.device 'cpu' or 'cuda[:i]'; "
+                f"got env.name={self.name!r}, env.device={self.device!r} (use env.physics=mjbatch)"
+            )
 
 
 @dataclass
@@ -104,13 +114,15 @@ class HyperparameterRange(_Section):
     high: float
     default: float
     scale: Literal["linear", "log"] = "linear"
-    mutate: Optional[bool] = None  # None: as the algorithm declares (false: drawn once, inherited, never mutated)
+    mutate: bool | None = None  # None: as the algorithm declares (false: drawn once, inherited, never mutated)
 
 
 @dataclass
 class FitnessConfig(_Section):
     # what ranks members: the mean return of their recent episodes (population/fitness.py)
-    window: Literal["episodes", "env_steps", "evolution"] = "episodes"  # the last K episodes, the last W env steps, or since the last evolution
+    window: Literal["episodes", "env_steps", "evolution"] = (
+        "episodes"  # the last K episodes, the last W env steps, or since the last evolution
+    )
     last: int = 100  # K episodes (rl_games' games_to_track, DexPBT's rolling mean) or W env steps per member
     # evaluation (default): at each evolution every member plays `episodes` deterministic episodes
     # (the same seeds for all, new ones each evolution) and those rank; training: the window over
@@ -163,30 +175,37 @@ class PopulationConfig(_Section):
         for key in ("n_start", "n_evo"):
             value = getattr(self, key)
             if not 0 < value < 1 and value != int(value):
-                raise ValueError(f"{key} must be a whole number of env steps or a fraction in (0, 1) "
-                                 f"of train.total_env_steps, got {value!r}")
+                raise ValueError(
+                    f"{key} must be a whole number of env steps or a fraction in (0, 1) "
+                    f"of train.total_env_steps, got {value!r}"
+                )
         _nested("fitness", self.fitness.check)
         non_negative("ready_after_episodes", self.ready_after_episodes)
         non_negative("ready_after_env_steps", self.ready_after_env_steps)
         if not 0 < self.quantile <= 0.5:
             raise ValueError(f"quantile must be in (0, 0.5], got {self.quantile}")
         if not 0 < self.perturb_low < self.perturb_high:
-            raise ValueError(f"perturb_low/perturb_high need 0 < low < high, got {self.perturb_low}, {self.perturb_high}")
+            raise ValueError(
+                f"perturb_low/perturb_high need 0 < low < high, got {self.perturb_low}, {self.perturb_high}"
+            )
         if not 0 <= self.dexpbt_prob <= 1:
             raise ValueError(f"dexpbt_prob must be in [0, 1], got {self.dexpbt_prob}")
         if not 1 <= self.dexpbt_mu_min < self.dexpbt_mu_max:
-            raise ValueError("dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max, "
-                             f"got {self.dexpbt_mu_min}, {self.dexpbt_mu_max}")
+            raise ValueError(
+                f"dexpbt_mu_min/dexpbt_mu_max need 1 <= mu_min < mu_max, got {self.dexpbt_mu_min}, {self.dexpbt_mu_max}"
+            )
         for key, r in self.hyperparameters.items():
             _nested(f"hyperparameters.{key}", r.check)
             if not r.low < r.high:
                 raise ValueError(f"hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
             if not r.low <= r.default <= r.high:
-                raise ValueError(f"hyperparameters.{key}: default ({r.default}) must lie in [low, high] = [{r.low}, {r.high}]")
+                raise ValueError(
+                    f"hyperparameters.{key}: default ({r.default}) must lie in [low, high] = [{r.low}, {r.high}]"
+                )
             if r.scale == "log" and r.low <= 0:
                 raise ValueError(f"hyperparameters.{key}: log scale needs low > 0, got {r.low}")
 
-    def resolved(self, total_env_steps: int) -> "PopulationConfig":
+    def resolved(self, total_env_steps: int) -> PopulationConfig:
         """This section with ``n_start``/``n_evo`` as whole env-step counts: a fraction in (0, 1)
         of ``total_env_steps`` becomes that many steps (``n_evo`` at least 1). A copy; a resolved
         section resolves to itself."""
@@ -210,8 +229,12 @@ def __getattr__(name: str) -> Any:
         import warnings
 
         new = _DEPRECATED[name].__name__
-        warnings.warn(f"pbrl_torchrl.recipes.config.{name} is deprecated: use pbrl_torchrl.objectives.settings.{new} "
-                      "(the same class)", DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            f"pbrl_torchrl.recipes.config.{name} is deprecated: use pbrl_torchrl.objectives.settings.{new} "
+            "(the same class)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return _DEPRECATED[name]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
@@ -287,15 +310,24 @@ class ReplayConfig(_Section):
                 problem = "is not a mapping with from_env_steps and hyperparameters"
             else:
                 start = segment.get("from_env_steps")
-                if not isinstance(start, int) or isinstance(start, bool) or start < max(previous, 0) or (i == 0 and start != 0):
+                if (
+                    not isinstance(start, int)
+                    or isinstance(start, bool)
+                    or start < max(previous, 0)
+                    or (i == 0 and start != 0)
+                ):
                     problem = "from_env_steps must be whole env steps, 0 first and never decreasing"
-                elif not all(isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
-                             for k, v in segment["hyperparameters"].items()):
+                elif not all(
+                    isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
+                    for k, v in segment["hyperparameters"].items()
+                ):
                     problem = "hyperparameters must map names to numbers"
                 previous = start if isinstance(start, int) else previous
             if problem:
-                raise ValueError(f"schedule must be a list of {{from_env_steps, member, hyperparameters}} segments (pbrl replay "
-                                 f"fills it); segment {i} {problem}; got {self.schedule!r}")
+                raise ValueError(
+                    f"schedule must be a list of {{from_env_steps, member, hyperparameters}} segments (pbrl replay "
+                    f"fills it); segment {i} {problem}; got {self.schedule!r}"
+                )
 
     @property
     def enabled(self) -> bool:
@@ -326,7 +358,11 @@ class RunConfig:
     def __post_init__(self) -> None:
         # a registered plugin algorithm with no section in the recipe gets its config class's
         # defaults here, when the config is built, so that checking it (validate) changes nothing
-        if self.algorithm not in BUILTIN_SECTIONS and self.algorithm not in self.plugin_sections and self.algorithm in ALGORITHMS:
+        if (
+            self.algorithm not in BUILTIN_SECTIONS
+            and self.algorithm not in self.plugin_sections
+            and self.algorithm in ALGORITHMS
+        ):
             config_class = ALGORITHMS.meta(self.algorithm, "config")
             if config_class is not None:
                 self.plugin_sections[self.algorithm] = config_class()
@@ -336,7 +372,7 @@ class RunConfig:
         """The seed of the run's envs: ``env.seed``, else the run's ``seed``."""
         return self.seed if self.env.seed is None else self.env.seed
 
-    def validate(self) -> "RunConfig":
+    def validate(self) -> RunConfig:
         """Checks every section again (a config may have been changed since it was built) and
         what no section can check alone; raises :class:`ConfigError`. Changes nothing. A run calls
         it once (:func:`~pbrl_torchrl.recipes.train.train`; a resume's config is checked as it
@@ -348,8 +384,11 @@ class RunConfig:
                 f"name {self.name!r} must be one path component: 1-128 of letters, digits and . _ + = -, "
                 "starting with a letter or digit (it names the folder <train.run_dir>/<name>)"
             )
-        for key, registry, value in (("algorithm", ALGORITHMS, self.algorithm), ("population.mutation", MUTATIONS, self.population.mutation),
-                                     ("train.logger", LOGGERS, self.train.logger)):
+        for key, registry, value in (
+            ("algorithm", ALGORITHMS, self.algorithm),
+            ("population.mutation", MUTATIONS, self.population.mutation),
+            ("train.logger", LOGGERS, self.train.logger),
+        ):
             if value not in registry:
                 raise ConfigError(f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}")
         if not 0 <= self.seed <= MAX_SEED:
@@ -357,13 +396,19 @@ class RunConfig:
         for key in ("env", "population", "train", "dist", "replay"):
             _section_error(key, getattr(self, key))
         if self.replay.enabled and self.population.evolve:
-            raise ConfigError("replay.run needs population.evolve=false (a replay follows its schedule with evolution "
-                              f"off), got {self.replay.run!r}" if self.replay.run else "replay.schedule needs "
-                              f"population.evolve=false (a replay follows it with evolution off), got {self.replay.schedule!r}")
+            raise ConfigError(
+                "replay.run needs population.evolve=false (a replay follows its schedule with evolution "
+                f"off), got {self.replay.run!r}"
+                if self.replay.run
+                else "replay.schedule needs "
+                f"population.evolve=false (a replay follows it with evolution off), got {self.replay.schedule!r}"
+            )
         self._validate_algorithm()
         if self.dist.nproc > self.population.size:
-            raise ConfigError(f"dist.nproc ({self.dist.nproc}) must be <= population.size ({self.population.size}): "
-                              "every rank holds at least one member")
+            raise ConfigError(
+                f"dist.nproc ({self.dist.nproc}) must be <= population.size ({self.population.size}): "
+                "every rank holds at least one member"
+            )
         from pbrl_torchrl.envs.registry import check_env_name
 
         try:
@@ -372,7 +417,7 @@ class RunConfig:
             raise ConfigError(f"env.name: {err}") from None
         return self
 
-    def resolved(self) -> "RunConfig":
+    def resolved(self) -> RunConfig:
         """The config the run uses: derived values made explicit (a fractional
         ``population.n_start``/``n_evo`` becomes that fraction of ``train.total_env_steps``, as a
         whole number of env steps). A copy; resolving a resolved config changes nothing. Called
@@ -404,8 +449,10 @@ class RunConfig:
         k = self.env.envs_per_member
         c = self.algorithm_settings
         if not isinstance(c, AlgorithmSettings):
-            raise ConfigError(f"{self.algorithm}: its config class {type(c).__name__} must subclass AlgorithmSettings "
-                              "(pbrl_torchrl.objectives.settings), which gives the loop its horizon")
+            raise ConfigError(
+                f"{self.algorithm}: its config class {type(c).__name__} must subclass AlgorithmSettings "
+                "(pbrl_torchrl.objectives.settings), which gives the loop its horizon"
+            )
         try:  # the section's own checks, again: the config may have been changed since it was built
             c.__post_init__()
         except ValueError as err:
@@ -435,14 +482,18 @@ class RunConfig:
         if not pop.evolve:
             return []
         if pop.size == 1:
-            return ["population.size=1 cannot evolve (PBT needs at least 2 members): this run trains one member "
-                    "without PBT; set population.size >= 2, or population.evolve=false to silence this"]
+            return [
+                "population.size=1 cannot evolve (PBT needs at least 2 members): this run trains one member "
+                "without PBT; set population.size >= 2, or population.evolve=false to silence this"
+            ]
         if pop.n_start >= total:
             return [f"population.n_start {pop.n_start} >= train.total_env_steps {total}: no evolution will happen"]
         evolutions = total // pop.n_evo - pop.n_start // pop.n_evo
         if evolutions < 2:
-            return [f"population.n_start {pop.n_start}, n_evo {pop.n_evo} and train.total_env_steps {total} "
-                    f"leave room for about {evolutions} evolution(s): PBT needs several to act"]
+            return [
+                f"population.n_start {pop.n_start}, n_evo {pop.n_evo} and train.total_env_steps {total} "
+                f"leave room for about {evolutions} evolution(s): PBT needs several to act"
+            ]
         return []
 
 
@@ -464,10 +515,17 @@ def _build_run_config(data: dict) -> RunConfig:
     algorithms (``td3:`` at the top level, like ``ppo:``)."""
     names = {f.name for f in dataclasses.fields(RunConfig)}
     if "plugin_sections" in data:
-        raise ConfigError("plugin_sections is filled from the registered algorithms' sections; write `<algorithm>:` instead")
+        raise ConfigError(
+            "plugin_sections is filled from the registered algorithms' sections; write `<algorithm>:` instead"
+        )
     plugin_sections, rest = {}, {}
     for key, value in data.items():
-        if key not in names and isinstance(key, str) and key in ALGORITHMS and ALGORITHMS.get(key).meta.get("config") is not None:
+        if (
+            key not in names
+            and isinstance(key, str)
+            and key in ALGORITHMS
+            and ALGORITHMS.get(key).meta.get("config") is not None
+        ):
             plugin_sections[key] = coerce(value, ALGORITHMS.meta(key, "config"), key)
         else:
             rest[key] = value

@@ -13,9 +13,10 @@ import dataclasses
 import os
 import socket
 import sys
+from collections.abc import Callable
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -72,7 +73,9 @@ def init_group(cfg: RunConfig) -> PopulationGroup:
     if backend == "auto":
         backend = "nccl" if device.startswith("cuda") else "gloo"
     if backend == "nccl" and not device.startswith("cuda"):
-        raise ConfigError(f"dist.backend='nccl' needs env.device=cuda (got {cfg.env.device!r}); use dist.backend=gloo or auto")
+        raise ConfigError(
+            f"dist.backend='nccl' needs env.device=cuda (got {cfg.env.device!r}); use dist.backend=gloo or auto"
+        )
     if device.startswith("cuda"):
         torch.cuda.set_device(torch.device(device))
     if not dist.is_initialized():
@@ -80,7 +83,9 @@ def init_group(cfg: RunConfig) -> PopulationGroup:
         if os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == "True":
             # torchrun's agent keeps one store across restarts: without a per-attempt prefix a
             # restarted rank reads a dead rank's gloo address and hangs in connectFullMesh
-            base = dist.TCPStore(os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), world, is_master=False, timeout=timeout)
+            base = dist.TCPStore(
+                os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), world, is_master=False, timeout=timeout
+            )
             store = dist.PrefixStore(f"/pbrl/attempt_{restart_count()}", base)
             dist.init_process_group(backend, store=store, rank=rank, world_size=world, timeout=timeout)
         else:
@@ -113,8 +118,12 @@ def rank_config(cfg: RunConfig, group: PopulationGroup) -> RunConfig:
         dist=dataclasses.replace(cfg.dist, nproc=1),
         seed=rank_seed(cfg, group),
         # each rank's envs get their own streams (seed + j for env j would overlap another rank's)
-        env=dataclasses.replace(cfg.env, seed=(cfg.env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1),
-                                device=rank_device(cfg, int(os.environ.get("LOCAL_RANK", "0"))), kwargs=kwargs),
+        env=dataclasses.replace(
+            cfg.env,
+            seed=(cfg.env_seed + RANK_SEED_STRIDE * group.rank) % (MAX_SEED + 1),
+            device=rank_device(cfg, int(os.environ.get("LOCAL_RANK", "0"))),
+            kwargs=kwargs,
+        ),
         plugin_sections=dict(cfg.plugin_sections),
     )
 
@@ -128,7 +137,7 @@ def assign_population_hyperparameters(algo: Any, cfg: RunConfig, group: Populati
     from pbrl_torchrl.recipes.builders import initial_hyperparameters
 
     population = initial_hyperparameters(algo.space, cfg.population, cfg.seed)
-    rows = population[group.lo: group.hi]
+    rows = population[group.lo : group.hi]
     for key in algo.hyperparameters.keys():
         algo.hyperparameters.get(key).copy_(rows.get(key).to(algo.hyperparameters.get(key).dtype))
     algo.apply_hyperparameters()
@@ -136,10 +145,20 @@ def assign_population_hyperparameters(algo: Any, cfg: RunConfig, group: Populati
 
 def describe_world(group: PopulationGroup, backend: str) -> dict:
     """Who is who (written by rank 0 to ``<run>/dist.json``): rank, host, pid, members, device."""
-    me = {"rank": group.rank, "host": socket.gethostname(), "pid": os.getpid(), "members": [group.lo, group.hi],
-          "device": str(group.device), "local_rank": int(os.environ.get("LOCAL_RANK", "0"))}
-    return {"world_size": group.world_size, "backend": backend, "restart": restart_count(),
-            "ranks": group.all_gather_object(me, "exchanging rank descriptions")}
+    me = {
+        "rank": group.rank,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "members": [group.lo, group.hi],
+        "device": str(group.device),
+        "local_rank": int(os.environ.get("LOCAL_RANK", "0")),
+    }
+    return {
+        "world_size": group.world_size,
+        "backend": backend,
+        "restart": restart_count(),
+        "ranks": group.all_gather_object(me, "exchanging rank descriptions"),
+    }
 
 
 # -- checkpoints: one slice per rank, and re-slicing to another number of ranks -------------------------
@@ -157,8 +176,13 @@ def _axis(path: tuple[str, ...], algo_axes: dict[str, int | None]) -> int | None
     return None
 
 
-def _merge(parts: list[tuple[tuple[int, int], Any]], lo: int, hi: int, axis_of: Callable[[tuple[str, ...]], int | None],
-           path: tuple[str, ...] = ()) -> Any:
+def _merge(
+    parts: list[tuple[tuple[int, int], Any]],
+    lo: int,
+    hi: int,
+    axis_of: Callable[[tuple[str, ...]], int | None],
+    path: tuple[str, ...] = (),
+) -> Any:
     first = parts[0][1]
     if isinstance(first, dict):
         return {k: _merge([(b, s[k]) for b, s in parts], lo, hi, axis_of, (*path, str(k))) for k in first}
@@ -218,10 +242,17 @@ def launch_local(nproc: int, max_restarts: int, train_args: list[str]) -> None:
     from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
     from torch.distributed.run import get_args_parser, run
 
-    args = get_args_parser().parse_args([
-        "--standalone", f"--nproc-per-node={nproc}", f"--max-restarts={max_restarts}",
-        "-m", "pbrl_torchrl.cli", "train", *train_args,
-    ])
+    args = get_args_parser().parse_args(
+        [
+            "--standalone",
+            f"--nproc-per-node={nproc}",
+            f"--max-restarts={max_restarts}",
+            "-m",
+            "pbrl_torchrl.cli",
+            "train",
+            *train_args,
+        ]
+    )
     # gloo listens on the address the host name resolves to, which may face the network; the ranks
     # of one machine talk over loopback (a GLOO_SOCKET_IFNAME of the user's own is kept)
     loopback = None if "GLOO_SOCKET_IFNAME" in os.environ else loopback_interface()

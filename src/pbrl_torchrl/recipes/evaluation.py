@@ -22,14 +22,22 @@ The RNG streams are restored afterwards: an evaluation changes nothing in the tr
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch
 
 from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
 
-__all__ = ["FITNESS_EVALUATION_SEED", "DeterministicFitness", "episode_step_limit", "evaluate_members", "fitness_seed",
-           "play_episodes", "succeeded"]
+__all__ = [
+    "FITNESS_EVALUATION_SEED",
+    "DeterministicFitness",
+    "episode_step_limit",
+    "evaluate_members",
+    "fitness_seed",
+    "play_episodes",
+    "succeeded",
+]
 
 
 def succeeded(success: torch.Tensor) -> torch.Tensor:
@@ -55,11 +63,16 @@ def evaluate_members(
     from pbrl_torchrl.recipes.builders import training_env_kwargs
 
     name = cfg.env.name
-    env = make_env(name, num_envs=algo.num_members * episodes_per_member, seed=seed,
-                   **dict(training_env_kwargs(cfg), **(env_kwargs or {})))
+    env = make_env(
+        name,
+        num_envs=algo.num_members * episodes_per_member,
+        seed=seed,
+        **dict(training_env_kwargs(cfg), **(env_kwargs or {})),
+    )
     try:
-        success, returns = play_episodes(env, algo.policy(deterministic=True), task_info(name).get("success_key"),
-                                         episode_step_limit(env, name))
+        success, returns = play_episodes(
+            env, algo.policy(deterministic=True), task_info(name).get("success_key"), episode_step_limit(env, name)
+        )
     finally:
         env.close()
     per_member = algo.num_members, episodes_per_member
@@ -68,7 +81,9 @@ def evaluate_members(
 
 
 @torch.no_grad()
-def play_episodes(env, act: Callable, success_key: str | None, max_steps: int) -> tuple[torch.Tensor | None, torch.Tensor]:
+def play_episodes(
+    env, act: Callable, success_key: str | None, max_steps: int
+) -> tuple[torch.Tensor | None, torch.Tensor]:
     """One episode in each env of ``env``, actions from ``act`` (a TensorDict module: ``td`` ->
     ``td`` with ``"action"``): per env, on the CPU, the value of ``success_key`` at the episode's
     end (None without a key) and the episode's return, summed in float64 from ``next/reward`` so
@@ -139,7 +154,9 @@ class DeterministicFitness:
         start = time.perf_counter()
         saved = rng_state()
         try:
-            _, returns = evaluate_members(self.algo, self.cfg, self.episodes, seed=fitness_seed(self.env_seed, self.evolution()))
+            _, returns = evaluate_members(
+                self.algo, self.cfg, self.episodes, seed=fitness_seed(self.env_seed, self.evolution())
+            )
         finally:
             set_rng_state(saved)
         self.last_seconds = time.perf_counter() - start

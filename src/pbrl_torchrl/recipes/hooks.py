@@ -64,8 +64,14 @@ class RolloutViewHook:
         env = None
         try:
             env = make_env(cfg.env.name, num_envs=1, seed=cfg.seed + 1000 + it, **{**env_kwargs(cfg), "nthread": 1})
-            summary = log_rollout(logger, member_module(run.algo, best), env, path=f"rollout/it{it}",
-                                  steps=self.steps or None, iteration=it)
+            summary = log_rollout(
+                logger,
+                member_module(run.algo, best),
+                env,
+                path=f"rollout/it{it}",
+                steps=self.steps or None,
+                iteration=it,
+            )
         except Exception as err:  # a view is a convenience: report it, keep training
             logger.log_event(it, pbt.env_steps, f"rollout view failed: {type(err).__name__}: {err}", level="WARN")
             return
@@ -75,6 +81,10 @@ class RolloutViewHook:
                 env.close()
         logger.add_rollout(summary.path)  # supports_rollout_views: a RolloutViewLog (logging/base.py)
         info = ", ".join(f"{k} {v:.3g}" for k, v in summary.info.items())
-        logger.log_event(it, pbt.env_steps, f"rollout view of member {best} ({summary.steps} steps, return "
-                         f"{summary.episode_return:.4g}{', ' + info if info else ''}) in {summary.path}")
+        logger.log_event(
+            it,
+            pbt.env_steps,
+            f"rollout view of member {best} ({summary.steps} steps, return "
+            f"{summary.episode_return:.4g}{', ' + info if info else ''}) in {summary.path}",
+        )
         run.timings["logging"] += time.perf_counter() - start

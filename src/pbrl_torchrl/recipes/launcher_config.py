@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 from pbrl_torchrl.checks import positive
 from pbrl_torchrl.errors import ConfigError
@@ -20,18 +20,18 @@ __all__ = ["LauncherConfig", "launcher_config"]
 
 @dataclass
 class LauncherConfig:
-    partition: Optional[str] = None  # sbatch --partition
-    account: Optional[str] = None  # sbatch --account
-    qos: Optional[str] = None  # sbatch --qos
+    partition: str | None = None  # sbatch --partition
+    account: str | None = None  # sbatch --account
+    qos: str | None = None  # sbatch --qos
     cpus_per_rank: int = 1
     gpus_per_rank: int = 0
-    mem_gb: Optional[float] = None  # per job; None: the partition's default
+    mem_gb: float | None = None  # per job; None: the partition's default
     time_min: int = 60  # the job's time limit; a run that needs longer is requeued and resumes
     signal_delay_s: int = 120  # SIGUSR2 this long before the limit: submitit requeues the job
     max_requeues: int = 3  # timeouts/preemptions a run may be requeued after (submitit's max_num_timeout)
     extra_sbatch: list[str] = field(default_factory=list)  # raw "#SBATCH" lines, e.g. "--constraint=a100"
     setup: list[str] = field(default_factory=list)  # shell lines run before the job (module load, conda activate)
-    env_steps_per_s: Optional[float] = None  # measured throughput of one run (per member), for --dry-run's GPU-hours
+    env_steps_per_s: float | None = None  # measured throughput of one run (per member), for --dry-run's GPU-hours
 
     def __post_init__(self) -> None:
         for name in ("cpus_per_rank", "time_min", "signal_delay_s"):
@@ -60,11 +60,15 @@ class LauncherConfig:
                 raise ConfigError(f"launcher.{name} must be a list of one-line strings, got {value!r}")
         bad = [v for v in self.extra_sbatch if not v.startswith("--")]
         if bad:
-            raise ConfigError(f"launcher.extra_sbatch entries are sbatch options starting with '--' "
-                              f"(e.g. '--constraint=a100'), got {bad}")
+            raise ConfigError(
+                f"launcher.extra_sbatch entries are sbatch options starting with '--' "
+                f"(e.g. '--constraint=a100'), got {bad}"
+            )
         if self.signal_delay_s >= 60 * self.time_min:
-            raise ConfigError(f"launcher.signal_delay_s ({self.signal_delay_s}) must be shorter than "
-                              f"launcher.time_min ({self.time_min} min)")
+            raise ConfigError(
+                f"launcher.signal_delay_s ({self.signal_delay_s}) must be shorter than "
+                f"launcher.time_min ({self.time_min} min)"
+            )
 
 
 def launcher_config(data: Any, overrides: dict[str, Any] | None = None, where: str = "protocol") -> LauncherConfig:

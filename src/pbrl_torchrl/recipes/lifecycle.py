@@ -13,7 +13,6 @@ import math
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -29,8 +28,19 @@ from pbrl_torchrl.recipes.plugins import remember as remember_plugins
 from pbrl_torchrl.recipes.run import TrainingRun
 from pbrl_torchrl.recipes.run_dir import RunLock, check_writable_root, claim_run_dir
 
-__all__ = ["PopulationFailedError", "Progress", "RunAlreadyComplete", "RunSummary", "claim_new_run", "finish",
-           "prepare_process", "prepare_resumed_folder", "rerun_command", "summarize", "write_world"]
+__all__ = [
+    "PopulationFailedError",
+    "Progress",
+    "RunAlreadyComplete",
+    "RunSummary",
+    "claim_new_run",
+    "finish",
+    "prepare_process",
+    "prepare_resumed_folder",
+    "rerun_command",
+    "summarize",
+    "write_world",
+]
 
 
 class PopulationFailedError(PbrlError, RuntimeError):
@@ -41,9 +51,11 @@ class RunAlreadyComplete(Exception):
     """``resume`` found the run at its budget already; ``summary`` is what it reported then."""
 
     def __init__(self, run_dir: Path, env_steps: int, total: int) -> None:
-        super().__init__(f"{run_dir} is already complete ({env_steps} env steps per member of train.total_env_steps="
-                         f"{total}); nothing was written. To train longer: pbrl train --resume {run_dir} "
-                         f"train.total_env_steps=<more>")
+        super().__init__(
+            f"{run_dir} is already complete ({env_steps} env steps per member of train.total_env_steps="
+            f"{total}); nothing was written. To train longer: pbrl train --resume {run_dir} "
+            f"train.total_env_steps=<more>"
+        )
         self.run_dir, self.env_steps, self.total = run_dir, env_steps, total
 
 
@@ -76,12 +88,19 @@ class RunSummary:
             f"done: {self.iterations} iterations, {self.env_steps_per_member} env steps per member, "
             f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s for the population ({split})\n"
             f"best member {self.best_member}: {fitness}; {hp}\n"
-            + (f"train.compile={self.compile['mode']}: {self.compile['graphs']} graph(s) handed to the compiler, {self.compile['compile_s']:.1f} s"
-               + (f", fell back to eager ({self.compile['fallback']})" if self.compile.get("fallback") else "") + "\n"
-               if self.compile else "")
-            + (f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
-               f"view it: {rerun_command(self.run_dir)}" if self.logger == "rerun" else
-               f"files in {self.run_dir}: the {self.logger} log, checkpoints/, lineage.jsonl, config.yaml, summary.json")
+            + (
+                f"train.compile={self.compile['mode']}: {self.compile['graphs']} graph(s) handed to the compiler, {self.compile['compile_s']:.1f} s"
+                + (f", fell back to eager ({self.compile['fallback']})" if self.compile.get("fallback") else "")
+                + "\n"
+                if self.compile
+                else ""
+            )
+            + (
+                f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
+                f"view it: {rerun_command(self.run_dir)}"
+                if self.logger == "rerun"
+                else f"files in {self.run_dir}: the {self.logger} log, checkpoints/, lineage.jsonl, config.yaml, summary.json"
+            )
         )
 
 
@@ -107,8 +126,10 @@ def prepare_process(cfg: RunConfig, seed: int | None = None) -> None:
     (with ``seed``, a rank's own, when given). ``cfg`` is a checked config (``RunConfig`` checks
     itself when built or loaded)."""
     if cfg.env.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"env.device={cfg.env.device!r} but this torch has no CUDA device "
-                          f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use env.device=cpu")
+        raise ConfigError(
+            f"env.device={cfg.env.device!r} but this torch has no CUDA device "
+            f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use env.device=cpu"
+        )
     if cfg.env.device.startswith("cuda:") and int(cfg.env.device[5:]) >= torch.cuda.device_count():
         raise ConfigError(f"env.device={cfg.env.device!r}: only {torch.cuda.device_count()} CUDA device(s) are visible")
     if cfg.env.device == "mps" and not torch.backends.mps.is_available():
@@ -123,8 +144,9 @@ def prepare_process(cfg: RunConfig, seed: int | None = None) -> None:
 
 
 # -- the run folder -------------------------------------------------------------------------------
-def claim_new_run(cfg: RunConfig, group: PopulationGroup, stack: contextlib.ExitStack, run_dir: Path | None,
-                  marker: Path | None) -> Path:
+def claim_new_run(
+    cfg: RunConfig, group: PopulationGroup, stack: contextlib.ExitStack, run_dir: Path | None, marker: Path | None
+) -> Path:
     """Claims and locks the new run's folder (``run_dir``, or ``<train.run_dir>/<name>[-i]``) on the
     main rank, writes its ``config.yaml``, and shares the folder with every rank. The lock is held
     until ``stack`` closes. ``marker`` (a torchrun job's) records the folder for a restarted attempt."""
@@ -183,12 +205,16 @@ class Progress:
 
         self.run = run
         # one rate, labelled, in the postfix: tqdm's own rate would be a second (per-member) one
-        self.bar = tqdm(total=run.total_iterations * run.frames_per_member, initial=run.pbt.env_steps, mininterval=2.0,
-                        desc=f"{run.run_dir.name} (env steps per member)",
-                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
+        self.bar = tqdm(
+            total=run.total_iterations * run.frames_per_member,
+            initial=run.pbt.env_steps,
+            mininterval=2.0,
+            desc=f"{run.run_dir.name} (env steps per member)",
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]",
+        )
 
     @classmethod
-    def maybe(cls, run: TrainingRun, remaining: int) -> "Progress | None":
+    def maybe(cls, run: TrainingRun, remaining: int) -> Progress | None:
         """A bar on the main rank when ``train.progress`` asks for one and there is work left."""
         return cls(run) if run.cfg.train.progress and remaining > 0 and run.group.is_main else None
 
@@ -198,8 +224,14 @@ class Progress:
         self.bar.update(run.frames_per_member)
         self.bar.set_postfix_str(
             f"population {run.population_size * run.frames_per_member / max(seconds, 1e-9):.0f} env steps/s, "
-            + (f"fitness best {float(finite.max()):.1f} mean {float(finite.mean()):.1f}" if finite.numel() else "no finished episode yet")
-            + f", evolutions {run.pbt.num_evolutions}", refresh=False)
+            + (
+                f"fitness best {float(finite.max()):.1f} mean {float(finite.mean()):.1f}"
+                if finite.numel()
+                else "no finished episode yet"
+            )
+            + f", evolutions {run.pbt.num_evolutions}",
+            refresh=False,
+        )
 
     def close(self) -> None:
         self.bar.close()
@@ -230,7 +262,9 @@ def summarize(run: TrainingRun) -> RunSummary:
         compile=run.compile_stats.as_dict() if run.compile_stats is not None else {},
     )
     if group.is_main:
-        write_text_atomic(run.run_dir / "summary.json", json.dumps({**summary.__dict__, "run_dir": str(run.run_dir)}, indent=2))
+        write_text_atomic(
+            run.run_dir / "summary.json", json.dumps({**summary.__dict__, "run_dir": str(run.run_dir)}, indent=2)
+        )
     return summary
 
 
@@ -253,4 +287,5 @@ def close_failed(run: TrainingRun) -> PopulationFailedError:
     where = run.checkpoints.directory / latest[-1]["file"] if latest else "none (no checkpoint was written yet)"
     return PopulationFailedError(
         f"every member of the population failed (non-finite loss, gradient or parameters) by iteration "
-        f"{run.pbt.iteration + 1}; nothing was saved after the failure; the last good checkpoint is {where}")
+        f"{run.pbt.iteration + 1}; nothing was saved after the failure; the last good checkpoint is {where}"
+    )

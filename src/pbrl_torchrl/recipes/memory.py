@@ -24,8 +24,18 @@ from pbrl_torchrl.recipes.config import ConfigError, RunConfig
 __all__ = ["MemoryEstimate", "available_bytes", "check_env_memory", "check_population_memory", "env_bytes_per_env"]
 
 _MIB = 2**20
-_GYM_MUJOCO_IDS = ("Ant", "HalfCheetah", "Hopper", "Humanoid", "InvertedDoublePendulum", "InvertedPendulum",
-                   "Pusher", "Reacher", "Swimmer", "Walker2d")
+_GYM_MUJOCO_IDS = (
+    "Ant",
+    "HalfCheetah",
+    "Hopper",
+    "Humanoid",
+    "InvertedDoublePendulum",
+    "InvertedPendulum",
+    "Pusher",
+    "Reacher",
+    "Swimmer",
+    "Walker2d",
+)
 
 
 def available_bytes() -> int:
@@ -79,8 +89,10 @@ def _refuse_if_too_big(estimate: MemoryEstimate, what: str) -> None:
 def check_env_memory(cfg: RunConfig) -> None:
     """Before the envs are built: ``n * k`` envs must fit."""
     n, k = cfg.population.size, cfg.env.envs_per_member
-    _refuse_if_too_big(MemoryEstimate({"envs": n * k * env_bytes_per_env(cfg.env.name)}),
-                       f"population.size={n} x env.envs_per_member={k} envs")
+    _refuse_if_too_big(
+        MemoryEstimate({"envs": n * k * env_bytes_per_env(cfg.env.name)}),
+        f"population.size={n} x env.envs_per_member={k} envs",
+    )
 
 
 def _mlp_params(sizes: list[int]) -> int:

@@ -17,8 +17,17 @@ def _population(cls, cfg: RunConfig, env: EnvBase, settings, space):
     space = apply_space_overrides(space, cfg.population)
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     obs_dim, action_dim = env_dims(env)
-    return cls(cfg.population.size, obs_dim, action_dim, cfg.env.envs_per_member, settings, hp,
-               space=space, seed=cfg.seed, device=cfg.env.device)
+    return cls(
+        cfg.population.size,
+        obs_dim,
+        action_dim,
+        cfg.env.envs_per_member,
+        settings,
+        hp,
+        space=space,
+        seed=cfg.seed,
+        device=cfg.env.device,
+    )
 
 
 # The config sections are the settings dataclasses (checked when the config is read); the

@@ -28,8 +28,9 @@ import os
 import re
 import sys
 import sysconfig
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from pbrl_torchrl.errors import ConfigError
 
@@ -103,8 +104,10 @@ def remember(plugins: Iterable[str]) -> bool:
         with os.fdopen(fd, "a", encoding="utf-8") as f:
             f.write("".join(p + "\n" for p in new))
     except OSError as err:
-        _announce(f"warning: cannot record the run's plugins in {path} ({err.strerror or err}); resuming it "
-                  "from another directory will need --trust-plugins")
+        _announce(
+            f"warning: cannot record the run's plugins in {path} ({err.strerror or err}); resuming it "
+            "from another directory will need --trust-plugins"
+        )
         return False
     return True
 
@@ -151,8 +154,10 @@ def check_plugin_file(plugin: str, base: Path | None = None) -> tuple[Path, str 
         return resolved, f"trusted by --trust-plugins / {TRUST_ENV}"
     where = f"its config's folder {str(Path(base).resolve())!r}, " if base is not None else ""
     shown = repr(str(resolved)) + (f" (named as {plugin!r})" if plugin != str(resolved) else "")
-    raise PluginRefused(f"plugins: refusing to import {shown}: it is outside {where}the current directory and "
-                        f"the installed packages, and no run of yours imported it; read it, then {HOW_TO_TRUST}")
+    raise PluginRefused(
+        f"plugins: refusing to import {shown}: it is outside {where}the current directory and "
+        f"the installed packages, and no run of yours imported it; read it, then {HOW_TO_TRUST}"
+    )
 
 
 def check_plugins(plugins: Any, base: Path | None = None) -> list[str]:
@@ -167,7 +172,9 @@ def check_plugins(plugins: Any, base: Path | None = None) -> list[str]:
         elif MODULE_RE.match(plugin):
             out.append(plugin)
         else:
-            raise ConfigError(f"plugins: {plugin!r} is neither a .py file nor a module name (like my_package.my_module)")
+            raise ConfigError(
+                f"plugins: {plugin!r} is neither a .py file nor a module name (like my_package.my_module)"
+            )
     return out
 
 
@@ -188,8 +195,10 @@ def import_plugins(plugins: Any, base: Path | None = None) -> list[str]:
                 _import_file(plugin, base)
             elif item not in sys.modules:
                 if _find_spec(item) is None:  # before the announcement: a missing module is one line, not two
-                    raise ConfigError(f"plugins: importing {plugin!r} failed: ModuleNotFoundError: No module named {item!r} "
-                                      "(a module name must be importable from sys.path; a file must end in .py)")
+                    raise ConfigError(
+                        f"plugins: importing {plugin!r} failed: ModuleNotFoundError: No module named {item!r} "
+                        "(a module name must be importable from sys.path; a file must end in .py)"
+                    )
                 _announce(f"importing plugin module {item} (a module name, found on sys.path)")
                 importlib.import_module(item)
         except ConfigError:

@@ -26,7 +26,6 @@ from pathlib import Path
 
 from pbrl_torchrl.recipes.config import ConfigError, RunConfig, load_config, read_yaml_mapping
 
-
 SEED_STRIDE = 1000
 
 
@@ -54,12 +53,17 @@ class Protocol:
         for v in self.variants:
             source = by_name.get(v.replay_of) if v.replay_of else None
             if v.replay_of and (source is None or source.replay_of):
-                raise ConfigError(f"protocol: variant {v.name!r} has replay_of {v.replay_of!r}, which must name another "
-                                  "variant of the protocol that trains with evolution (not a replay)")
+                raise ConfigError(
+                    f"protocol: variant {v.name!r} has replay_of {v.replay_of!r}, which must name another "
+                    "variant of the protocol that trains with evolution (not a replay)"
+                )
             for r in range(v.runs):
                 base, overrides = v.base or self.base, [*self.overrides, *v.overrides]
                 if source is not None:
-                    base, overrides = v.base or source.base or self.base, [*self.overrides, *source.overrides, *v.overrides]
+                    base, overrides = (
+                        v.base or source.base or self.base,
+                        [*self.overrides, *source.overrides, *v.overrides],
+                    )
                 cfg = load_config(base, [*overrides, *(extra_overrides or [])])
                 # member i of a run initialises from seed + i: runs of a variant are SEED_STRIDE apart
                 # so no two runs share a member's initial weights
@@ -67,7 +71,7 @@ class Protocol:
                 cfg.name = f"{v.name}-s{cfg.seed}"
                 names.setdefault(v.name, []).append(cfg.name)
                 out.append((v.name, cfg))
-        for i, (variant, cfg) in enumerate(out):
+        for variant, cfg in out:
             source = by_name[variant].replay_of
             if source:  # the source's run names are known now; its schedule is read when the replay starts
                 sources = names[source]
@@ -86,15 +90,20 @@ def load_protocol(path: str | Path) -> Protocol:
     data = read_yaml_mapping(path, "protocol file")
     unknown = set(data) - {"base", "overrides", "variants", "launcher"}
     if unknown:
-        raise ConfigError(f"protocol {path}: unknown key(s) {sorted(unknown)}; valid: base, overrides, variants, launcher")
+        raise ConfigError(
+            f"protocol {path}: unknown key(s) {sorted(unknown)}; valid: base, overrides, variants, launcher"
+        )
     if "base" not in data or not data.get("variants"):
         raise ConfigError(f"protocol {path}: needs 'base' (a recipe path) and a non-empty 'variants' list")
+
     def recipe(value: str) -> str:
         where = Path(value)
         if not where.is_absolute() and not where.exists():
             where = path.parent / where
         if not where.is_file():
-            raise ConfigError(f"protocol {path}: recipe {value!r} does not exist (relative paths start at the protocol's folder)")
+            raise ConfigError(
+                f"protocol {path}: recipe {value!r} does not exist (relative paths start at the protocol's folder)"
+            )
         return str(where)
 
     base = recipe(data["base"])
@@ -104,13 +113,22 @@ def load_protocol(path: str | Path) -> Protocol:
             raise ConfigError(f"protocol {path}: variants[{i}] must be a mapping with a 'name'")
         extra = set(v) - {"name", "runs", "overrides", "base", "replay_of"}
         if extra:
-            raise ConfigError(f"protocol {path}: variants[{i}] has unknown key(s) {sorted(extra)}; valid: name, runs, "
-                              "overrides, base, replay_of")
+            raise ConfigError(
+                f"protocol {path}: variants[{i}] has unknown key(s) {sorted(extra)}; valid: name, runs, "
+                "overrides, base, replay_of"
+            )
         runs = v.get("runs", 1)
         if not isinstance(runs, int) or runs < 1:
             raise ConfigError(f"protocol {path}: variants[{i}].runs must be an integer >= 1, got {runs!r}")
-        variants.append(Variant(str(v["name"]), runs, list(v.get("overrides", [])), recipe(v["base"]) if "base" in v else None,
-                                str(v["replay_of"]) if v.get("replay_of") else None))
+        variants.append(
+            Variant(
+                str(v["name"]),
+                runs,
+                list(v.get("overrides", [])),
+                recipe(v["base"]) if "base" in v else None,
+                str(v["replay_of"]) if v.get("replay_of") else None,
+            )
+        )
     from pbrl_torchrl.recipes.launcher_config import launcher_config
 
     launcher = data.get("launcher") or {}

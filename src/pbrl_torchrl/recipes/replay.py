@@ -40,7 +40,9 @@ def best_member(run_dir: str | Path) -> int:
         return max(range(len(returns)), key=lambda i: ((rates[i] if rates is not None else 0.0), returns[i]))
     summary = run_dir / "summary.json"
     if not summary.is_file():
-        raise ConfigError(f"replay.run {str(run_dir)!r}: neither evaluation.json nor summary.json there: the run has not finished")
+        raise ConfigError(
+            f"replay.run {str(run_dir)!r}: neither evaluation.json nor summary.json there: the run has not finished"
+        )
     return int(json.loads(summary.read_text())["best_member"])
 
 
@@ -96,11 +98,19 @@ def replay_config(run_dir: str | Path, member: str, seeds: int, overrides: list[
         raise ConfigError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
     index, history = member_schedule(run_dir, member)
     base = load_run_config(run_dir / "config.yaml")
-    cfg = load_run_config(run_dir / "config.yaml", [
-        f"population.size={seeds}", "population.evolve=false", f"name={base.name}_replay_m{index}",
-        f"train.run_dir={run_dir.parent}", *(overrides or [])])
-    cfg = dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, run=str(run_dir), member=str(index),
-                                                              schedule=history["schedule"]))
+    cfg = load_run_config(
+        run_dir / "config.yaml",
+        [
+            f"population.size={seeds}",
+            "population.evolve=false",
+            f"name={base.name}_replay_m{index}",
+            f"train.run_dir={run_dir.parent}",
+            *(overrides or []),
+        ],
+    )
+    cfg = dataclasses.replace(
+        cfg, replay=dataclasses.replace(cfg.replay, run=str(run_dir), member=str(index), schedule=history["schedule"])
+    )
     return cfg.validate()
 
 
@@ -115,8 +125,10 @@ class ScheduleReplayHook:
         for i, segment in enumerate(schedule):
             keys = set(segment["hyperparameters"])
             if keys != names:
-                raise ConfigError(f"replay.schedule[{i}] has keys {sorted(keys)}, this algorithm's hyperparameters are "
-                                  f"{sorted(names)}: replay a run of the same algorithm")
+                raise ConfigError(
+                    f"replay.schedule[{i}] has keys {sorted(keys)}, this algorithm's hyperparameters are "
+                    f"{sorted(names)}: replay a run of the same algorithm"
+                )
         self.schedule = schedule
 
     def at_start(self, run: Any) -> None:
@@ -139,4 +151,3 @@ class ScheduleReplayHook:
         if run.logger is not None:
             shown = ", ".join(f"{k} {v:.4g}" for k, v in values.items())
             run.logger.log_event(run.pbt.iteration, run.pbt.env_steps, f"{what}: every member now trains with {shown}")
-

@@ -76,17 +76,33 @@ class TrainingRun:
         self.recording_id: str | None = None
         self.last_checkpoint_iteration: int | None = None
         fitness_cfg = cfg.population.fitness
-        self.fitness_evaluation = DeterministicFitness(
-            self.algo, local, fitness_cfg.episodes, env_seed=cfg.env_seed,
-            evolution=lambda: self.pbt.num_evolutions,
-        ) if fitness_cfg.source == "evaluation" else None
+        self.fitness_evaluation = (
+            DeterministicFitness(
+                self.algo,
+                local,
+                fitness_cfg.episodes,
+                env_seed=cfg.env_seed,
+                evolution=lambda: self.pbt.num_evolutions,
+            )
+            if fitness_cfg.source == "evaluation"
+            else None
+        )
         self.pbt = PopulationTrainer(
-            self.algo, self.algo.space, build_mutation(cfg.population),
-            n_start=cfg.population.n_start, n_evo=cfg.population.n_evo, quantile=cfg.population.quantile,
-            seed=cfg.seed, enabled=cfg.population.evolve, on_event=self.event,
-            fitness_window=fitness_cfg.window, fitness_size=fitness_cfg.last, evaluator=self._evaluate_fitness
-            if self.fitness_evaluation is not None else None, child_window=fitness_cfg.child_window,
-            ready_episodes=cfg.population.ready_after_episodes, ready_env_steps=cfg.population.ready_after_env_steps,
+            self.algo,
+            self.algo.space,
+            build_mutation(cfg.population),
+            n_start=cfg.population.n_start,
+            n_evo=cfg.population.n_evo,
+            quantile=cfg.population.quantile,
+            seed=cfg.seed,
+            enabled=cfg.population.evolve,
+            on_event=self.event,
+            fitness_window=fitness_cfg.window,
+            fitness_size=fitness_cfg.last,
+            evaluator=self._evaluate_fitness if self.fitness_evaluation is not None else None,
+            child_window=fitness_cfg.child_window,
+            ready_episodes=cfg.population.ready_after_episodes,
+            ready_env_steps=cfg.population.ready_after_env_steps,
             group=self.group,
         )
         self.frames_per_member = k * cfg.horizon
@@ -109,8 +125,14 @@ class TrainingRun:
         self.run_dir = run_dir
         notes: list[str] = []
         if self.group.is_main:
-            self.logger, notes = open_run_log(self.cfg.train.logger, run_dir, self.population_size, flush_every=self.cfg.train.log_flush_every,
-                                              resume_from=resume_from, recording_id=recording_id)
+            self.logger, notes = open_run_log(
+                self.cfg.train.logger,
+                run_dir,
+                self.population_size,
+                flush_every=self.cfg.train.log_flush_every,
+                resume_from=resume_from,
+                recording_id=recording_id,
+            )
             self.recording_id = self.logger.recording_id
         self.recording_id = self.group.broadcast_object(self.recording_id, what="sharing the recording id")
         self.checkpoints = CheckpointManager(run_dir / "checkpoints", keep_last=self.cfg.train.keep_checkpoints)
@@ -123,8 +145,12 @@ class TrainingRun:
         pbt, group = self.pbt, self.group
         whose = f" of members {group.lo}-{group.hi - 1}" if group.world_size > 1 else ""
         scores = ", ".join(f"{float(r):.4g}" for r in returns)
-        self.event(pbt.iteration, pbt.env_steps, f"fitness evaluation: {evaluation.episodes} deterministic episode(s) per "
-                   f"member in {evaluation.last_seconds:.2f} s, mean returns{whose} {scores}")
+        self.event(
+            pbt.iteration,
+            pbt.env_steps,
+            f"fitness evaluation: {evaluation.episodes} deterministic episode(s) per "
+            f"member in {evaluation.last_seconds:.2f} s, mean returns{whose} {scores}",
+        )
         return returns
 
     def event(self, iteration: int, env_steps: int, text: str, level: str = "INFO") -> None:

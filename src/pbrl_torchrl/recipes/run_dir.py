@@ -54,7 +54,7 @@ def check_writable_root(root: str | Path, key: str = "train.run_dir") -> None:
         raise ConfigError(f"{key} {str(root)!r} is not writable ({str(base)!r}: {err.strerror or err})") from None
 
 
-def claim_run_dir(root: str | Path, name: str) -> tuple[Path, "RunLock"]:
+def claim_run_dir(root: str | Path, name: str) -> tuple[Path, RunLock]:
     """Creates and locks ``root/name``, or ``root/name-1``, ``-2``... if taken: an earlier run is
     never overwritten. Returns the folder and its held lock."""
     root = Path(root)
@@ -95,10 +95,17 @@ class RunLock:
         except BlockingIOError:
             holder = _read_holder(fd)
             os.close(fd)
-            raise RunLockedError(f"run {str(run_dir)!r} is in use by {holder} (lock file {self.path}); "
-                                 "wait for it to finish or stop it first") from None
+            raise RunLockedError(
+                f"run {str(run_dir)!r} is in use by {holder} (lock file {self.path}); "
+                "wait for it to finish or stop it first"
+            ) from None
         os.ftruncate(fd, 0)
-        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%d %H:%M:%S")}).encode())
+        os.write(
+            fd,
+            json.dumps(
+                {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+            ).encode(),
+        )
         self._fd: int | None = fd
 
     def release(self) -> None:
@@ -107,7 +114,7 @@ class RunLock:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> "RunLock":
+    def __enter__(self) -> RunLock:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -17,14 +17,34 @@ from pbrl_torchrl.recipes.distributed import load_rank_state
 from pbrl_torchrl.recipes.rng import rng_state
 from pbrl_torchrl.recipes.run import TrainingRun, base_env
 
-__all__ = ["CHECKPOINT_FORMAT", "RESUMABLE_KEYS", "check_compatible", "checkpoint_state", "load_checkpoint_state",
-           "load_latest", "save_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "RESUMABLE_KEYS",
+    "check_compatible",
+    "checkpoint_state",
+    "load_checkpoint_state",
+    "load_latest",
+    "save_checkpoint",
+]
 
 CHECKPOINT_FORMAT = "pbrl_torchrl.run.v1"
 #: the keys ``pbrl train --resume`` may change: run length, logging and process layout
-RESUMABLE_KEYS = ("train.total_env_steps", "train.progress", "train.checkpoint_every", "train.keep_checkpoints",
-                  "train.log_flush_every", "train.threads", "train.compile", "train.rollout_view", "train.view_every", "train.view_steps",
-                  "dist.nproc", "dist.backend", "dist.timeout_s", "dist.max_restarts")
+RESUMABLE_KEYS = (
+    "train.total_env_steps",
+    "train.progress",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+    "train.log_flush_every",
+    "train.threads",
+    "train.compile",
+    "train.rollout_view",
+    "train.view_every",
+    "train.view_steps",
+    "dist.nproc",
+    "dist.backend",
+    "dist.timeout_s",
+    "dist.max_restarts",
+)
 
 
 def _stateful_transforms(env) -> list:
@@ -77,7 +97,11 @@ def check_compatible(cfg: RunConfig, saved: dict) -> None:
             a = {**{k: v for k, v in defaults[section].items() if k not in a}, **a}
         if a != b:
             if isinstance(a, dict) and isinstance(b, dict):
-                diffs += [f"{section}.{k}: checkpoint {a.get(k)!r} vs run {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+                diffs += [
+                    f"{section}.{k}: checkpoint {a.get(k)!r} vs run {b.get(k)!r}"
+                    for k in sorted(set(a) | set(b))
+                    if a.get(k) != b.get(k)
+                ]
             else:
                 diffs.append(f"{section}: checkpoint {a!r} vs run {b!r}")
     if diffs:
@@ -88,7 +112,9 @@ def load_checkpoint_state(run: TrainingRun, state: dict) -> None:
     """Loads a checkpoint into ``run`` after checking it fits; what cannot continue exactly (a
     re-sliced layout, an env that cannot save its episodes) is left in ``run.pending_warnings``."""
     if state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"not a pbrl_torchrl run checkpoint (format {state.get('format')!r}, expected {CHECKPOINT_FORMAT!r})")
+        raise CheckpointError(
+            f"not a pbrl_torchrl run checkpoint (format {state.get('format')!r}, expected {CHECKPOINT_FORMAT!r})"
+        )
     check_compatible(run.cfg, state["config"])
     try:
         run.algo.load_state_dict(state["algorithm"])
@@ -102,13 +128,16 @@ def load_checkpoint_state(run: TrainingRun, state: dict) -> None:
         run.pending_warnings.append(
             f"resumed on {run.group.world_size} process(es) from a checkpoint of "
             f"{state['resliced_from']} slice(s): weights, optimizers, normalizers, replay, hyperparameters, fitness "
-            "and lineage continue exactly; episodes and random streams restart (docs/distributed.md)")
+            "and lineage continue exactly; episodes and random streams restart (docs/distributed.md)"
+        )
     elif state.get("env") is not None and hasattr(env, "load_env_state"):
         env.load_env_state(state["env"])
         _load_transform_states(run.env, state.get("env_transforms") or {})
     else:
-        run.pending_warnings.append("resumed: this env cannot save its state, so every episode restarts "
-                                    "(weights, optimizers and PBT state continue exactly)")
+        run.pending_warnings.append(
+            "resumed: this env cannot save its state, so every episode restarts "
+            "(weights, optimizers and PBT state continue exactly)"
+        )
     run.rng_to_restore = state["rng"]
 
 
@@ -142,8 +171,13 @@ def _save_slices(run: TrainingRun) -> Path:
     group, pbt = run.group, run.pbt
     record, error = None, None
     try:
-        record = run.checkpoints.save_slice(checkpoint_state(run), iteration=pbt.iteration, rank=group.rank,
-                                            world_size=group.world_size, members=(group.lo, group.hi))
+        record = run.checkpoints.save_slice(
+            checkpoint_state(run),
+            iteration=pbt.iteration,
+            rank=group.rank,
+            world_size=group.world_size,
+            members=(group.lo, group.hi),
+        )
     except CheckpointError as err:
         error = str(err)
     results = group.all_gather_object((record, error), "collecting checkpoint slices")

@@ -43,8 +43,19 @@ from pbrl_torchrl.recipes.run import TrainingRun
 from pbrl_torchrl.recipes.run_dir import check_writable_root
 from pbrl_torchrl.recipes.run_state import CHECKPOINT_FORMAT, RESUMABLE_KEYS, load_latest, save_checkpoint
 
-__all__ = ["CHECKPOINT_FORMAT", "RESUMABLE_KEYS", "PopulationFailedError", "RunAlreadyComplete", "RunSummary",
-           "TrainingRun", "prepare_process", "rerun_command", "resume", "run_loop", "train"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "RESUMABLE_KEYS",
+    "PopulationFailedError",
+    "RunAlreadyComplete",
+    "RunSummary",
+    "TrainingRun",
+    "prepare_process",
+    "rerun_command",
+    "resume",
+    "run_loop",
+    "train",
+]
 
 
 def run_loop(run: TrainingRun) -> RunSummary:
@@ -55,7 +66,10 @@ def run_loop(run: TrainingRun) -> RunSummary:
     for hook in run.hooks:  # before the first batch (at_start is optional)
         getattr(hook, "at_start", lambda run: None)(run)
     collector = Collector(
-        run.env, algo.policy(), frames_per_batch=frames_per_batch, total_frames=frames_per_batch * max(remaining, 1),
+        run.env,
+        algo.policy(),
+        frames_per_batch=frames_per_batch,
+        total_frames=frames_per_batch * max(remaining, 1),
         auto_register_policy_transforms=False,
     )
     if run.rng_to_restore is not None:
@@ -100,8 +114,13 @@ def _report_failures(run: TrainingRun, failed_before: torch.Tensor, collector) -
     both = run.group.all_gather_rows(torch.stack([failed_before, run.algo.failed], 1).cpu(), "gathering member faults")
     failed_before, failed = both[:, 0], both[:, 1]
     for member in torch.nonzero(failed & ~failed_before).flatten().tolist():
-        run.event(run.pbt.iteration + 1, run.pbt.env_steps, f"member {member} failed: non-finite loss, gradient or "
-                  "parameters; its updates stop and the next evolution replaces it", level="WARN")
+        run.event(
+            run.pbt.iteration + 1,
+            run.pbt.env_steps,
+            f"member {member} failed: non-finite loss, gradient or "
+            "parameters; its updates stop and the next evolution replaces it",
+            level="WARN",
+        )
     if bool(failed.all()):
         collector.shutdown()
         raise close_failed(run)
@@ -112,33 +131,43 @@ def _log(run: TrainingRun, batch, metrics, elapsed: float) -> torch.Tensor:
     population's fitness."""
     algo, pbt, n = run.algo, run.pbt, run.num_members
     episode_return, episode_length = episode_stats(batch, n)
-    scalars = run.group.gather_member_scalars({
-        "episode_return": episode_return,
-        "episode_length": episode_length,
-        "fitness": pbt.fitness.fitness(),
-        **{key: metrics[key] for key in metrics.keys()},
-        **env_metrics(batch, n),
-        **{f"hp/{key}": algo.hyperparameters[key] for key in algo.space.names},
-    })
+    scalars = run.group.gather_member_scalars(
+        {
+            "episode_return": episode_return,
+            "episode_length": episode_length,
+            "fitness": pbt.fitness.fitness(),
+            **{key: metrics[key] for key in metrics.keys()},
+            **env_metrics(batch, n),
+            **{f"hp/{key}": algo.hyperparameters[key] for key in algo.space.names},
+        }
+    )
     fitness = scalars["fitness"]
     if run.logger is None:  # not the main rank
         return fitness
     run.logger.log_member_scalars(pbt.iteration, pbt.env_steps, scalars)
     finite = fitness[torch.isfinite(fitness)]
-    run.logger.log_population_scalars(pbt.iteration, pbt.env_steps, {
-        "env_steps_per_s": run.population_size * pbt.env_steps / max(elapsed, 1e-9),
-        "best_fitness": float(finite.max()) if finite.numel() else float("nan"),
-        "mean_fitness": float(finite.mean()) if finite.numel() else float("nan"),
-        **{f"time_fraction/{key}": value / max(elapsed, 1e-9) for key, value in run.timings.items()},
-        **({"compiled_graphs": run.compile_stats.graphs} if run.compile_stats is not None else {}),
-    })
+    run.logger.log_population_scalars(
+        pbt.iteration,
+        pbt.env_steps,
+        {
+            "env_steps_per_s": run.population_size * pbt.env_steps / max(elapsed, 1e-9),
+            "best_fitness": float(finite.max()) if finite.numel() else float("nan"),
+            "mean_fitness": float(finite.mean()) if finite.numel() else float("nan"),
+            **{f"time_fraction/{key}": value / max(elapsed, 1e-9) for key, value in run.timings.items()},
+            **({"compiled_graphs": run.compile_stats.graphs} if run.compile_stats is not None else {}),
+        },
+    )
     return fitness
 
 
 def _build_run(cfg: RunConfig, group: PopulationGroup) -> TrainingRun:
     """The run's objects, with the built-in loop hook (the rollout view, the main rank's)."""
     prepare_process(cfg, rank_seed(cfg, group))
-    hooks = [RolloutViewHook(cfg.train.view_every, cfg.train.view_steps)] if cfg.train.rollout_view and group.is_main else []
+    hooks = (
+        [RolloutViewHook(cfg.train.view_every, cfg.train.view_steps)]
+        if cfg.train.rollout_view and group.is_main
+        else []
+    )
     run = TrainingRun(cfg, group, hooks)
     if cfg.replay.schedule:  # pbrl replay: every rank's members follow the schedule (recipes/replay.py)
         run.hooks.insert(0, ScheduleReplayHook(cfg.replay.schedule, run.algo.space))
@@ -152,12 +181,17 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunS
     the population is built; ``on_start(run_dir)`` is called then (the CLI says where the run goes).
     Launched by torchrun with several ranks, each trains its slice (recipes/distributed.py); a
     restarted torchrun attempt (``--max-restarts``) resumes the run its first attempt started."""
-    cfg = resolve_replay(cfg.validate().resolved())  # the run's one check across sections; a config built in code may hold a fractional n_start
+    cfg = resolve_replay(
+        cfg.validate().resolved()
+    )  # the run's one check across sections; a config built in code may hold a fractional n_start
     group = init_group(cfg)
     marker = elastic_marker(cfg.train.run_dir) if run_dir is None else None
     if marker is not None and restart_count() > 0 and marker.is_file():
         return resume(marker.read_text().strip(), on_start=on_start, group=group)
-    group.on_main("checking the run folder", lambda: check_writable_root(cfg.train.run_dir if run_dir is None else Path(run_dir).parent))
+    group.on_main(
+        "checking the run folder",
+        lambda: check_writable_root(cfg.train.run_dir if run_dir is None else Path(run_dir).parent),
+    )
     run = _build_run(cfg, group)
     with contextlib.ExitStack() as stack:
         claimed = claim_new_run(cfg, group, stack, run_dir, marker)
@@ -168,7 +202,9 @@ def train(cfg: RunConfig, *, run_dir: Path | None = None, on_start=None) -> RunS
         return run_loop(run)
 
 
-def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=None, group: PopulationGroup | None = None) -> RunSummary:
+def resume(
+    run_dir: str | Path, overrides: list[str] | None = None, *, on_start=None, group: PopulationGroup | None = None
+) -> RunSummary:
     """Continues ``run_dir`` from its newest verified checkpoint.
 
     Only ``train.*`` run-length and logging keys (and ``dist.*``) may be overridden (e.g. a larger
@@ -190,8 +226,10 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=
         manager = CheckpointManager(run_dir / "checkpoints", keep_last=cfg.train.keep_checkpoints)
         entries = manager.entries()
         if not entries and any(manager.directory.glob("ckpt-*.pt")):  # files but no manifest: never guess, never delete
-            raise CheckpointError(f"no checkpoint in {manager.directory} is listed (missing or empty {manager.manifest_path.name}), "
-                                  "but checkpoint files are there; restore the manifest or start a new run")
+            raise CheckpointError(
+                f"no checkpoint in {manager.directory} is listed (missing or empty {manager.manifest_path.name}), "
+                "but checkpoint files are there; restore the manifest or start a new run"
+            )
         run = _build_run(cfg, group)
         state = load_latest(run, manager, entries) if entries else None
         if state is None:  # killed before its first checkpoint, nothing was learned yet: start over in place
@@ -199,14 +237,22 @@ def resume(run_dir: str | Path, overrides: list[str] | None = None, *, on_start=
         elif run.pbt.iteration >= run.total_iterations and (run_dir / "summary.json").is_file():
             raise RunAlreadyComplete(run_dir, run.pbt.env_steps, cfg.train.total_env_steps)
         prepare_resumed_folder(cfg, group, run_dir, manager)
-        notes = run.open(run_dir, recording_id=state.get("recording_id") if state is not None else None,
-                         resume_from=run.pbt.iteration) + run.pending_warnings
+        notes = (
+            run.open(
+                run_dir,
+                recording_id=state.get("recording_id") if state is not None else None,
+                resume_from=run.pbt.iteration,
+            )
+            + run.pending_warnings
+        )
         write_world(run)
         # logged on the first iteration this segment trains (readback drops rows an earlier segment
         # wrote at or after a later segment's first iteration)
         for note in notes:
             run.event(run.pbt.iteration + 1, run.pbt.env_steps, note, level="WARN")
-        run.event(run.pbt.iteration + 1, run.pbt.env_steps, f"resumed from the checkpoint of iteration {run.pbt.iteration}")
+        run.event(
+            run.pbt.iteration + 1, run.pbt.env_steps, f"resumed from the checkpoint of iteration {run.pbt.iteration}"
+        )
         if on_start is not None and group.is_main:
             on_start(run_dir)
         return run_loop(run)

@@ -53,7 +53,9 @@ def load_model_fields_(backend: PhysicsBackend, saved: Mapping[str, torch.Tensor
     for name, value in (saved or {}).items():
         field = backend.model_field(name)
         if field.shape != value.shape:
-            raise ValueError(f"model field {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(field.shape)}")
+            raise ValueError(
+                f"model field {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(field.shape)}"
+            )
         field.copy_(value)
         masses_changed |= name in ("body_mass", "body_inertia")
     if masses_changed:

@@ -26,9 +26,15 @@ def check_backend(backend: str) -> str:
     return backend
 
 
-def make_physics(task: Task, num_envs: int, backend: str = "mjbatch", device: str | torch.device = "cpu",
-                 nthread: int | None = None, warp_model: bool = False,
-                 physics_kwargs: dict | None = None) -> tuple[mujoco.MjModel, PhysicsBackend, list[str]]:
+def make_physics(
+    task: Task,
+    num_envs: int,
+    backend: str = "mjbatch",
+    device: str | torch.device = "cpu",
+    nthread: int | None = None,
+    warp_model: bool = False,
+    physics_kwargs: dict | None = None,
+) -> tuple[mujoco.MjModel, PhysicsBackend, list[str]]:
     """``(model, physics, model_changes)`` for ``task``.
 
     ``"mjbatch"`` runs on the CPU whatever ``device`` the outputs go to; ``warp_model=True`` gives

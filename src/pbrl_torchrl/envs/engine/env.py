@@ -91,7 +91,8 @@ class MujocoBatchEnv(EnvBase):
         self.max_episode_steps = int(task.max_episode_steps)
         self.backend = check_backend(backend)
         self.mj_model, self.physics, self.model_changes = make_physics(
-            task, num_envs, self.backend, self.device, nthread, warp_model, physics_kwargs)
+            task, num_envs, self.backend, self.device, nthread, warp_model, physics_kwargs
+        )
         pdev = self.physics.device
         task.num_envs = num_envs  # tasks size their per-env buffers in setup()
         task.setup(self.mj_model, pdev)
@@ -165,7 +166,9 @@ class MujocoBatchEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         partial = tensordict.get("_step", None)
         if partial is not None and not bool(partial.all()):
-            raise NotImplementedError("MujocoBatchEnv steps every env together; partial '_step' masks are not supported")
+            raise NotImplementedError(
+                "MujocoBatchEnv steps every env together; partial '_step' masks are not supported"
+            )
         action = self._check_action(tensordict.get("action"))
         task, views = self.task, self.physics.views
         if self.action_mode == "unit":
@@ -207,7 +210,10 @@ class MujocoBatchEnv(EnvBase):
         return int(self.unstable_per_env.sum())
 
     def set_physics_state(
-        self, qpos: torch.Tensor | np.ndarray, qvel: torch.Tensor | np.ndarray, env_ids: Sequence[int] | torch.Tensor | None = None
+        self,
+        qpos: torch.Tensor | np.ndarray,
+        qvel: torch.Tensor | np.ndarray,
+        env_ids: Sequence[int] | torch.Tensor | None = None,
     ) -> TensorDictBase:
         """Sets ``qpos``/``qvel`` of ``env_ids`` (all if None) and runs ``mj_forward``, as gymnasium's ``set_state``.
 
@@ -247,7 +253,9 @@ class MujocoBatchEnv(EnvBase):
         left them (not recomputed at the restored ``qpos``), so the continued run is bit-identical.
         """
         if state["last_obs"].shape != self._last_obs.shape:
-            raise ValueError(f"env state is for {tuple(state['last_obs'].shape)} observations, this env has {tuple(self._last_obs.shape)}")
+            raise ValueError(
+                f"env state is for {tuple(state['last_obs'].shape)} observations, this env has {tuple(self._last_obs.shape)}"
+            )
         self.physics.set_state(state["physics"])
         self._step_count.copy_(state["step_count"])
         self._episode_return.copy_(state["episode_return"])

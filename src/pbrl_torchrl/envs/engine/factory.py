@@ -11,7 +11,13 @@ import torch
 from pbrl_torchrl.envs.engine.env import MujocoBatchEnv
 from pbrl_torchrl.envs.engine.task import Task
 
-_ENV_ARGS = frozenset(inspect.signature(MujocoBatchEnv.__init__).parameters) - {"self", "task", "num_envs", "device", "seed"}
+_ENV_ARGS = frozenset(inspect.signature(MujocoBatchEnv.__init__).parameters) - {
+    "self",
+    "task",
+    "num_envs",
+    "device",
+    "seed",
+}
 
 
 def task_env_factory(task_cls: type[Task]) -> Callable[..., MujocoBatchEnv]:
@@ -20,7 +26,9 @@ def task_env_factory(task_cls: type[Task]) -> Callable[..., MujocoBatchEnv]:
     The one way every built-in task becomes an env: the env class is the task's ``env_class``
     (``MujocoBatchEnv``, or ``ManipulationEnv`` for manipulation tasks)."""
 
-    def factory(*, num_envs: int, device: str | torch.device = "cpu", seed: int | None = None, **kwargs) -> MujocoBatchEnv:
+    def factory(
+        *, num_envs: int, device: str | torch.device = "cpu", seed: int | None = None, **kwargs
+    ) -> MujocoBatchEnv:
         env_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in _ENV_ARGS}
         overrides = {}
         if dataclasses.is_dataclass(task_cls):

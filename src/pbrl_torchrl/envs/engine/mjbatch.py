@@ -145,7 +145,9 @@ class MjBatchBackend:
                 continue
             row = _view(self.batch.bind(name))
             if row.shape != value.shape:
-                raise ValueError(f"physics state {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(row.shape)}")
+                raise ValueError(
+                    f"physics state {name!r} has shape {tuple(value.shape)}, this batch needs {tuple(row.shape)}"
+                )
             row.copy_(value)
         self.forward(None)
         for name, value in (state.get("derived") or {}).items():

@@ -63,7 +63,7 @@ class Task(abc.ABC):
     def model_source(self) -> str | os.PathLike:
         """An MJCF file path, or an MJCF XML string (anything starting with ``<``)."""
 
-    def edit_spec(self, spec: mujoco.MjSpec) -> None:
+    def edit_spec(self, spec: mujoco.MjSpec) -> None:  # noqa: B027 (an optional hook: empty by default)
         """Optional edit of the model before compilation (add terrain, sensors, ...)."""
 
     def setup(self, model: mujoco.MjModel, device: torch.device) -> None:
@@ -107,7 +107,7 @@ class Task(abc.ABC):
     def reset_state(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Initial ``(qpos (n, nq), qvel (n, nv))`` for ``n`` envs being reset (initial-state noise)."""
 
-    def randomize(self, physics: PhysicsBackend, env_ids: torch.Tensor, generator: torch.Generator) -> None:
+    def randomize(self, physics: PhysicsBackend, env_ids: torch.Tensor, generator: torch.Generator) -> None:  # noqa: B027 (an optional hook: empty by default)
         """Per-env randomization hook, called on every reset before ``mj_forward``.
 
         Write per-env model parameters through ``physics.model_field(name)[env_ids] = ...`` (e.g.

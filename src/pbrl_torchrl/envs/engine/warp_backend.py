@@ -43,13 +43,42 @@ from pbrl_torchrl.envs.engine.mjbatch import POST_STEP_FIELDS, STATE_FIELDS
 
 MJ_MAXVAL = 1e10  # mjMAXVAL: above it MuJoCo flags qpos/qvel/qacc as bad (mj_checkPos/Vel/Acc)
 #: Data arrays the next step depends on: mjSTATE_INTEGRATION (MuJoCo Warp has no plugin state)
-INTEGRATION_FIELDS = ("time", "qpos", "qvel", "act", "history", "plastic", "qacc_warmstart", "ctrl", "qfrc_applied",
-                      "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata")
+INTEGRATION_FIELDS = (
+    "time",
+    "qpos",
+    "qvel",
+    "act",
+    "history",
+    "plastic",
+    "qacc_warmstart",
+    "ctrl",
+    "qfrc_applied",
+    "xfrc_applied",
+    "eq_active",
+    "mocap_pos",
+    "mocap_quat",
+    "userdata",
+)
 #: Model arrays ``mujoco_warp.set_const`` writes per world: batched as soon as any field is, so
 #: that each world gets its own derived constants (it indexes them by world id)
-SET_CONST_OUTPUTS = ("body_subtreemass", "body_invweight0", "dof_invweight0", "tendon_invweight0", "actuator_acc0",
-                     "tendon_length0", "geom_aabb", "geom_rbound", "geom_size", "eq_data", "cam_pos0", "cam_poscom0",
-                     "cam_mat0", "light_pos0", "light_poscom0", "light_dir0")
+SET_CONST_OUTPUTS = (
+    "body_subtreemass",
+    "body_invweight0",
+    "dof_invweight0",
+    "tendon_invweight0",
+    "actuator_acc0",
+    "tendon_length0",
+    "geom_aabb",
+    "geom_rbound",
+    "geom_size",
+    "eq_data",
+    "cam_pos0",
+    "cam_poscom0",
+    "cam_mat0",
+    "light_pos0",
+    "light_poscom0",
+    "light_dir0",
+)
 INSTALL_HINT = "pip install 'pbrl_torchrl[warp]' (mujoco-warp 4.2 with mujoco 4.2, warp-lang 1.20)"
 
 
@@ -70,7 +99,11 @@ def warp_device_name(device: torch.device) -> str:
     if device.type == "cpu":
         return "cpu"
     if device.type == "cuda":
-        index = device.index if device.index is not None else (torch.cuda.current_device() if torch.cuda.is_available() else 0)
+        index = (
+            device.index
+            if device.index is not None
+            else (torch.cuda.current_device() if torch.cuda.is_available() else 0)
+        )
         return f"cuda:{index}"
     raise ValueError(f"backend='warp' runs on 'cpu' or 'cuda[:i]' devices, got {str(device)!r}")
 
@@ -142,8 +175,15 @@ class WarpBackend:
         njmax: per-world constraint-row capacity (default: generous).
     """
 
-    def __init__(self, model: mujoco.MjModel, num_envs: int, device: str | torch.device = "cpu",
-                 fields: Iterable[str] = (), nconmax: int | None = None, njmax: int | None = None) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        num_envs: int,
+        device: str | torch.device = "cpu",
+        fields: Iterable[str] = (),
+        nconmax: int | None = None,
+        njmax: int | None = None,
+    ) -> None:
         wp, mjw = import_warp()
         self._wp, self._mjw = wp, mjw
         self.model = model
@@ -169,7 +209,9 @@ class WarpBackend:
         names = tuple(dict.fromkeys(STATE_FIELDS + fields))
         self.raw: dict[str, torch.Tensor] = {n: wp.to_torch(getattr(self.d, n)) for n in names}
         self.views: dict[str, torch.Tensor] = {
-            n: torch.zeros((self.num_envs, *getattr(mjd, n).shape), dtype=torch.float64, device=self.device) for n in names}
+            n: torch.zeros((self.num_envs, *getattr(mjd, n).shape), dtype=torch.float64, device=self.device)
+            for n in names
+        }
         self._post = [n for n in names if n in POST_STEP_FIELDS]
         self._qacc = wp.to_torch(self.d.qacc)
         self._overflow = wp.to_torch(self.d.overflow)
@@ -230,7 +272,9 @@ class WarpBackend:
         self._pull(None)
         q, v = self.raw["qpos"], self.raw["qvel"]
         # NaN fails every comparison, so "not <= MAXVAL" catches NaN, inf and runaway values
-        unstable = ~((q.abs() <= MJ_MAXVAL).all(1) & (v.abs() <= MJ_MAXVAL).all(1) & (self._qacc.abs() <= MJ_MAXVAL).all(1))
+        unstable = ~(
+            (q.abs() <= MJ_MAXVAL).all(1) & (v.abs() <= MJ_MAXVAL).all(1) & (self._qacc.abs() <= MJ_MAXVAL).all(1)
+        )
         # contacts or constraint rows dropped: the step is not trustworthy (MuJoCo's CONTACTFULL/CNSTRFULL)
         unstable |= (self._overflow & self._buffer_overflows) != 0
         self._overflow.zero_()
@@ -280,12 +324,16 @@ class WarpBackend:
             warp_util,
         )
 
-        owner, attr, cls = (self.m.opt, name[4:], types.Option) if name.startswith("opt.") else (self.m, name, types.Model)
+        owner, attr, cls = (
+            (self.m.opt, name[4:], types.Option) if name.startswith("opt.") else (self.m, name, types.Model)
+        )
         specs = {f.name: f.type for f in cls.__dataclass_fields__.values() if warp_util.is_array_spec(f.type)}
         if getattr(specs.get(attr), "shape", ())[:1] != ("*",):
             batched = sorted(n for n, t in specs.items() if getattr(t, "shape", ())[:1] == ("*",))
-            raise ValueError(f"model field {name!r} cannot vary per env on MuJoCo Warp (not a batched Model array); "
-                             f"fields that can: {batched}")
+            raise ValueError(
+                f"model field {name!r} cannot vary per env on MuJoCo Warp (not a batched Model array); "
+                f"fields that can: {batched}"
+            )
         old = getattr(owner, attr)
         if old.shape[0] == self.num_envs:
             return old
@@ -324,7 +372,9 @@ class WarpBackend:
                 continue
             if name not in arrays or arrays[name].shape != value.shape:
                 have = tuple(arrays[name].shape) if name in arrays else None
-                raise ValueError(f"physics state {name!r} has shape {tuple(value.shape)}, this MuJoCo Warp batch needs {have}")
+                raise ValueError(
+                    f"physics state {name!r} has shape {tuple(value.shape)}, this MuJoCo Warp batch needs {have}"
+                )
             arrays[name].copy_(value)
         for name in STATE_FIELDS:
             self.views[name].copy_(self.raw[name].reshape(self.views[name].shape))

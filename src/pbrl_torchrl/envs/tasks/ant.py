@@ -69,8 +69,12 @@ class AntTask(Task):
     reward_terms = tuple(ANT_TERMS)
 
     def __post_init__(self) -> None:
-        weights = {"forward": self.forward_reward_weight, "ctrl": -self.ctrl_cost_weight,
-                   "contact": -self.contact_cost_weight, "survive": self.healthy_reward}
+        weights = {
+            "forward": self.forward_reward_weight,
+            "ctrl": -self.ctrl_cost_weight,
+            "contact": -self.contact_cost_weight,
+            "survive": self.healthy_reward,
+        }
         self.rewards = RewardTerms(ANT_TERMS, weights, split_costs=True)  # gymnasium: rewards - costs
 
     def model_source(self) -> str:
@@ -98,8 +102,12 @@ class AntTask(Task):
         return torch.cat(parts, dim=1)
 
     def reward(self, s: State, pre: torch.Tensor, action: torch.Tensor, dt: float):
-        step = AntStep(x_velocity=(s["xpos"][:, self._body, 0] - pre[:, 0]) / dt, healthy=self._healthy(s), action=action,
-                       contact_forces=self._contact_forces(s))
+        step = AntStep(
+            x_velocity=(s["xpos"][:, self._body, 0] - pre[:, 0]) / dt,
+            healthy=self._healthy(s),
+            action=action,
+            contact_forces=self._contact_forces(s),
+        )
         return self.rewards(step, like=step.x_velocity)
 
     def terminated(self, s: State) -> torch.Tensor:

@@ -121,17 +121,32 @@ class FrankaNutPickTask(ManipulationTask):
     data_fields = ("xanchor", "xaxis", "site_xpos", "qfrc_bias", "sensordata", "xpos", "xquat")
     reward_terms = tuple(PICK_TERMS)
     info_keys = ("success", "both_contact", "nut_height")
-    state_keys = ("target_pos", "target_quat", "prev_action", "lifting", "lost", "success", "new_success", "nut_noise", "kp_env",
-                  "kd_env", "episode_step")
+    state_keys = (
+        "target_pos",
+        "target_quat",
+        "prev_action",
+        "lifting",
+        "lost",
+        "success",
+        "new_success",
+        "nut_noise",
+        "kp_env",
+        "kd_env",
+        "episode_step",
+    )
     num_envs: int = field(default=1, repr=False)
 
     def __post_init__(self) -> None:
         if self.gripper_mode not in ("continuous", "binary"):
             raise ValueError(f"gripper_mode must be 'continuous' or 'binary', got {self.gripper_mode!r}")
         if not 0 <= self.scripted_grasp_steps < self.max_episode_steps:
-            raise ValueError(f"scripted_grasp_steps must be in [0, max_episode_steps={self.max_episode_steps}), got {self.scripted_grasp_steps}")
+            raise ValueError(
+                f"scripted_grasp_steps must be in [0, max_episode_steps={self.max_episode_steps}), got {self.scripted_grasp_steps}"
+            )
         if self.scripted_grasp_steps and not 0 <= self.scripted_close_steps <= self.scripted_grasp_steps:
-            raise ValueError(f"scripted_close_steps must be in [0, scripted_grasp_steps={self.scripted_grasp_steps}], got {self.scripted_close_steps}")
+            raise ValueError(
+                f"scripted_close_steps must be in [0, scripted_grasp_steps={self.scripted_grasp_steps}], got {self.scripted_close_steps}"
+            )
         if self.ee_pos_relative_to_nut and tuple(self.ee_pos_mean) == PAPER_EE_POS_MEAN:
             raise ValueError(
                 "ee_pos_relative_to_nut=True reads ee_pos_mean as an offset from the nut, but ee_pos_mean is the "
@@ -264,7 +279,14 @@ class FrankaNutPickTask(ManipulationTask):
     def update_detector(self, nut_z: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> None:
         """Success = lifted ``success_height`` above rest, both fingers touching, contact never lost."""
         self.lifting, self.lost, self.success, self.new_success = update_lift_success(
-            self.lifting, self.lost, self.success, nut_z - NUT_HALF_HEIGHT, left & right, self.lift_start, self.success_height)
+            self.lifting,
+            self.lost,
+            self.success,
+            nut_z - NUT_HALF_HEIGHT,
+            left & right,
+            self.lift_start,
+            self.success_height,
+        )
 
     def post_step(self, s: State, generator: torch.Generator) -> None:
         left, right = self.finger_contacts(s)
@@ -276,7 +298,11 @@ class FrankaNutPickTask(ManipulationTask):
 
     def info(self, s: State) -> dict[str, torch.Tensor]:
         left, right = self.finger_contacts(s)
-        return {"success": self.success, "both_contact": left & right, "nut_height": self.nut_pos(s)[:, 2] - NUT_HALF_HEIGHT}
+        return {
+            "success": self.success,
+            "both_contact": left & right,
+            "nut_height": self.nut_pos(s)[:, 2] - NUT_HALF_HEIGHT,
+        }
 
     # -- observation / reward -----------------------------------------------------------------
     def observation(self, s: State) -> torch.Tensor:
@@ -289,14 +315,27 @@ class FrankaNutPickTask(ManipulationTask):
         return torch.cat(parts, 1)
 
     def reward_from(
-        self, ee_pos: torch.Tensor, ee_quat: torch.Tensor, nut_pos: torch.Tensor, nut_quat: torch.Tensor,
-        left: torch.Tensor, right: torch.Tensor, new_success: torch.Tensor, action: torch.Tensor,
+        self,
+        ee_pos: torch.Tensor,
+        ee_quat: torch.Tensor,
+        nut_pos: torch.Tensor,
+        nut_quat: torch.Tensor,
+        left: torch.Tensor,
+        right: torch.Tensor,
+        new_success: torch.Tensor,
+        action: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Reward and terms of explicit quantities (what :meth:`reward` reads from the state)."""
         step = PickStep(
-            ee_pos=ee_pos, ee_quat=ee_quat, nut_pos=nut_pos, nut_quat=nut_quat, keypoints=self._keypoints,
-            both=(left & right).to(torch.float64), lift_height=(nut_pos[:, 2] - NUT_HALF_HEIGHT).clamp(0.0, self.success_height),
-            new_success=new_success, action=action,
+            ee_pos=ee_pos,
+            ee_quat=ee_quat,
+            nut_pos=nut_pos,
+            nut_quat=nut_quat,
+            keypoints=self._keypoints,
+            both=(left & right).to(torch.float64),
+            lift_height=(nut_pos[:, 2] - NUT_HALF_HEIGHT).clamp(0.0, self.success_height),
+            new_success=new_success,
+            action=action,
         )
         return self.rewards(step, like=ee_pos[:, 0])
 
@@ -310,7 +349,9 @@ class FrankaNutPickTask(ManipulationTask):
     def reset_state(self, n: int, generator: torch.Generator):
         return self.init_qpos.expand(n, -1).clone(), self.init_qvel.expand(n, -1).clone()
 
-    def sample_ee_targets(self, n: int, g: torch.Generator, nut_pos: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample_ee_targets(
+        self, n: int, g: torch.Generator, nut_pos: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         f64 = dict(dtype=torch.float64, device=self.init_qpos.device)
         mean = torch.as_tensor(self.ee_pos_mean, **f64)
         if self.ee_pos_relative_to_nut:
@@ -319,7 +360,9 @@ class FrankaNutPickTask(ManipulationTask):
             mean = mean + nut_pos
         pos = mean + torch.as_tensor(self.ee_pos_std, **f64) * torch.randn(n, 3, generator=g, **f64)
         pos = pos.clamp(torch.as_tensor(self.ee_pos_low, **f64), torch.as_tensor(self.ee_pos_high, **f64))
-        eul = torch.as_tensor(self.ee_rot_mean, **f64) + torch.as_tensor(self.ee_rot_std, **f64) * torch.randn(n, 3, generator=g, **f64)
+        eul = torch.as_tensor(self.ee_rot_mean, **f64) + torch.as_tensor(self.ee_rot_std, **f64) * torch.randn(
+            n, 3, generator=g, **f64
+        )
         return pos, closer_gripper_twin(quat_from_euler_xyz(eul[:, 0], eul[:, 1], eul[:, 2]), self._home_quat)
 
     def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
@@ -333,8 +376,19 @@ class FrankaNutPickTask(ManipulationTask):
         views["qpos"][env_ids] = qpos
         # EE pose: sampled, reached by IK from the home posture
         pos, quat = self.sample_ee_targets(n, g, nut_pos)
-        solve_ik(physics, env_ids, pos, quat, ee_pose=lambda s: (self.ee_pos(s), self.ee_quat(s)), jacobian=self.jacobian,
-                 arm_q=self._arm_q, low=self._jnt_low, high=self._jnt_high, home=self._home, iterations=self.ik_iterations)
+        solve_ik(
+            physics,
+            env_ids,
+            pos,
+            quat,
+            ee_pose=lambda s: (self.ee_pos(s), self.ee_quat(s)),
+            jacobian=self.jacobian,
+            arm_q=self._arm_q,
+            low=self._jnt_low,
+            high=self._jnt_high,
+            home=self._home,
+            iterations=self.ik_iterations,
+        )
         physics.forward(env_ids)
         ctrl = views["ctrl"][env_ids]
         ctrl.zero_()
@@ -379,6 +433,7 @@ def make_franka_env(*, plai: bool = True, **kwargs):
 # deployment: what a real cell perturbs (detector noise on the nut pose, one step of action
 # latency, per-trial controller gains, nut friction); PLAI stays on
 make_franka_nut_pick = register_env(
-    "franka_nut_pick", success_key=("info", "success"),
+    "franka_nut_pick",
+    success_key=("info", "success"),
     deployment=dict(nut_obs_noise=0.005, action_latency=1, gain_noise=0.2, friction_range=(0.6, 1.4), plai=True),
 )(make_franka_env)

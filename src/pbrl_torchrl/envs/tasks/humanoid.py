@@ -72,8 +72,12 @@ class HumanoidTask(Task):
     reward_terms = tuple(HUMANOID_TERMS)
 
     def __post_init__(self) -> None:
-        weights = {"forward": self.forward_reward_weight, "survive": self.healthy_reward,
-                   "ctrl": -self.ctrl_cost_weight, "contact": -self.contact_cost_weight}
+        weights = {
+            "forward": self.forward_reward_weight,
+            "survive": self.healthy_reward,
+            "ctrl": -self.ctrl_cost_weight,
+            "contact": -self.contact_cost_weight,
+        }
         lo, hi = self.contact_cost_range  # gymnasium clips the weighted contact cost; the term is its negative
         self.rewards = RewardTerms(HUMANOID_TERMS, weights, split_costs=True, clip={"contact": (-hi, -lo)})
 
@@ -109,8 +113,12 @@ class HumanoidTask(Task):
         return torch.cat(parts, dim=1)
 
     def reward(self, s: State, pre: torch.Tensor, action: torch.Tensor, dt: float):
-        step = HumanoidStep(x_velocity=((self._mass_center_xy(s) - pre) / dt)[:, 0], healthy=self._healthy(s),
-                            ctrl=s["ctrl"], cfrc_ext=s["cfrc_ext"])
+        step = HumanoidStep(
+            x_velocity=((self._mass_center_xy(s) - pre) / dt)[:, 0],
+            healthy=self._healthy(s),
+            ctrl=s["ctrl"],
+            cfrc_ext=s["cfrc_ext"],
+        )
         return self.rewards(step, like=step.x_velocity)
 
     def terminated(self, s: State) -> torch.Tensor:

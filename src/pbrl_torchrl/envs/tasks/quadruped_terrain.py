@@ -90,12 +90,21 @@ class QuadrupedTerrainTask(Task):
     height_scan_y: tuple[float, ...] = tuple(np.round(np.linspace(-0.3, 0.3, 7), 6).tolist())
     height_offset: float = 0.3  # Isaac: 0.5 (ANYmal's base height)
     height_mode: str = "triangle"  # "triangle" is MuJoCo's surface; "bilinear" the smooth interpolant
-    obs_scales: dict = field(default_factory=lambda: {
-        "lin_vel": 2.0, "ang_vel": 0.25, "dof_pos": 1.0, "dof_vel": 0.05, "height": 5.0})
+    obs_scales: dict = field(
+        default_factory=lambda: {"lin_vel": 2.0, "ang_vel": 0.25, "dof_pos": 1.0, "dof_vel": 0.05, "height": 5.0}
+    )
     add_noise: bool = True
     noise_level: float = 1.0
-    noise_scales: dict = field(default_factory=lambda: {
-        "lin_vel": 0.1, "ang_vel": 0.2, "gravity": 0.05, "dof_pos": 0.01, "dof_vel": 1.5, "height": 0.06})
+    noise_scales: dict = field(
+        default_factory=lambda: {
+            "lin_vel": 0.1,
+            "ang_vel": 0.2,
+            "gravity": 0.05,
+            "dof_pos": 0.01,
+            "dof_vel": 1.5,
+            "height": 0.06,
+        }
+    )
     # reward
     reward_scales: dict = field(default_factory=dict)  # term -> weight, over DEFAULT_REWARD_SCALES (0 = off)
     tracking_sigma: float = 0.25
@@ -113,8 +122,21 @@ class QuadrupedTerrainTask(Task):
     data_fields = ("sensordata", "actuator_force")
     reward_terms = tuple(GAIT_TERMS)
     info_keys = ("terrain_level", "terrain_type")
-    state_keys = ("terrain_level", "terrain_type", "origin", "commands", "heading_target", "actions", "last_actions",
-                  "last_dof_vel", "feet_air_time", "last_contacts", "steps", "distance", "_started")
+    state_keys = (
+        "terrain_level",
+        "terrain_type",
+        "origin",
+        "commands",
+        "heading_target",
+        "actions",
+        "last_actions",
+        "last_dof_vel",
+        "feet_air_time",
+        "last_contacts",
+        "steps",
+        "distance",
+        "_started",
+    )
 
     def __post_init__(self) -> None:
         if isinstance(self.terrain, dict):
@@ -149,13 +171,16 @@ class QuadrupedTerrainTask(Task):
         self._terrain_gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
         self._trunk_bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
         self._trunk_mass = float(model.body_mass[self._trunk_bid])
-        gx, gy = torch.meshgrid(torch.tensor(self.height_scan_x, **f64), torch.tensor(self.height_scan_y, **f64), indexing="ij")
+        gx, gy = torch.meshgrid(
+            torch.tensor(self.height_scan_x, **f64), torch.tensor(self.height_scan_y, **f64), indexing="ij"
+        )
         self._scan = torch.stack([gx.reshape(-1), gy.reshape(-1)], 1)  # (P, 2) body-yaw frame
         c = self.terrain
         self.num_levels, self.num_types = c.num_levels, len(c.types)
         # per-env task state
         self.terrain_level, self.terrain_type = initial_levels(
-            B, self.num_levels, self.num_types, self.max_init_level, self.curriculum, c.seed, device)
+            B, self.num_levels, self.num_types, self.max_init_level, self.curriculum, c.seed, device
+        )
         self.origin = torch.zeros(B, 3, **f64)
         self._update_origin(torch.arange(B, device=device))
         self.commands = torch.zeros(B, 3, **f64)
@@ -178,7 +203,9 @@ class QuadrupedTerrainTask(Task):
         return float(self.terrain_level.to(torch.float64).mean())
 
     def _update_origin(self, ids: torch.Tensor) -> None:
-        ox, oy = self.terrain_map.tile_origin(self.terrain_level[ids].to(torch.float64), self.terrain_type[ids].to(torch.float64))
+        ox, oy = self.terrain_map.tile_origin(
+            self.terrain_level[ids].to(torch.float64), self.terrain_type[ids].to(torch.float64)
+        )
         self.origin[ids, 0], self.origin[ids, 1] = ox, oy
         self.origin[ids, 2] = self.terrain_map.height(ox, oy)
 
@@ -190,8 +217,15 @@ class QuadrupedTerrainTask(Task):
         n = ids.numel()
         if n == 0:
             return
-        self.commands[ids] = sample_commands(n, self.lin_vel_x_range, self.lin_vel_y_range, self.yaw_rate_range,
-                                             self.min_command_norm, generator=self._gen, device=self.device)
+        self.commands[ids] = sample_commands(
+            n,
+            self.lin_vel_x_range,
+            self.lin_vel_y_range,
+            self.yaw_rate_range,
+            self.min_command_norm,
+            generator=self._gen,
+            device=self.device,
+        )
         if self.heading_command:
             self.heading_target[ids] = self._rand(n, *self.heading_range)
 
@@ -232,15 +266,22 @@ class QuadrupedTerrainTask(Task):
         heights = (s["qpos"][:, 2:3] - self.height_offset - self.height_scan(s["qpos"])).clamp(-1, 1)
         cmd_scale = torch.tensor([sc["lin_vel"], sc["lin_vel"], sc["ang_vel"]], dtype=torch.float64, device=self.device)
         parts = {
-            "lin_vel": k["lin_vel"] * sc["lin_vel"], "ang_vel": k["ang_vel"] * sc["ang_vel"], "gravity": k["gravity"],
-            "commands": self.commands[ids] * cmd_scale, "dof_pos": k["dof_pos"] * sc["dof_pos"],
-            "dof_vel": k["dof_vel"] * sc["dof_vel"], "height": heights * sc["height"], "actions": self.actions[ids],
+            "lin_vel": k["lin_vel"] * sc["lin_vel"],
+            "ang_vel": k["ang_vel"] * sc["ang_vel"],
+            "gravity": k["gravity"],
+            "commands": self.commands[ids] * cmd_scale,
+            "dof_pos": k["dof_pos"] * sc["dof_pos"],
+            "dof_vel": k["dof_vel"] * sc["dof_vel"],
+            "height": heights * sc["height"],
+            "actions": self.actions[ids],
         }
         if self.add_noise and self._gen is not None:
             for name, scale in self.noise_scales.items():
                 x = parts[name]
                 amp = scale * self.noise_level * sc.get(name, 1.0)
-                parts[name] = x + amp * (2 * torch.rand(x.shape, generator=self._gen, dtype=x.dtype, device=x.device) - 1)
+                parts[name] = x + amp * (
+                    2 * torch.rand(x.shape, generator=self._gen, dtype=x.dtype, device=x.device) - 1
+                )
         return torch.cat(list(parts.values()), 1)
 
     def advance(self, s: State, action: torch.Tensor, dt: float) -> GaitStep:
@@ -251,10 +292,21 @@ class QuadrupedTerrainTask(Task):
         contact = ff[:, :, 2] > self.contact_threshold
         air_time, first_contact, self.feet_air_time = update_feet(self.feet_air_time, self.last_contacts, contact, dt)
         step = GaitStep(
-            lin_vel=k["lin_vel"], ang_vel=k["ang_vel"], dof_vel=k["dof_vel"], last_dof_vel=self.last_dof_vel,
-            commands=self.commands, action=action, last_action=self.last_actions, actuator_force=s["actuator_force"],
-            foot_forces=ff, collisions=(s["sensordata"][:, self._coll_adr] > 0).sum(1), air_time=air_time,
-            first_contact=first_contact, dt=dt, tracking_sigma=self.tracking_sigma, air_time_target=self.air_time_target,
+            lin_vel=k["lin_vel"],
+            ang_vel=k["ang_vel"],
+            dof_vel=k["dof_vel"],
+            last_dof_vel=self.last_dof_vel,
+            commands=self.commands,
+            action=action,
+            last_action=self.last_actions,
+            actuator_force=s["actuator_force"],
+            foot_forces=ff,
+            collisions=(s["sensordata"][:, self._coll_adr] > 0).sum(1),
+            air_time=air_time,
+            first_contact=first_contact,
+            dt=dt,
+            tracking_sigma=self.tracking_sigma,
+            air_time_target=self.air_time_target,
         )
         self.last_contacts = contact
         self.last_dof_vel = k["dof_vel"].clone()
@@ -291,8 +343,14 @@ class QuadrupedTerrainTask(Task):
             done = ids[self._started[ids]]
             if done.numel():
                 self.terrain_level[done] = curriculum_update(
-                    self.terrain_level[done], self.distance[done], self.commands[done, :2].norm(dim=1),
-                    self.terrain.tile_size, self.episode_length_s, self.num_levels, generator)
+                    self.terrain_level[done],
+                    self.distance[done],
+                    self.commands[done, :2].norm(dim=1),
+                    self.terrain.tile_size,
+                    self.episode_length_s,
+                    self.num_levels,
+                    generator,
+                )
         self._started[ids] = True
         self._update_origin(ids)
         q = physics.views["qpos"]
@@ -307,7 +365,9 @@ class QuadrupedTerrainTask(Task):
         if self.friction_range is not None:
             physics.model_field("geom_friction")[ids, self._terrain_gid, 0] = self._rand(n, *self.friction_range)
         if self.added_mass_range is not None:
-            physics.model_field("body_mass")[ids, self._trunk_bid] = self._trunk_mass + self._rand(n, *self.added_mass_range)
+            physics.model_field("body_mass")[ids, self._trunk_bid] = self._trunk_mass + self._rand(
+                n, *self.added_mass_range
+            )
             physics.set_const(ids)
 
 

@@ -54,7 +54,9 @@ class RewardTerms(Generic[Step]):
         self.split_costs = split_costs
         self.clip = dict(clip or {})
 
-    def __call__(self, step: Step, like: torch.Tensor, scale: float = 1.0) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def __call__(
+        self, step: Step, like: torch.Tensor, scale: float = 1.0
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """``(reward, {name: term(step) * weight * scale})``, all shaped like ``like``.
 
         A zero-weight term is not evaluated (a switched-off term costs nothing and cannot turn the

@@ -200,8 +200,14 @@ class ShadowHandTask(ManipulationTask):
         self, goal_dist: torch.Tensor, rot_dist: torch.Tensor, hit: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Reward and terms of explicit quantities (what :meth:`reward` reads from the task state)."""
-        step = HandStep(goal_dist=goal_dist, rot_dist=rot_dist, hit=hit, fell=goal_dist >= self.fall_dist, action=action,
-                        rot_eps=self.rot_eps)
+        step = HandStep(
+            goal_dist=goal_dist,
+            rot_dist=rot_dist,
+            hit=hit,
+            fell=goal_dist >= self.fall_dist,
+            action=action,
+            rot_eps=self.rot_eps,
+        )
         return self.rewards(step, like=goal_dist)
 
     def reward(self, s: State, pre, action: torch.Tensor, dt: float):
@@ -217,13 +223,17 @@ class ShadowHandTask(ManipulationTask):
         u = 2 * torch.rand(n, self._nh, generator=generator, **f64) - 1
         span = torch.where(u > 0, self._jhi - q[:, : self._nh], q[:, : self._nh] - self._jlo)
         q[:, : self._nh] = q[:, : self._nh] + self.reset_dof_pos_noise * u * span
-        q[:, self._obj_q : self._obj_q + 2] += self.reset_position_noise * (2 * torch.rand(n, 2, generator=generator, **f64) - 1)
+        q[:, self._obj_q : self._obj_q + 2] += self.reset_position_noise * (
+            2 * torch.rand(n, 2, generator=generator, **f64) - 1
+        )
         q[:, self._obj_q + 3 : self._obj_q + 7] = random_quat(n, generator, q.device)
         return q, self.init_qvel.expand(n, -1).clone()
 
     def randomize(self, physics, env_ids: torch.Tensor, generator: torch.Generator) -> None:
         n = env_ids.numel()
-        self.goal_quat[env_ids] = self.sample_goals(physics.views["qpos"][env_ids][:, self._obj_q + 3 : self._obj_q + 7], generator)
+        self.goal_quat[env_ids] = self.sample_goals(
+            physics.views["qpos"][env_ids][:, self._obj_q + 3 : self._obj_q + 7], generator
+        )
         self.successes[env_ids] = 0.0
         self.hit[env_ids] = False
         self.prev_action[env_ids] = 0.0

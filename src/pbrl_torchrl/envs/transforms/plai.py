@@ -81,7 +81,7 @@ class PLAI(Transform):
         self._continue_on_full_reset = True
 
     @classmethod
-    def for_franka(cls, task) -> "PLAI":
+    def for_franka(cls, task) -> PLAI:
         return cls(task.pos_action_scale, task.rot_action_scale, pos_index=8)
 
     def _measured(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -91,7 +91,12 @@ class PLAI(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         pos, quat = self._measured(tensordict_reset.get(self.observation_key))
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if self._continue_on_full_reset and mask is None and self.target_pos is not None and self.target_pos.shape == pos.shape:
+        if (
+            self._continue_on_full_reset
+            and mask is None
+            and self.target_pos is not None
+            and self.target_pos.shape == pos.shape
+        ):
             self._continue_on_full_reset = False  # resumed: the env continues its episodes, and so do the targets
             return tensordict_reset
         self._continue_on_full_reset = False

@@ -10,4 +10,12 @@ from pbrl_torchrl.envs.tasks.manipulation.tsi import (
     tsi_torque,
 )
 
-__all__ = ["FRANKA_KD", "FRANKA_KP", "ManipulationEnv", "ManipulationTask", "hinge_site_jacobian", "pose_error", "tsi_torque"]
+__all__ = [
+    "FRANKA_KD",
+    "FRANKA_KP",
+    "ManipulationEnv",
+    "ManipulationTask",
+    "hinge_site_jacobian",
+    "pose_error",
+    "tsi_torque",
+]

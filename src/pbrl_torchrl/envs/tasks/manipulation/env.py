@@ -32,7 +32,9 @@ class ManipulationTask(Task):
 
     def check_action_mode(self) -> None:
         if self.action_mode != "unit":
-            raise ValueError(f"{type(self).__name__} acts in [-1, 1]: action_mode must be 'unit', got {self.action_mode!r}")
+            raise ValueError(
+                f"{type(self).__name__} acts in [-1, 1]: action_mode must be 'unit', got {self.action_mode!r}"
+            )
 
     def apply_action(self, s: State, action: torch.Tensor) -> None:
         raise NotImplementedError

@@ -18,7 +18,9 @@ NUT_HOLE_RADIUS = 0.008  # M16
 NUT_MASS = 0.03
 
 
-def add_hex_nut(parent: mujoco.MjsBody, name: str = "nut", pos: Sequence[float] = (0.5, 0.0, NUT_HALF_HEIGHT)) -> mujoco.MjsBody:
+def add_hex_nut(
+    parent: mujoco.MjsBody, name: str = "nut", pos: Sequence[float] = (0.5, 0.0, NUT_HALF_HEIGHT)
+) -> mujoco.MjsBody:
     """A free hex nut: six boxes, one per flat, spanning hole radius .. apothem (convex pieces)."""
     body = parent.add_body(name=name, pos=list(pos))
     body.add_freejoint(name=f"{name}_free")

@@ -22,7 +22,12 @@ def menagerie_panda_xml() -> str:
 
     path = os.path.join(
         os.path.dirname(assets.__file__),
-        "mujoco", "playground", "assets", "mujoco_menagerie", "franka_emika_panda", "panda.xml",
+        "mujoco",
+        "playground",
+        "assets",
+        "mujoco_menagerie",
+        "franka_emika_panda",
+        "panda.xml",
     )
     if not os.path.isfile(path):
         raise FileNotFoundError(f"Menagerie panda model not found at {path}")

@@ -7,7 +7,9 @@ import torch
 from pbrl_torchrl.envs.tasks.terrain.frames import wrap_to_pi, yaw_of
 
 
-def uniform(n: int, lo: float, hi: float, *shape: int, generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
+def uniform(
+    n: int, lo: float, hi: float, *shape: int, generator: torch.Generator | None, device: torch.device
+) -> torch.Tensor:
     """``U(lo, hi)`` float64 of shape ``(n, *shape)`` from the env's generator (one stream for the whole task)."""
     u = torch.rand(n, *shape, generator=generator, dtype=torch.float64, device=device)
     return lo + (hi - lo) * u
@@ -24,9 +26,14 @@ def sample_commands(
     device: torch.device,
 ) -> torch.Tensor:
     """``(n, 3)`` commands ``vx, vy, yaw rate``; xy commands shorter than ``min_norm`` are zeroed (Isaac)."""
-    cmd = torch.stack([uniform(n, *r, generator=generator, device=device)
-                       for r in (lin_vel_x_range, lin_vel_y_range, yaw_rate_range)], 1)
-    cmd[:, :2] *= (cmd[:, :2].norm(dim=1, keepdim=True) > min_norm)
+    cmd = torch.stack(
+        [
+            uniform(n, *r, generator=generator, device=device)
+            for r in (lin_vel_x_range, lin_vel_y_range, yaw_rate_range)
+        ],
+        1,
+    )
+    cmd[:, :2] *= cmd[:, :2].norm(dim=1, keepdim=True) > min_norm
     return cmd
 
 

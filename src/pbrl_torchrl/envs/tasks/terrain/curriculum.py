@@ -6,7 +6,13 @@ import torch
 
 
 def initial_levels(
-    num_envs: int, num_levels: int, num_types: int, max_init_level: int, curriculum: bool, seed: int, device: torch.device
+    num_envs: int,
+    num_levels: int,
+    num_types: int,
+    max_init_level: int,
+    curriculum: bool,
+    seed: int,
+    device: torch.device,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(level, type)`` per env: types in equal contiguous blocks; levels uniform in
     ``[0, max_init_level]`` under the curriculum, over all levels without it (seeded by the terrain)."""

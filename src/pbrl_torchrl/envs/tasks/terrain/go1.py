@@ -20,7 +20,8 @@ LEGS = ("FR", "FL", "RR", "RL")
 GO1_DEFAULT_POSE = (0.1, 0.9, -1.8, -0.1, 0.9, -1.8, 0.1, 0.9, -1.8, -0.1, 0.9, -1.8)
 FOOT_SENSORS = tuple(f"{leg}_foot_contact" for leg in LEGS)
 COLLISION_SENSORS = tuple(f"{leg}_thigh_contact" for leg in LEGS) + tuple(
-    f"{leg}_calf_c{k}_contact" for leg in LEGS for k in range(2))
+    f"{leg}_calf_c{k}_contact" for leg in LEGS for k in range(2)
+)
 TRUNK_SENSOR = "trunk_contact"
 
 
@@ -29,7 +30,9 @@ def go1_xml_path() -> str:
     return str(importlib.resources.files("envpool_assets_mujoco_large") / GO1_XML)
 
 
-def edit_go1(spec: mujoco.MjSpec, terrain: Terrain, *, kp: float, kd: float, action_scale: float, ctrl_clip: float) -> None:
+def edit_go1(
+    spec: mujoco.MjSpec, terrain: Terrain, *, kp: float, kd: float, action_scale: float, ctrl_clip: float
+) -> None:
     """Terrain, collisions, contact sensors and PD servos (``force = kp*(default + s*a - q) - kd*qdot``)."""
     terrain.add_to_spec(spec).priority = 1  # terrain's friction governs the contacts
     coll = mujoco.mjtGeom
@@ -46,8 +49,15 @@ def edit_go1(spec: mujoco.MjSpec, terrain: Terrain, *, kp: float, kd: float, act
     found, force, netforce = 1, 2, 3  # contact sensor: data bits (found, force), reduce="netforce"
 
     def contact(name, objtype, objname, data):
-        spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=objtype, objname=objname,
-                        reftype=mujoco.mjtObj.mjOBJ_GEOM, refname="terrain", intprm=[data, netforce, 1])
+        spec.add_sensor(
+            name=name,
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=objtype,
+            objname=objname,
+            reftype=mujoco.mjtObj.mjOBJ_GEOM,
+            refname="terrain",
+            intprm=[data, netforce, 1],
+        )
 
     for leg in LEGS:
         contact(f"{leg}_foot_contact", mujoco.mjtObj.mjOBJ_GEOM, leg, found | force)

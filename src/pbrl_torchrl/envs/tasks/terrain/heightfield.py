@@ -69,8 +69,15 @@ class Terrain:
         hf = spec.add_hfield(name=name, nrow=ny, ncol=nx, size=[lx / 2, ly / 2, span, base_depth])
         hf.userdata = ((self.heights - lo) / span).astype(np.float32).ravel().tolist()
         geom = spec.worldbody.add_geom(
-            name=name, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=name, pos=[lx / 2, ly / 2, lo],
-            contype=1, conaffinity=0, condim=3, friction=[1.0, 0.005, 0.0001], rgba=[0.55, 0.5, 0.45, 1],
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_HFIELD,
+            hfieldname=name,
+            pos=[lx / 2, ly / 2, lo],
+            contype=1,
+            conaffinity=0,
+            condim=3,
+            friction=[1.0, 0.005, 0.0001],
+            rgba=[0.55, 0.5, 0.45, 1],
         )
         return geom
 
@@ -154,7 +161,7 @@ def generate_terrain(config: TerrainConfig | None = None) -> Terrain:
         d = level / max(c.num_levels - 1, 1)
         for t, kind in enumerate(c.types):
             x0, y0 = b + level * n, b + t * n
-            heights[y0:y0 + n + 1, x0:x0 + n + 1] = _tile(kind, d, n + 1, c, rng)
+            heights[y0 : y0 + n + 1, x0 : x0 + n + 1] = _tile(kind, d, n + 1, c, rng)
     if c.vertical_scale > 0:
         heights = np.round(heights / c.vertical_scale) * c.vertical_scale
     return Terrain(c, heights)

@@ -90,5 +90,18 @@ def stumble(c: GaitStep) -> torch.Tensor:
     return (ff[:, :, :2].norm(dim=2) > 5 * ff[:, :, 2].abs()).any(1).to(torch.float64)
 
 
-GAIT_TERMS = {f.__name__: f for f in (
-    lin_vel_xy, ang_vel_z, lin_vel_z, ang_vel_xy, torque, joint_acc, action_rate, collision, feet_air_time, stumble)}
+GAIT_TERMS = {
+    f.__name__: f
+    for f in (
+        lin_vel_xy,
+        ang_vel_z,
+        lin_vel_z,
+        ang_vel_xy,
+        torque,
+        joint_acc,
+        action_rate,
+        collision,
+        feet_air_time,
+        stumble,
+    )
+}
