@@ -10,5 +10,7 @@ PBRL_EXTRAS="${PBRL_EXTRAS:-test,warp,docs}" bash scripts/setup.sh
 bash scripts/docs.sh
 # Warp's compiled kernels (a few minutes to build cold) kept where the next run on this machine finds them
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-$HOME/.cache/pbrl/warp}"
-.venv/bin/python -m pytest tests "$@"
+# two workers, one per core (each test process uses one torch thread); --dist loadscope keeps a file
+# (or a test class) on one worker so its module-scoped runs are trained once. PBRL_TEST_WORKERS=0: one process.
+.venv/bin/python -m pytest tests -n "${PBRL_TEST_WORKERS:-2}" --dist loadscope "$@"
 echo "scripts/test.sh: $(( (SECONDS - start) / 60 )) min $(( (SECONDS - start) % 60 )) s"
