@@ -18,6 +18,7 @@ import yaml
 
 from pbrl_torchrl.cli import main
 from pbrl_torchrl.recipes.config import RunConfig
+from pbrl_torchrl.recipes.yaml_loader import UNION_ORIGINS
 
 ROOT = Path(__file__).resolve().parents[1]
 PENDULUM = str(ROOT / "configs/ppo/pendulum.yaml")
@@ -103,7 +104,7 @@ BAD_STRINGS = {
 def bad_values(key, tp):
     """(value, pattern the one-line message must match) for a leaf field of the config."""
     origin = get_origin(tp)
-    if origin is typing.Union and type(None) in get_args(tp):  # Optional[int]: env.seed
+    if origin in UNION_ORIGINS and type(None) in get_args(tp):  # int | None: env.seed
         (tp,) = [a for a in get_args(tp) if a is not type(None)]
         origin = get_origin(tp)
     if key in BAD_STRINGS:

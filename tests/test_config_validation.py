@@ -214,3 +214,38 @@ def test_a_section_changed_after_loading_is_checked_again_by_validate():
     cfg.ppo.activation = "gelu"
     with pytest.raises(ConfigError, match="ppo.activation must be one of 'elu', 'relu', 'tanh'; got 'gelu'"):
         cfg.validate()
+
+
+def test_every_optional_key_takes_null_and_a_value():
+    """Keys typed ``X | None`` (``env.seed``...) load ``null`` as None and a value of ``X`` as itself
+    (the config is written with ``X | None``, which ``typing.get_origin`` reports as ``types.UnionType``,
+    not ``typing.Union``)."""
+    import dataclasses
+    import types
+    import typing
+
+    from pbrl_torchrl.recipes.config import RunConfig
+
+    union_origins = (typing.Union, types.UnionType)  # found here, not by the loader under test
+
+    sample = {int: "3", float: "0.5", str: "abc"}
+    checked = []
+
+    def walk(cls, prefix):
+        for f in dataclasses.fields(cls):
+            tp = typing.get_type_hints(cls)[f.name]
+            if dataclasses.is_dataclass(tp):
+                walk(tp, f"{prefix}{f.name}.")
+            elif typing.get_origin(tp) in union_origins and type(None) in typing.get_args(tp):
+                (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
+                if inner in sample:
+                    checked.append((f"{prefix}{f.name}", inner))
+
+    walk(RunConfig, "")
+    assert ("env.seed", int) in checked, checked
+    for key, inner in checked:
+        section, leaf = key.rsplit(".", 1) if "." in key else ("", key)
+        loaded = load_config(None, [f"{key}=null"])
+        assert getattr(getattr(loaded, section) if section else loaded, leaf) is None, key
+        loaded = load_config(None, [f"{key}={sample[inner]}"])
+        assert getattr(getattr(loaded, section) if section else loaded, leaf) == inner(sample[inner]), key

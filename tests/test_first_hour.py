@@ -65,7 +65,9 @@ def test_config_prints_every_key_with_type_default_and_choices(capsys):
         and " 8 " in rows["population.size"]
         and " int " in rows["population.size"]
     )
-    assert "ddpg | ppo | sac" in rows["algorithm"] and "dexpbt | perturb | resample" in rows["population.mutation"]
+    assert (
+        "ddpg | ppo | sac" in rows["algorithm"] and "dexpbt | pb2 | perturb | resample" in rows["population.mutation"]
+    )
     assert (
         "csv" in rows["train.logger"]
         and "rerun" in rows["train.logger"]

@@ -12,6 +12,7 @@ import dataclasses
 import difflib
 import math
 import re
+import types
 import typing
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
@@ -26,7 +27,7 @@ __all__ = ["build", "coerce", "set_dotted", "parse_overrides", "read_yaml_mappin
 def type_name(tp: Any) -> str:
     """How an error message names a type: ``one of 'a', 'b'`` for a ``Literal``, ``int or null``..."""
     origin = get_origin(tp)
-    if origin is typing.Union:
+    if origin in UNION_ORIGINS:
         return " or ".join("null" if a is type(None) else type_name(a) for a in get_args(tp))
     if origin is Literal:
         return "one of " + ", ".join(repr(a) for a in get_args(tp))
@@ -34,6 +35,9 @@ def type_name(tp: Any) -> str:
         return str(tp).replace("typing.", "")
     return getattr(tp, "__name__", str(tp))
 
+
+#: the origins of a union type: ``Optional[X]`` / ``Union[X, Y]`` and the ``X | None`` spelling
+UNION_ORIGINS = (typing.Union, types.UnionType)
 
 _NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 
@@ -56,7 +60,7 @@ def coerce(value: Any, tp: Any, key: str) -> Any:
     """``value`` as the type ``tp`` (a dataclass, ``Optional``, ``Literal``, ``list``, ``dict``,
     ``bool``, ``int``, ``float``, ``str``), or a :class:`ConfigError` naming ``key`` and what is allowed."""
     origin = get_origin(tp)
-    if origin is typing.Union:  # Optional[X]
+    if origin in UNION_ORIGINS:  # X | None
         inner = [a for a in get_args(tp) if a is not type(None)]
         return None if value is None else coerce(value, inner[0], key)
     if dataclasses.is_dataclass(tp):
