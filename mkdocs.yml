@@ -61,12 +61,14 @@ nav:
   - Home: index.md
   - User guide:
       - Architecture: architecture.md
+      - PBT choices (PB2, ready window, replay): pbt.md
       - The batched MuJoCo engine: engine.md
       - Manipulation tasks: manipulation.md
       - Quadruped rough terrain: quadruped.md
       - DeepMind Control Suite: dmc.md
       - PBRL-SAC and PBRL-DDPG: offpolicy.md
       - Distributed populations: distributed.md
+      - Campaigns on a SLURM cluster: cluster.md
       - Reliability: reliability.md
       - Security: security.md
       - Dependencies: dependencies.md
