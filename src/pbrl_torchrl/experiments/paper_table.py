@@ -5,7 +5,8 @@ improvement (Agarwal et al. 2021; :mod:`.statistics`) over the no-PBT baseline (
 hyperparameters) and over random search (prior draws, evolution off: ``population.init=sample``),
 each with its 95% interval, and beside it the direction the paper reports for that cell
 (Shahid et al., CASE 2025, Sect. IV-B; the paper has no random-search comparison). Comparisons are
-made only at equal agent counts (|P| = 4 x 2 runs and 8 x 1 against the 8 baseline seeds).
+made only at equal agent counts (|P| = 4 x 2 runs and 8 x 1 against the 8 baseline seeds). A replay
+variant (fresh agents on a PBT member's schedule, evolution off) is compared like a PBRL variant.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 from pbrl_torchrl.experiments.statistics import improvement_probabilities
 
-# report.py's VariantData (task, name, algorithm, population, evolve, init, runs, scores); not
+# report.py's VariantData (task, name, algorithm, population, evolve, init, compared, is_baseline, runs, scores); not
 # imported: report.py imports this module
 VariantData = Any
 
@@ -51,9 +52,9 @@ def _p(value: tuple[float, float, float] | None) -> str:
 
 
 def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
-    pbrl = [v for v in variants if v.evolve]
-    baselines = [v for v in variants if not v.evolve and v.init != "sample"]
-    randoms = [v for v in variants if not v.evolve and v.init == "sample"]
+    pbrl = [v for v in variants if v.compared]
+    baselines = [v for v in variants if v.is_baseline and v.init != "sample"]
+    randoms = [v for v in variants if v.is_baseline and v.init == "sample"]
     if not pbrl:
         return "no PBRL run"
     parts = []

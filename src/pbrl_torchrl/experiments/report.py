@@ -15,7 +15,9 @@ From the campaign index (``campaign.json``), each run's ``.rrd`` segments, ``lin
 
 The baselines of a task are its variants with evolution off (per algorithm): every variant gets a
 probability-of-improvement column per baseline (e.g. default hyperparameters, and the same random
-draws as the PBRL population without evolution).
+draws as the PBRL population without evolution). A replay variant (``replay_of``: fresh agents on a
+PBT member's hyperparameter schedule) trains with evolution off too, but it is a compared variant,
+never a baseline: it answers whether PBT's schedule alone beats random search.
 """
 
 from __future__ import annotations
@@ -73,6 +75,16 @@ class VariantData:
     fitness: str = "training"  # population.fitness.source of its runs
     runs: list[RunRecord] = field(default_factory=list)
     init: str = "default"  # "sample": its members start from prior draws (random search when it does not evolve)
+    replay_of: str | None = None  # a replay: the variant whose best member's schedule it follows
+
+    @property
+    def compared(self) -> bool:
+        """Compared with the baselines (a PBT variant or a replay of one), rather than one of them."""
+        return self.evolve or self.replay_of is not None
+
+    @property
+    def is_baseline(self) -> bool:
+        return not self.compared
 
     @property
     def scores(self) -> np.ndarray:
@@ -90,7 +102,8 @@ class VariantData:
     def label(self) -> str:
         algo = self.algorithm.upper()
         agents = self.population * len(self.runs)
-        return f"{self.name} ({algo}, |P|={self.population} x {len(self.runs)}{'' if self.evolve else ', no PBT'}, {agents} agents)"
+        kind = "" if self.evolve else f", replay of {self.replay_of}" if self.replay_of else ", no PBT"
+        return f"{self.name} ({algo}, |P|={self.population} x {len(self.runs)}{kind}, {agents} agents)"
 
 
 def _fitness_source(folder: Path, info: dict) -> str:
@@ -115,6 +128,21 @@ def _init(folder: Path, evolve: bool) -> str:
     return "sample" if init == "sample" or (init == "auto" and evolve) else "default"
 
 
+def _replay_source(folder: Path, info: dict, variant_of: dict[str, str]) -> str | None:
+    """The variant a replay run follows: the index's ``after`` (the source run), else its
+    config.yaml's ``replay.run``; mapped to the source run's variant where the index lists it."""
+    import yaml
+
+    source = info.get("after")
+    config = folder / "config.yaml"
+    if not source and config.is_file():
+        source = ((yaml.safe_load(config.read_text()) or {}).get("replay") or {}).get("run") or None
+    if not source:
+        return None
+    source = Path(str(source)).name  # replay.run may be a path
+    return variant_of.get(source, source)
+
+
 def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
     """The index, the variants with their finished runs (task order kept), and notes on runs left out."""
     from pbrl_torchrl.experiments.campaign import read_index
@@ -123,6 +151,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
     index = read_index(out)
     variants: dict[tuple[str, str], VariantData] = {}
     notes = []
+    variant_of = {info["name"]: info["variant"] for info in index["runs"]}
     for info in index["runs"]:
         folder = out / "runs" / info["name"]
         key = (info["task"], info["variant"])
@@ -142,6 +171,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
             notes.append(f"{info['name']}: not finished (status {info.get('status')}), left out")
             continue
         v.init = _init(folder, info["evolve"])
+        v.replay_of = _replay_source(folder, info, variant_of)
         runs, skipped = load_runs(segment_paths(folder / "run.rrd"))
         notes += [f"{info['name']}: unreadable segment {p} ({why})" for p, why in skipped]
         lineage_path = folder / "lineage.jsonl"
@@ -188,10 +218,10 @@ def load_campaigns(outs: list[Path]) -> tuple[list[dict], list[VariantData], lis
 
 
 def _baselines(group: list[VariantData]) -> dict[str, list[VariantData]]:
-    """Per algorithm, its variants without PBT (what PBRL variants are compared against)."""
+    """Per algorithm, its variants without PBT and not replaying PBT (what the others are compared against)."""
     out: dict[str, list[VariantData]] = {}
     for v in group:
-        if not v.evolve:
+        if v.is_baseline:
             out.setdefault(v.algorithm, []).append(v)
     return out
 
@@ -386,10 +416,15 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
         "compared only at equal agent counts).",
         "- Agents of one PBT population are not independent (they copy each other's weights), so their intervals are "
         "optimistic compared with independent seeds.",
-        "",
-        "![learning curves](learning_curves.png)",
-        "",
     ]
+    replays = [v for v in variants if v.replay_of]
+    if replays:
+        lines.append(
+            f"- {', '.join(v.name for v in replays)}: fresh agents on the best member's hyperparameter schedule of "
+            f"{', '.join(dict.fromkeys(v.replay_of for v in replays))} (evolution off), compared with the baselines "
+            "like a PBT variant, never taken as one."
+        )
+    lines += ["", "![learning curves](learning_curves.png)", ""]
     learning_curves(variants, out / "learning_curves.png", seed=seed)
     from pbrl_torchrl.experiments.paper_table import paper_table
 
@@ -417,8 +452,9 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
                 p = probs[b.name].get(v.name)
                 cells.append("-" if v is b else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]" if p is not None else "n/a")
             evos = sorted({r.summary.get("evolutions", 0) for r in v.runs})
+            scheme = v.mutation if v.evolve else f"replay of {v.replay_of}" if v.replay_of else "-"
             lines.append(
-                f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {v.mutation if v.evolve else '-'} | "
+                f"| {v.name} | {v.algorithm.upper()} | {v.population} x {len(v.runs)} | {scheme} | "
                 f"{v.fitness if v.evolve else '-'} | "
                 f"{_interval(e['mean'], score_name)} | {_interval(e['iqm'], score_name)} | {_interval(e['best'], score_name)} | "
                 f"{' | '.join(cells)} | {', '.join(map(str, evos))} |"
@@ -445,7 +481,7 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
                 figs = [
                     f
                     for f in (
-                        hyperparameter_figure(r, out / f"hyperparameters-{r.name}.png") if v.evolve else None,
+                        hyperparameter_figure(r, out / f"hyperparameters-{r.name}.png") if v.compared else None,
                         lineage_figure(r, out / f"lineage-{r.name}.png"),
                     )
                     if f is not None
