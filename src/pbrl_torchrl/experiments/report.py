@@ -84,6 +84,7 @@ class VariantData:
 
     @property
     def is_baseline(self) -> bool:
+        """Evolution off and no replay: a reference (default hyperparameters, or random search)."""
         return not self.compared
 
     @property
