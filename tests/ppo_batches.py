@@ -23,3 +23,18 @@ def random_batch(seed, n=N, obs=OBS, act=ACT):
         },
         [n, K, T],
     )
+
+
+def loss_batch(seed: int, n: int, batch: int, obs: int, act: int) -> TensorDict:
+    """A ``[n, batch]`` sample as PPO's loss reads it (advantages and value targets already computed)."""
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.randn(n, batch, obs, generator=g),
+            "action": torch.randn(n, batch, act, generator=g),
+            "action_log_prob": torch.randn(n, batch, generator=g) - 3,
+            "advantage": torch.randn(n, batch, 1, generator=g),
+            "value_target": torch.randn(n, batch, 1, generator=g),
+        },
+        [n, batch],
+    )

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pendulum_overrides import CAMPAIGN_TINY
 
 from pbrl_torchrl.experiments.campaign import EVALUATION_SEED, read_index, run_campaign
 from pbrl_torchrl.experiments.report import load_campaign, write_report
@@ -20,18 +21,6 @@ from pbrl_torchrl.plotting import load_runs
 from pbrl_torchrl.recipes.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "env.envs_per_member=2",
-    "ppo.horizon=100",
-    "ppo.minibatch_size=100",
-    "ppo.epochs=1",
-    "ppo.hidden=[16]",
-    "population.n_start=0.2",
-    "population.n_evo=0.2",
-    "train.checkpoint_every=1",
-    "train.log_flush_every=1",
-    "train.rollout_view=false",
-]
 
 
 def protocol(tmp_path: Path, steps: int) -> Path:
@@ -42,7 +31,7 @@ def protocol(tmp_path: Path, steps: int) -> Path:
         yaml.safe_dump(
             {
                 "base": str(ROOT / "configs/ppo/pendulum.yaml"),
-                "overrides": [*TINY, f"train.total_env_steps={steps}"],
+                "overrides": [*CAMPAIGN_TINY, f"train.total_env_steps={steps}"],
                 "variants": [
                     {"name": "baseline", "runs": 2, "overrides": ["population.size=2", "population.evolve=false"]},
                     {"name": "pbrl", "runs": 2, "overrides": ["population.size=2"]},
@@ -157,7 +146,7 @@ def test_campaign_runs_each_run_as_torch_distributed_ranks(tmp_path):
             {
                 "base": str(ROOT / "configs/ppo/pendulum.yaml"),
                 "overrides": [
-                    *TINY,
+                    *CAMPAIGN_TINY,
                     "train.total_env_steps=1000",
                     "population.size=2",
                     "population.fitness.source=evaluation",

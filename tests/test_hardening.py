@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from pendulum_overrides import SMALL_WITH_EPISODES as SMALL
 
 from pbrl_torchrl.checkpoint import CheckpointError, CheckpointManager
 from pbrl_torchrl.cli import main
@@ -22,18 +23,6 @@ from pbrl_torchrl.recipes.train import RunAlreadyComplete, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
 PENDULUM = str(ROOT / "configs/ppo/pendulum.yaml")
-SMALL = [
-    "env.envs_per_member=4",
-    "ppo.horizon=32",
-    "ppo.minibatch_size=64",
-    "ppo.hidden=[16,16]",
-    "train.progress=false",
-    "population.n_start=64",
-    "population.n_evo=64",
-    "train.checkpoint_every=1",
-    "ppo.epochs=1",
-    "env.kwargs={max_episode_steps: 50}",
-]  # episodes end in every run (an evolution needs a finished one)
 
 
 def small(tmp_path, steps=256, *extra, name="r"):

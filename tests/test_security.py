@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from pendulum_overrides import SMALL_WITH_EPISODES
 
 from pbrl_torchrl.checkpoint import CheckpointError, CheckpointManager
 from pbrl_torchrl.cli import main
@@ -20,19 +21,7 @@ from pbrl_torchrl.recipes.plugins import PluginRefused, record_path, remember, r
 
 ROOT = Path(__file__).resolve().parents[1]
 PENDULUM = ROOT / "configs/ppo/pendulum.yaml"
-SMALL = [
-    "env.envs_per_member=4",
-    "ppo.horizon=32",
-    "ppo.minibatch_size=64",
-    "ppo.hidden=[16,16]",
-    "train.progress=false",
-    "population.n_start=64",
-    "population.n_evo=64",
-    "train.checkpoint_every=1",
-    "ppo.epochs=1",
-    "population.size=2",
-    "env.kwargs={max_episode_steps: 50}",
-]
+SMALL = [*SMALL_WITH_EPISODES, "population.size=2"]
 
 
 def plugin(folder: Path, name: str, marker: Path) -> Path:

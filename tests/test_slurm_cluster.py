@@ -15,23 +15,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from pendulum_overrides import CAMPAIGN_TINY
 
 pytest.importorskip("submitit")
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "env.envs_per_member=2",
-    "ppo.horizon=100",
-    "ppo.minibatch_size=100",
-    "ppo.epochs=1",
-    "ppo.hidden=[16]",
-    "population.n_start=0.2",
-    "population.n_evo=0.2",
-    "train.checkpoint_every=1",
-    "train.log_flush_every=1",
-    "train.rollout_view=false",
-    "population.size=2",
-]
+TINY = [*CAMPAIGN_TINY, "population.size=2"]
 
 
 @pytest.fixture(scope="module")

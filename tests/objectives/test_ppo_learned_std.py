@@ -9,7 +9,7 @@ import math
 
 import pytest
 import torch
-from ppo_batches import random_batch
+from ppo_batches import loss_batch, random_batch
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
@@ -32,20 +32,6 @@ def make_ppo(action_std="learned", entropy=(1e-3, 5e-3, 1e-2), seed=0, **kw):
     return PopulationPPO(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=seed)
 
 
-def make_data(seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return TensorDict(
-        {
-            "observation": torch.randn(N, B, OBS, generator=g),
-            "action": torch.randn(N, B, ACT, generator=g),
-            "action_log_prob": torch.randn(N, B, generator=g) - 3,
-            "advantage": torch.randn(N, B, 1, generator=g),
-            "value_target": torch.randn(N, B, 1, generator=g),
-        },
-        [N, B],
-    )
-
-
 def stacked_grads(ppo, data):
     out = ppo.loss(data)
     (out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]).sum().backward()
@@ -63,7 +49,7 @@ def test_learned_log_std_starts_at_the_members_variance():
 
 def test_learned_std_loss_and_gradients_match_torchrl_clip_ppo_loss():
     ppo = make_ppo()
-    data = make_data()
+    data = loss_batch(0, N, B, OBS, ACT)
     out, grads = stacked_grads(ppo, data)
     assert any(k[-1] == "log_std" for k in grads), "the log-std got no gradient"
     for i in range(N):
@@ -93,7 +79,7 @@ def test_learned_std_loss_and_gradients_match_torchrl_clip_ppo_loss():
 
 @pytest.mark.parametrize("action_std,acts", [("fixed", False), ("learned", True)])
 def test_entropy_coefficient_changes_gradients_only_with_a_learned_std(action_std, acts):
-    data = make_data(1)
+    data = loss_batch(1, N, B, OBS, ACT)
     _, low = stacked_grads(make_ppo(action_std, entropy=(1e-4, 1e-4, 1e-4)), data)
     _, high = stacked_grads(make_ppo(action_std, entropy=(0.5, 0.5, 0.5)), data)
     same = all(torch.equal(low[k], high[k]) for k in low)

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from ppo_batches import loss_batch
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
@@ -22,20 +23,6 @@ def make_population(normalize_advantage=True):
     )
     settings = PPOSettings(hidden=[16, 16], critic_coeff=0.7, normalize_advantage=normalize_advantage)
     return PopulationPPO(N, OBS, ACT, settings, hp, space=space, seed=0)
-
-
-def make_data(seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return TensorDict(
-        {
-            "observation": torch.randn(N, B, OBS, generator=g),
-            "action": torch.randn(N, B, ACT, generator=g),
-            "action_log_prob": torch.randn(N, B, generator=g) - 3,
-            "advantage": torch.randn(N, B, 1, generator=g),
-            "value_target": torch.randn(N, B, 1, generator=g),
-        },
-        [N, B],
-    )
 
 
 def reference_loss(ppo, i):
@@ -60,7 +47,7 @@ def reference_loss(ppo, i):
 @pytest.mark.parametrize("normalize_advantage", [True, False])
 def test_population_loss_matches_torchrl_per_member(normalize_advantage):
     ppo = make_population(normalize_advantage)
-    data = make_data()
+    data = loss_batch(0, N, B, OBS, ACT)
     out = ppo.loss(data)
     total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
     total.sum().backward()
@@ -94,7 +81,7 @@ def test_members_have_their_own_coefficients_and_weights():
 
 def test_gradient_of_one_member_does_not_touch_others():
     ppo = make_population()
-    data = make_data()
+    data = loss_batch(0, N, B, OBS, ACT)
     out = ppo.loss(data)
     (out["loss_objective"][2] + out["loss_critic"][2]).backward()  # member 2's actor and critic
     touched = []

@@ -6,6 +6,7 @@ reference the same noise (see tests/offpolicy/test_sac_oracle.py)."""
 
 import pytest
 import torch
+from offpolicy_batches import nstep_batch
 from tensordict import TensorDict
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
@@ -43,27 +44,6 @@ def make_population(variant):
         for target, _ in ddpg._target_pairs:
             target.add_(0.05 * torch.randn(target.shape, generator=g))
     return ddpg
-
-
-def nstep_batch(seed):
-    g = torch.Generator().manual_seed(seed)
-    term = torch.rand(N, B, 1, generator=g) < 0.2
-    trunc = (torch.rand(N, B, 1, generator=g) < 0.2) & ~term
-    return TensorDict(
-        {
-            "observation": torch.randn(N, B, OBS, generator=g),
-            "action": torch.rand(N, B, ACT, generator=g) * 2 - 1,
-            "steps_to_next_obs": torch.randint(1, 4, (N, B, 1), generator=g),
-            "next": {
-                "observation": torch.randn(N, B, OBS, generator=g),
-                "reward": torch.randn(N, B, 1, generator=g),
-                "done": term | trunc,
-                "terminated": term,
-                "truncated": trunc,
-            },
-        },
-        [N, B],
-    )
 
 
 def reference(ddpg, i, variant):
@@ -106,7 +86,7 @@ def critic_loss(out):
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_population_ddpg_loss_matches_torchrl_per_member(variant):
     ddpg = make_population(variant)
-    data = nstep_batch(0)
+    data = nstep_batch(0, N, B, OBS, ACT)
     torch.manual_seed(77)
     out = ddpg.loss(data.clone())
     (out["loss_actor"] + out["loss_qvalue"]).sum().backward()
@@ -136,7 +116,7 @@ def test_gradient_steps_match_torchrl_loss_adam_and_softupdate(variant):
     ddpg = make_population(variant)
     refs = [reference(ddpg, i, variant) for i in range(N)]
     for step in range(3):
-        data = nstep_batch(20 + step)
+        data = nstep_batch(20 + step, N, B, OBS, ACT)
         torch.manual_seed(300 + step)
         ddpg.gradient_step(data.clone())
         for i, (ref, opts, updater, _) in enumerate(refs):

@@ -14,6 +14,7 @@ import math
 
 import pytest
 import torch
+from offpolicy_batches import nstep_batch
 from tensordict import TensorDict
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
@@ -40,28 +41,6 @@ def make_population():
         for target, _ in sac._target_pairs:  # targets different from the online critics
             target.add_(0.05 * torch.randn(target.shape, generator=g))
     return sac
-
-
-def nstep_batch(seed):
-    """A prepared [N, B] batch in the replay's n-step format (mixed 1..3-step bootstraps)."""
-    g = torch.Generator().manual_seed(seed)
-    term = torch.rand(N, B, 1, generator=g) < 0.2
-    trunc = (torch.rand(N, B, 1, generator=g) < 0.2) & ~term
-    return TensorDict(
-        {
-            "observation": torch.randn(N, B, OBS, generator=g),
-            "action": torch.rand(N, B, ACT, generator=g) * 2 - 1,
-            "steps_to_next_obs": torch.randint(1, 4, (N, B, 1), generator=g),
-            "next": {
-                "observation": torch.randn(N, B, OBS, generator=g),
-                "reward": torch.randn(N, B, 1, generator=g),
-                "done": term | trunc,
-                "terminated": term,
-                "truncated": trunc,
-            },
-        },
-        [N, B],
-    )
 
 
 def reference_loss(sac, i, with_updater=False):
@@ -94,7 +73,7 @@ def reference_loss(sac, i, with_updater=False):
 
 def test_population_sac_loss_matches_torchrl_per_member_values_and_gradients():
     sac = make_population()
-    data = nstep_batch(0)
+    data = nstep_batch(0, N, B, OBS, ACT)
     torch.manual_seed(1234)
     out = sac.loss(data.clone())
     (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).sum().backward()
@@ -138,7 +117,7 @@ def test_gradient_steps_match_torchrl_loss_adam_and_softupdate():
         )
         updaters.append(updater)
     for step in range(3):
-        data = nstep_batch(10 + step)
+        data = nstep_batch(10 + step, N, B, OBS, ACT)
         torch.manual_seed(100 + step)
         sac.gradient_step(data.clone())
         for i in range(N):
@@ -190,7 +169,7 @@ def test_target_entropy_hyperparameter_reaches_the_loss_and_alpha_moves_toward_i
     sac.hyperparameters["target_entropy"][1] = -12.5
     sac.apply_hyperparameters()
     assert sac.params["_target_entropy"][1].item() == -12.5
-    data = nstep_batch(1)
+    data = nstep_batch(1, N, B, OBS, ACT)
     torch.manual_seed(0)
     out = sac.loss(data)
     out["loss_alpha"].sum().backward()
