@@ -541,10 +541,7 @@ def config_from_dict(data: dict, base: Path | None = None) -> RunConfig:
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
     """Reads a recipe YAML (or the defaults when ``path`` is None) and applies overrides."""
-    data: dict = read_yaml_mapping(path) if path is not None else {}
-    for key, value in parse_overrides(overrides or []):
-        set_dotted(data, key, value)
-    return config_from_dict(data, Path(path).parent if path is not None else None)
+    return _read_config(path, overrides)
 
 
 #: keys a run's saved config.yaml may lack because it was written before they existed, with the
@@ -556,8 +553,16 @@ def load_run_config(path: str | Path, overrides: list[str] | None = None) -> Run
     """A run's saved ``config.yaml`` (a resume): :func:`load_config`, with each key of
     :data:`KEYS_OLDER_RUNS_LACK` that the file lacks set to the value the run had, not today's
     default, so an older run continues as it started."""
-    data: dict = read_yaml_mapping(path)
-    for keys, value in KEYS_OLDER_RUNS_LACK.items():
+    return _read_config(path, overrides, missing=KEYS_OLDER_RUNS_LACK)
+
+
+def _read_config(
+    path: str | Path | None, overrides: list[str] | None, missing: dict[tuple[str, ...], Any] | None = None
+) -> RunConfig:
+    """What both loaders do: read ``path`` (nothing when None), set each key of ``missing`` the
+    file lacks, apply the overrides, then check and resolve (plugins relative to the file)."""
+    data: dict = read_yaml_mapping(path) if path is not None else {}
+    for keys, value in (missing or {}).items():
         section = data
         for key in keys[:-1]:
             if not isinstance(section.get(key, {}), dict):
@@ -567,7 +572,7 @@ def load_run_config(path: str | Path, overrides: list[str] | None = None) -> Run
             section.setdefault(keys[-1], value)
     for key, value in parse_overrides(overrides or []):
         set_dotted(data, key, value)
-    return config_from_dict(data, Path(path).parent)
+    return config_from_dict(data, Path(path).parent if path is not None else None)
 
 
 def config_to_dict(cfg: RunConfig) -> dict:
