@@ -247,6 +247,9 @@ def generate_cases(sandbox: Path):
         )
     )
     cases.append(("seed too large", base + [f"seed={2**40}"], value_said("seed", str(2**40))))
+    for key, value in (("algorithm", "PPO"), ("population.mutation", "PERTURB"), ("train.logger", "CSV")):
+        # a registered name in another case: refused (`PPO` ran the defaults, not the recipe's ppo: section)
+        cases.append((f"{key}={value}", base + [f"{key}={value}"], said(f"error: {key} ", f"got {value!r} (names")))
     cases.append(
         (
             "hp default outside range",

@@ -73,6 +73,14 @@ BAD = [
     (["ppo.clip_epsilon=-0.2"], "ppo.clip_epsilon must be > 0"),
     (["ppo.loss_critic_type=huber"], "ppo.loss_critic_type must be one of 'l2', 'l1', 'smooth_l1'; got 'huber'"),
     (["algorithm=trpo"], "algorithm must be one of 'ddpg', 'ppo', 'sac'; got 'trpo'"),
+    # the registries resolve any case, but an upper-case name ran the defaults, not the recipe's ppo: section
+    (["algorithm=PPO"], "algorithm must be one of 'ddpg', 'ppo', 'sac'; got 'PPO' (names are lower case: 'ppo')"),
+    (
+        ["population.mutation=PERTURB"],
+        "population.mutation must be one of 'dexpbt', 'pb2', 'perturb', 'resample'; got 'PERTURB' "
+        "(names are lower case: 'perturb')",
+    ),
+    (["train.logger=CSV"], "train.logger must be one of 'csv', 'rerun'; got 'CSV' (names are lower case: 'csv')"),
     (["algorithm=sac", "sac.tau=0"], "sac.tau must be in (0, 1], got 0.0"),
     (["algorithm=ddpg", "ddpg.batch_size=0"], "ddpg.batch_size must be > 0"),
     (["algorithm=sac", "sac.n_step=0"], "sac.n_step must be > 0"),
@@ -108,6 +116,15 @@ def test_the_cases_cover_every_config_section_once_each():
     covered = {o.split("=")[0].split(".")[0] for overrides, _ in BAD for o in overrides}
     assert sections <= covered, sorted(sections - covered)
     assert len({tuple(o) for o, _ in BAD}) == len(BAD) >= 20
+
+
+def test_an_upper_case_algorithm_section_is_an_unknown_key_not_a_plugin_section():
+    """``PPO:`` was taken for a plugin algorithm's section and ignored; it is refused before training."""
+    from pbrl_torchrl.recipes.config import config_from_dict
+
+    with pytest.raises(ConfigError, match="unknown config key 'PPO'"):
+        config_from_dict({"algorithm": "ppo", "PPO": {"horizon": 64}})
+    assert config_from_dict({"algorithm": "ppo", "ppo": {"horizon": 64}}).algorithm_settings.horizon == 64
 
 
 def test_missing_config_file_is_named(tmp_path):

@@ -389,8 +389,13 @@ class RunConfig:
             ("population.mutation", MUTATIONS, self.population.mutation),
             ("train.logger", LOGGERS, self.train.logger),
         ):
-            if value not in registry:
-                raise ConfigError(f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}")
+            # the exact registered name: the registries resolve any case, but a config's value is
+            # also compared as written (its section ``ppo:``, a report's variants), so ``PPO`` is refused
+            if value not in registry.names():
+                hint = f" (names are lower case: {value.lower()!r})" if value in registry else ""
+                raise ConfigError(
+                    f"{key} must be one of {', '.join(repr(n) for n in registry.names())}; got {value!r}{hint}"
+                )
         if not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
         for key in ("env", "population", "train", "dist", "replay"):
@@ -523,7 +528,7 @@ def _build_run_config(data: dict) -> RunConfig:
         if (
             key not in names
             and isinstance(key, str)
-            and key in ALGORITHMS
+            and key in ALGORITHMS.names()  # as registered: a `PPO:` section is an unknown key, not a plugin's
             and ALGORITHMS.get(key).meta.get("config") is not None
         ):
             plugin_sections[key] = coerce(value, ALGORITHMS.meta(key, "config"), key)
