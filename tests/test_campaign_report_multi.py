@@ -113,3 +113,16 @@ def test_several_campaigns_need_an_out_folder(tmp_path, capsys):
     a = _campaign(tmp_path, "a", "humanoid", "ppo", {"pbrl_p4": (4, True, "auto", [1.0, 2.0, 3.0, 4.0])})
     assert main(["report", str(a), str(a)]) == 2
     assert "needs --out" in capsys.readouterr().err
+
+
+def test_a_report_of_runs_without_a_recording_draws_no_empty_legend(tmp_path):
+    """Runs with no ``run.rrd`` (here: written by hand) have no learning curve: the panel says so,
+    and matplotlib is not asked for a legend of no labelled lines (its "No artists" warning)."""
+    import warnings
+
+    a = _campaign(tmp_path, "a", "humanoid", "ppo", {"pbrl_p4": (4, True, "auto", [1.0, 2.0, 3.0, 4.0])})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(["report", str(a), "--out", str(tmp_path / "report"), "--reps", "50"]) == 0
+    assert [str(w.message) for w in caught] == []
+    assert (tmp_path / "report" / "learning_curves.png").is_file()

@@ -275,7 +275,10 @@ def learning_curves(variants: list[VariantData], path: Path, seed: int = 0) -> P
                     )
             ax.set_title(f"{task}: mean episode return, 95% CI over agents")
             ax.set_xlabel("environment steps per member")
-            ax.legend(fontsize=8, loc="best")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8, loc="best")
+            else:  # no run of this task logged an episode return (no run.rrd, or no episode ended)
+                ax.text(0.5, 0.5, "no episode returns logged", ha="center", va="center", transform=ax.transAxes)
         fig.tight_layout()
     return _save(fig, path)
 
