@@ -10,7 +10,7 @@ from pbrl_torchrl.population import FitnessTracker
 from pbrl_torchrl.recipes.algorithms import build_algorithm
 from pbrl_torchrl.recipes.builders import env_kwargs
 from pbrl_torchrl.recipes.config import ConfigError, load_config
-from pbrl_torchrl.recipes.evaluation import DeterministicFitness, fitness_seed
+from pbrl_torchrl.recipes.evaluation import DeterministicFitness, EvaluationEnvs, fitness_seed
 from pbrl_torchrl.recipes.rng import rng_state
 
 
@@ -55,17 +55,12 @@ def test_config_names_the_fitness_source_and_episode_count():
         load_config(None, ["population.fitness.episodes=0"])
 
 
-def small_population(seed: int = 0):
+def small_population(
+    seed: int = 0, env: tuple[str, ...] = ("env.name=halfcheetah", "env.kwargs={max_episode_steps: 30}")
+):
     cfg = load_config(
         None,
-        [
-            "env.name=halfcheetah",
-            "env.kwargs={max_episode_steps: 30}",
-            "population.size=3",
-            "ppo.hidden=[16,16]",
-            f"seed={seed}",
-            "train.total_env_steps=1000",
-        ],
+        [*env, "population.size=3", "ppo.hidden=[16,16]", f"seed={seed}", "train.total_env_steps=1000"],
     )
     env = make_env(cfg.env.name, num_envs=3, seed=cfg.seed, **env_kwargs(cfg))
     algo = build_algorithm(cfg, env)
@@ -131,6 +126,50 @@ def test_each_evolution_draws_new_episode_seeds_and_every_rank_the_same():
     assert torch.equal(a, b) and not torch.equal(a, c)
     rates, returns = evaluate_members(algo, cfg, 2, seed=fitness_seed(0, 0))
     assert rates is None and torch.allclose(returns.double(), a)
+
+
+EVALUATION_ENVS = {
+    "engine": ("env.name=halfcheetah", "env.kwargs={max_episode_steps: 30}"),
+    # task state that episodes change: the terrain curriculum's levels
+    "engine_curriculum": (
+        "env.name=quadruped_terrain",
+        "env.kwargs={nthread: 1, episode_length_s: 0.4, max_init_level: 2, terrain: {num_levels: 3, tile_size: 2.0, border: 1.0}}",
+    ),
+    "gym": ("env.name=gym:Pendulum-v1", "env.kwargs={max_episode_steps: 30}"),
+}
+
+
+@pytest.mark.parametrize("kind", list(EVALUATION_ENVS))
+def test_the_evaluation_envs_are_built_once_and_play_what_fresh_envs_play(kind):
+    """Each evolution's evaluation reuses the run's evaluation envs (built at the first one), and
+    its returns are bit-identical to those of envs built fresh with that evolution's seed."""
+    cfg, algo = small_population(env=EVALUATION_ENVS[kind])
+    evolution = [0]
+    fitness = DeterministicFitness(algo, cfg, 2, env_seed=0, evolution=lambda: evolution[0])
+    seen = []
+    for evolution[0] in (0, 1, 2):
+        got = fitness()
+        _, fresh = evaluate_members(algo, cfg, 2, seed=fitness_seed(0, evolution[0]))  # envs built for the call
+        assert torch.equal(got, fresh.double()), (evolution[0], got, fresh)
+        seen.append(got)
+        with torch.no_grad():  # the members change between evolutions, as training changes them
+            for p in algo.params.values(True, True):
+                p.add_(0.01)
+    assert fitness.envs.builds == 1
+    assert not torch.equal(seen[0], seen[1])  # other seeds and weights: other episodes
+
+
+def test_envs_that_cannot_be_reseeded_alike_are_built_for_each_seed(monkeypatch):
+    """dm_control fixes its seeds when an env is built: its evaluation envs are built anew."""
+    cfg, _ = small_population()
+    cfg.env.name, cfg.env.kwargs = "dmc:cheetah-run", {}
+    envs = EvaluationEnvs(cfg, 2)
+    try:
+        a = envs.seeded(1)
+        b = envs.seeded(2)
+        assert a is not b and envs.builds == 2
+    finally:
+        envs.close()
 
 
 @pytest.mark.parametrize("physics", ["mjbatch", "warp"])

@@ -12,7 +12,8 @@ to the floors of their ranges. This evaluator scores what the exported policy wi
 
 At every evolution each member plays ``population.fitness.episodes`` episodes with its
 deterministic policy (``algo.policy(deterministic=True)``: PPO's mean action, SAC's tanh of the
-mean, DDPG's actor without noise), in fresh envs of the run's task. All members play the same
+mean, DDPG's actor without noise), in envs of the run's task built at the first evaluation and
+reset with each evolution's seeds (``EvaluationEnvs``). All members play the same
 episode seeds (common random numbers: the ranking compares policies, not start states), and each
 evolution draws new ones, so PBT cannot overfit one set of starts. The seeds are far from the
 training seeds and from the campaigns' final evaluation seed (1000003), which stays held out.
@@ -32,6 +33,7 @@ from pbrl_torchrl.recipes.rng import rng_state, set_rng_state
 __all__ = [
     "FITNESS_EVALUATION_SEED",
     "DeterministicFitness",
+    "EvaluationEnvs",
     "episode_step_limit",
     "evaluate_members",
     "fitness_seed",
@@ -49,35 +51,84 @@ def succeeded(success: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def evaluate_members(
-    algo, cfg, episodes_per_member: int = 16, seed: int = 0, env_kwargs: dict | None = None
+    algo,
+    cfg,
+    episodes_per_member: int = 16,
+    seed: int = 0,
+    env_kwargs: dict | None = None,
+    envs: EvaluationEnvs | None = None,
 ) -> tuple[torch.Tensor | None, torch.Tensor]:
     """``(success rate or None, mean episode return in float64)`` per member (on the CPU): one deterministic
     episode in each of ``episodes_per_member`` envs seeded by ``seed``. The success rate is None
     where the task declares no success key (gymnasium, dm_control, the locomotion tasks).
 
-    The envs are fresh ones on the run's training device and physics (``env.device``,
+    The envs are on the run's training device and physics (``env.device``,
     ``env.physics``), where the population's weights already are: a GPU run evaluates on its GPU
-    instead of stepping ``n * episodes_per_member`` CPU simulations at every evolution."""
-    from pbrl_torchrl.envs import make_env
+    instead of stepping ``n * episodes_per_member`` CPU simulations at every evolution.
+    ``envs``: an :class:`EvaluationEnvs` to play in (kept open), instead of envs built for this call."""
     from pbrl_torchrl.envs.registry import task_info
-    from pbrl_torchrl.recipes.builders import training_env_kwargs
 
     name = cfg.env.name
-    env = make_env(
-        name,
-        num_envs=algo.num_members * episodes_per_member,
-        seed=seed,
-        **dict(training_env_kwargs(cfg), **(env_kwargs or {})),
-    )
+    own = envs is None
+    if own:
+        envs = EvaluationEnvs(cfg, algo.num_members * episodes_per_member, env_kwargs)
     try:
+        env = envs.seeded(seed)
         success, returns = play_episodes(
             env, algo.policy(deterministic=True), task_info(name).get("success_key"), episode_step_limit(env, name)
         )
     finally:
-        env.close()
+        if own:
+            envs.close()
     per_member = algo.num_members, episodes_per_member
     rates = succeeded(success).float().reshape(per_member).mean(1) if success is not None else None
     return rates, returns.reshape(per_member).mean(1)
+
+
+class EvaluationEnvs:
+    """The envs of repeated evaluations (one per evolution), built once and reused where a reused
+    env plays exactly the episodes a fresh one seeded alike would (tests/population/test_fitness_evaluation.py):
+
+    - a batched-engine task (``env_state``) is put back in the state it was built in, task state
+      (a terrain curriculum) and randomized model fields included, then seeded;
+    - a gymnasium env is seeded: TorchRL's ``set_seed`` is ``reset(seed=)``, which reseeds every
+      copy as construction does.
+
+    Others are built anew for each seed: dm_control's seeds are fixed when an env is built, and a
+    plugin's env promises nothing about reseeding."""
+
+    def __init__(self, cfg: Any, num_envs: int, env_kwargs: dict | None = None) -> None:
+        self.cfg, self.num_envs, self.env_kwargs = cfg, int(num_envs), env_kwargs or {}
+        self.env: Any = None
+        self._built_state: dict | None = None  # an engine env's state right after construction
+        self.builds = 0
+
+    def _reusable(self) -> bool:
+        base = getattr(self.env, "base_env", self.env)
+        return hasattr(base, "load_env_state") or self.cfg.env.name.startswith("gym:")
+
+    def seeded(self, seed: int) -> Any:
+        """The envs, about to play the episodes of ``seed`` from their next ``reset()``."""
+        if self.env is not None and self._reusable():
+            if self._built_state is not None:
+                self.env.load_env_state(self._built_state, continue_episodes=False)
+            self.env.set_seed(seed)
+            return self.env
+        from pbrl_torchrl.envs import make_env
+        from pbrl_torchrl.recipes.builders import training_env_kwargs
+
+        self.close()
+        kwargs = dict(training_env_kwargs(self.cfg), **self.env_kwargs)
+        self.env = make_env(self.cfg.env.name, num_envs=self.num_envs, seed=seed, **kwargs)
+        self.builds += 1
+        if hasattr(self.env, "env_state"):
+            self._built_state = self.env.env_state()
+        return self.env
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        self.env, self._built_state = None, None
 
 
 @torch.no_grad()
@@ -149,13 +200,14 @@ class DeterministicFitness:
         self.env_seed = int(env_seed)
         self.evolution = evolution
         self.last_seconds = 0.0
+        self.envs = EvaluationEnvs(cfg, algo.num_members * self.episodes)  # built at the first evaluation
 
     def __call__(self) -> torch.Tensor:
         start = time.perf_counter()
         saved = rng_state()
         try:
             _, returns = evaluate_members(
-                self.algo, self.cfg, self.episodes, seed=fitness_seed(self.env_seed, self.evolution())
+                self.algo, self.cfg, self.episodes, seed=fitness_seed(self.env_seed, self.evolution()), envs=self.envs
             )
         finally:
             set_rng_state(saved)

@@ -245,9 +245,10 @@ class MujocoBatchEnv(EnvBase):
             "task": task_state,
         }
 
-    def load_env_state(self, state: dict) -> None:
+    def load_env_state(self, state: dict, continue_episodes: bool = True) -> None:
         """Restores :meth:`env_state`; the next full ``reset()`` (e.g. a new collector's first one)
-        then continues the saved episodes instead of starting new ones.
+        then continues the saved episodes instead of starting new ones (``continue_episodes=False``:
+        it starts new ones, as after construction; the fitness evaluation reuses its env so).
 
         The exposed output views (body positions, sensors, ...) are put back as the saved step
         left them (not recomputed at the restored ``qpos``), so the continued run is bit-identical.
@@ -264,7 +265,7 @@ class MujocoBatchEnv(EnvBase):
         self.unstable_per_env.copy_(state["unstable_per_env"])
         if state.get("task") is not None:
             self.task.load_state_dict(state["task"])
-        self._resume_pending = True
+        self._resume_pending = continue_episodes
 
     def _resume_output(self) -> TensorDictBase:
         b, pdev = self.num_envs, self.physics.device
