@@ -8,9 +8,11 @@ backward on one minibatch, per-member gradient-norm clipping, one Adam step.
 - loop: n ClipPPOLoss modules with n torch.optim.Adam;
 - floor: the same arithmetic hand-written here as batched matmuls over [n, out, in] weights with
   foreach clipping and Adam, nothing else: what the step cannot go below.
-- compiled: the fused step under ``train.compile=update`` (objectives/compile.py: torch.compile of
-  the loss with its backward, and of clipping + the fault mask + Adam), timed after its first call,
-  whose time (tracing and compiling) is printed apart.
+- compiled: the fused step under ``train.compile=update``: the whole step as one graph over plain
+  tensors (objectives/graph_step.py: forward, ``torch.func.grad``, clipping, the fault mask and
+  Adam), timed after its first call, whose time (tracing and compiling) is printed apart;
+- compiled, two regions: the earlier capture (``compile_population(..., single_graph=False)``):
+  the loss with its AOTAutograd backward, and clipping + the fault mask + Adam, around live state.
 The sides are timed interleaved (round-robin blocks), so load drift hits them alike. Beside the
 times: the step's FLOP count from the shapes (benchmarks/arithmetic.py), the GFLOP/s each side
 achieves, and this machine's float32 matmul peak measured in the same process at 1 thread and at
@@ -18,6 +20,8 @@ the thread count used: how far each figure is from the arithmetic limit.
 
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6 --hidden 64 64 --activation tanh  # end to end's shapes
+    python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6 --hidden 64 64 --activation tanh \
+        --threads 1 --sides fused compiled compiled_regions floor   # eager vs both captures, interleaved
 """
 
 from __future__ import annotations
@@ -34,6 +38,9 @@ from pbrl_torchrl.modules.policy import make_gaussian_actor, make_value_critic
 from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.optim import clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+
+#: every side, in the order the table lists them
+SIDES = ("fused", "compiled", "compiled_regions", "floor", "vmapped", "loop")
 
 
 def minibatch(n, b, obs, act, seed=0):
@@ -72,7 +79,15 @@ def main() -> None:
     parser.add_argument(
         "--backend", default="inductor", help="torch.compile backend of the compiled side ('' to skip it)"
     )
+    parser.add_argument(
+        "--sides",
+        nargs="+",
+        default=list(SIDES),
+        choices=SIDES,
+        help="the sides to time (fused, the eager step, always runs: the ratios are to it)",
+    )
     args = parser.parse_args()
+    sides = set(args.sides) | {"fused"}
     if args.threads:
         torch.set_num_threads(args.threads)
     n, b = args.members, args.minibatch
@@ -110,30 +125,38 @@ def main() -> None:
 
     floor_step = make_floor_step(n, args.obs, args.act, args.hidden, data, activation=args.activation)
     steps = {"fused": fused_step, "vmapped": population_step, "loop": loop_step, "floor": floor_step}
-    first_call_s = None
-    if args.backend:
-        compiled = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
-        stats = compile_population(compiled, "update", backend=args.backend)
-        start = time.perf_counter()
-        compiled.train_step(data)
-        first_call_s = time.perf_counter() - start
-        assert stats.fallback is None, stats.fallback
-        steps["compiled"] = lambda: compiled.train_step(data)
+    steps = {k: v for k, v in steps.items() if k in sides}
+    first_call_s, graphs = {}, {}
+    for side, single_graph in (("compiled", True), ("compiled_regions", False)):
+        if args.backend and side in sides:
+            compiled = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
+            stats = compile_population(compiled, "update", backend=args.backend, single_graph=single_graph)
+            start = time.perf_counter()
+            compiled.train_step(data)
+            first_call_s[side], graphs[side] = time.perf_counter() - start, stats.graphs
+            assert stats.fallback is None, stats.fallback
+            steps[side] = compiled.train_step
+    steps = {k: (lambda fn=fn: fn(data)) if k.startswith("compiled") else fn for k, fn in steps.items()}
     totals = {k: 0.0 for k in steps}
     blocks = 5
     for _ in range(blocks):  # interleaved
         for name, fn in steps.items():
             totals[name] += time_it(fn, max(args.repeats // blocks, 1), warmup=2) / blocks
     ms = {k: 1e3 * v for k, v in totals.items()}
-    print(
-        f"| members | minibatch/member | hidden | threads | fused (ms) | vmapped TorchRL (ms) | loop of {n} TorchRL losses (ms) "
-        "| floor (ms) | fused / floor | vmapped / fused | loop / fused |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    print(
-        f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {ms['fused']:.2f} | {ms['vmapped']:.2f} | {ms['loop']:.2f} | "
-        f"{ms['floor']:.2f} | {ms['fused'] / ms['floor']:.2f}x | {ms['vmapped'] / ms['fused']:.2f}x | {ms['loop'] / ms['fused']:.2f}x |"
-    )
+    if {"vmapped", "loop", "floor"} <= sides:
+        print(
+            f"| members | minibatch/member | hidden | threads | fused (ms) | vmapped TorchRL (ms) | loop of {n} TorchRL losses (ms) "
+            "| floor (ms) | fused / floor | vmapped / fused | loop / fused |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print(
+            f"| {n} | {b} | {args.hidden} | {torch.get_num_threads()} | {ms['fused']:.2f} | {ms['vmapped']:.2f} | {ms['loop']:.2f} | "
+            f"{ms['floor']:.2f} | {ms['fused'] / ms['floor']:.2f}x | {ms['vmapped'] / ms['fused']:.2f}x | {ms['loop'] / ms['fused']:.2f}x |"
+        )
+    else:
+        print(
+            f"| members | minibatch/member | hidden | threads |\n|---|---|---|---|\n| {n} | {b} | {args.hidden} | {torch.get_num_threads()} |"
+        )
     # the arithmetic limit: FLOPs of the step, achieved rates, this machine's matmul peak
     actor, critic = [args.obs, *args.hidden, args.act], [args.obs, *args.hidden, 1]
     flops = n * (
@@ -148,20 +171,15 @@ def main() -> None:
         f"step: {flops / 1e6:.2f} MFLOP; float32 matmul peak {peak1:.1f} GFLOP/s at 1 thread, {peak:.1f} at {threads}: "
         f"the step's arithmetic takes {limit_ms:.3f} ms at the peak"
     )
-    if first_call_s is not None:
-        print(
-            f"compiled ({args.backend}): first call (trace + compile + run) {first_call_s:.1f} s, {stats.graphs} graph(s)"
-        )
-    print(
-        "| side | ms/step | GFLOP/s | share of the peak | time / arithmetic limit |"
-        + (" compiled / fused |" if "compiled" in ms else "")
-    )
-    print("|---|---:|---:|---:|---:|" + ("---:|" if "compiled" in ms else ""))
-    for side in [k for k in ("fused", "compiled", "floor", "vmapped") if k in ms]:
+    for side, seconds in first_call_s.items():
+        print(f"{side} ({args.backend}): first call (trace + compile + run) {seconds:.1f} s, {graphs[side]} graph(s)")
+    print("| side | ms/step | GFLOP/s | share of the peak | time / arithmetic limit | / fused (eager) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for side in [k for k in SIDES if k in ms]:
         rate = flops / (ms[side] * 1e-3) / 1e9
-        extra = f" {ms[side] / ms['fused']:.2f}x |" if "compiled" in ms else ""
         print(
-            f"| {side} | {ms[side]:.3f} | {rate:.2f} | {100 * rate / peak:.1f}% | {ms[side] / limit_ms:.1f}x |{extra}"
+            f"| {side} | {ms[side]:.3f} | {rate:.2f} | {100 * rate / peak:.1f}% | {ms[side] / limit_ms:.1f}x "
+            f"| {ms[side] / ms['fused']:.2f}x |"
         )
 
 

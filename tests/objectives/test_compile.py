@@ -28,7 +28,9 @@ from pbrl_torchrl.objectives.settings import DDPGSettings, SACSettings
 from pbrl_torchrl.population import exploit_
 
 BACKEND = "aot_eager"
-GRAPHS = 2  # per population: the loss (forward + its backward) and apply_gradients
+# per population: PPO's whole step as one graph (objectives/graph_step.py); off-policy the loss
+# (forward + its backward) and apply_gradients
+GRAPHS = {"ppo": 1, "sac": 2, "ddpg": 2}
 
 
 def make_ppo(seed=0):
@@ -110,7 +112,7 @@ def pair(request):
 
 def test_compiled_update_equals_eager_after_exploit_and_a_nan_member(pair):
     eager, compiled, stats, record = pair
-    assert stats.fallback is None and stats.graphs >= GRAPHS
+    assert stats.fallback is None and stats.graphs >= GRAPHS[record["name"]]
     assert compiled.failed.tolist() == eager.failed.tolist() == [False, False, True, False]
     states_close(eager, compiled, record["name"])
     for i, (a, b) in enumerate(record["metrics"]):
@@ -120,26 +122,47 @@ def test_compiled_update_equals_eager_after_exploit_and_a_nan_member(pair):
     assert not torch.equal(record["metrics"][-1][1]["failed"], torch.ones(N))
 
 
+def test_one_compiled_ppo_step_has_eager_losses_gradients_and_state(pair):
+    """PPO's one graph takes the gradient inside it: one step of both populations from the same
+    (trained, one member failed) state on one minibatch gives the same losses, gradient norms and
+    clipped gradients (eager's ``.grad``; in the graph, recovered from Adam's first moment) and
+    leaves the same state; the failed member's weights and moments stay bit-identical."""
+    eager, compiled, _, record = pair
+    if record["name"] != "ppo":
+        pytest.skip("off-policy: the loss is its own compiled region (the test below)")
+    sample = eager.prepare(random_batch(50)).reshape(N, -1)[:, :32]
+    beta1 = eager.optimizer.betas[0]
+    before = [m.clone() for m in compiled.optimizer.state["exp_avg"].values()]
+    frozen = [x[2].clone() for x in (*compiled.optimizer.params, *before)]
+    out_e, norms_e, active_e = eager.train_step(sample.clone())
+    out_c, norms_c, active_c = compiled.train_step(sample.clone())
+    assert active_e.tolist() == active_c.tolist() == [True, True, False, True]
+    for key in out_e.keys():
+        torch.testing.assert_close(out_e[key], out_c[key], rtol=1e-5, atol=1e-5, equal_nan=True, msg=key)
+    torch.testing.assert_close(norms_e, norms_c, rtol=1e-5, atol=1e-5, equal_nan=True)
+    after = list(compiled.optimizer.state["exp_avg"].values())
+    assert len(after) == len(eager.optimizer.params) > 0
+    for p, m_old, m_new in zip(eager.optimizer.params, before, after):
+        grad = (m_new - beta1 * m_old) / (1 - beta1)
+        torch.testing.assert_close(p.grad[active_e], grad[active_e], rtol=1e-4, atol=1e-5)
+    for x, y in zip(frozen, (*compiled.optimizer.params, *after)):
+        torch.testing.assert_close(x, y[2], rtol=0, atol=0, equal_nan=True)  # bit-identical, its NaNs too
+    states_close(eager, compiled, "ppo, one more step")
+
+
 def test_losses_and_gradients_equal_on_one_sample(pair):
     eager, compiled, _, record = pair
     if record["name"] == "ppo":
-        sample = eager.prepare(random_batch(50)).reshape(N, -1)[:, :32]
-    else:
-        sample = eager.prepare(eager.replay.sample(32, generator=torch.Generator().manual_seed(9)))
+        pytest.skip("PPO's loss is inside its one graph (the test above)")
+    sample = eager.prepare(eager.replay.sample(32, generator=torch.Generator().manual_seed(9)))
     grads = []
     for algo in (eager, compiled):
-        loss = algo.minibatch_loss if record["name"] == "ppo" else algo.update_loss
         torch.manual_seed(7)
-        out = loss(sample.clone())
-        terms = ("loss_objective", "loss_critic", "loss_entropy") if record["name"] == "ppo" else algo.loss_terms
-        params = (
-            algo.optimizer.params
-            if record["name"] == "ppo"
-            else [p for o in algo.optimizers.values() for p in o.params]
-        )
+        out = algo.update_loss(sample.clone())
+        params = [p for o in algo.optimizers.values() for p in o.params]
         for p in params:
             p.grad = None
-        sum(out[t] for t in terms).sum().backward()
+        sum(out[t] for t in algo.loss_terms).sum().backward()
         grads.append((out, [p.grad.clone() for p in params]))
     (out_e, g_e), (out_c, g_c) = grads
     for key in out_e.keys():
@@ -151,7 +174,7 @@ def test_losses_and_gradients_equal_on_one_sample(pair):
 
 def test_exploit_mutation_and_failure_recompile_nothing(pair):
     _, _, _, record = pair
-    assert record["graphs_after_first_updates"] == record["graphs_after_all_updates"] == GRAPHS
+    assert record["graphs_after_first_updates"] == record["graphs_after_all_updates"] == GRAPHS[record["name"]]
 
 
 def test_compiled_policy_forward_equals_eager(pair):
@@ -168,12 +191,13 @@ def test_compiled_policy_forward_equals_eager(pair):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5, equal_nan=True)
 
 
-def test_a_failing_backend_warns_once_and_runs_eagerly():
+@pytest.mark.parametrize("single_graph", [True, False], ids=["one graph", "two regions"])
+def test_a_failing_backend_warns_once_and_runs_eagerly(single_graph):
     def broken(gm, example_inputs):
         raise RuntimeError("no C++ compiler (forced by the test)")
 
     eager, compiled = make_ppo(), make_ppo()
-    stats = compile_population(compiled, "update", backend=broken)
+    stats = compile_population(compiled, "update", backend=broken, single_graph=single_graph)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         for i in range(2):
@@ -248,9 +272,10 @@ def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eag
             json.loads(line) for line in (tmp_path / name / "lineage.jsonl").read_text().splitlines() if line.strip()
         ]
         assert 1 in [event["child"] for event in lineage]  # the failed member was replaced
-        if mode == "all":  # per process: the update's 2 graphs and the policy's for its [n, k] observations
+        if mode == "all":  # per process: the update's graph and the policy's for its [n, k] observations
             for summary in (first, second):
-                assert summary.compile["graphs"] == GRAPHS + 1 and summary.compile["fallback"] is None, summary.compile
+                assert summary.compile["graphs"] == GRAPHS["ppo"] + 1, summary.compile
+                assert summary.compile["fallback"] is None, summary.compile
         else:
             assert first.compile == second.compile == {}
         finals[mode] = CheckpointManager(tmp_path / name / "checkpoints").load_latest()[1]["algorithm"]

@@ -4,26 +4,31 @@ The fused steps (:mod:`fused_ppo`, :mod:`fused_sac`, :mod:`fused_td3` and
 :class:`~pbrl_torchrl.objectives.optim.PopulationAdam`) are plain tensor code over member-stacked
 weights, which is what ``torch.compile`` captures whole; eager they are dominated by per-op
 dispatch over small tensors (docs/benchmarks.md, "The update step against the arithmetic limit").
-Two regions are compiled per algorithm, each one graph (``fullgraph=True``):
+PPO's whole step is one graph (``fullgraph=True``) over plain tensors
+(:mod:`~pbrl_torchrl.objectives.graph_step`): forward, the gradient inside the graph, per-member
+clipping, the fault mask and the Adam step, written in place into the weights, moments, step
+counts and fault flags. The off-policy steps (and PPO with ``single_graph=False``) compile two
+regions, each one graph:
 
 - the loss's ``compute`` (forward, and through AOTAutograd its backward): the random draws stay
   outside it (the losses' ``draws``), so a compiled step consumes torch's RNG exactly as eager;
 - ``apply_gradients``: per-member clipping, the fault mask, every ``PopulationAdam`` step (and the
   off-policy soft target update), in place on the live tensors.
 
-The backward itself runs in eager autograd between them. With ``mode="all"`` the collection
+There the backward runs in eager autograd between them. With ``mode="all"`` the collection
 policy's network forward is compiled as well (:func:`fused_policy_forward`).
 
 Nothing compiled is state: every hyperparameter the step reads (learning rates, the entropy
 coefficient, the variance, target entropies, gamma) is a tensor that exploit and mutation write in
 place, and checkpoints hold the same tensors as eager runs. Guards are on shapes, dtypes and those
-tensors' identities, so exploit, mutation and a member's failure recompile nothing; a graph is
-compiled once per region and shape (:attr:`CompileStats.graphs` counts them through the backend).
+tensors' identities (PPO's one graph: on its input tensors' sizes, strides and dtypes), so
+exploit, mutation and a member's failure recompile nothing; a graph is compiled once per region
+and shape (:attr:`CompileStats.graphs` counts them through the backend).
 
 Where compiling fails (no C++ compiler, an op the compiler rejects), one warning line says so and
 the step runs eagerly from then on: the compiled regions run nothing before their graph is built,
 and a failed step is re-run from its start (the gradients are zeroed first, and the parameters are
-only written by ``apply_gradients``, after the backward).
+only written by ``apply_gradients`` or PPO's one graph, at their end).
 """
 
 from __future__ import annotations
@@ -42,6 +47,11 @@ __all__ = ["COMPILE_MODES", "CompileStats", "compile_population", "fused_policy_
 COMPILE_MODES = (False, "update", "all")
 #: torch.compile's backend when compile_population is not given one
 DEFAULT_BACKEND = "inductor"
+#: inductor settings for these small steps (docs/benchmarks.md, "The update step against the
+#: arithmetic limit"): tanh as 2 / (1 + exp(-2x)) - 1, which its C++ kernels vectorize (its own
+#: vectorized tanh ran 3x slower than eager's here), and no size/stride asserts in the generated
+#: wrapper (dynamo's guards already check every input's sizes and strides; ~50 calls per step)
+INDUCTOR_PATCHES = {"cpp.use_decompose_tanh": True, "size_asserts": False}
 
 
 @dataclass
@@ -69,8 +79,9 @@ def _inner_backend(backend: str | Callable, cuda_graphs: bool) -> Callable:
     if backend == "inductor":
         from torch._inductor.compile_fx import compile_fx
 
-        # what torch.compile(mode="reduce-overhead") sets: the step replays as CUDA graphs
-        patches = {"triton.cudagraphs": True} if cuda_graphs else None
+        patches = dict(INDUCTOR_PATCHES)
+        if cuda_graphs:  # what torch.compile(mode="reduce-overhead") sets: the step replays as CUDA graphs
+            patches["triton.cudagraphs"] = True
         return lambda gm, inputs: compile_fx(gm, inputs, config_patches=patches)
     return torch._dynamo.lookup_backend(backend)
 
@@ -110,10 +121,13 @@ class _GuardedStep:
     """Runs the algorithm's step with its compiled parts; on any failure warns once, puts the eager
     parts back and re-runs the step from its start (an error of the eager step itself re-raises)."""
 
-    def __init__(self, algo, step_name: str, eager_attrs: dict[str, Any], stats: CompileStats) -> None:
+    def __init__(
+        self, algo, step_name: str, eager_attrs: dict[str, Any], stats: CompileStats, step: Callable | None = None
+    ) -> None:
         self.algo = algo
         self.step_name = step_name
-        self.step = getattr(algo, step_name)  # the bound method: it calls the compiled attributes
+        # the bound method (it calls the compiled attributes), or a whole compiled step in its place
+        self.step = getattr(algo, step_name) if step is None else step
         self.eager_attrs = eager_attrs
         self.stats = stats
 
@@ -124,7 +138,7 @@ class _GuardedStep:
             result = self.step(*args, **kwargs)
         except Exception as err:  # noqa: BLE001 - any compile failure falls back; an eager error re-raises below
             self._fall_back(err)
-            return self.step(*args, **kwargs)
+            return getattr(self.algo, self.step_name)(*args, **kwargs)  # the class's eager step
         if first:
             self.stats.first_step_s = time.perf_counter() - start
         return result
@@ -172,7 +186,12 @@ def _current(algo, names) -> dict[str, Any]:
 
 
 def compile_population(
-    algo, mode: str | bool, *, backend: str | Callable | None = None, cuda_graphs: bool | None = None
+    algo,
+    mode: str | bool,
+    *,
+    backend: str | Callable | None = None,
+    cuda_graphs: bool | None = None,
+    single_graph: bool = True,
 ) -> CompileStats:
     """Compiles ``algo``'s fused update step in place (``mode``: ``False``, ``"update"``,
     ``"all"``) and returns its :class:`CompileStats` (also ``algo.compile_stats``).
@@ -183,7 +202,9 @@ def compile_population(
     trace under vmap. ``cuda_graphs`` (default: the population is on a CUDA device) replays each
     compiled region as a CUDA graph, as ``mode="reduce-overhead"`` does. ``backend`` is
     torch.compile's, :data:`DEFAULT_BACKEND` when not given (the tests use ``"aot_eager"``: the same
-    capture, no code generation)."""
+    capture, no code generation). ``single_graph`` (PPO): the whole step as one graph over plain
+    tensors (:mod:`~pbrl_torchrl.objectives.graph_step`); False compiles the two regions, as the
+    off-policy steps are."""
     backend = DEFAULT_BACKEND if backend is None else backend
     mode = False if mode in ("false", None) else mode
     if mode not in COMPILE_MODES or mode is True:
@@ -208,10 +229,14 @@ def compile_population(
         _warn_line(f"train.compile={mode}: {stats.fallback}; the update runs eagerly")
         return stats
     compiler = _Compiler(stats, backend, cuda_graphs)
-    eager = _current(algo, (loss_attr, "apply_gradients"))
-    setattr(algo, loss_attr, _CompiledLoss(loss, compiler(loss.compute, f"{type(loss).__name__}.compute")))
-    algo.apply_gradients = compiler(eager["apply_gradients"], f"{type(algo).__name__}.apply_gradients")
-    setattr(algo, step_name, _GuardedStep(algo, step_name, eager, stats))
+    graph_step = _ppo_graph_step(algo, loss, compiler) if single_graph else None
+    if graph_step is not None:
+        setattr(algo, step_name, _GuardedStep(algo, step_name, {}, stats, step=graph_step))
+    else:
+        eager = _current(algo, (loss_attr, "apply_gradients"))
+        setattr(algo, loss_attr, _CompiledLoss(loss, compiler(loss.compute, f"{type(loss).__name__}.compute")))
+        algo.apply_gradients = compiler(eager["apply_gradients"], f"{type(algo).__name__}.apply_gradients")
+        setattr(algo, step_name, _GuardedStep(algo, step_name, eager, stats))
     if mode == "all":
         forward = fused_policy_forward(algo, loss)
         if forward is not None:
@@ -224,6 +249,22 @@ def compile_population(
             # the off-policy actor is called with the live actor weights, which the fused forward reads itself
             setattr(algo, attr, (lambda params, obs: guarded(obs)) if takes_params else guarded)
     return stats
+
+
+def _ppo_graph_step(algo, loss, compiler: _Compiler) -> Callable | None:
+    """PPO's train_step as one compiled graph over plain tensors, or None where it does not apply
+    (another loss, another optimizer, a parameter the loss does not read)."""
+    from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
+    from pbrl_torchrl.objectives.graph_step import PPOGraphStep, ppo_step
+    from pbrl_torchrl.objectives.optim import PopulationAdam
+
+    optimizer = getattr(algo, "optimizer", None)
+    if not isinstance(loss, FusedPPOLoss) or type(optimizer) is not PopulationAdam:
+        return None
+    step = ppo_step(loss, optimizer.params, algo.settings.max_grad_norm, optimizer.betas, optimizer.eps)
+    if step is None:
+        return None
+    return PPOGraphStep(algo, compiler(step, f"{type(algo).__name__}.train_step (one graph)"))
 
 
 def fused_policy_forward(algo, loss) -> tuple[str, Callable, bool] | None:

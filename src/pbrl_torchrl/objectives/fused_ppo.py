@@ -18,9 +18,14 @@ import math
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, LOG_SQRT_2PI, stacked_layers, stacked_mlp
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, LOG_SQRT_2PI, Layers, stacked_layers, stacked_mlp
 
-__all__ = ["FusedPPOLoss"]
+__all__ = ["LOSS_KEYS", "MINIBATCH_KEYS", "FusedPPOLoss"]
+
+#: what the loss reads from a minibatch, in the order :meth:`FusedPPOLoss.losses` takes them
+MINIBATCH_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")
+#: what it returns, in order
+LOSS_KEYS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction")
 
 
 class FusedPPOLoss:
@@ -54,10 +59,33 @@ class FusedPPOLoss:
 
     def compute(self, minibatch: TensorDictBase) -> TensorDict:
         """The losses of one minibatch (what ``train.compile`` compiles)."""
-        obs = minibatch.get("observation")
-        action = minibatch.get("action")
-        loc = stacked_mlp(self.actor, obs, self.activation)
-        scale_param = self.params.get(self.scale_key)
+        n = minibatch.batch_size[0]
+        losses = self.losses(
+            self.actor,
+            self.critic,
+            self.params.get(self.scale_key),
+            self.params.get("entropy_coeff"),
+            *(minibatch.get(key) for key in MINIBATCH_KEYS),
+        )
+        return TensorDict(dict(zip(LOSS_KEYS, losses)), batch_size=[n])
+
+    def losses(
+        self,
+        actor: Layers,
+        critic: Layers,
+        scale_param: torch.Tensor,
+        entropy_coeff: torch.Tensor,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        prev: torch.Tensor,
+        advantage: torch.Tensor,
+        value_target: torch.Tensor,
+    ) -> tuple[torch.Tensor, ...]:
+        """The same losses as a function of plain tensors (the :data:`LOSS_KEYS`, each ``[n]``): the
+        layers' ``(weight, bias)``, the log-std ``[n, act]`` or fixed variance ``[n]``, the entropy
+        coefficient ``[n]`` and the minibatch's :data:`MINIBATCH_KEYS` (objectives/graph_step.py
+        differentiates it inside one compiled graph)."""
+        loc = stacked_mlp(actor, obs, self.activation)
         act = loc.shape[-1]
         if self.learned_std:  # [n, act]
             log_scale = scale_param.unsqueeze(1)
@@ -69,26 +97,21 @@ class FusedPPOLoss:
             entropy = act * 0.5 * (1.0 + torch.log(2 * math.pi * scale_param))
         # torch.distributions.Normal.log_prob, summed over the action dims (IndependentNormal)
         log_prob = (-((action - loc) ** 2) / (2 * var) - log_scale - LOG_SQRT_2PI).sum(-1)
-        prev = minibatch.get("action_log_prob")
         log_weight = (log_prob - prev).unsqueeze(-1)
-        advantage = minibatch.get("advantage")
         if self.normalize_advantage and advantage.shape[1] > 1:  # per member, as the vmapped loss sees it
             mean = advantage.mean(dim=(1, 2), keepdim=True)
             std = advantage.std(dim=(1, 2), keepdim=True)
             advantage = (advantage - mean) / std.clamp_min(torch.finfo(torch.float).resolution)
         clipped = log_weight.clamp(self.clip_low, self.clip_high)
         gain = torch.minimum(log_weight.exp() * advantage, clipped.exp() * advantage)
-        value = stacked_mlp(self.critic, obs, self.activation)
-        loss_critic = self.critic_coeff * self.distance(minibatch.get("value_target"), value, reduction="none")
+        value = stacked_mlp(critic, obs, self.activation)
+        loss_critic = self.critic_coeff * self.distance(value_target, value, reduction="none")
         n = obs.shape[0]
-        return TensorDict(
-            {
-                "loss_objective": -gain.reshape(n, -1).mean(1),
-                "loss_critic": loss_critic.reshape(n, -1).mean(1),
-                "loss_entropy": -self.params.get("entropy_coeff") * entropy,
-                "entropy": entropy.detach(),
-                "kl_approx": (prev - log_prob).detach().mean(1),
-                "clip_fraction": (clipped != log_weight).to(log_weight.dtype).reshape(n, -1).mean(1).detach(),
-            },
-            batch_size=[n],
+        return (
+            -gain.reshape(n, -1).mean(1),
+            loss_critic.reshape(n, -1).mean(1),
+            -entropy_coeff * entropy,
+            entropy.detach(),
+            (prev - log_prob).detach().mean(1),
+            (clipped != log_weight).to(log_weight.dtype).reshape(n, -1).mean(1).detach(),
         )
