@@ -261,6 +261,11 @@ def _ppo_graph_step(algo, loss, compiler: _Compiler) -> Callable | None:
     optimizer = getattr(algo, "optimizer", None)
     if not isinstance(loss, FusedPPOLoss) or type(optimizer) is not PopulationAdam:
         return None
+    device = optimizer.params[0].device
+    if any(t.device != device for t in (optimizer.state["step"], optimizer.lr, algo.failed)):
+        # Adam's step counts and learning rates and the fault flags live on the host: a graph over
+        # them and device weights would mix devices, so such a population compiles two regions
+        return None
     step = ppo_step(loss, optimizer.params, algo.settings.max_grad_norm, optimizer.betas, optimizer.eps)
     if step is None:
         return None
