@@ -3,7 +3,8 @@ loss values, gradients and every per-member state after several full updates wit
 mutation and a NaN member between them), compiles a bounded number of graphs (exploit, mutation and
 a failure recompile nothing), and falls back to eager with one warning where compiling fails.
 
-The captures use the ``aot_eager`` backend: the same dynamo graph and AOTAutograd backward as
+The captures use the ``aot_eager`` backend: the same dynamo graph (PPO's whole step with
+``torch.func.grad`` inside it; the off-policy losses with their AOTAutograd backward) as
 inductor, without its C++ code generation (tens of seconds per graph on this CPU); the inductor
 figures are in docs/benchmarks.md, "The update step against the arithmetic limit"."""
 
