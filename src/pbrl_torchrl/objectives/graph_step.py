@@ -26,13 +26,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from pbrl_torchrl.objectives.fused_ppo import LOSS_KEYS, MINIBATCH_KEYS, FusedPPOLoss
+from pbrl_torchrl.objectives.optim import member_view
 
 __all__ = ["PPOGraphStep", "ppo_step"]
-
-
-def _member(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """``x [n]`` as a view that broadcasts against ``like [n, ...]``."""
-    return x.view(-1, *[1] * (like.ndim - 1))
 
 
 def _index_of(tensor: torch.Tensor, params: Sequence[torch.Tensor]) -> int:
@@ -94,11 +90,11 @@ def ppo_step(
         step_size = torch.where(active, lr.double() / (1 - beta1**new_steps), 0.0).to(weights[0].dtype)
         bias2_sqrt = torch.where(active, (1 - beta2**new_steps).sqrt(), 1.0).to(weights[0].dtype)
         for w, m, v, g in zip(weights, exp_avgs, exp_avg_sqs, grads):
-            keep = _member(active, w)
-            g = torch.where(keep, g * _member(coef, g), 0.0)
+            keep = member_view(active, w)
+            g = torch.where(keep, g * member_view(coef, g), 0.0)
             new_m = m + (1 - beta1) * (g - m)
             new_v = v * beta2 + (1 - beta2) * g * g
-            denom = (new_v.sqrt() / _member(bias2_sqrt, w) + eps) / _member(step_size, w)
+            denom = (new_v.sqrt() / member_view(bias2_sqrt, w) + eps) / member_view(step_size, w)
             new_w = w - new_m / denom
             w.copy_(torch.where(keep, new_w, w))
             m.copy_(torch.where(keep, new_m, m))

@@ -22,7 +22,7 @@ from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
 from pbrl_torchrl.objectives.base import StackedPopulation
-from pbrl_torchrl.objectives.optim import PopulationAdam, _member_view, clip_grad_norm_per_member_
+from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, member_view
 from pbrl_torchrl.objectives.settings import OffPolicySettings
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
@@ -63,7 +63,7 @@ def soft_update_(
         list(targets), list(online), tau
     )  # out of place: the rest keep their values bit for bit
     for target, new in zip(targets, moved):
-        target.copy_(torch.where(_member_view(members.to(target.device), target), new, target))
+        target.copy_(torch.where(member_view(members.to(target.device), target), new, target))
 
 
 class OffPolicyPolicy(PopulationPolicy):

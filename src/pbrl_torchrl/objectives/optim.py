@@ -14,7 +14,8 @@ import torch
 from tensordict import TensorDict
 
 
-def _member_view(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+def member_view(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``x [n]`` as a view that broadcasts against ``like [n, ...]``."""
     return x.view(-1, *[1] * (like.ndim - 1))
 
 
@@ -115,7 +116,7 @@ def _per_member(x: torch.Tensor, params: Sequence[torch.Tensor]) -> list[torch.T
         key = (p.device, p.dtype)
         if key not in converted:
             converted[key] = x.to(p.device, p.dtype)
-        out.append(_member_view(converted[key], p))
+        out.append(member_view(converted[key], p))
     return out
 
 
@@ -138,7 +139,7 @@ def zero_members_(tensors: Sequence[torch.Tensor | None], members: torch.Tensor)
     a masked fill, so no host sync to ask whether any row is set)."""
     for t in tensors:
         if t is not None:
-            t.masked_fill_(_member_view(members.to(t.device), t), 0)
+            t.masked_fill_(member_view(members.to(t.device), t), 0)
 
 
 @torch.no_grad()
@@ -158,5 +159,5 @@ def clip_grad_norm_per_member_(params: Sequence[torch.Tensor], max_norm: float) 
     norms = sq.sqrt()
     coef = (max_norm / (norms + 1e-6)).clamp(max=1.0)
     for g in grads:
-        g.mul_(_member_view(coef, g).to(g.dtype))
+        g.mul_(member_view(coef, g).to(g.dtype))
     return norms
