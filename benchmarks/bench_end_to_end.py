@@ -31,6 +31,7 @@ def run_pbrl(
     threads: int,
     fused: bool = True,
     compile_mode=False,
+    planned_env_steps: int = 1_000_000,
 ) -> dict:
     import torch
 
@@ -59,7 +60,10 @@ def run_pbrl(
     ppo = PopulationPPO(
         members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space
     )
-    stats = compile_population(ppo, compile_mode)  # train.compile: compiled during the warm-up iteration
+    # train.compile, compiled during the warm-up iteration; auto weighs a run of planned_env_steps
+    # per member (10 epochs x 32 minibatches per 2048 frames), not this benchmark's few iterations
+    planned_steps = -(-planned_env_steps // 2048) * settings.epochs * (2048 // settings.minibatch_size)
+    stats = compile_population(ppo, compile_mode, planned_update_steps=planned_steps)
     pbt = PopulationTrainer(ppo, space, PerturbMutation(), n_start=10**12, n_evo=10**12)
     frames = members * envs_per_member * horizon
     collector = Collector(
@@ -218,8 +222,14 @@ def main() -> None:
     parser.add_argument(
         "--compile",
         default=None,
-        choices=["false", "update", "all"],
+        choices=["false", "auto", "update", "all"],
         help="train.compile for PBRL (default: the config's default, recipes/config.py TrainConfig)",
+    )
+    parser.add_argument(
+        "--planned-env-steps",
+        type=int,
+        default=1_000_000,
+        help="the run length train.compile=auto weighs, env steps per member (default: 1M, RL Zoo's HalfCheetah budget)",
     )
     args = parser.parse_args()
     if args.compile is None:
@@ -243,6 +253,7 @@ def main() -> None:
             args.threads,
             fused=not args.vmapped_loss,
             compile_mode=args.compile,
+            planned_env_steps=args.planned_env_steps,
         )
     if args.only is None and args.engine_env:
         rows[f"PBRL-PPO n={args.members} ({args.engine_env}: batched engine, one process{loss})"] = run_pbrl(
@@ -253,6 +264,7 @@ def main() -> None:
             args.threads,
             fused=not args.vmapped_loss,
             compile_mode=args.compile,
+            planned_env_steps=args.planned_env_steps,
         )
     if args.only in (None, "torchrl-procs"):
         rows[f"{args.members} x TorchRL PPO ({args.gym_id}), {args.members} processes"] = run_torchrl_procs(

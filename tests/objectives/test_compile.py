@@ -287,6 +287,49 @@ def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eag
             torch.testing.assert_close(value, compiled[key], rtol=1e-5, atol=1e-5, msg=str(key))
 
 
+def test_auto_compiles_ppo_where_the_planned_update_steps_pay_and_says_why(tmp_path, monkeypatch, aot_eager_runs):
+    """train.compile=auto, the default: a run planning fewer update steps than
+    AUTO_MIN_UPDATE_STEPS trains eagerly and its summary says why; the same run with the threshold
+    at its planned steps compiles PPO's one graph; an off-policy population or the reference loss
+    stays eager whatever the budget."""
+    from pbrl_torchrl.objectives.compile import choose_compile_mode
+    from pbrl_torchrl.recipes.run import planned_update_steps
+    from pbrl_torchrl.recipes.train import train
+
+    cfg = run_config(tmp_path, "auto_short", 512)
+    assert cfg.train.compile == "auto"  # the default
+    planned = planned_update_steps(cfg, 2)
+    assert planned == 2 * cfg.ppo.epochs * (cfg.env.envs_per_member * cfg.ppo.horizon // cfg.ppo.minibatch_size)
+    short = train(cfg).compile
+    assert (short["requested"], short["mode"], short["graphs"]) == ("auto", False, 0), short
+    assert f"{planned} planned update steps" in short["reason"], short
+    monkeypatch.setattr("pbrl_torchrl.objectives.compile.AUTO_MIN_UPDATE_STEPS", planned)
+    long = train(run_config(tmp_path, "auto_long", 512)).compile
+    assert (long["requested"], long["mode"], long["graphs"], long["fallback"]) == ("auto", "update", 1, None), long
+    for algo in (make_sac(), make_ddpg(), make_reference_ppo()):
+        assert choose_compile_mode(algo, 10**9)[0] is False
+
+
+def make_reference_ppo():
+    space = ppo_hyperparameter_space()
+    settings = PPOSettings(hidden=[8, 8], minibatch_size=32, fused_update=False)
+    return PopulationPPO(N, OBS, ACT, settings, space.sample(N, torch.Generator().manual_seed(0)), space=space)
+
+
+def test_a_run_saved_before_train_compile_existed_resumes_eagerly(tmp_path):
+    """A run's config.yaml without train.compile (older than the key) loads as false, the value it
+    trained with, not today's auto: its resume is not compiled."""
+    import yaml
+
+    from pbrl_torchrl.recipes.config import config_to_dict, load_run_config
+
+    data = config_to_dict(run_config(tmp_path, "old", 512))
+    del data["train"]["compile"]
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    assert load_run_config(tmp_path / "config.yaml").train.compile is False
+    assert load_run_config(tmp_path / "config.yaml", ["train.compile=auto"]).train.compile == "auto"
+
+
 def flat(d, prefix=()):
     """A nested checkpoint dict as ``{key path: leaf}``."""
     out = {}

@@ -41,10 +41,22 @@ from typing import Any
 
 import torch
 
-__all__ = ["COMPILE_MODES", "CompileStats", "compile_population", "fused_policy_forward"]
+__all__ = [
+    "AUTO_MIN_UPDATE_STEPS",
+    "COMPILE_MODES",
+    "CompileStats",
+    "choose_compile_mode",
+    "compile_population",
+    "fused_policy_forward",
+]
 
 #: the values of ``train.compile`` (recipes/config.py declares the same as a Literal; YAML's false is False)
-COMPILE_MODES = (False, "update", "all")
+COMPILE_MODES = (False, "auto", "update", "all")
+#: ``train.compile: auto`` compiles PPO's one-graph step for a run that plans at least this many
+#: update steps: the largest break-even measured on the package's PPO recipes (8,687 steps, the
+#: pendulum's small steps; 1,701-5,542 on the others, a cold compile included), rounded up, so no
+#: recipe's step loses time by compiling (docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
+AUTO_MIN_UPDATE_STEPS = 9_000
 #: torch.compile's backend when compile_population is not given one
 DEFAULT_BACKEND = "inductor"
 #: inductor settings for these small steps (docs/benchmarks.md, "The update step against the
@@ -65,12 +77,33 @@ class CompileStats:
     first_step_s: float | None = None  # wall time of the first compiled step (tracing + compiling + running)
     fallback: str | None = None  # why the step runs eagerly, when compiling failed
     regions: list[str] = field(default_factory=list)
+    requested: str | bool = False  # train.compile as configured ("auto" resolves to ``mode``)
+    reason: str = ""  # why auto chose ``mode``
 
     def as_dict(self) -> dict[str, Any]:
         return {
             k: getattr(self, k)
-            for k in ("mode", "backend", "graphs", "compile_s", "first_step_s", "fallback", "regions")
+            for k in (
+                "mode",
+                "requested",
+                "reason",
+                "backend",
+                "graphs",
+                "compile_s",
+                "first_step_s",
+                "fallback",
+                "regions",
+            )
         }
+
+    def describe(self) -> str:
+        """One line for the run's summary."""
+        if self.requested == "auto" and self.mode is False:
+            return f"train.compile=auto: eager ({self.reason})"
+        chosen = f"auto -> {self.mode} ({self.reason})" if self.requested == "auto" else str(self.mode)
+        return f"train.compile={chosen}: {self.graphs} graph(s) handed to the compiler, {self.compile_s:.1f} s" + (
+            f", fell back to eager ({self.fallback})" if self.fallback else ""
+        )
 
 
 def _inner_backend(backend: str | Callable, cuda_graphs: bool) -> Callable:
@@ -185,6 +218,25 @@ def _current(algo, names) -> dict[str, Any]:
     return {name: algo.__dict__.get(name, getattr(algo, name)) for name in names}
 
 
+def choose_compile_mode(algo, planned_update_steps: int) -> tuple[str | bool, str]:
+    """What ``train.compile: auto`` compiles for ``algo`` over a run of ``planned_update_steps``
+    update steps, and why: ``"update"`` for PPO's one-graph step on a budget that pays the compile
+    back, else eager (``False``). Measured where it says so, eager where nothing was measured."""
+    from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
+    from pbrl_torchrl.objectives.optim import PopulationAdam
+
+    loss = getattr(algo, "minibatch_loss", None)
+    if not isinstance(loss, FusedPPOLoss) or type(getattr(algo, "optimizer", None)) is not PopulationAdam:
+        # the off-policy steps compile as two regions, measured at 0.95x eager for SAC
+        return False, "only PPO's fused step pays its compile back"
+    device = torch.device(getattr(algo, "device", "cpu"))
+    if device.type != "cpu":
+        return False, f"not measured on {device.type}"
+    if planned_update_steps < AUTO_MIN_UPDATE_STEPS:
+        return False, f"{planned_update_steps} planned update steps; compiling pays from {AUTO_MIN_UPDATE_STEPS}"
+    return "update", f"{planned_update_steps} planned update steps, at least {AUTO_MIN_UPDATE_STEPS}"
+
+
 def compile_population(
     algo,
     mode: str | bool,
@@ -192,9 +244,12 @@ def compile_population(
     backend: str | Callable | None = None,
     cuda_graphs: bool | None = None,
     single_graph: bool = True,
+    planned_update_steps: int | None = None,
 ) -> CompileStats:
-    """Compiles ``algo``'s fused update step in place (``mode``: ``False``, ``"update"``,
-    ``"all"``) and returns its :class:`CompileStats` (also ``algo.compile_stats``).
+    """Compiles ``algo``'s fused update step in place (``mode``: ``False``, ``"auto"``,
+    ``"update"``, ``"all"``) and returns its :class:`CompileStats` (also ``algo.compile_stats``).
+
+    ``"auto"`` asks :func:`choose_compile_mode` with ``planned_update_steps`` (required then).
 
     ``algo`` is a :class:`~pbrl_torchrl.objectives.ppo.PopulationPPO` or an
     :class:`~pbrl_torchrl.objectives.offpolicy.OffPolicyPopulation`. On a reference (vmapped
@@ -209,10 +264,17 @@ def compile_population(
     mode = False if mode in ("false", None) else mode
     if mode not in COMPILE_MODES or mode is True:
         raise ValueError(f"compile mode must be one of {', '.join(map(repr, COMPILE_MODES))}, got {mode!r}")
+    requested, reason = mode, ""
+    if mode == "auto":
+        if planned_update_steps is None:
+            raise ValueError("train.compile='auto' needs the run's planned_update_steps to choose")
+        mode, reason = choose_compile_mode(algo, planned_update_steps)
     device = torch.device(getattr(algo, "device", "cpu"))
     cuda_graphs = device.type == "cuda" if cuda_graphs is None else cuda_graphs
     name = backend if isinstance(backend, str) else getattr(backend, "__name__", "custom")
-    stats = CompileStats(mode=mode, backend=name + (" + CUDA graphs" if cuda_graphs else ""))
+    stats = CompileStats(
+        mode=mode, backend=name + (" + CUDA graphs" if cuda_graphs else ""), requested=requested, reason=reason
+    )
     algo.compile_stats = stats
     if mode is False:
         return stats

@@ -257,10 +257,12 @@ class TrainConfig(_Section):
     view_steps: int = 0  # steps per view; 0 = one full episode
     logger: str = "rerun"  # a registered run logger: rerun (.rrd, the viewer, rollout views) or csv
     # torch.compile of the fused update step (loss, backward, clipping, Adam); "all" also compiles
-    # the collection policy's forward. Compiling costs a minute or more of CPU once per run and
-    # falls back to eager with a warning where it fails (docs/benchmarks.md, "The update step
-    # against the arithmetic limit"); on a CUDA device it asks for CUDA graphs (reduce-overhead)
-    compile: Literal[False, "update", "all"] = False
+    # the collection policy's forward. Compiling costs 10-30 s of CPU once per run (more on a
+    # loaded machine) and falls back to eager with a warning where it fails; on a CUDA device it
+    # asks for CUDA graphs (reduce-overhead). "auto" compiles PPO on CPU where the run plans enough
+    # update steps to pay that back, measured per recipe (objectives/compile.py
+    # AUTO_MIN_UPDATE_STEPS; docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
+    compile: Literal[False, "auto", "update", "all"] = "auto"
 
     def check(self) -> None:
         super().check()
@@ -551,7 +553,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
 
 #: keys a run's saved config.yaml may lack because it was written before they existed, with the
 #: value such a run had: runs before 0.2.0 ranked members by training episodes
-KEYS_OLDER_RUNS_LACK = {("population", "fitness", "source"): "training"}
+KEYS_OLDER_RUNS_LACK = {("population", "fitness", "source"): "training", ("train", "compile"): False}
 
 
 def load_run_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:

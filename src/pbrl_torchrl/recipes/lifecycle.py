@@ -21,6 +21,7 @@ from pbrl_torchrl.atomic import write_text_atomic
 from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.logging.readback import segment_paths
+from pbrl_torchrl.objectives.compile import CompileStats
 from pbrl_torchrl.population.group import PopulationGroup
 from pbrl_torchrl.recipes.config import ConfigError, RunConfig, dump_config
 from pbrl_torchrl.recipes.distributed import describe_world
@@ -88,13 +89,7 @@ class RunSummary:
             f"done: {self.iterations} iterations, {self.env_steps_per_member} env steps per member, "
             f"{self.evolutions} evolutions, {self.env_steps_per_s:.0f} env steps/s for the population ({split})\n"
             f"best member {self.best_member}: {fitness}; {hp}\n"
-            + (
-                f"train.compile={self.compile['mode']}: {self.compile['graphs']} graph(s) handed to the compiler, {self.compile['compile_s']:.1f} s"
-                + (f", fell back to eager ({self.compile['fallback']})" if self.compile.get("fallback") else "")
-                + "\n"
-                if self.compile
-                else ""
-            )
+            + (CompileStats(**self.compile).describe() + "\n" if self.compile else "")
             + (
                 f"files in {self.run_dir}: run.rrd, checkpoints/, lineage.jsonl, config.yaml, summary.json\n"
                 f"view it: {rerun_command(self.run_dir)}"

@@ -55,6 +55,18 @@ class Timings(dict):
             self[phase] += time.perf_counter() - start
 
 
+def planned_update_steps(cfg: RunConfig, iterations: int) -> int:
+    """The update steps a run of ``iterations`` takes (what ``train.compile: auto`` weighs): PPO's
+    epochs x minibatches per iteration (PopulationPPO.update), the off-policy recipes' ``epochs``
+    gradient steps per iteration (OffPolicyPopulation.update)."""
+    settings = cfg.algorithm_settings
+    per_iteration = getattr(settings, "epochs", 1)
+    if hasattr(settings, "minibatch_size"):
+        frames = cfg.env.envs_per_member * cfg.horizon
+        per_iteration *= max(frames // min(settings.minibatch_size, frames), 1)
+    return iterations * per_iteration
+
+
 class TrainingRun:
     """One run's objects: ``cfg`` (the whole run's recipe), ``group``, ``env``, ``algo``, ``pbt``,
     ``logger`` (the main rank's; ``None`` on the others), ``checkpoints``, ``timings``,
@@ -69,8 +81,16 @@ class TrainingRun:
         self.env = build_env(local)
         check_population_memory(local, *env_dims(self.env))
         self.algo: PopulationAlgorithm = build_algorithm(local, self.env)
+        self.frames_per_member = k * cfg.horizon
+        self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
         # compiled code is not state: a resumed run compiles again (objectives/compile.py)
-        self.compile_stats = compile_population(self.algo, cfg.train.compile) if cfg.train.compile else None
+        self.compile_stats = (
+            compile_population(
+                self.algo, cfg.train.compile, planned_update_steps=planned_update_steps(cfg, self.total_iterations)
+            )
+            if cfg.train.compile
+            else None
+        )
         assign_population_hyperparameters(self.algo, cfg, self.group)
         self.logger: RunLog | None = None
         self.recording_id: str | None = None
@@ -105,8 +125,6 @@ class TrainingRun:
             ready_env_steps=cfg.population.ready_after_env_steps,
             group=self.group,
         )
-        self.frames_per_member = k * cfg.horizon
-        self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
         self.timings = Timings()
         self.rng_to_restore: dict | None = None  # a checkpoint's RNG state, set after the collector is built
         self.num_members = self.group.num_local  # this process's members
