@@ -8,6 +8,7 @@ BAD = [
     (["population.sise=4"], "unknown config key 'population.sise'; did you mean 'population.size'?"),
     (["ppo.epoch=3"], "did you mean 'ppo.epochs'?"),
     (["trian.total_env_steps=10"], "unknown config key 'trian'; did you mean 'train'?"),
+    (["PPO.epochs=3"], "unknown config key 'PPO'; did you mean 'ppo'?"),  # case alone: difflib misses it
     (["population.size=0"], "population.size must be > 0"),
     (["population.size=2.5"], "population.size must be an integer, got 2.5"),
     (["population.size=four"], "population.size must be an integer, got 'four'"),

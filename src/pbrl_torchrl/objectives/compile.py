@@ -227,8 +227,8 @@ def choose_compile_mode(algo, planned_update_steps: int) -> tuple[str | bool, st
 
     loss = getattr(algo, "minibatch_loss", None)
     if not isinstance(loss, FusedPPOLoss) or type(getattr(algo, "optimizer", None)) is not PopulationAdam:
-        # the off-policy steps compile as two regions, measured at 0.95x eager for SAC
-        return False, "only PPO's fused step pays its compile back"
+        # the off-policy steps compile as two regions: 0.95x eager for SAC (docs/benchmarks.md)
+        return False, "off-policy and reference-loss steps are compiled only with train.compile=update"
     device = torch.device(getattr(algo, "device", "cpu"))
     if device.type != "cpu":
         return False, f"not measured on {device.type}"

@@ -113,7 +113,10 @@ def build(cls: type, data: dict, prefix: str = "", extra: dict | None = None) ->
     for key, value in data.items():
         full = f"{prefix}.{key}" if prefix else str(key)
         if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1)
+            # a key differing only in case ("PPO") first, which difflib's ratio scores too low
+            close = [n for n in names if n.lower() == str(key).lower()] or difflib.get_close_matches(
+                str(key), names, n=1
+            )
             hint = f"; did you mean {(prefix + '.' if prefix else '') + close[0]!r}?" if close else ""
             raise ConfigError(f"unknown config key {full!r}{hint} Valid keys here: {', '.join(names)}")
         kwargs[key] = coerce(value, hints[key], full)
