@@ -5,15 +5,17 @@
 #   bash scripts/slurm_local.sh            install (Debian: slurm-wlm, munge) if missing, configure, start
 #   bash scripts/slurm_local.sh --no-install   fail (exit 3) instead of installing
 # Needs root. Exit 0: `sinfo` shows the node idle/mixed; 3: the packages are missing and were not
-# installed; 4: the daemons did not come up (see /var/log/slurm/*.log).
+# installed; 4: the daemons did not come up (see /var/log/slurm/*.log); 5: another caller held the
+# lock for 15 minutes.
 set -euo pipefail
 
 install=1
 [ "${1:-}" = "--no-install" ] && install=0
 # one caller at a time (parallel test workers): apt-get and the daemons' start must not race
 if command -v flock >/dev/null 2>&1; then
-    exec 9>"${TMPDIR:-/tmp}/pbrl_slurm_local.lock"
-    flock 9
+    lock="${TMPDIR:-/tmp}/pbrl_slurm_local.lock"
+    exec 9>"$lock"
+    flock -w 900 9 || { echo "slurm_local: $lock is still locked after 900 s (fuser -v $lock names the holder)" >&2; exit 5; }
 fi
 
 ready() {
@@ -48,7 +50,9 @@ fi
 chown -R munge:munge /etc/munge /run/munge /var/lib/munge /var/log/munge 2>/dev/null || true
 chmod 0700 /etc/munge && chmod 0400 /etc/munge/munge.key
 if ! munge -n 2>/dev/null | unmunge >/dev/null 2>&1; then
-    if id munge >/dev/null 2>&1; then runuser -u munge -- /usr/sbin/munged; else /usr/sbin/munged --force; fi
+    # 9>&-: a daemon must not inherit the lock's descriptor, or it holds the lock for as long as
+    # it runs and every later call waits on it forever
+    if id munge >/dev/null 2>&1; then runuser -u munge -- /usr/sbin/munged 9>&-; else /usr/sbin/munged --force 9>&-; fi
 fi
 
 cat > /etc/slurm/slurm.conf <<CONF
@@ -80,8 +84,8 @@ PartitionName=debug Nodes=${node} Default=YES MaxTime=INFINITE State=UP OverSubs
 CONF
 printf 'ConstrainCores=no\n' > /etc/slurm/cgroup.conf
 
-pgrep -x slurmctld >/dev/null || /usr/sbin/slurmctld
-pgrep -x slurmd >/dev/null || /usr/sbin/slurmd
+pgrep -x slurmctld >/dev/null || /usr/sbin/slurmctld 9>&-
+pgrep -x slurmd >/dev/null || /usr/sbin/slurmd 9>&-
 for _ in $(seq 1 30); do
     if ready; then
         echo "slurm_local: the cluster is up ($(sinfo -h -o '%N %c CPUs %T'))"

@@ -6,7 +6,9 @@ only that run, which resumes from its checkpoint, and the campaign reaches its r
 run trains inside one job into one run folder. Skipped, with the reason, only where the packages
 cannot be installed or the daemons cannot start (no root, no apt, a container without them)."""
 
+import fcntl
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -32,7 +34,27 @@ def slurm():
     if proc.returncode in (3, 4):
         pytest.skip(f"no local SLURM: {proc.stderr.strip() or proc.stdout.strip()}")
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    _assert_lock_released(Path(os.environ.get("TMPDIR", "/tmp")) / "pbrl_slurm_local.lock")
     return proc.stdout.strip()
+
+
+def _assert_lock_released(lock: Path, wait_s: float = 120.0) -> None:
+    """The script's lock is free once it has exited: the daemons it started must not have
+    inherited its descriptor (they run for hours, and every later call would wait on them). Another
+    test worker's call may hold it for a few seconds, so this waits before failing."""
+    if not lock.exists():
+        return
+    deadline = time.monotonic() + wait_s
+    with open(lock) as f:
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                assert time.monotonic() < deadline, f"{lock} still locked {wait_s:.0f} s after slurm_local.sh exited"
+                time.sleep(1)
+                continue
+            fcntl.flock(f, fcntl.LOCK_UN)
+            return
 
 
 def _pbrl(*args, timeout=600):
