@@ -42,16 +42,17 @@ RECIPES = {
 
 
 def planned(recipe: str, overrides: list[str]) -> dict:
-    """The recipe's update steps per iteration and its planned iterations."""
+    """The recipe's update steps per iteration and its planned iterations (as a run counts them)."""
     from pbrl_torchrl.recipes.catalog import resolve_config_path
     from pbrl_torchrl.recipes.config import load_config
+    from pbrl_torchrl.recipes.run import planned_update_steps, total_iterations
 
     cfg = load_config(resolve_config_path(recipe), overrides)
-    p = cfg.algorithm_settings
-    frames = cfg.env.envs_per_member * p.horizon
-    per_iteration = p.epochs * max(frames // min(p.minibatch_size, frames), 1)
-    iterations = -(-cfg.train.total_env_steps // frames)
-    return {"frames_per_member": frames, "steps_per_iteration": per_iteration, "iterations": iterations}
+    return {
+        "frames_per_member": cfg.env.envs_per_member * cfg.horizon,
+        "steps_per_iteration": planned_update_steps(cfg, 1),
+        "iterations": total_iterations(cfg),
+    }
 
 
 def run(recipe: str, overrides: list[str], mode: str, env_steps: int, cache: Path, threads: int) -> dict:

@@ -40,7 +40,7 @@ def run_pbrl(
 
     from pbrl_torchrl.envs import make_env
     from pbrl_torchrl.objectives.compile import compile_population
-    from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+    from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, minibatch_split, ppo_hyperparameter_space
     from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 
     horizon = 2048 // envs_per_member
@@ -62,7 +62,7 @@ def run_pbrl(
     )
     # train.compile, compiled during the warm-up iteration; auto weighs a run of planned_env_steps
     # per member (10 epochs x 32 minibatches per 2048 frames), not this benchmark's few iterations
-    planned_steps = -(-planned_env_steps // 2048) * settings.epochs * (2048 // settings.minibatch_size)
+    planned_steps = -(-planned_env_steps // 2048) * settings.epochs * minibatch_split(2048, settings.minibatch_size)[1]
     stats = compile_population(ppo, compile_mode, planned_update_steps=planned_steps)
     pbt = PopulationTrainer(ppo, space, PerturbMutation(), n_start=10**12, n_evo=10**12)
     frames = members * envs_per_member * horizon

@@ -218,15 +218,21 @@ def _current(algo, names) -> dict[str, Any]:
     return {name: algo.__dict__.get(name, getattr(algo, name)) for name in names}
 
 
-def choose_compile_mode(algo, planned_update_steps: int) -> tuple[str | bool, str]:
-    """What ``train.compile: auto`` compiles for ``algo`` over a run of ``planned_update_steps``
-    update steps, and why: ``"update"`` for PPO's one-graph step on a budget that pays the compile
-    back, else eager (``False``). Measured where it says so, eager where nothing was measured."""
+def _fused_ppo_with_adam(algo) -> bool:
+    """PPO with the fused loss and :class:`PopulationAdam`: the step
+    :mod:`~pbrl_torchrl.objectives.graph_step` writes as one graph."""
     from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
     from pbrl_torchrl.objectives.optim import PopulationAdam
 
     loss = getattr(algo, "minibatch_loss", None)
-    if not isinstance(loss, FusedPPOLoss) or type(getattr(algo, "optimizer", None)) is not PopulationAdam:
+    return isinstance(loss, FusedPPOLoss) and type(getattr(algo, "optimizer", None)) is PopulationAdam
+
+
+def choose_compile_mode(algo, planned_update_steps: int) -> tuple[str | bool, str]:
+    """What ``train.compile: auto`` compiles for ``algo`` over a run of ``planned_update_steps``
+    update steps, and why: ``"update"`` for PPO's one-graph step on a budget that pays the compile
+    back, else eager (``False``). Measured where it says so, eager where nothing was measured."""
+    if not _fused_ppo_with_adam(algo):
         # the off-policy steps compile as two regions: 0.95x eager for SAC (docs/benchmarks.md)
         return False, "off-policy and reference-loss steps are compiled only with train.compile=update"
     device = torch.device(getattr(algo, "device", "cpu"))
@@ -316,13 +322,11 @@ def compile_population(
 def _ppo_graph_step(algo, loss, compiler: _Compiler) -> Callable | None:
     """PPO's train_step as one compiled graph over plain tensors, or None where it does not apply
     (another loss, another optimizer, a parameter the loss does not read)."""
-    from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
     from pbrl_torchrl.objectives.graph_step import PPOGraphStep, ppo_step
-    from pbrl_torchrl.objectives.optim import PopulationAdam
 
-    optimizer = getattr(algo, "optimizer", None)
-    if not isinstance(loss, FusedPPOLoss) or type(optimizer) is not PopulationAdam:
+    if not _fused_ppo_with_adam(algo):
         return None
+    optimizer = algo.optimizer
     device = optimizer.params[0].device
     if any(t.device != device for t in (optimizer.state["step"], optimizer.lr, algo.failed)):
         # Adam's step counts and learning rates and the fault flags live on the host: a graph over

@@ -64,6 +64,13 @@ def ppo_hyperparameter_space(
     )
 
 
+def minibatch_split(frames_per_member: int, minibatch_size: int) -> tuple[int, int]:
+    """``(rows, minibatches)`` per member and epoch of a PPO update: minibatches of
+    ``minibatch_size`` rows (all of them when fewer), as many as fit."""
+    rows = min(minibatch_size, frames_per_member)
+    return rows, max(frames_per_member // rows, 1)
+
+
 class PopulationGaussianPolicy(PopulationPolicy):
     """Collection policy: per-member normalization, vmapped actor mean and scale, Gaussian sampling.
 
@@ -294,8 +301,7 @@ class PopulationPPO(StackedPopulation):
         raw_obs = as_member_major(batch, self.num_members).get("observation")
         data = self.prepare(batch).reshape(self.num_members, -1)
         per_member = data.batch_size[1]
-        mb = min(s.minibatch_size, per_member)
-        num_minibatches = max(per_member // mb, 1)
+        mb, num_minibatches = minibatch_split(per_member, s.minibatch_size)
         members = torch.arange(self.num_members).unsqueeze(1)
         params = self.optimizer.params
         sums: dict[str, torch.Tensor] = {}

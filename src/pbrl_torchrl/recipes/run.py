@@ -20,6 +20,7 @@ import torch
 from pbrl_torchrl.checkpoint import CheckpointManager
 from pbrl_torchrl.logging.base import RunLog, open_run_log
 from pbrl_torchrl.objectives.compile import compile_population
+from pbrl_torchrl.objectives.ppo import minibatch_split
 from pbrl_torchrl.population import PopulationTrainer
 from pbrl_torchrl.population.algorithm import PopulationAlgorithm
 from pbrl_torchrl.population.group import PopulationGroup
@@ -55,6 +56,11 @@ class Timings(dict):
             self[phase] += time.perf_counter() - start
 
 
+def total_iterations(cfg: RunConfig) -> int:
+    """The iterations that take a run to ``train.total_env_steps`` per member."""
+    return math.ceil(cfg.train.total_env_steps / (cfg.env.envs_per_member * cfg.horizon))
+
+
 def planned_update_steps(cfg: RunConfig, iterations: int) -> int:
     """The update steps a run of ``iterations`` takes (what ``train.compile: auto`` weighs): PPO's
     epochs x minibatches per iteration (PopulationPPO.update), the off-policy recipes' ``epochs``
@@ -62,8 +68,7 @@ def planned_update_steps(cfg: RunConfig, iterations: int) -> int:
     settings = cfg.algorithm_settings
     per_iteration = getattr(settings, "epochs", 1)
     if hasattr(settings, "minibatch_size"):
-        frames = cfg.env.envs_per_member * cfg.horizon
-        per_iteration *= max(frames // min(settings.minibatch_size, frames), 1)
+        per_iteration *= minibatch_split(cfg.env.envs_per_member * cfg.horizon, settings.minibatch_size)[1]
     return iterations * per_iteration
 
 
@@ -82,7 +87,7 @@ class TrainingRun:
         check_population_memory(local, *env_dims(self.env))
         self.algo: PopulationAlgorithm = build_algorithm(local, self.env)
         self.frames_per_member = k * cfg.horizon
-        self.total_iterations = math.ceil(cfg.train.total_env_steps / self.frames_per_member)
+        self.total_iterations = total_iterations(cfg)
         # compiled code is not state: a resumed run compiles again (objectives/compile.py)
         self.compile_stats = (
             compile_population(
