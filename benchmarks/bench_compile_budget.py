@@ -11,7 +11,7 @@ compile is cold: what a user's first run pays). From each run's ``summary.json``
   (iterations x epochs x minibatches per member).
 
 ``train.compile: auto`` (the default) compiles PPO where the planned steps exceed
-:data:`pbrl_torchrl.objectives.compile.AUTO_MIN_UPDATE_STEPS`; this prints the measurement that
+``PopulationPPO.COMPILE_BREAK_EVEN``; this prints the measurement that
 threshold comes from.
 
     python benchmarks/bench_compile_budget.py                         # the PPO recipes below, 6 iterations each

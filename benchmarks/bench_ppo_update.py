@@ -8,13 +8,11 @@ backward on one minibatch, per-member gradient-norm clipping, one Adam step.
 - loop: n ClipPPOLoss modules with n torch.optim.Adam;
 - floor: the same arithmetic hand-written here as batched matmuls over [n, out, in] weights with
   foreach clipping and Adam, nothing else: what the step cannot go below.
-- compiled: the fused step under ``train.compile=update``: the whole step as one graph over plain
-  tensors (objectives/graph_step.py: forward, ``torch.func.grad``, clipping, the fault mask and
+- compiled: the fused step under ``train.compile=update``: the algorithm's whole update step as one
+  graph (objectives/update_step.py: forward, ``torch.func.grad``, the fault mask, clipping and
   Adam), timed after its first call, whose time (tracing and compiling) is printed apart;
-- compiled, two regions: the earlier capture (``compile_population(..., single_graph=False)``):
-  the loss with its AOTAutograd backward, and clipping + the fault mask + Adam, around live state;
-  ``compiled_regions_default``: the same with inductor's default settings (not
-  ``objectives.compile.INDUCTOR_PATCHES``), i.e. the capture as it was before the one graph.
+  ``compiled_default``: the same with inductor's default settings (not
+  ``objectives.compile.INDUCTOR_PATCHES``).
 The sides are timed interleaved (round-robin blocks), so load drift hits them alike. Beside the
 times: the step's FLOP count from the shapes (benchmarks/arithmetic.py), the GFLOP/s each side
 achieves, and this machine's float32 matmul peak measured in the same process at 1 thread and at
@@ -23,7 +21,7 @@ the thread count used: how far each figure is from the arithmetic limit.
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6 --hidden 64 64 --activation tanh  # end to end's shapes
     python benchmarks/bench_ppo_update.py --members 8 --minibatch 64 --obs 17 --act 6 --hidden 64 64 --activation tanh \
-        --threads 1 --sides fused compiled compiled_regions compiled_regions_default floor   # eager vs the captures
+        --threads 1 --sides fused compiled compiled_default floor   # eager vs the compiled step
 """
 
 from __future__ import annotations
@@ -43,7 +41,7 @@ from pbrl_torchrl.objectives.optim import clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
 
 #: every side, in the order the table lists them
-SIDES = ("fused", "compiled", "compiled_regions", "compiled_regions_default", "floor", "vmapped", "loop")
+SIDES = ("fused", "compiled", "compiled_default", "floor", "vmapped", "loop")
 
 
 def minibatch(n, b, obs, act, seed=0):
@@ -130,14 +128,14 @@ def main() -> None:
     steps = {"fused": fused_step, "vmapped": population_step, "loop": loop_step, "floor": floor_step}
     steps = {k: v for k, v in steps.items() if k in sides}
     first_call_s, graphs = {}, {}
-    for side, single_graph in (("compiled", True), ("compiled_regions", False), ("compiled_regions_default", False)):
+    for side in ("compiled", "compiled_default"):
         if args.backend and side in sides:
             compiled = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
             patches = compile_module.INDUCTOR_PATCHES
-            if side == "compiled_regions_default":
+            if side == "compiled_default":
                 compile_module.INDUCTOR_PATCHES = {}
             try:
-                stats = compile_population(compiled, "update", backend=args.backend, single_graph=single_graph)
+                stats = compile_population(compiled, "update", backend=args.backend)
             finally:
                 compile_module.INDUCTOR_PATCHES = patches
             start = time.perf_counter()

@@ -3,9 +3,8 @@ loss values, gradients and every per-member state after several full updates wit
 mutation and a NaN member between them), compiles a bounded number of graphs (exploit, mutation and
 a failure recompile nothing), and falls back to eager with one warning where compiling fails.
 
-The captures use the ``aot_eager`` backend: the same dynamo graph (PPO's whole step with
-``torch.func.grad`` inside it; the off-policy losses with their AOTAutograd backward) as
-inductor, without its C++ code generation (tens of seconds per graph on this CPU); the inductor
+The captures use the ``aot_eager`` backend: the same dynamo graph (each algorithm's whole
+update step, ``torch.func.grad`` inside it) as inductor, without its C++ code generation (tens of seconds per graph on this CPU); the inductor
 figures are in docs/benchmarks.md, "The update step against the arithmetic limit"."""
 
 import json
@@ -29,9 +28,8 @@ from pbrl_torchrl.objectives.settings import DDPGSettings, SACSettings
 from pbrl_torchrl.population import exploit_
 
 BACKEND = "aot_eager"
-# per population: PPO's whole step as one graph (objectives/graph_step.py); off-policy the loss
-# (forward + its backward) and apply_gradients
-GRAPHS = {"ppo": 1, "sac": 2, "ddpg": 2}
+# per population: the whole update step as one graph (objectives/update_step.py)
+GRAPHS = {"ppo": 1, "sac": 1, "ddpg": 1}
 
 
 def make_ppo(seed=0):
@@ -123,54 +121,58 @@ def test_compiled_update_equals_eager_after_exploit_and_a_nan_member(pair):
     assert not torch.equal(record["metrics"][-1][1]["failed"], torch.ones(N))
 
 
-def test_one_compiled_ppo_step_has_eager_losses_gradients_and_state(pair):
-    """PPO's one graph takes the gradient inside it: one step of both populations from the same
-    (trained, one member failed) state on one minibatch gives the same losses, gradient norms and
-    clipped gradients (eager's ``.grad``; in the graph, recovered from Adam's first moment) and
-    leaves the same state; the failed member's weights and moments stay bit-identical."""
-    eager, compiled, _, record = pair
-    if record["name"] != "ppo":
-        pytest.skip("off-policy: the loss is its own compiled region (the test below)")
-    sample = eager.prepare(random_batch(50)).reshape(N, -1)[:, :32]
-    beta1 = eager.optimizer.betas[0]
-    before = [m.clone() for m in compiled.optimizer.state["exp_avg"].values()]
-    frozen = [x[2].clone() for x in (*compiled.optimizer.params, *before)]
-    out_e, norms_e, active_e = eager.train_step(sample.clone())
-    out_c, norms_c, active_c = compiled.train_step(sample.clone())
-    assert active_e.tolist() == active_c.tolist() == [True, True, False, True]
-    for key in out_e.keys():
-        torch.testing.assert_close(out_e[key], out_c[key], rtol=1e-5, atol=1e-5, equal_nan=True, msg=key)
-    torch.testing.assert_close(norms_e, norms_c, rtol=1e-5, atol=1e-5, equal_nan=True)
-    after = list(compiled.optimizer.state["exp_avg"].values())
-    assert len(after) == len(eager.optimizer.params) > 0
-    for p, m_old, m_new in zip(eager.optimizer.params, before, after):
-        grad = (m_new - beta1 * m_old) / (1 - beta1)
-        torch.testing.assert_close(p.grad[active_e], grad[active_e], rtol=1e-4, atol=1e-5)
-    for x, y in zip(frozen, (*compiled.optimizer.params, *after)):
-        torch.testing.assert_close(x, y[2], rtol=0, atol=0, equal_nan=True)  # bit-identical, its NaNs too
-    states_close(eager, compiled, "ppo, one more step")
+def optimizers_of(algo):
+    return [algo.optimizer] if hasattr(algo, "optimizer") else list(algo.optimizers.values())
 
 
-def test_losses_and_gradients_equal_on_one_sample(pair):
+def test_one_compiled_step_has_eager_losses_gradients_and_state(pair):
+    """The compiled step takes the gradient inside its graph: one step of both populations from the
+    same (trained, one member failed) state on one sample, with the same random draws, gives the
+    same losses, gradient norms and gradients (recovered from Adam's first moments) and leaves the
+    same state; the failed member's weights and moments stay bit-identical."""
     eager, compiled, _, record = pair
     if record["name"] == "ppo":
-        pytest.skip("PPO's loss is inside its one graph (the test above)")
-    sample = eager.prepare(eager.replay.sample(32, generator=torch.Generator().manual_seed(9)))
-    grads = []
+        sample = eager.prepare(random_batch(50)).reshape(N, -1)[:, :32]
+        step = lambda algo: algo.train_step(sample.clone())  # noqa: E731
+    else:
+        # drawn from both replays alike (a draw counts the final observations it lost)
+        samples = [algo.replay.sample(32, generator=torch.Generator().manual_seed(9)) for algo in (eager, compiled)]
+        sample = eager.prepare(samples[0])
+        step = lambda algo: algo.gradient_step(sample.clone())  # noqa: E731
+    before = {}
+    for algo in (eager, compiled):
+        before[id(algo)] = [
+            (opt.betas[0], [m.clone() for m in opt.state["exp_avg"].values()]) for opt in optimizers_of(algo)
+        ]
+    frozen = [x[2].clone() for opt in optimizers_of(compiled) for x in (*opt.params, *opt.state["exp_avg"].values())]
+    outs = []
     for algo in (eager, compiled):
         torch.manual_seed(7)
-        out = algo.update_loss(sample.clone())
-        params = [p for o in algo.optimizers.values() for p in o.params]
-        for p in params:
-            p.grad = None
-        sum(out[t] for t in algo.loss_terms).sum().backward()
-        grads.append((out, [p.grad.clone() for p in params]))
-    (out_e, g_e), (out_c, g_c) = grads
+        outs.append(step(algo))
+    if record["name"] == "ppo":
+        (out_e, norms_e, active_e), (out_c, norms_c, active_c) = outs
+        assert active_e.tolist() == active_c.tolist() == [True, True, False, True]
+        torch.testing.assert_close(norms_e, norms_c, rtol=1e-5, atol=1e-5, equal_nan=True)
+    else:
+        out_e, out_c = outs
     for key in out_e.keys():
         torch.testing.assert_close(out_e[key], out_c[key], rtol=1e-5, atol=1e-5, equal_nan=True, msg=key)
-    assert len(g_e) == len(g_c) > 0
-    for a, b in zip(g_e, g_c):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5, equal_nan=True)
+    grads = {}
+    for algo in (eager, compiled):
+        grads[id(algo)] = [
+            (m_new - beta1 * m_old) / (1 - beta1)
+            for (beta1, olds), opt in zip(before[id(algo)], optimizers_of(algo))
+            for m_old, m_new in zip(olds, opt.state["exp_avg"].values())
+        ]
+    assert len(grads[id(eager)]) == len(grads[id(compiled)]) > 0
+    healthy = ~eager.failed
+    for a, b in zip(grads[id(eager)], grads[id(compiled)]):
+        assert a.abs()[healthy].sum() > 0  # the step moved the healthy members
+        torch.testing.assert_close(a[healthy], b[healthy], rtol=1e-4, atol=1e-5)
+    after = [x[2] for opt in optimizers_of(compiled) for x in (*opt.params, *opt.state["exp_avg"].values())]
+    for x, y in zip(frozen, after):
+        torch.testing.assert_close(x, y, rtol=0, atol=0, equal_nan=True)  # bit-identical, its NaNs too
+    states_close(eager, compiled, f"{record['name']}, one more step")
 
 
 def test_exploit_mutation_and_failure_recompile_nothing(pair):
@@ -192,24 +194,62 @@ def test_compiled_policy_forward_equals_eager(pair):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5, equal_nan=True)
 
 
-@pytest.mark.parametrize("single_graph", [True, False], ids=["one graph", "two regions"])
-def test_a_failing_backend_warns_once_and_runs_eagerly(single_graph):
+@pytest.mark.parametrize("name", list(ALGORITHMS))
+def test_a_failing_backend_warns_once_and_runs_eagerly(name):
     def broken(gm, example_inputs):
         raise RuntimeError("no C++ compiler (forced by the test)")
 
-    eager, compiled = make_ppo(), make_ppo()
-    stats = compile_population(compiled, "update", backend=broken, single_graph=single_graph)
+    make, batch = ALGORITHMS[name]
+    eager, compiled = make(), make()
+    stats = compile_population(compiled, "update", backend=broken)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        for i in range(2):
+        for i in range(2 if name == "ppo" else 4):
             for algo in (eager, compiled):
-                algo.update(random_batch(i))
+                torch.manual_seed(100 + i)
+                algo.update(batch(i))
     mine = [w for w in caught if "train.compile" in str(w.message)]
     assert len(mine) == 1 and "no C++ compiler" in str(mine[0].message) and "runs eagerly" in str(mine[0].message)
     assert "\n" not in str(mine[0].message)
     assert stats.fallback is not None
     for key, x in eager.params.items(True, True):  # the fallback step was not applied twice
         assert torch.equal(x, compiled.params.get(key)), key
+
+
+def _own_state(algo):
+    return {name: value for name, value in vars(algo).items() if name != "compile_stats"}
+
+
+@pytest.mark.parametrize("mode", [False, "update", "all"])
+@pytest.mark.parametrize("name", [*ALGORITHMS, "ppo_reference", "sac_reference"])
+def test_compiling_reassigns_nothing_and_the_methods_are_the_class_own(name, mode):
+    """train.compile hands the algorithm's step to the compiler and changes nothing of the
+    algorithm: after compile_population every attribute is the object it was, and no instance
+    attribute shadows a method of its class (the update that runs is the one the class shows)."""
+    if name == "ppo_reference":
+        algo = make_reference_ppo()
+    elif name == "sac_reference":
+        space = sac_hyperparameter_space()
+        settings = SACSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, fused_update=False)
+        algo = PopulationSAC(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, space.defaults(OFF_N), space=space)
+    else:
+        algo = ALGORITHMS[name][0]()
+    before = _own_state(algo)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        stats = compile_population(algo, mode, backend=BACKEND)
+    after = _own_state(algo)
+    assert after.keys() == before.keys()
+    assert all(after[key] is before[key] for key in before), [k for k in before if after[k] is not before[k]]
+    methods = {
+        n for klass in type(algo).__mro__ for n, v in vars(klass).items() if callable(v) or isinstance(v, property)
+    }
+    assert not methods & set(vars(algo)), methods & set(vars(algo))
+    if "reference" in name and mode:
+        assert "TorchRL's loss modules under vmap" in stats.fallback and len(caught) == 1
+        assert not algo.update_step.compiled
+    else:
+        assert algo.update_step.compiled == bool(mode)
 
 
 # -- the training loop: train.compile over a run with evolutions, a failed member, and a resume --
@@ -290,7 +330,7 @@ def test_a_compiled_run_with_evolutions_a_failed_member_and_a_resume_matches_eag
 
 def test_auto_compiles_ppo_where_the_planned_update_steps_pay_and_says_why(tmp_path, monkeypatch, aot_eager_runs):
     """train.compile=auto, the default: a run planning fewer update steps than
-    AUTO_MIN_UPDATE_STEPS trains eagerly and its summary says why; the same run with the threshold
+    PopulationPPO.COMPILE_BREAK_EVEN trains eagerly and its summary says why; the same run with the threshold
     at its planned steps compiles PPO's one graph; an off-policy population or the reference loss
     stays eager whatever the budget."""
     from pbrl_torchrl.objectives.compile import choose_compile_mode
@@ -304,7 +344,7 @@ def test_auto_compiles_ppo_where_the_planned_update_steps_pay_and_says_why(tmp_p
     short = train(cfg).compile
     assert (short["requested"], short["mode"], short["graphs"]) == ("auto", False, 0), short
     assert f"{planned} planned update steps" in short["reason"], short
-    monkeypatch.setattr("pbrl_torchrl.objectives.compile.AUTO_MIN_UPDATE_STEPS", planned)
+    monkeypatch.setattr(PopulationPPO, "COMPILE_BREAK_EVEN", planned)
     long = train(run_config(tmp_path, "auto_long", 512)).compile
     assert (long["requested"], long["mode"], long["graphs"], long["fallback"]) == ("auto", "update", 1, None), long
     for algo in (make_sac(), make_ddpg(), make_reference_ppo()):
@@ -354,7 +394,7 @@ def test_a_global_state_assertion_of_dynamo_is_retried_once_with_the_thread_coun
     """torch.compile's "Global num_threads state changed while dynamo tracing" is raised before the
     compiled graph runs: the call is retried once with the thread count restored; other errors,
     and a second such assertion, propagate (the guarded step then falls back to eager)."""
-    from pbrl_torchrl.objectives.compile import CompileStats, _call_retrying_state_changes
+    from pbrl_torchrl.objectives.compile import CompileStats, call_retrying_state_changes
 
     calls, stats = [], CompileStats(mode="all", backend="aot_eager")
 
@@ -367,14 +407,14 @@ def test_a_global_state_assertion_of_dynamo_is_retried_once_with_the_thread_coun
         return x + 1
 
     torch.set_num_threads(1)
-    assert _call_retrying_state_changes(flaky, stats, 1) == 2 and calls == [1, 1] and torch.get_num_threads() == 1
+    assert call_retrying_state_changes(flaky, stats, 1) == 2 and calls == [1, 1] and torch.get_num_threads() == 1
     assert stats.graphs == 1  # the refused trace's graph is not counted
 
     def always(_):
         raise AssertionError("Global num_threads state changed while dynamo tracing, please report a bug")
 
     with pytest.raises(AssertionError):
-        _call_retrying_state_changes(always, stats, 1)
+        call_retrying_state_changes(always, stats, 1)
 
     def other(_):
         calls.append("other")
@@ -382,6 +422,6 @@ def test_a_global_state_assertion_of_dynamo_is_retried_once_with_the_thread_coun
 
     calls.clear()
     with pytest.raises(AssertionError, match="something else"):
-        _call_retrying_state_changes(other, stats, 1)
+        call_retrying_state_changes(other, stats, 1)
     assert calls == ["other"]
     torch.set_num_threads(1)

@@ -65,7 +65,7 @@ class StackedPopulation(MemberFaults):
         self.params = self.loss.params
         self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.generator = torch.Generator().manual_seed(seed + 10_007)
-        self._init_faults(num_members)  # objectives/faults.py
+        self._init_faults(num_members, self.device)  # objectives/faults.py
 
     # -- what a subclass adds -----------------------------------------------------------------------
     def _make_member_loss(self, member: int) -> Any:

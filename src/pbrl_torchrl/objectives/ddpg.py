@@ -30,6 +30,7 @@ from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise
 from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
 from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
@@ -123,8 +124,16 @@ class PopulationDDPG(OffPolicyPopulation):
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self.noise = MixedGaussianNoise(self, num_members, generator=self.generator)
-        if settings.fused_update and settings.double_q:  # the same loss as batched matmuls (objectives/fused_td3.py)
-            self.update_loss = FusedTD3Loss(self.params, settings)
+
+    def _fused_loss(self) -> FusedTD3Loss | None:
+        # the same loss as batched matmuls; single-critic DDPG has only TorchRL's
+        return FusedTD3Loss(self.params, self.settings) if self.settings.double_q else None
+
+    def _fused_section(self) -> str:
+        return "ddpg" + ("" if self.settings.double_q else " (with double_q: true)")
+
+    def _fused_actor_forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(stacked_mlp(self.update_loss.actor, obs, ACTIVATIONS[self.settings.activation]))
 
     def _make_member_loss(self, member: int):
         s = self.settings
@@ -162,7 +171,7 @@ class PopulationDDPG(OffPolicyPopulation):
         return nn.Sequential(mlp, nn.Tanh()).eval()
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        action = self._vmapped_actor(self.params["actor_network_params"], member_obs)
+        action = self.policy_forward(member_obs)
         return action if deterministic else self.noise.add_noise(action)
 
     def noise_sigmas(self) -> torch.Tensor:

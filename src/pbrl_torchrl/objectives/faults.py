@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDict
 
-from pbrl_torchrl.objectives.optim import finite_per_member, zero_members_
+from pbrl_torchrl.objectives.optim import finite_per_member
 
 
 class MemberFaults:
@@ -21,25 +21,21 @@ class MemberFaults:
 
     faults: TensorDict
 
-    def _init_faults(self, num_members: int) -> None:
-        self.faults = TensorDict({"failed": torch.zeros(num_members, dtype=torch.bool)}, batch_size=[num_members])
+    def _init_faults(self, num_members: int, device: torch.device | str = "cpu") -> None:
+        # on the training device, with the weights: the update step reads and writes the flags in its graph
+        failed = torch.zeros(num_members, dtype=torch.bool, device=device)
+        self.faults = TensorDict({"failed": failed}, batch_size=[num_members], device=device)
 
     @property
     def failed(self) -> torch.Tensor:
         """``[n]`` bool: members whose updates were stopped by a non-finite loss, gradient or parameter."""
         return self.faults["failed"]
 
-    def _healthy_members(self, loss: torch.Tensor, grads: Sequence[torch.Tensor | None]) -> torch.Tensor:
-        """``[n]`` bool: not failed, with a finite loss and finite gradients; the others' gradients
-        are zeroed in place (a bad member's gradient stays its own, and is dropped)."""
-        healthy = ~self.failed & torch.isfinite(loss.detach()).cpu() & finite_per_member(grads).cpu()
-        zero_members_(grads, ~healthy)
-        return healthy
-
     def _flag_failures_(self, healthy: torch.Tensor, params: Sequence[torch.Tensor]) -> None:
-        """After a step: members that were not healthy, or whose parameters went non-finite, fail."""
-        self.failed.copy_(~healthy | ~finite_per_member(params).cpu())
+        """After an update: members that were not healthy, or whose parameters went non-finite, fail."""
+        self.failed.copy_(~healthy | ~finite_per_member(params).to(self.failed.device))
 
     def _finite_rows(self, obs: torch.Tensor) -> torch.Tensor:
-        """``[n]`` bool: healthy members whose observations are all finite (for statistics updates)."""
-        return ~self.failed & finite_per_member([obs]).cpu()
+        """``[n]`` bool on the host: healthy members whose observations are all finite (for the
+        observation statistics, which are kept on the host)."""
+        return ~self.failed.cpu() & finite_per_member([obs]).cpu()

@@ -19,6 +19,8 @@ __all__ = [
     "ACTIVATIONS",
     "DISTANCES",
     "LOG_SQRT_2PI",
+    "layer_keys",
+    "layers_of",
     "stacked_layers",
     "stacked_mlp",
     "td0_target",
@@ -34,12 +36,22 @@ LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # torch.distributions.Normal.lo
 Layers = Sequence[tuple[torch.Tensor, torch.Tensor]]
 
 
+def layer_keys(params: TensorDictBase, prefix: tuple[str, ...]) -> list[tuple[tuple[str, ...], tuple[str, ...]]]:
+    """The ``(weight key, bias key)`` of each Linear layer of a torchrl ``MLP`` (at even indices)
+    under ``prefix`` of the stacked parameters, in order."""
+    indices = sorted(int(k) for k in params.get(prefix).keys())
+    return [((*prefix, str(i), "weight"), (*prefix, str(i), "bias")) for i in indices]
+
+
 def stacked_layers(params: TensorDictBase, prefix: tuple[str, ...]) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """``[(weight [n, ..., out, in], bias [n, ..., out]), ...]`` of a torchrl ``MLP`` (Linear layers
     at even indices) under ``prefix`` of the stacked parameters."""
-    mlp = params.get(prefix)
-    indices = sorted(int(k) for k in mlp.keys())
-    return [(mlp.get((str(i), "weight")), mlp.get((str(i), "bias"))) for i in indices]
+    return [(params.get(w), params.get(b)) for w, b in layer_keys(params, prefix)]
+
+
+def layers_of(p, keys) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The layers of :func:`layer_keys` from ``p`` (a mapping of stacked-parameter keys to tensors)."""
+    return [(p[w], p[b]) for w, b in keys]
 
 
 def stacked_mlp(layers: Layers, x: torch.Tensor, activation) -> torch.Tensor:
@@ -66,16 +78,21 @@ def twin_q(layers: Layers, obs: torch.Tensor, action: torch.Tensor, activation, 
     return stacked_mlp(flat, x, activation).reshape(n, 2, b)
 
 
-def td0_target(params: TensorDictBase, sample: TensorDictBase, next_value: torch.Tensor) -> torch.Tensor:
+def td0_target(
+    gamma: torch.Tensor,
+    reward: torch.Tensor,
+    terminated: torch.Tensor,
+    steps_to_next_obs: torch.Tensor,
+    next_value: torch.Tensor,
+) -> torch.Tensor:
     """TorchRL's TD(0) target on an n-step sample, per member: ``r + gamma ** steps_to_next_obs *
-    (1 - terminated) * next_value`` (``[n, B]``), with each member's ``gamma`` from the stacked
-    value-estimator buffer."""
+    (1 - terminated) * next_value`` (``[n, B]``), with each member's ``gamma [n]`` (the stacked
+    value-estimator buffer)."""
     n = next_value.shape[0]
-    nxt = sample.get("next")
-    gamma = params.get(("_value_estimator", "gamma")).view(n, 1)
-    steps = sample.get("steps_to_next_obs").reshape(n, -1).to(gamma.dtype)
-    not_terminated = (~nxt.get("terminated").reshape(n, -1).bool()).to(next_value.dtype)
-    return nxt.get("reward").reshape(n, -1) + gamma**steps * not_terminated * next_value
+    gamma = gamma.view(n, 1)
+    steps = steps_to_next_obs.reshape(n, -1).to(gamma.dtype)
+    not_terminated = (~terminated.reshape(n, -1).bool()).to(next_value.dtype)
+    return reward.reshape(n, -1) + gamma**steps * not_terminated * next_value
 
 
 def twin_critic_loss(distance, current: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -18,7 +18,16 @@ import math
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, DISTANCES, LOG_SQRT_2PI, Layers, stacked_layers, stacked_mlp
+from pbrl_torchrl.objectives.fused_mlp import (
+    ACTIVATIONS,
+    DISTANCES,
+    LOG_SQRT_2PI,
+    Layers,
+    layer_keys,
+    layers_of,
+    stacked_layers,
+    stacked_mlp,
+)
 
 __all__ = ["LOSS_KEYS", "MINIBATCH_KEYS", "FusedPPOLoss"]
 
@@ -42,6 +51,7 @@ class FusedPPOLoss:
         self.params = params
         self.actor = stacked_layers(params, self.ACTOR)
         self.critic = stacked_layers(params, self.CRITIC)
+        self.actor_keys, self.critic_keys = layer_keys(params, self.ACTOR), layer_keys(params, self.CRITIC)
         self.activation = ACTIVATIONS[settings.activation]
         self.scale_key = scale_key
         self.learned_std = learned_std
@@ -53,6 +63,22 @@ class FusedPPOLoss:
     def draws(self, minibatch: TensorDictBase) -> tuple[torch.Tensor, ...]:
         """The loss draws no random numbers (the interface of the other fused losses)."""
         return ()
+
+    def inputs(self, minibatch: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """What the update step hands :meth:`step_loss`: the minibatch's :data:`MINIBATCH_KEYS`."""
+        return tuple(minibatch.get(key) for key in MINIBATCH_KEYS)
+
+    def step_loss(self, p, inputs: tuple[torch.Tensor, ...], draws: tuple = ()) -> dict[str, torch.Tensor]:
+        """The losses as the update step takes them (:data:`~pbrl_torchrl.objectives.update_step.LossFn`):
+        ``p`` maps the stacked-parameter keys to the tensors to differentiate."""
+        losses = self.losses(
+            layers_of(p, self.actor_keys),
+            layers_of(p, self.critic_keys),
+            p[self.scale_key],
+            p["entropy_coeff"],
+            *inputs,
+        )
+        return dict(zip(LOSS_KEYS, losses))
 
     def __call__(self, minibatch: TensorDictBase) -> TensorDict:
         return self.compute(minibatch)
@@ -83,8 +109,7 @@ class FusedPPOLoss:
     ) -> tuple[torch.Tensor, ...]:
         """The same losses as a function of plain tensors (the :data:`LOSS_KEYS`, each ``[n]``): the
         layers' ``(weight, bias)``, the log-std ``[n, act]`` or fixed variance ``[n]``, the entropy
-        coefficient ``[n]`` and the minibatch's :data:`MINIBATCH_KEYS` (objectives/graph_step.py
-        differentiates it inside one compiled graph)."""
+        coefficient ``[n]`` and the minibatch's :data:`MINIBATCH_KEYS`."""
         loc = stacked_mlp(actor, obs, self.activation)
         act = loc.shape[-1]
         if self.learned_std:  # [n, act]

@@ -36,6 +36,8 @@ from pbrl_torchrl.objectives.fused_mlp import (
     ACTIVATIONS,
     DISTANCES,
     LOG_SQRT_2PI,
+    layer_keys,
+    layers_of,
     stacked_layers,
     stacked_mlp,
     td0_target,
@@ -43,7 +45,17 @@ from pbrl_torchrl.objectives.fused_mlp import (
     twin_q,
 )
 
-__all__ = ["FusedSACLoss"]
+__all__ = ["INPUT_KEYS", "FusedSACLoss"]
+
+#: what the off-policy fused losses read from a prepared replay sample, in order
+INPUT_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "terminated"),
+    "steps_to_next_obs",
+)
 
 _LOG_2 = math.log(2.0)
 
@@ -59,16 +71,17 @@ class FusedSACLoss:
 
     def __init__(self, params: TensorDictBase, settings) -> None:
         self.params = params
-        self.actor = stacked_layers(params, self.ACTOR)
-        self.critics = stacked_layers(params, self.CRITICS)
-        self.target_critics = stacked_layers(params, self.TARGET_CRITICS)
+        self.actor = stacked_layers(params, self.ACTOR)  # the live layers (the policy forward reads them)
+        self.actor_keys = layer_keys(params, self.ACTOR)
+        self.critic_keys = layer_keys(params, self.CRITICS)
+        self.target_critic_keys = layer_keys(params, self.TARGET_CRITICS)
         self.activation = ACTIVATIONS[settings.activation]
         self.distance = DISTANCES[settings.loss_function]
         self.log_std_min, self.log_std_max = float(settings.log_std_min), float(settings.log_std_max)
 
-    def _draw(self, obs: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _draw(self, actor, obs: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterized TanhNormal action ``[n, B, act]`` and its log-probability ``[n, B]``."""
-        loc, raw = stacked_mlp(self.actor, obs, self.activation).chunk(2, dim=-1)
+        loc, raw = stacked_mlp(actor, obs, self.activation).chunk(2, dim=-1)
         # BoundedLogStdHead: log_std squashed into [log_std_min, log_std_max]
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
         scale = log_std.exp()
@@ -84,41 +97,47 @@ class FusedSACLoss:
 
     def draws(self, sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """The step's two standard-normal draws, in ``SACLoss``'s order (the next-state action's,
-        then the actor's): drawn here, outside :meth:`compute`, so a compiled ``compute`` (which
-        would draw from its own generator) consumes torch's global RNG exactly as eager does."""
+        then the actor's): drawn here, outside the update step, so a compiled step (which would draw from its own
+        generator) consumes torch's global RNG exactly as eager does."""
         action = sample.get("action")
         return self._eps(action), self._eps(action)
+
+    def inputs(self, sample: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """What the update step hands :meth:`step_loss`: the sample's :data:`INPUT_KEYS`."""
+        return tuple(sample.get(key) for key in INPUT_KEYS)
 
     def __call__(self, sample: TensorDictBase) -> TensorDict:
         return self.compute(sample, *self.draws(sample))
 
     def compute(self, sample: TensorDictBase, next_eps: torch.Tensor, eps: torch.Tensor) -> TensorDict:
-        """The losses given the draws of :meth:`draws` (no RNG: what ``train.compile`` compiles)."""
-        obs, action = sample.get("observation"), sample.get("action")
+        """The losses on the live parameters given the draws of :meth:`draws`."""
+        out = self.step_loss(dict(self.params.items(True, True)), self.inputs(sample), (next_eps, eps))
+        return TensorDict(out, batch_size=[sample.batch_size[0]])
+
+    def step_loss(self, p, inputs: tuple[torch.Tensor, ...], draws: tuple[torch.Tensor, torch.Tensor]) -> dict:
+        """The losses as the update step takes them (:data:`~pbrl_torchrl.objectives.update_step.LossFn`):
+        ``p`` maps the stacked-parameter keys to the tensors to differentiate; no RNG inside."""
+        obs, action, next_obs, reward, terminated, steps_to_next_obs = inputs
+        next_eps, eps = draws
+        actor = layers_of(p, self.actor_keys)
+        critics = layers_of(p, self.critic_keys)
         n = obs.shape[0]
-        log_alpha = self.params.get("log_alpha")
+        log_alpha = p["log_alpha"]
         alpha = log_alpha.detach().exp().view(n, 1)
         # critics first, as SACLoss.forward: the next-state action comes from the first draw
         with torch.no_grad():
-            next_obs = sample.get(("next", "observation"))
-            next_action, next_log_prob = self._draw(next_obs, next_eps)
-            next_q = twin_q(self.target_critics, next_obs, next_action, self.activation)  # [n, 2, B]
+            next_action, next_log_prob = self._draw(actor, next_obs, next_eps)
+            target_critics = layers_of(p, self.target_critic_keys)
+            next_q = twin_q(target_critics, next_obs, next_action, self.activation)  # [n, 2, B]
             next_value = (next_q - alpha.unsqueeze(1) * next_log_prob.unsqueeze(1)).min(1).values
-            target = td0_target(self.params, sample, next_value)
-        current = twin_q(self.critics, obs, action, self.activation)
+            gamma = p[("_value_estimator", "gamma")]
+            target = td0_target(gamma, reward, terminated, steps_to_next_obs, next_value)
+        current = twin_q(critics, obs, action, self.activation)
         loss_qvalue = twin_critic_loss(self.distance, current, target)
         # actor: the second draw, critics held fixed
-        policy_action, log_prob = self._draw(obs, eps)
-        q_policy = twin_q(self.critics, obs, policy_action, self.activation, detach=True).min(1).values
+        policy_action, log_prob = self._draw(actor, obs, eps)
+        q_policy = twin_q(critics, obs, policy_action, self.activation, detach=True).min(1).values
         loss_actor = (alpha * log_prob - q_policy).mean(1)
-        target_entropy = self.params.get("_target_entropy").view(n, 1)
+        target_entropy = p["_target_entropy"].view(n, 1)
         loss_alpha = (-log_alpha.view(n, 1) * (log_prob.detach() + target_entropy)).mean(1)
-        return TensorDict(
-            {
-                "loss_actor": loss_actor,
-                "loss_qvalue": loss_qvalue,
-                "loss_alpha": loss_alpha,
-                "alpha": alpha.view(n),
-            },
-            batch_size=[n],
-        )
+        return {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, "loss_alpha": loss_alpha, "alpha": alpha.view(n)}

@@ -22,8 +22,10 @@ from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
 from pbrl_torchrl.objectives.base import StackedPopulation
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, member_view
+from pbrl_torchrl.objectives.compile import CompilableCall
+from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import OffPolicySettings
+from pbrl_torchrl.objectives.update_step import OptimizerGroup, UpdateStep, soft_update_, trainable_of
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
 
@@ -39,31 +41,6 @@ def make_q_critic(obs_dim: int, action_dim: int, hidden: Sequence[int], activati
 # -- helpers ---------------------------------------------------------------------------------------
 def _first(key) -> str:
     return key[0] if isinstance(key, tuple) else key
-
-
-@torch.no_grad()
-def soft_update_(
-    pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float, members: torch.Tensor | None = None
-) -> None:
-    """``target <- (1 - tau) * target + tau * online`` on stacked tensors, in place (only for the
-    members with ``members[i]`` when given).
-
-    TorchRL's ``SoftUpdate`` walks a *single* loss module's ``target_*`` parameters; the
-    population's parameters live in the stacked TensorDict of a ``StackedLoss`` (the base loss only
-    holds a template), so the same arithmetic (``lerp_`` by ``tau``) runs here over the stacked
-    tensors, every member at once. Checked against ``SoftUpdate`` in tests/offpolicy.
-    """
-    if not pairs:
-        return
-    targets, online = zip(*pairs)
-    if members is None:
-        torch._foreach_lerp_(list(targets), list(online), tau)
-        return
-    moved = torch._foreach_lerp(
-        list(targets), list(online), tau
-    )  # out of place: the rest keep their values bit for bit
-    for target, new in zip(targets, moved):
-        target.copy_(torch.where(member_view(members.to(target.device), target), new, target))
 
 
 class OffPolicyPolicy(PopulationPolicy):
@@ -125,8 +102,6 @@ class OffPolicyPopulation(StackedPopulation):
         self._build_members(
             num_members, obs_dim, action_dim, settings, hyperparameters, space, seed=seed, device=device
         )
-        # what gradient_step differentiates: the vmapped TorchRL loss, or a subclass's fused one
-        self.update_loss = self.loss
         self.replay = PopulationReplayBuffer(
             num_members,
             envs_per_member,
@@ -142,10 +117,50 @@ class OffPolicyPopulation(StackedPopulation):
         self._target_pairs = self._find_target_pairs()
         self.gradient_steps = 0
         self._vmapped_actor = torch.vmap(self._member_actor, (0, 0))
+        # the update's loss, chosen once: a subclass's batched-matmul loss, or TorchRL's own loss
+        # module under vmap (the reference, and the path of any other network)
+        fused = self._fused_loss() if settings.fused_update else None
+        if fused is not None:
+            self.update_loss, loss_fn, why = fused, fused.step_loss, None
+            self._step_inputs, self._draws = fused.inputs, fused.draws
+        else:
+            self.update_loss = self.loss
+            loss_fn = lambda p, sample, draws: self.loss(sample)  # noqa: E731 - reads the live weights
+            self._step_inputs, self._draws = (lambda sample: sample), (lambda sample: ())
+            why = f"TorchRL's loss modules under vmap do not trace in one graph ({self._fused_section()}.fused_update: true compiles)"
+        self.update_step = UpdateStep(
+            loss_fn,
+            self.params,
+            [OptimizerGroup(name, opt, clip=name in ("actor", "critic")) for name, opt in self.optimizers.items()],
+            self.failed,
+            loss_terms=self.loss_terms,
+            max_grad_norm=settings.max_grad_norm,
+            targets=self._target_pairs,
+            tau=settings.tau,
+            check_params=True,
+            not_compilable=why,
+        )
+        # the collection policy's network: the vmapped actor, or (train.compile=all) a compiled fused forward
+        self.policy_forward = CompilableCall(
+            lambda obs: self._vmapped_actor(self.params["actor_network_params"], obs),
+            self._fused_actor_forward if fused is not None else None,
+        )
         self.apply_hyperparameters()
 
     # -- subclass hooks ------------------------------------------------------------------------
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
+        raise NotImplementedError
+
+    def _fused_loss(self):
+        """The batched-matmul loss of the update (``step_loss``, ``inputs``, ``draws``), or None
+        where the algorithm has none for its settings: TorchRL's loss under vmap then."""
+        return None
+
+    def _fused_section(self) -> str:
+        return type(self).__name__
+
+    def _fused_actor_forward(self, obs: torch.Tensor):
+        """The actor's forward as batched matmuls (what ``train.compile=all`` compiles)."""
         raise NotImplementedError
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -166,11 +181,7 @@ class OffPolicyPopulation(StackedPopulation):
     # -- construction helpers ------------------------------------------------------------------
     def _parameters_under(self, prefix: str) -> list[torch.Tensor]:
         """The stacked trainable tensors whose key starts with ``prefix`` (e.g. ``actor_network_params``)."""
-        return [
-            p
-            for key, p in self.params.items(True, True)
-            if _first(key) == prefix and isinstance(p, nn.Parameter) and p.requires_grad
-        ]
+        return trainable_of(self.params, prefix)
 
     def _find_target_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         pairs = []
@@ -227,42 +238,16 @@ class OffPolicyPopulation(StackedPopulation):
         return sample
 
     def gradient_step(self, data: TensorDictBase) -> TensorDict:
-        """One gradient step of every member on ``data`` (``[n, B]``, prepared): loss, backward,
-        optional per-member clipping, the actor/critic(/alpha) Adam steps, the soft target update.
+        """One gradient step of every member on ``data`` (``[n, B]``, prepared): :attr:`update_step`
+        (the loss's gradients, the fault mask, optional per-member clipping, the actor/critic(/alpha)
+        Adam steps, the soft target update).
 
-        A member whose loss or gradients are non-finite is not updated (weights, targets and
-        optimizer state unchanged), now or later, and is flagged in :attr:`failed`.
+        A member whose loss, gradients or parameters go non-finite is not updated (weights, targets
+        and optimizer state unchanged), now or later, and is flagged in :attr:`failed`.
         """
-        out = self.update_loss(data)
-        total = sum(out[key] for key in self.loss_terms)
-        for opt in self.optimizers.values():
-            opt.zero_grad()
-        total.sum().backward()  # members share no parameters: each gets its own gradient
-        metrics = {key: out[key].detach() for key in out.keys()}
-        metrics.update(self.apply_gradients(total.detach()))
+        out, _, norms = self.update_step(self._step_inputs(data), self._draws(data))
         self.gradient_steps += 1
-        return TensorDict(metrics, batch_size=[self.num_members])
-
-    def apply_gradients(self, total: torch.Tensor) -> dict[str, torch.Tensor]:
-        """After the backward: the fault mask, optional per-member clipping, every Adam step and
-        the soft target update (one tensor program with no host sync, which ``train.compile``
-        compiles whole). Returns the gradient norms when clipping."""
-        grads = [p.grad for opt in self.optimizers.values() for p in opt.params]
-        healthy = self._healthy_members(total, grads)
-        norms = {}
-        if self.settings.max_grad_norm > 0:
-            for name in ("actor", "critic"):
-                norms[f"grad_norm_{name}"] = clip_grad_norm_per_member_(
-                    self.optimizers[name].params, self.settings.max_grad_norm
-                )
-        # masked, not branched on ``healthy`` (no host sync): a stopped member's weights,
-        # optimizer state and targets stay exactly as they were
-        for opt in self.optimizers.values():
-            opt.step(active=healthy)
-        soft_update_(self._target_pairs, self.settings.tau, members=healthy)
-        params = [p for opt in self.optimizers.values() for p in opt.params]
-        self._flag_failures_(healthy, params)
-        return norms
+        return TensorDict({**out, **norms}, batch_size=[self.num_members])
 
     def update(self, batch: TensorDictBase) -> TensorDict:
         """Stores a collected batch, then ``epochs`` gradient steps on fresh per-member replay samples.

@@ -41,18 +41,20 @@ class PopulationAdam:
         if any(p.shape[0] != n for p in self.params):
             raise ValueError("every parameter must have the member dimension first, with the same size")
         self.num_members = n
+        device = self.params[0].device  # the step counts and learning rates live with the weights (one graph on a GPU)
         lr = torch.as_tensor(lr, dtype=torch.float64)
-        lr = lr.clone().reshape(n) if lr.numel() == n else torch.full((n,), float(lr), dtype=torch.float64)
+        lr = (lr.clone().reshape(n) if lr.numel() == n else torch.full((n,), float(lr), dtype=torch.float64)).to(device)
         self.betas = betas
         self.eps = eps
         self.state = TensorDict(
             {
-                "step": torch.zeros(n, dtype=torch.float64),
+                "step": torch.zeros(n, dtype=torch.float64, device=device),
                 "exp_avg": TensorDict({str(i): torch.zeros_like(p.data) for i, p in enumerate(self.params)}, [n]),
                 "exp_avg_sq": TensorDict({str(i): torch.zeros_like(p.data) for i, p in enumerate(self.params)}, [n]),
                 "lr": lr,
             },
             batch_size=[n],
+            device=device,
         )
         self.lr = self.state["lr"]  # one tensor, so exploit's copy of state updates the live lr
 
@@ -62,50 +64,76 @@ class PopulationAdam:
 
     @torch.no_grad()
     def step(self, active: torch.Tensor | None = None) -> None:
-        """One Adam step for every member with ``active[i]`` (default: all).
-
-        Inactive members (e.g. a member whose loss went non-finite) keep their parameters,
-        moments and step count bit-identical.
-        """
-        beta1, beta2 = self.betas
+        """One Adam step (:func:`adam_`) of every member with ``active[i]`` (default: all), on the
+        parameters' ``.grad``. Inactive members keep their parameters, moments and step count
+        bit-identical."""
         live = [i for i, p in enumerate(self.params) if p.grad is not None]
         if not live:
             return
-        params = [
-            self.params[i] for i in live
-        ]  # in place under no_grad, as torch.optim does (no .data: torch.compile traces it)
-        grads = [self.params[i].grad for i in live]
-        exp_avgs = [self.state["exp_avg", str(i)] for i in live]
-        exp_avg_sqs = [self.state["exp_avg_sq", str(i)] for i in live]
-        step = self.state["step"]
-        if active is None:
-            step.add_(1)
-            step_size = self.lr.double() / (1 - beta1**step)
-            bias2_sqrt = (1 - beta2**step).sqrt()
-            lerp, decay = 1 - beta1, beta2
-        else:
-            # masked with arithmetic, not with a branch on ``active`` (no host sync on a GPU): an
-            # inactive member's moments are lerped by 0 and scaled by 1, its step count does not
-            # move and its step size is 0, so everything it has stays bit-identical (its gradient
-            # must be zero, as zero_members_ leaves it, and its moments finite)
-            on = active.to(step.device, torch.bool)
-            step.add_(on.to(step.dtype))
-            step_size = torch.where(on, self.lr.double() / (1 - beta1**step), 0.0)
-            lerp = _per_member(torch.where(on, 1 - beta1, 0.0), params)
-            decay = _per_member(torch.where(on, beta2, 1.0), params)
-            # a member that never stepped has bias 0: keep its denominator finite
-            bias2_sqrt = torch.where(on, (1 - beta2**step).sqrt(), 1.0)
-        # the same arithmetic as torch.optim.Adam's single-tensor path, with per-member scalars
-        torch._foreach_lerp_(exp_avgs, grads, lerp)
-        torch._foreach_mul_(exp_avg_sqs, decay)
-        torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
-        denom = torch._foreach_sqrt(exp_avg_sqs)
-        torch._foreach_div_(denom, _per_member(bias2_sqrt, params))
-        torch._foreach_add_(denom, self.eps)
-        # p -= step_size * m / denom, with the per-member step size folded into the denominator
-        # (a step size of 0 makes it inf: the update is exactly 0)
-        torch._foreach_div_(denom, _per_member(step_size, params))
-        torch._foreach_addcdiv_(params, exp_avgs, denom, value=-1.0)
+        adam_(
+            [self.params[i] for i in live],
+            [self.params[i].grad for i in live],
+            [self.state["exp_avg", str(i)] for i in live],
+            [self.state["exp_avg_sq", str(i)] for i in live],
+            self.state["step"],
+            self.lr,
+            active,
+            betas=self.betas,
+            eps=self.eps,
+        )
+
+
+@torch.no_grad()
+def adam_(
+    params: Sequence[torch.Tensor],
+    grads: Sequence[torch.Tensor],
+    exp_avgs: Sequence[torch.Tensor],
+    exp_avg_sqs: Sequence[torch.Tensor],
+    step: torch.Tensor,
+    lr: torch.Tensor,
+    active: torch.Tensor | None = None,
+    *,
+    betas: tuple[float, float] = (0.9, 0.999),
+    eps: float = 1e-8,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The per-member Adam step, in place: ``torch.optim.Adam``'s single-tensor arithmetic with a
+    learning rate ``lr [n]`` and a step count ``step [n]`` per member, for every member with
+    ``active[i]`` (default: all).
+
+    The one Adam of the package: :class:`PopulationAdam` and every algorithm's update step
+    (objectives/update_step.py), eager and compiled, run it. Masked with arithmetic, not with a
+    branch on ``active`` (no host sync, one graph): an inactive member's moments are lerped by 0
+    and scaled by 1, its step count does not move and its step size is 0, so everything it has
+    stays bit-identical (its gradient must be zero, as :func:`member_update_` leaves it, and its
+    moments finite). Returns the per-member step sizes and bias corrections ``[n]``: a compiled
+    step that outputs them stores them once, where inductor would otherwise recompute them (two
+    float64 powers) inside every weight's elementwise loop."""
+    beta1, beta2 = betas
+    params, grads, exp_avgs, exp_avg_sqs = list(params), list(grads), list(exp_avgs), list(exp_avg_sqs)
+    if active is None:
+        step.add_(1)
+        step_size = lr.double() / (1 - beta1**step)
+        bias2_sqrt = (1 - beta2**step).sqrt()
+        lerp, decay = 1 - beta1, beta2
+    else:
+        on = active.to(step.device, torch.bool)
+        step.add_(on.to(step.dtype))
+        step_size = torch.where(on, lr.double() / (1 - beta1**step), 0.0)
+        lerp = _per_member(torch.where(on, 1 - beta1, 0.0), params)
+        decay = _per_member(torch.where(on, beta2, 1.0), params)
+        # a member that never stepped has bias 0: keep its denominator finite
+        bias2_sqrt = torch.where(on, (1 - beta2**step).sqrt(), 1.0)
+    torch._foreach_lerp_(exp_avgs, grads, lerp)
+    torch._foreach_mul_(exp_avg_sqs, decay)
+    torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
+    denom = torch._foreach_sqrt(exp_avg_sqs)
+    torch._foreach_div_(denom, _per_member(bias2_sqrt, params))
+    torch._foreach_add_(denom, eps)
+    # p -= step_size * m / denom, with the per-member step size folded into the denominator
+    # (a step size of 0 makes it inf: the update is exactly 0)
+    torch._foreach_div_(denom, _per_member(step_size, params))
+    torch._foreach_addcdiv_(params, exp_avgs, denom, value=-1.0)
+    return step_size, bias2_sqrt
 
 
 def _per_member(x: torch.Tensor, params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
@@ -133,13 +161,19 @@ def finite_per_member(tensors: Sequence[torch.Tensor | None]) -> torch.Tensor:
     return torch.isfinite(sums[0] if len(sums) == 1 else torch.stack(sums).sum(0))
 
 
-@torch.no_grad()
-def zero_members_(tensors: Sequence[torch.Tensor | None], members: torch.Tensor) -> None:
-    """Sets rows ``members`` (bool mask ``[n]``) of every tensor to zero, in place (NaN included;
-    a masked fill, so no host sync to ask whether any row is set)."""
-    for t in tensors:
-        if t is not None:
-            t.masked_fill_(member_view(members.to(t.device), t), 0)
+def member_grad_norms(grads: Sequence[torch.Tensor]) -> torch.Tensor:
+    """``[n]`` float32: each member's total gradient norm over ``grads`` (every tensor ``[n, ...]``)."""
+    n = grads[0].shape[0]
+    sq = torch.zeros(n, dtype=torch.float32, device=grads[0].device)
+    for g in grads:
+        sq = sq + g.reshape(n, -1).float().pow(2).sum(1)
+    return sq.sqrt()
+
+
+def clip_coefficients(norms: torch.Tensor, max_norm: float) -> torch.Tensor:
+    """``[n]``: the factor that brings each member's gradient norm to at most ``max_norm``
+    (``torch.nn.utils.clip_grad_norm_``'s, per member)."""
+    return (max_norm / (norms + 1e-6)).clamp(max=1.0)
 
 
 @torch.no_grad()
@@ -152,12 +186,8 @@ def clip_grad_norm_per_member_(params: Sequence[torch.Tensor], max_norm: float) 
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
         return torch.zeros(0)
-    n = grads[0].shape[0]
-    sq = torch.zeros(n, dtype=torch.float32, device=grads[0].device)
-    for g in grads:
-        sq += g.reshape(n, -1).float().pow(2).sum(1)
-    norms = sq.sqrt()
-    coef = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    norms = member_grad_norms(grads)
+    coef = clip_coefficients(norms, max_norm)
     for g in grads:
         g.mul_(member_view(coef, g).to(g.dtype))
     return norms

@@ -29,11 +29,14 @@ from pbrl_torchrl.modules.policy import (
     make_value_critic,
 )
 from pbrl_torchrl.objectives.base import StackedPopulation
+from pbrl_torchrl.objectives.compile import CompilableCall
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
 from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
-from pbrl_torchrl.objectives.optim import PopulationAdam, clip_grad_norm_per_member_, zero_members_
+from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.stacked import find_key
+from pbrl_torchrl.objectives.update_step import OptimizerGroup, UpdateStep
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
 
@@ -109,6 +112,12 @@ class PopulationPPO(StackedPopulation):
         seed: seeds weight initialisation (member ``i`` uses ``seed + i``) and minibatch sampling.
     """
 
+    #: ``train.compile: auto`` compiles the step for a run that plans at least this many update
+    #: steps: the largest break-even measured on the package's PPO recipes (8,687 steps, the
+    #: pendulum's small steps; 1,701-5,542 on the others, a cold compile included), rounded up, so no
+    #: recipe's step loses time by compiling (docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
+    COMPILE_BREAK_EVEN: int | None = 9_000
+
     def __init__(
         self,
         num_members: int,
@@ -142,11 +151,28 @@ class PopulationPPO(StackedPopulation):
         self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
-        # the update's loss: batched matmuls over the same stacked parameters, or the reference
-        self.minibatch_loss = (
-            FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std)
-            if settings.fused_update
-            else self.loss
+        # the update's loss, chosen once: batched matmuls over the same stacked parameters, or
+        # TorchRL's ClipPPOLoss under vmap (the reference, and the path of any other network)
+        if settings.fused_update:
+            fused = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std)
+            self.minibatch_loss, self._step_inputs, loss_fn, why = fused, fused.inputs, fused.step_loss, None
+        else:
+            self.minibatch_loss, self._step_inputs = self.loss, (lambda minibatch: minibatch)
+            loss_fn = lambda p, minibatch, draws: self.loss(minibatch)  # noqa: E731 - reads the live weights
+            why = "TorchRL's loss modules under vmap do not trace in one graph (ppo.fused_update: true compiles)"
+        self.update_step = UpdateStep(
+            loss_fn,
+            self.params,
+            [OptimizerGroup("ppo", self.optimizer, clip=True)],
+            self.failed,
+            loss_terms=("loss_objective", "loss_critic", "loss_entropy"),
+            max_grad_norm=settings.max_grad_norm,
+            not_compilable=why,
+        )
+        # the collection policy's network: the vmapped actor, or (train.compile=all) its batched matmuls compiled
+        self.policy_forward = CompilableCall(
+            lambda obs: self._vmapped_mean(self.params[self._actor_params_key], obs),
+            self._fused_mean_and_scale if settings.fused_update else None,
         )
         self.apply_hyperparameters()
 
@@ -197,9 +223,18 @@ class PopulationPPO(StackedPopulation):
         with params.to_module(critic):
             return critic.module(obs)
 
+    def _fused_mean_and_scale(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actor's mean and scale as batched matmuls over the stacked weights (the arithmetic
+        of the vmapped actor): what ``train.compile=all`` compiles."""
+        loss = self.minibatch_loss
+        loc = stacked_mlp(loss.actor, obs, ACTIVATIONS[self.settings.activation])
+        scale_param = self.params.get(self._variance_key)  # the learned log-std [n, act] or the fixed variance [n]
+        scale = scale_param.exp().unsqueeze(1) if self.learned_std else scale_param.sqrt().view(-1, 1, 1)
+        return loc, scale.expand_as(loc)
+
     def actor_mean_and_scale(self, member_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``member_obs`` is normalized, ``[n, B, obs]``; returns loc and scale ``[n, B, act]``."""
-        return self._vmapped_mean(self.params[self._actor_params_key], member_obs)
+        return self.policy_forward(member_obs)
 
     def values(self, member_obs: torch.Tensor) -> torch.Tensor:
         return self._vmapped_value(self.params["critic_network_params"], member_obs)
@@ -268,27 +303,11 @@ class PopulationPPO(StackedPopulation):
         return data
 
     def train_step(self, minibatch: TensorDictBase) -> tuple[TensorDict, torch.Tensor, torch.Tensor]:
-        """One optimisation step of every member on ``minibatch`` ``[n, mb]``: loss, backward, then
-        :meth:`apply_gradients`. Returns the losses, the gradient norms and the members stepped."""
-        out = self.minibatch_loss(minibatch)
-        total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-        self.optimizer.zero_grad()
-        total.sum().backward()  # members share no parameters: each gets its own gradient
-        norms, active = self.apply_gradients(total.detach())
-        return out, norms, active
-
-    def apply_gradients(self, total: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """After the backward: per-member clipping, the fault mask, the Adam step (one tensor
-        program with no host sync, which ``train.compile`` compiles whole)."""
-        params = self.optimizer.params
-        # the per-member norm clipping computes anyway is finite iff every gradient entry is:
-        # the fault check costs nothing more (parameters are checked once, after the epochs)
-        norms = clip_grad_norm_per_member_(params, self.settings.max_grad_norm)
-        active = ~self.failed & torch.isfinite(total) & torch.isfinite(norms)
-        zero_members_([p.grad for p in params], ~active)
-        self.optimizer.step(active=active)
-        self.failed.copy_(~active)
-        return norms, active
+        """One optimisation step of every member on ``minibatch`` ``[n, mb]`` (:attr:`update_step`:
+        the loss's gradients, per-member clipping, the fault mask, Adam). Returns the losses, the
+        gradient norms before clipping (0 for a member not stepped) and the members stepped."""
+        out, active, norms = self.update_step(self._step_inputs(minibatch))
+        return TensorDict(dict(out), batch_size=[self.num_members]), norms["grad_norm_ppo"], active
 
     def update(self, batch: TensorDictBase) -> TensorDict:
         """One PPO iteration (epochs x per-member minibatches) on a collected batch.
@@ -312,8 +331,8 @@ class PopulationPPO(StackedPopulation):
             for j in range(num_minibatches):
                 idx = order[:, j * mb : (j + 1) * mb]
                 minibatch = data[members, idx]
-                out, norms, active = self.train_step(minibatch)
-                grad_norm_sum += torch.where(active, norms, 0.0)
+                out, norms, _ = self.train_step(minibatch)
+                grad_norm_sum += norms
                 for key, value in out.items():
                     sums[key] = sums.get(key, 0) + value.detach()
                 steps += 1

@@ -30,6 +30,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, ValueEstimators
 
 from pbrl_torchrl.modules.policy import TanhOfLoc, copy_member_params_, make_mlp
+from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
 from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
@@ -145,8 +146,19 @@ class PopulationSAC(OffPolicyPopulation):
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self._vmapped_diag = torch.vmap(self._member_diagnostics, (0, 0, 0, 0))
-        if settings.fused_update:  # the same loss as batched matmuls (objectives/fused_sac.py)
-            self.update_loss = FusedSACLoss(self.params, settings)
+
+    def _fused_loss(self) -> FusedSACLoss:
+        return FusedSACLoss(self.params, self.settings)  # the same loss as batched matmuls
+
+    def _fused_section(self) -> str:
+        return "sac"
+
+    def _fused_actor_forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loss = self.update_loss
+        loc, raw = stacked_mlp(loss.actor, obs, ACTIVATIONS[self.settings.activation]).chunk(2, dim=-1)
+        # BoundedLogStdHead
+        log_std = loss.log_std_min + 0.5 * (loss.log_std_max - loss.log_std_min) * (torch.tanh(raw) + 1)
+        return loc, log_std.exp()
 
     def _make_member_loss(self, member: int) -> SACLoss:
         s = self.settings
@@ -197,7 +209,7 @@ class PopulationSAC(OffPolicyPopulation):
         return nn.Sequential(mlp, TanhOfLoc()).eval()  # tanh of the mean, as act(deterministic=True)
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        loc, scale = self._vmapped_actor(self.params["actor_network_params"], member_obs)
+        loc, scale = self.policy_forward(member_obs)
         if deterministic:
             return torch.tanh(loc)
         eps = torch.randn(loc.shape, generator=self.generator, dtype=loc.dtype).to(loc.device)

@@ -301,8 +301,8 @@ class TrainConfig(_Section):
     # the collection policy's forward. Compiling costs 10-30 s of CPU once per run (more on a
     # loaded machine) and falls back to eager with a warning where it fails; on a CUDA device it
     # asks for CUDA graphs (reduce-overhead). "auto" compiles PPO on CPU where the run plans enough
-    # update steps to pay that back, measured per recipe (objectives/compile.py
-    # AUTO_MIN_UPDATE_STEPS; docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
+    # update steps to pay that back, measured per recipe (each algorithm's COMPILE_BREAK_EVEN,
+    # objectives/ppo.py; docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
     compile: Literal[False, "auto", "update", "all"] = "auto"
 
     def check(self) -> None:
