@@ -26,6 +26,7 @@ from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
 from pbrl_torchrl.objectives.sac import PopulationSAC, sac_hyperparameter_space
 from pbrl_torchrl.objectives.settings import SACSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 warnings.filterwarnings("ignore")
 OBS, ACT = 17, 6
@@ -45,7 +46,7 @@ def ppo_case(n: int, device: str):
         },
         [n, 64],
     ).to(device)
-    make = lambda: PopulationPPO(n, OBS, ACT, settings, space.defaults(n), space=space, device=device)  # noqa: E731
+    make = lambda: PopulationPPO(AlgorithmSpec(n, OBS, ACT, settings, space.defaults(n), space=space, device=device))  # noqa: E731
     return make, lambda algo: algo.train_step(data)
 
 
@@ -68,7 +69,12 @@ def sac_case(n: int, device: str):
         },
         [n, b],
     ).to(device)
-    make = lambda: PopulationSAC(n, OBS, ACT, 1, settings, space.defaults(n), space=space, device=device)  # noqa: E731
+
+    def make():
+        return PopulationSAC(
+            AlgorithmSpec(n, OBS, ACT, settings, space.defaults(n), envs_per_member=1, space=space, device=device)
+        )  # noqa: E731
+
     return make, lambda algo: algo.gradient_step(data.clone())
 
 

@@ -27,6 +27,8 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
+
 OBS, ACT, HIDDEN, REPLAY = 348, 17, [512, 256, 128], 100_000
 
 
@@ -36,16 +38,18 @@ def _member(kind: str):
 
     if kind == "ppo":
         space = ppo_hyperparameter_space()
-        return PopulationPPO(1, OBS, ACT, PPOSettings(hidden=HIDDEN), space.defaults(1), space=space)
+        return PopulationPPO(AlgorithmSpec(1, OBS, ACT, PPOSettings(hidden=HIDDEN), space.defaults(1), space=space))
     space = sac_hyperparameter_space()
     sac = PopulationSAC(
-        1,
-        OBS,
-        ACT,
-        1,
-        SACSettings(hidden=HIDDEN, buffer_size=REPLAY, warmup_steps=REPLAY),
-        space.defaults(1),
-        space=space,
+        AlgorithmSpec(
+            1,
+            OBS,
+            ACT,
+            SACSettings(hidden=HIDDEN, buffer_size=REPLAY, warmup_steps=REPLAY),
+            space.defaults(1),
+            envs_per_member=1,
+            space=space,
+        )
     )
     from tensordict import TensorDict
 

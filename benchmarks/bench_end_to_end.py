@@ -20,6 +20,8 @@ import sys
 import time
 import warnings
 
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
+
 warnings.filterwarnings("ignore")
 
 
@@ -58,7 +60,9 @@ def run_pbrl(
         fused_update=fused,
     )
     ppo = PopulationPPO(
-        members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space
+        AlgorithmSpec(
+            members, obs_dim, act_dim, settings, space.sample(members, torch.Generator().manual_seed(0)), space=space
+        )
     )
     # train.compile, compiled during the warm-up iteration; auto weighs a run of planned_env_steps
     # per member (10 epochs x 32 minibatches per 2048 frames), not this benchmark's few iterations

@@ -31,6 +31,8 @@ import sys
 import time
 import warnings
 
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
+
 warnings.filterwarnings("ignore")
 
 ENVS, BATCH, HIDDEN, BUFFER, WARMUP, TAU, GAMMA = 4, 256, [128, 128], 100_000, 1000, 0.02, 0.99
@@ -58,11 +60,19 @@ def run_pbrl(algo: str, env_name: str, members: int, seconds: float, compile_mod
     if algo == "sac":
         space = sac_hyperparameter_space()
         settings = SACSettings(**common, n_step=3, warmup_steps=warmup_steps)
-        pop = PopulationSAC(members, obs_dim, act_dim, ENVS, settings, space.defaults(members), space=space)
+        pop = PopulationSAC(
+            AlgorithmSpec(
+                members, obs_dim, act_dim, settings, space.defaults(members), envs_per_member=ENVS, space=space
+            )
+        )
     else:
         space = ddpg_hyperparameter_space()
         settings = DDPGSettings(**common, warmup_steps=warmup_steps)
-        pop = PopulationDDPG(members, obs_dim, act_dim, ENVS, settings, space.defaults(members), space=space)
+        pop = PopulationDDPG(
+            AlgorithmSpec(
+                members, obs_dim, act_dim, settings, space.defaults(members), envs_per_member=ENVS, space=space
+            )
+        )
     stats = compile_population(pop, compile_mode, planned_update_steps=10**9) if compile_mode else None
     frames = members * ENVS
     collector = Collector(env, pop.policy(), frames_per_batch=frames, total_frames=-1)
@@ -124,13 +134,9 @@ def run_torchrl_single(algo: str, gym_id: str, seconds: float, seed: int) -> dic
         terms = ("loss_actor", "loss_qvalue")
     loss.make_value_estimator(gamma=GAMMA)
     updater = SoftUpdate(loss, tau=TAU)
-    optims = [
-        torch.optim.Adam(p.values(True, True) if hasattr(p, "values") else p, lr=3e-4) for p in groups.values()
-    ]
+    optims = [torch.optim.Adam(p.values(True, True) if hasattr(p, "values") else p, lr=3e-4) for p in groups.values()]
     buffer = ReplayBuffer(storage=LazyTensorStorage(BUFFER), batch_size=BATCH)
-    collector = Collector(
-        env, actor, frames_per_batch=ENVS, total_frames=-1, init_random_frames=WARMUP
-    )
+    collector = Collector(env, actor, frames_per_batch=ENVS, total_frames=-1, init_random_frames=WARMUP)
     start, frames, updates = None, 0, 0
     for batch in collector:
         buffer.extend(batch.reshape(-1))

@@ -20,6 +20,7 @@ the GFLOP/s each side achieves, and this machine's float32 matmul peak measured 
 process at 1 thread and at ``--threads``.
 
 Presets: ``pendulum`` (obs 3, act 1, ReLU MLP [64, 64], batch 256: configs/*/pendulum.yaml),
+``halfcheetah_cpu`` (obs 17, act 6, ReLU MLP [128, 128], batch 256: configs/{sac,ddpg}/halfcheetah_cpu.yaml),
 ``cpu`` (obs 17, act 6, ELU MLP [256, 256], batch 256: a CPU-sized locomotion task) and ``paper``
 (Humanoid obs 348 / act 17, ELU MLP [512, 256, 128], batch 4096: Table II). Each row is the median
 of ``--rounds`` interleaved (vectorized, loop) measurements, so a burst of load from another
@@ -45,12 +46,15 @@ from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate
 
 from pbrl_torchrl.objectives.compile import compile_population
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 warnings.filterwarnings("ignore")
 
 PRESETS = {
     "pendulum": dict(obs=3, act=1, hidden=[64, 64], batch=256, activation="relu"),
     "cpu": dict(obs=17, act=6, hidden=[256, 256], batch=256, activation="elu"),
+    # the sac/halfcheetah_cpu and ddpg/halfcheetah_cpu recipes' shapes
+    "halfcheetah_cpu": dict(obs=17, act=6, hidden=[128, 128], batch=256, activation="relu"),
     "paper": dict(obs=348, act=17, hidden=[512, 256, 128], batch=4096, activation="elu"),
 }
 
@@ -83,14 +87,18 @@ def build(algo: str, n: int, p: dict, fused: bool = True):
         settings = SACSettings(
             hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused
         )
-        return PopulationSAC(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
+        return PopulationSAC(
+            AlgorithmSpec(n, p["obs"], p["act"], settings, space.defaults(n), envs_per_member=1, space=space)
+        )
     from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 
     space = ddpg_hyperparameter_space()
     settings = DDPGSettings(
         hidden=p["hidden"], activation=p["activation"], batch_size=p["batch"], buffer_size=1000, fused_update=fused
     )
-    return PopulationDDPG(n, p["obs"], p["act"], 1, settings, space.defaults(n), space=space)
+    return PopulationDDPG(
+        AlgorithmSpec(n, p["obs"], p["act"], settings, space.defaults(n), envs_per_member=1, space=space)
+    )
 
 
 class TD3Floor:

@@ -39,6 +39,7 @@ from pbrl_torchrl.objectives import compile as compile_module
 from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.optim import clip_grad_norm_per_member_
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 #: every side, in the order the table lists them
 SIDES = ("fused", "compiled", "compiled_default", "floor", "vmapped", "loop")
@@ -95,7 +96,7 @@ def main() -> None:
     data = minibatch(n, b, args.obs, args.act)
     space = ppo_hyperparameter_space()
     settings = PPOSettings(hidden=args.hidden, activation=args.activation)
-    ppo = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
+    ppo = PopulationPPO(AlgorithmSpec(n, args.obs, args.act, settings, space.defaults(n), space=space))
     population_step = population_step_of(ppo, ppo.loss, data)  # the vmapped TorchRL path
 
     losses = [
@@ -121,7 +122,7 @@ def main() -> None:
             torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
             opt.step()
 
-    fused = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
+    fused = PopulationPPO(AlgorithmSpec(n, args.obs, args.act, settings, space.defaults(n), space=space))
     fused_step = lambda: fused.train_step(data)  # noqa: E731 - the step PopulationPPO.update runs
 
     floor_step = make_floor_step(n, args.obs, args.act, args.hidden, data, activation=args.activation)
@@ -130,7 +131,7 @@ def main() -> None:
     first_call_s, graphs = {}, {}
     for side in ("compiled", "compiled_default"):
         if args.backend and side in sides:
-            compiled = PopulationPPO(n, args.obs, args.act, settings, space.defaults(n), space=space)
+            compiled = PopulationPPO(AlgorithmSpec(n, args.obs, args.act, settings, space.defaults(n), space=space))
             patches = compile_module.INDUCTOR_PATCHES
             if side == "compiled_default":
                 compile_module.INDUCTOR_PATCHES = {}

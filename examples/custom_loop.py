@@ -10,6 +10,7 @@ from torchrl.collectors import Collector
 
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 
 parser = argparse.ArgumentParser()
@@ -19,13 +20,9 @@ args = parser.parse_args()
 n, envs, horizon = 4, 16, 64
 env = make_env("gym:Pendulum-v1", num_envs=n * envs, seed=0)  # member i owns envs [16 i, 16 i + 16)
 space = ppo_hyperparameter_space()  # KL threshold, entropy coefficient, actor variance
-ppo = PopulationPPO(
-    n,
-    3,
-    1,
-    PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1),
-    space.sample(n, torch.Generator().manual_seed(0)),
-)
+settings = PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1)
+hp = space.sample(n, torch.Generator().manual_seed(0))
+ppo = PopulationPPO(AlgorithmSpec.from_env(env, n, settings, hyperparameters=hp))  # sizes from the env
 pbt = PopulationTrainer(
     ppo,
     space,

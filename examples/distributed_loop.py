@@ -15,6 +15,7 @@ from torchrl.collectors import Collector
 
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 from pbrl_torchrl.population.group import MemberSlices, PopulationGroup
 
@@ -27,8 +28,9 @@ def train(steps: int) -> None:
     lo, hi = group.lo, group.hi  # this rank's members: global indices [lo, hi)
     space = ppo_hyperparameter_space()
     hp = space.sample(n, torch.Generator().manual_seed(0))[lo:hi]  # member i's draw, wherever it lives
-    ppo = PopulationPPO(hi - lo, 3, 1, PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1), hp, seed=lo)
     env = make_env("gym:Pendulum-v1", num_envs=(hi - lo) * envs, seed=1000 * group.rank)
+    settings = PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1)
+    ppo = PopulationPPO(AlgorithmSpec.from_env(env, hi - lo, settings, hyperparameters=hp, seed=lo))
     pbt = PopulationTrainer(
         ppo,
         space,

@@ -12,6 +12,7 @@ from torchrl.trainers import Trainer
 
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PopulationPPOStepper, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import DexPBTMutation, PopulationTrainer
 
 parser = argparse.ArgumentParser()
@@ -21,13 +22,9 @@ args = parser.parse_args()
 n, envs, horizon = 4, 8, 64
 env = make_env("gym:Pendulum-v1", num_envs=n * envs, seed=1)
 space = ppo_hyperparameter_space()
-ppo = PopulationPPO(
-    n,
-    3,
-    1,
-    PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1),
-    space.sample(n, torch.Generator().manual_seed(1)),
-)
+settings = PPOSettings(hidden=[64, 64], gamma=0.9, reward_scale=0.1)
+hp = space.sample(n, torch.Generator().manual_seed(1))
+ppo = PopulationPPO(AlgorithmSpec.from_env(env, n, settings, hyperparameters=hp))  # sizes from the env
 frames = n * envs * horizon
 total = frames * max(1, args.steps // (envs * horizon))
 collector = Collector(

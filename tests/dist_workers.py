@@ -12,6 +12,8 @@ import torch
 import torch.distributed as dist
 from tensordict import TensorDict
 
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
+
 N_FULL = 4
 
 
@@ -108,11 +110,19 @@ def _make(kind: str, n: int, seed: int):
     if kind == "ppo":
         space = ppo_hyperparameter_space()
         return PopulationPPO(
-            n, 3, 2, PPOSettings(hidden=[8, 8], minibatch_size=16, epochs=1), space.defaults(n), space=space, seed=seed
+            AlgorithmSpec(
+                n,
+                3,
+                2,
+                PPOSettings(hidden=[8, 8], minibatch_size=16, epochs=1),
+                space.defaults(n),
+                space=space,
+                seed=seed,
+            )
         )
     space = sac_hyperparameter_space()
     settings = SACSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=1)
-    return PopulationSAC(n, 3, 2, 2, settings, space.defaults(n), space=space, seed=seed)
+    return PopulationSAC(AlgorithmSpec(n, 3, 2, settings, space.defaults(n), envs_per_member=2, space=space, seed=seed))
 
 
 def _batch(kind: str, seed: int, n: int) -> TensorDict:

@@ -4,6 +4,8 @@ import pytest
 
 from pbrl_torchrl.recipes.config import ConfigError, load_config
 
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
 BAD = [
     (["population.sise=4"], "unknown config key 'population.sise'; did you mean 'population.size'?"),
     (["ppo.epoch=3"], "did you mean 'ppo.epochs'?"),
@@ -58,7 +60,10 @@ BAD = [
         ["population.hyperparameters={entropy_coeff: {low: 0.1, high: 0.2, default: 0.1, scale: exp}}"],
         "scale must be one of 'linear', 'log'; got 'exp'",
     ),
-    (["population.hyperparameters={entropy_coeff: {low: 0.1}}"], "population.hyperparameters.entropy_coeff: "),
+    (
+        ["population.hyperparameters={entropy_coeff: {low: 0.1, high: 0.01}}"],
+        "population.hyperparameters.entropy_coeff: low (0.1) must be < high",
+    ),
     (["env.envs_per_member=0"], "env.envs_per_member must be > 0"),
     (["env.kwargs=[terrain]"], "env.kwargs must be a mapping, got ['terrain']"),
     (["env.kwargs={1: flat}"], "env.kwargs keys must be option names (strings such as action_mode), got 1"),
@@ -270,3 +275,61 @@ def test_every_optional_key_takes_null_and_a_value():
         assert getattr(getattr(loaded, section) if section else loaded, leaf) is None, key
         loaded = load_config(None, [f"{key}={sample[inner]}"])
         assert getattr(getattr(loaded, section) if section else loaded, leaf) == inner(sample[inner]), key
+
+
+def test_each_algorithm_declares_its_space_names_torch_free():
+    """The names a config may override (``AlgorithmSettings.HYPERPARAMETERS``, read before torch
+    is imported) are the names of the space each algorithm builds."""
+    from pbrl_torchrl.objectives.ddpg import ddpg_hyperparameter_space
+    from pbrl_torchrl.objectives.ppo import ppo_hyperparameter_space
+    from pbrl_torchrl.objectives.sac import sac_hyperparameter_space
+    from pbrl_torchrl.objectives.settings import DDPGSettings, PPOSettings, SACSettings
+
+    for std in ("fixed", "learned"):
+        assert tuple(ppo_hyperparameter_space(action_std=std).names) == PPOSettings.HYPERPARAMETERS
+    assert tuple(sac_hyperparameter_space().names) == SACSettings.HYPERPARAMETERS
+    assert tuple(ddpg_hyperparameter_space().names) == DDPGSettings.HYPERPARAMETERS
+
+
+@pytest.mark.parametrize("command", ["config", "train"])
+def test_an_unknown_hyperparameter_is_refused_alike_by_config_and_train(command, tmp_path, capsys):
+    from pbrl_torchrl.cli import main
+
+    try:
+        code = main([command, "ppo/pendulum", "population.hyperparameters.lr.low=1e-4", f"train.run_dir={tmp_path}"])
+    except SystemExit as exit_info:
+        code = exit_info.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code not in (0, None) and len(err) == 1, err
+    assert err[0] == (
+        f"pbrl {command}: error: population.hyperparameters: unknown key(s) ['lr']; this algorithm's space "
+        "has ['kl_threshold', 'entropy_coeff', 'actor_variance']"
+    )
+    assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def test_a_partial_hyperparameter_override_keeps_the_algorithm_values_for_the_rest():
+    from pbrl_torchrl.objectives.ppo import ppo_hyperparameter_space
+    from pbrl_torchrl.recipes.builders import apply_space_overrides
+
+    cfg = load_config(
+        ROOT / "configs/ppo/pendulum.yaml", ["population.hyperparameters.kl_threshold.low=0.001"]
+    ).validate()
+    base = ppo_hyperparameter_space()
+    space = apply_space_overrides(base, cfg.population)
+    got, want = space["kl_threshold"], base["kl_threshold"]
+    assert (got.low, got.high, got.default, got.scale, got.mutable) == (
+        0.001,
+        want.high,
+        want.default,
+        want.scale,
+        want.mutable,
+    )
+    assert [space[n] for n in space.names if n != "kl_threshold"] == [
+        base[n] for n in base.names if n != "kl_threshold"
+    ]
+    bad = load_config(
+        ROOT / "configs/ppo/pendulum.yaml", [f"population.hyperparameters.kl_threshold.low={want.high * 2}"]
+    ).validate()
+    with pytest.raises(ConfigError, match=r"^population.hyperparameters.kl_threshold: .*low .* must be < high"):
+        apply_space_overrides(base, bad.population)

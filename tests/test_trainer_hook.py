@@ -6,6 +6,7 @@ from torchrl.trainers import Trainer
 
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PopulationPPOStepper, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 
 
@@ -14,11 +15,13 @@ def test_population_trainer_hook_on_torchrl_trainer():
     env = make_env("gym:Pendulum-v1", num_envs=n * k, seed=0)
     space = ppo_hyperparameter_space()
     ppo = PopulationPPO(
-        n,
-        3,
-        1,
-        PPOSettings(hidden=[16], minibatch_size=50, epochs=1),
-        space.sample(n, torch.Generator().manual_seed(0)),
+        AlgorithmSpec(
+            n,
+            3,
+            1,
+            PPOSettings(hidden=[16], minibatch_size=50, epochs=1),
+            space.sample(n, torch.Generator().manual_seed(0)),
+        )
     )
     collector = Collector(
         env, ppo.policy(), frames_per_batch=n * k * T, total_frames=n * k * T * 6, auto_register_policy_transforms=False

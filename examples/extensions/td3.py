@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pbrl_torchrl.objectives.ddpg import PopulationDDPG, ddpg_hyperparameter_space
 from pbrl_torchrl.objectives.settings import DDPGSettings
 from pbrl_torchrl.recipes.algorithms import register_algorithm
-from pbrl_torchrl.recipes.builders import apply_space_overrides, env_dims, initial_hyperparameters
+from pbrl_torchrl.recipes.builders import algorithm_spec
 
 
 @dataclass
@@ -21,17 +21,5 @@ class TD3Config(DDPGSettings):
 
 @register_algorithm("td3", config=TD3Config)
 def build_td3(cfg, env):
-    space = apply_space_overrides(ddpg_hyperparameter_space(), cfg.population)
-    hp = initial_hyperparameters(space, cfg.population, cfg.seed)
-    obs_dim, action_dim = env_dims(env)
-    return PopulationDDPG(
-        cfg.population.size,
-        obs_dim,
-        action_dim,
-        cfg.env.envs_per_member,
-        cfg.td3,
-        hp,
-        space=space,
-        seed=cfg.seed,
-        device=cfg.env.device,
-    )
+    # the run's population: its size, seed, device and initial hyperparameters, the env's sizes
+    return PopulationDDPG(algorithm_spec(cfg, env, cfg.td3, ddpg_hyperparameter_space()))

@@ -20,6 +20,7 @@ from torchrl.trainers import LogScalar, Trainer
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.logging import RerunLogger, RunLogger, read_events, read_member_scalars, read_population_scalars
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PopulationPPOStepper, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 
 def _rerun_cli() -> str | None:
@@ -161,11 +162,13 @@ def test_torchrl_trainer_logs_into_the_rrd(tmp_path):
     env = make_env("gym:Pendulum-v1", num_envs=n * k, seed=0)
     space = ppo_hyperparameter_space()
     ppo = PopulationPPO(
-        n,
-        3,
-        1,
-        PPOSettings(hidden=[8], minibatch_size=k * T, epochs=1),
-        space.sample(n, torch.Generator().manual_seed(0)),
+        AlgorithmSpec(
+            n,
+            3,
+            1,
+            PPOSettings(hidden=[8], minibatch_size=k * T, epochs=1),
+            space.sample(n, torch.Generator().manual_seed(0)),
+        )
     )
     collector = Collector(
         env, ppo.policy(), frames_per_batch=frames, total_frames=frames * batches, auto_register_policy_transforms=False

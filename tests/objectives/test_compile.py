@@ -25,6 +25,7 @@ from pbrl_torchrl.objectives.ddpg import PopulationDDPG, ddpg_hyperparameter_spa
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
 from pbrl_torchrl.objectives.sac import PopulationSAC, sac_hyperparameter_space
 from pbrl_torchrl.objectives.settings import DDPGSettings, SACSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import exploit_
 
 BACKEND = "aot_eager"
@@ -36,14 +37,16 @@ def make_ppo(seed=0):
     space = ppo_hyperparameter_space(action_std="learned")  # the entropy term has a gradient
     hp = space.sample(N, torch.Generator().manual_seed(seed))
     settings = PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, action_std="learned")
-    return PopulationPPO(N, OBS, ACT, settings, hp, space=space, seed=seed)
+    return PopulationPPO(AlgorithmSpec(N, OBS, ACT, settings, hp, space=space, seed=seed))
 
 
 def make_sac(seed=0):
     space = sac_hyperparameter_space(target_entropy=(-4.0, -1.0, -3.0))
     hp = space.sample(OFF_N, torch.Generator().manual_seed(1))
     settings = SACSettings(hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, max_grad_norm=1.0)
-    algo = PopulationSAC(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, hp, space=space, seed=seed)
+    algo = PopulationSAC(
+        AlgorithmSpec(OFF_N, OFF_OBS, OFF_ACT, settings, hp, envs_per_member=OFF_K, space=space, seed=seed)
+    )
     perturb_targets_(algo)
     return algo
 
@@ -54,7 +57,9 @@ def make_ddpg(seed=0):
     settings = DDPGSettings(
         hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, target_policy_smoothing=True
     )
-    algo = PopulationDDPG(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, hp, space=space, seed=seed)
+    algo = PopulationDDPG(
+        AlgorithmSpec(OFF_N, OFF_OBS, OFF_ACT, settings, hp, envs_per_member=OFF_K, space=space, seed=seed)
+    )
     perturb_targets_(algo)
     return algo
 
@@ -231,7 +236,9 @@ def test_compiling_reassigns_nothing_and_the_methods_are_the_class_own(name, mod
     elif name == "sac_reference":
         space = sac_hyperparameter_space()
         settings = SACSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, fused_update=False)
-        algo = PopulationSAC(OFF_N, OFF_OBS, OFF_ACT, OFF_K, settings, space.defaults(OFF_N), space=space)
+        algo = PopulationSAC(
+            AlgorithmSpec(OFF_N, OFF_OBS, OFF_ACT, settings, space.defaults(OFF_N), envs_per_member=OFF_K, space=space)
+        )
     else:
         algo = ALGORITHMS[name][0]()
     before = _own_state(algo)
@@ -354,7 +361,9 @@ def test_auto_compiles_ppo_where_the_planned_update_steps_pay_and_says_why(tmp_p
 def make_reference_ppo():
     space = ppo_hyperparameter_space()
     settings = PPOSettings(hidden=[8, 8], minibatch_size=32, fused_update=False)
-    return PopulationPPO(N, OBS, ACT, settings, space.sample(N, torch.Generator().manual_seed(0)), space=space)
+    return PopulationPPO(
+        AlgorithmSpec(N, OBS, ACT, settings, space.sample(N, torch.Generator().manual_seed(0)), space=space)
+    )
 
 
 def test_a_run_saved_before_train_compile_existed_resumes_eagerly(tmp_path):

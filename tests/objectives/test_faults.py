@@ -5,19 +5,22 @@ import torch
 from ppo_batches import N, random_batch
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import PerturbMutation, PopulationTrainer
 
 
 def make_ppo(fused=True):
     space = ppo_hyperparameter_space()
     return PopulationPPO(
-        N,
-        3,
-        2,
-        PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, fused_update=fused),
-        space.sample(N, torch.Generator().manual_seed(0)),
-        space=space,
-        seed=0,
+        AlgorithmSpec(
+            N,
+            3,
+            2,
+            PPOSettings(hidden=[8, 8], minibatch_size=32, epochs=2, fused_update=fused),
+            space.sample(N, torch.Generator().manual_seed(0)),
+            space=space,
+            seed=0,
+        )
     )
 
 

@@ -8,6 +8,7 @@ from ppo_batches import random_batch
 from tensordict import TensorDict
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 N, OBS, ACT, B = 4, 3, 2, 64
 KEYS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction")
@@ -33,7 +34,9 @@ def make(fused, action_std="fixed", loss_critic_type="l2", normalize_advantage=T
         activation=activation,
         critic_coeff=0.7,
     )
-    return PopulationPPO(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=0)
+    return PopulationPPO(
+        AlgorithmSpec(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=0)
+    )
 
 
 def minibatch(seed=0):

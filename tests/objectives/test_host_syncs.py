@@ -10,6 +10,7 @@ from ppo_batches import N, random_batch
 from torch.overrides import TorchFunctionMode
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 SYNCS = {
     torch.Tensor.__bool__,
@@ -53,13 +54,15 @@ class CountSyncs(TorchFunctionMode):
 def syncs_of_update(epochs: int, fused: bool, poison: bool = False) -> list[str]:
     space = ppo_hyperparameter_space()
     ppo = PopulationPPO(
-        N,
-        3,
-        2,
-        PPOSettings(hidden=[8, 8], minibatch_size=16, epochs=epochs, fused_update=fused),
-        space.defaults(N),
-        space=space,
-        seed=0,
+        AlgorithmSpec(
+            N,
+            3,
+            2,
+            PPOSettings(hidden=[8, 8], minibatch_size=16, epochs=epochs, fused_update=fused),
+            space.defaults(N),
+            space=space,
+            seed=0,
+        )
     )
     batch = random_batch(0)
     if poison:  # a member whose data is NaN: the masked paths run too
@@ -94,26 +97,30 @@ def test_off_policy_gradient_steps_make_no_host_sync_of_their_own(kind, fused):
         if kind == "sac":
             space = sac_hyperparameter_space()
             algo = PopulationSAC(
-                N,
-                3,
-                2,
-                2,
-                SACSettings(
-                    hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs, fused_update=fused
-                ),
-                space.defaults(N),
-                space=space,
+                AlgorithmSpec(
+                    N,
+                    3,
+                    2,
+                    SACSettings(
+                        hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs, fused_update=fused
+                    ),
+                    space.defaults(N),
+                    envs_per_member=2,
+                    space=space,
+                )
             )
         else:
             space = ddpg_hyperparameter_space()
             algo = PopulationDDPG(
-                N,
-                3,
-                2,
-                2,
-                DDPGSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs),
-                space.defaults(N),
-                space=space,
+                AlgorithmSpec(
+                    N,
+                    3,
+                    2,
+                    DDPGSettings(hidden=[8, 8], batch_size=8, buffer_size=40, warmup_steps=2, epochs=epochs),
+                    space.defaults(N),
+                    envs_per_member=2,
+                    space=space,
+                )
             )
         for i in range(4):
             algo.update(dist_workers._batch("sac", i, N))

@@ -14,6 +14,7 @@ from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import exploit_
 
 N, OBS, ACT, B = 3, 5, 2, 48
@@ -29,7 +30,9 @@ def make_ppo(action_std="learned", entropy=(1e-3, 5e-3, 1e-2), seed=0, **kw):
         [N],
     )
     settings = PPOSettings(hidden=[16], action_std=action_std, critic_coeff=0.5, **kw)
-    return PopulationPPO(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=seed)
+    return PopulationPPO(
+        AlgorithmSpec(N, OBS, ACT, settings, hp, space=ppo_hyperparameter_space(action_std=action_std), seed=seed)
+    )
 
 
 def stacked_grads(ppo, data):

@@ -7,6 +7,7 @@ from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 N, OBS, ACT, B = 4, 5, 3, 64
 
@@ -22,7 +23,7 @@ def make_population(normalize_advantage=True):
         [N],
     )
     settings = PPOSettings(hidden=[16, 16], critic_coeff=0.7, normalize_advantage=normalize_advantage)
-    return PopulationPPO(N, OBS, ACT, settings, hp, space=space, seed=0)
+    return PopulationPPO(AlgorithmSpec(N, OBS, ACT, settings, hp, space=space, seed=0))
 
 
 def reference_loss(ppo, i):

@@ -17,6 +17,7 @@ from pbrl_torchrl.objectives.ddpg import (
     make_deterministic_actor,
 )
 from pbrl_torchrl.objectives.offpolicy import make_q_critic
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 N, OBS, ACT, K, B, GAMMA = 3, 4, 2, 2, 40, 0.9
 HIDDEN = [16, 16]
@@ -38,7 +39,9 @@ def make_population(variant):
     settings = DDPGSettings(
         hidden=HIDDEN, activation="elu", batch_size=B, buffer_size=200, gamma=GAMMA, **VARIANTS[variant]
     )
-    ddpg = PopulationDDPG(N, OBS, ACT, K, settings, hp, space=ddpg_hyperparameter_space(), seed=0)
+    ddpg = PopulationDDPG(
+        AlgorithmSpec(N, OBS, ACT, settings, hp, envs_per_member=K, space=ddpg_hyperparameter_space(), seed=0)
+    )
     with torch.no_grad():
         g = torch.Generator().manual_seed(5)
         for target, _ in ddpg._target_pairs:

@@ -7,6 +7,7 @@ from tensordict import TensorDict
 
 from pbrl_torchrl.modules.exploration import MixedGaussianNoise, mixed_sigmas, uniform_actions
 from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import exploit_
 
 N, K, OBS, ACT = 3, 5, 4, 3
@@ -57,7 +58,11 @@ def test_noise_module_adds_each_envs_sigma_and_clamps():
 
 def test_mutated_and_exploited_bounds_take_effect_at_the_next_step():
     settings = DDPGSettings(hidden=[8], batch_size=8, buffer_size=100, warmup_steps=0)
-    ddpg = PopulationDDPG(N, OBS, ACT, K, settings, hyperparameters(), space=ddpg_hyperparameter_space(), seed=0)
+    ddpg = PopulationDDPG(
+        AlgorithmSpec(
+            N, OBS, ACT, settings, hyperparameters(), envs_per_member=K, space=ddpg_hyperparameter_space(), seed=0
+        )
+    )
     policy = ddpg.policy()
     obs = TensorDict({"observation": torch.randn(K, OBS).repeat(N, 1)}, [N * K])  # same obs for every member
 
@@ -92,7 +97,11 @@ def test_mutated_and_exploited_bounds_take_effect_at_the_next_step():
 
 def test_warmup_actions_are_uniform_then_the_actor_takes_over():
     settings = DDPGSettings(hidden=[8], batch_size=8, buffer_size=400, warmup_steps=3)
-    ddpg = PopulationDDPG(N, OBS, ACT, K, settings, hyperparameters(), space=ddpg_hyperparameter_space(), seed=0)
+    ddpg = PopulationDDPG(
+        AlgorithmSpec(
+            N, OBS, ACT, settings, hyperparameters(), envs_per_member=K, space=ddpg_hyperparameter_space(), seed=0
+        )
+    )
     policy = ddpg.policy()
     obs = TensorDict({"observation": torch.randn(N * K, OBS)}, [N * K])
     assert ddpg.in_warmup

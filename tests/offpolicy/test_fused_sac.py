@@ -10,6 +10,7 @@ from fused_oracle import ACT, OBS, K, N, assert_fused_matches_reference, batch, 
 from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
 from pbrl_torchrl.objectives.sac import PopulationSAC, sac_hyperparameter_space
 from pbrl_torchrl.objectives.settings import SACSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 
 def make(fused, **kw):
@@ -18,7 +19,7 @@ def make(fused, **kw):
     settings = SACSettings(
         hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused, **kw
     )
-    algo = PopulationSAC(N, OBS, ACT, K, settings, hp, space=space, seed=0)
+    algo = PopulationSAC(AlgorithmSpec(N, OBS, ACT, settings, hp, envs_per_member=K, space=space, seed=0))
     perturb_targets_(algo)
     with torch.no_grad():  # members with different alphas
         algo.params["log_alpha"].add_(torch.linspace(-1.0, 0.5, N))

@@ -8,6 +8,7 @@ from fused_oracle import ACT, OBS, K, N, assert_fused_matches_reference, perturb
 
 from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 
 def make(fused, **kw):
@@ -16,7 +17,7 @@ def make(fused, **kw):
     settings = DDPGSettings(
         hidden=[16, 16], batch_size=32, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused, **kw
     )
-    algo = PopulationDDPG(N, OBS, ACT, K, settings, hp, space=space, seed=0)
+    algo = PopulationDDPG(AlgorithmSpec(N, OBS, ACT, settings, hp, envs_per_member=K, space=space, seed=0))
     perturb_targets_(algo)
     return algo
 

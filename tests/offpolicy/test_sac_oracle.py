@@ -20,6 +20,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from pbrl_torchrl.objectives.offpolicy import make_q_critic
 from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, make_tanh_normal_actor, sac_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 N, OBS, ACT, K, B, GAMMA = 3, 5, 2, 2, 48, 0.9
 HIDDEN = [16, 16]
@@ -34,7 +35,9 @@ LOG_ALPHA = [0.0, -0.7, 0.4]
 def make_population():
     hp = TensorDict({k: torch.tensor(v, dtype=torch.float64) for k, v in HP.items()}, [N])
     settings = SACSettings(hidden=HIDDEN, activation="elu", batch_size=B, buffer_size=200, gamma=GAMMA)
-    sac = PopulationSAC(N, OBS, ACT, K, settings, hp, space=sac_hyperparameter_space(), seed=0)
+    sac = PopulationSAC(
+        AlgorithmSpec(N, OBS, ACT, settings, hp, envs_per_member=K, space=sac_hyperparameter_space(), seed=0)
+    )
     with torch.no_grad():
         sac.params["log_alpha"].copy_(torch.tensor(LOG_ALPHA))
         g = torch.Generator().manual_seed(3)

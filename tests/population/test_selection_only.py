@@ -6,6 +6,7 @@ import torch
 from ppo_batches import ACT, OBS, N, random_batch
 
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import NoMutation, PopulationTrainer
 from pbrl_torchrl.recipes.builders import build_mutation
 from pbrl_torchrl.recipes.config import PopulationConfig
@@ -14,7 +15,9 @@ from pbrl_torchrl.recipes.config import PopulationConfig
 def _ppo():
     space = ppo_hyperparameter_space()
     hp = space.sample(N, torch.Generator().manual_seed(3))
-    return PopulationPPO(N, OBS, ACT, PPOSettings(hidden=[8], minibatch_size=32, epochs=1), hp, space=space, seed=0)
+    return PopulationPPO(
+        AlgorithmSpec(N, OBS, ACT, PPOSettings(hidden=[8], minibatch_size=32, epochs=1), hp, space=space, seed=0)
+    )
 
 
 def _episodes(batch, returns):

@@ -14,11 +14,12 @@ from collections.abc import Mapping
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.objectives.faults import MemberFaults
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.objectives.stacked import StackedLoss
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 
@@ -34,29 +35,22 @@ class StackedPopulation(MemberFaults):
     #: re-slicing a checkpoint over another number of processes (recipes/distributed.py)
     STATE_MEMBER_AXES: dict[str, int | None] = {"generator": None}
 
-    def _build_members(
-        self,
-        num_members: int,
-        obs_dim: int,
-        action_dim: int,
-        settings: Any,
-        hyperparameters: TensorDict,
-        space: HyperparameterSpace,
-        *,
-        seed: int,
-        device: str | torch.device,
-    ) -> None:
-        """Sets the population's sizes, settings and hyperparameters; builds the stacked member
-        losses (``self._make_member_loss(i)``, reduced by ``self._reduce_member_loss``), the
-        observation statistics, the fault flags and the generator (``seed + 10_007``)."""
-        self.num_members = num_members
-        self.obs_dim = obs_dim
-        self.action_dim = action_dim
-        self.settings = settings
+    def _build_members(self, spec: AlgorithmSpec, default_space: HyperparameterSpace) -> None:
+        """Sets the population's sizes, settings and hyperparameters from ``spec`` (its space, or
+        ``default_space``); builds the stacked member losses (``self._make_member_loss(i)``, reduced
+        by ``self._reduce_member_loss``), the observation statistics, the fault flags and the
+        generator (``seed + 10_007``)."""
+        space, hyperparameters = spec.resolved(default_space)
+        self.spec = spec
+        self.num_members = num_members = spec.num_members
+        self.obs_dim = obs_dim = spec.obs_dim
+        self.action_dim = spec.action_dim
+        self.settings = settings = spec.settings
         self.space = space
         self.space.check(hyperparameters)
         self.hyperparameters = hyperparameters.clone()
-        self.device = torch.device(device)
+        self.device = torch.device(spec.device)
+        seed = spec.seed
         losses = []
         for i in range(num_members):
             torch.manual_seed(seed + i)

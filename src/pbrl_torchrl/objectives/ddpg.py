@@ -35,6 +35,7 @@ from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import DDPGSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 
 
@@ -89,38 +90,18 @@ def make_ddpg_loss(actor: Actor, critic, settings: DDPGSettings, reduction: str 
 class PopulationDDPG(OffPolicyPopulation):
     """``n`` DDPG members as one stacked model (actor lr, critic lr, sigma_min, sigma_max mutable).
 
-    Arguments as :class:`~pbrl_torchrl.objectives.sac.PopulationSAC`, with :class:`DDPGSettings`
-    and :func:`ddpg_hyperparameter_space`.
+    Built from an :class:`~pbrl_torchrl.objectives.spec.AlgorithmSpec` with :class:`DDPGSettings`
+    (default space: :func:`ddpg_hyperparameter_space`).
     """
 
     loss_terms = ("loss_actor", "loss_qvalue")
     metric_names = ("loss_actor", "loss_qvalue", "q_value", "target_value", "grad_norm_actor", "grad_norm_critic")
 
-    def __init__(
-        self,
-        num_members: int,
-        obs_dim: int,
-        action_dim: int,
-        envs_per_member: int,
-        settings: DDPGSettings,
-        hyperparameters: TensorDict,
-        *,
-        space: HyperparameterSpace | None = None,
-        seed: int = 0,
-        device: str | torch.device = "cpu",
-    ) -> None:
+    def __init__(self, spec: AlgorithmSpec) -> None:
+        settings: DDPGSettings = spec.settings
         self.critic_key = "qvalue_network_params" if settings.double_q else "value_network_params"
-        super().__init__(
-            num_members,
-            obs_dim,
-            action_dim,
-            envs_per_member,
-            settings,
-            hyperparameters,
-            space=space or ddpg_hyperparameter_space(),
-            seed=seed,
-            device=device,
-        )
+        super().__init__(spec, default_space=ddpg_hyperparameter_space())
+        num_members = self.num_members
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self.noise = MixedGaussianNoise(self, num_members, generator=self.generator)

@@ -25,6 +25,7 @@ from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.compile import CompilableCall
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import OffPolicySettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.objectives.update_step import OptimizerGroup, UpdateStep, soft_update_, trainable_of
 from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
 from pbrl_torchrl.population.layout import as_member_major
@@ -85,23 +86,10 @@ class OffPolicyPopulation(StackedPopulation):
     loss_terms: tuple[str, ...] = ("loss_actor", "loss_qvalue")
     metric_names: tuple[str, ...] = ()
 
-    def __init__(
-        self,
-        num_members: int,
-        obs_dim: int,
-        action_dim: int,
-        envs_per_member: int,
-        settings: OffPolicySettings,
-        hyperparameters: TensorDict,
-        *,
-        space: HyperparameterSpace,
-        seed: int = 0,
-        device: str | torch.device = "cpu",
-    ) -> None:
-        self.envs_per_member = envs_per_member
-        self._build_members(
-            num_members, obs_dim, action_dim, settings, hyperparameters, space, seed=seed, device=device
-        )
+    def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
+        self.envs_per_member = envs_per_member = spec.envs_per_member
+        self._build_members(spec, default_space)
+        settings, num_members, obs_dim, action_dim = self.settings, self.num_members, self.obs_dim, self.action_dim
         self.replay = PopulationReplayBuffer(
             num_members,
             envs_per_member,

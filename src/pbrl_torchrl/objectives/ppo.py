@@ -35,6 +35,7 @@ from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import PPOSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.objectives.stacked import find_key
 from pbrl_torchrl.objectives.update_step import OptimizerGroup, UpdateStep
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
@@ -102,14 +103,8 @@ class PopulationGaussianPolicy(PopulationPolicy):
 class PopulationPPO(StackedPopulation):
     """``n`` PPO members as one stacked model; implements :class:`~pbrl_torchrl.population.PopulationAlgorithm`.
 
-    Args:
-        num_members: population size ``n``.
-        obs_dim: flat observation size.
-        action_dim: flat action size (actions in [-1, 1]).
-        settings: non-mutated PPO settings.
-        hyperparameters: ``TensorDict`` of batch ``[n]`` with the keys of ``space``.
-        space: the mutable hyperparameters (default: :func:`ppo_hyperparameter_space`).
-        seed: seeds weight initialisation (member ``i`` uses ``seed + i``) and minibatch sampling.
+    Built from an :class:`~pbrl_torchrl.objectives.spec.AlgorithmSpec` with :class:`PPOSettings`
+    (default space: :func:`ppo_hyperparameter_space` for the settings' ``action_std``).
     """
 
     #: ``train.compile: auto`` compiles the step for a run that plans at least this many update
@@ -118,29 +113,10 @@ class PopulationPPO(StackedPopulation):
     #: recipe's step loses time by compiling (docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
     COMPILE_BREAK_EVEN: int | None = 9_000
 
-    def __init__(
-        self,
-        num_members: int,
-        obs_dim: int,
-        action_dim: int,
-        settings: PPOSettings,
-        hyperparameters: TensorDict,
-        *,
-        space: HyperparameterSpace | None = None,
-        seed: int = 0,
-        device: str | torch.device = "cpu",
-    ) -> None:
+    def __init__(self, spec: AlgorithmSpec) -> None:
+        settings: PPOSettings = spec.settings
         self.learned_std = settings.action_std == "learned"
-        self._build_members(
-            num_members,
-            obs_dim,
-            action_dim,
-            settings,
-            hyperparameters,
-            space or ppo_hyperparameter_space(action_std=settings.action_std),
-            seed=seed,
-            device=device,
-        )
+        self._build_members(spec, ppo_hyperparameter_space(action_std=settings.action_std))
         self._actor_params_key = "actor_network_params"
         # the fixed variance (a buffer PBT rewrites) or the learned log-std (a trained parameter)
         self._variance_key = find_key(

@@ -35,6 +35,7 @@ from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import SACSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
 
 
@@ -96,15 +97,8 @@ def make_tanh_normal_actor(
 class PopulationSAC(OffPolicyPopulation):
     """``n`` SAC members as one stacked model (actor lr, critic lr and target entropy mutable).
 
-    Args:
-        num_members: population size ``n``.
-        obs_dim: flat observation size.
-        action_dim: flat action size (actions in [-1, 1]).
-        envs_per_member: ``k`` envs per member (the replay's layout).
-        settings: non-mutated settings (:class:`SACSettings`).
-        hyperparameters: ``TensorDict`` of batch ``[n]`` with the keys of ``space``.
-        space: the mutable hyperparameters (default: :func:`sac_hyperparameter_space`).
-        seed: member ``i``'s weights are initialised under ``torch.manual_seed(seed + i)``.
+    Built from an :class:`~pbrl_torchrl.objectives.spec.AlgorithmSpec` with :class:`SACSettings`
+    (default space: :func:`sac_hyperparameter_space`).
     """
 
     critic_key = "qvalue_network_params"
@@ -119,30 +113,9 @@ class PopulationSAC(OffPolicyPopulation):
         "grad_norm_critic",
     )
 
-    def __init__(
-        self,
-        num_members: int,
-        obs_dim: int,
-        action_dim: int,
-        envs_per_member: int,
-        settings: SACSettings,
-        hyperparameters: TensorDict,
-        *,
-        space: HyperparameterSpace | None = None,
-        seed: int = 0,
-        device: str | torch.device = "cpu",
-    ) -> None:
-        super().__init__(
-            num_members,
-            obs_dim,
-            action_dim,
-            envs_per_member,
-            settings,
-            hyperparameters,
-            space=space or sac_hyperparameter_space(),
-            seed=seed,
-            device=device,
-        )
+    def __init__(self, spec: AlgorithmSpec) -> None:
+        super().__init__(spec, default_space=sac_hyperparameter_space())
+        settings = self.settings
         if settings.max_grad_norm <= 0:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self._vmapped_diag = torch.vmap(self._member_diagnostics, (0, 0, 0, 0))

@@ -13,7 +13,7 @@ prefixes the section name (``ppo.clip_epsilon must be > 0, got inf``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pbrl_torchrl.checks import check_literals
 from pbrl_torchrl.checks import finite as _finite
@@ -46,6 +46,12 @@ class AlgorithmSettings:
     """What every population algorithm has: its rollout length and network, discount, gradient
     clipping and input/reward scaling. Subclasses change defaults by redeclaring a field."""
 
+    #: the names of the algorithm's hyperparameter space, the keys ``population.hyperparameters``
+    #: may override: declared here, torch-free, so ``pbrl config`` and ``pbrl train`` refuse an
+    #: unknown key alike before any work (tests/test_config_validation.py checks each against the
+    #: algorithm's space). None: not declared (a plugin's own), checked when the algorithm is built.
+    HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = None
+
     horizon: int = 1  # env steps per member env per iteration (the training loop's rollout length)
     epochs: int = 4  # optimisation passes per iteration (PPO: over the batch; off-policy: gradient steps)
     hidden: list[int] = field(default_factory=lambda: [256, 256])
@@ -72,6 +78,8 @@ class AlgorithmSettings:
 @dataclass
 class PPOSettings(AlgorithmSettings):
     """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
+
+    HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("kl_threshold", "entropy_coeff", "actor_variance")
 
     horizon: int = 32
     hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
@@ -133,6 +141,8 @@ class OffPolicySettings(AlgorithmSettings):
 
 @dataclass
 class SACSettings(OffPolicySettings):
+    HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("actor_lr", "critic_lr", "target_entropy")
+
     initial_alpha: float = 1.0
     alpha_lr: float = 0.005
     log_std_min: float = -5.0
@@ -150,6 +160,8 @@ class SACSettings(OffPolicySettings):
 
 @dataclass
 class DDPGSettings(OffPolicySettings):
+    HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("actor_lr", "critic_lr", "sigma_min", "sigma_max")
+
     double_q: bool = True  # two critics, min in the target (TD3Loss); false: one critic (DDPGLoss)
     target_policy_smoothing: bool = False  # TD3-style noise on the target action (needs double_q)
     policy_noise: float = 0.2

@@ -8,10 +8,11 @@ from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEn
 from pbrl_torchrl.envs import is_engine_task, make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, ppo_hyperparameter_space
 from pbrl_torchrl.objectives.settings import PPOSettings
+from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import HyperparameterSpace, Mutation
 from pbrl_torchrl.population.hyperparameters import Hyperparameter
 from pbrl_torchrl.recipes.algorithms import register_algorithm
-from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig
+from pbrl_torchrl.recipes.config import ConfigError, PopulationConfig, RunConfig, check_hyperparameter_names
 from pbrl_torchrl.registry import MUTATIONS
 
 
@@ -63,21 +64,24 @@ def env_dims(env: EnvBase) -> tuple[int, int]:
 
 
 def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig) -> HyperparameterSpace:
-    """The algorithm's space with the config's per-key (low, high, default, scale) overrides."""
+    """The algorithm's space with the config's per-key (low, high, default, scale, mutate)
+    overrides; a field an override leaves out keeps the algorithm's value."""
     specs = []
-    unknown = set(pop.hyperparameters) - set(space.names)
-    if unknown:
-        raise ConfigError(
-            f"population.hyperparameters: unknown key(s) {sorted(unknown)}; this algorithm mutates {space.names}"
-        )
+    check_hyperparameter_names(pop.hyperparameters, space.names)
     for spec in space:
         r = pop.hyperparameters.get(spec.name)
         if r is None:
             specs.append(spec)
             continue
-        try:
+        try:  # a field the override leaves out keeps the algorithm's value
+            low, high, default = (
+                (spec.low if r.low is None else r.low),
+                (spec.high if r.high is None else r.high),
+                (spec.default if r.default is None else r.default),
+            )
+            scale = spec.scale if r.scale is None else r.scale
             mutable = spec.mutable if r.mutate is None else r.mutate
-            specs.append(Hyperparameter(spec.name, r.low, r.high, r.default, scale=r.scale, mutable=mutable))
+            specs.append(Hyperparameter(spec.name, low, high, default, scale=scale, mutable=mutable))
         except ValueError as err:
             raise ConfigError(f"population.hyperparameters.{spec.name}: {err}") from None
     return HyperparameterSpace(specs)
@@ -97,6 +101,25 @@ def initial_hyperparameters(space: HyperparameterSpace, pop: PopulationConfig, s
     return space.defaults(pop.size)
 
 
+def algorithm_spec(cfg: RunConfig, env: EnvBase, settings, space: HyperparameterSpace) -> AlgorithmSpec:
+    """The :class:`AlgorithmSpec` of a run's population: the config's size, seed and device, the
+    env's sizes, ``settings`` (the algorithm's config section), ``space`` with the config's
+    per-key overrides and the run's initial hyperparameters (what a plugin's builder passes on)."""
+    space = apply_space_overrides(space, cfg.population)
+    obs_dim, action_dim = env_dims(env)
+    return AlgorithmSpec(
+        cfg.population.size,
+        obs_dim,
+        action_dim,
+        settings,
+        initial_hyperparameters(space, cfg.population, cfg.seed),
+        space=space,
+        envs_per_member=cfg.env.envs_per_member,
+        seed=cfg.seed,
+        device=cfg.env.device,
+    )
+
+
 @register_algorithm("ppo", config=PPOSettings)
 def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
     return build_ppo(cfg, *env_dims(env))[0]
@@ -107,6 +130,8 @@ def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[Population
     hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     # the config section is a PPOSettings (plus the horizon the loop uses)
     ppo = PopulationPPO(
-        cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device
+        AlgorithmSpec(
+            cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device
+        )
     )
     return ppo, space

@@ -110,11 +110,23 @@ class EnvConfig(_Section):
 
 @dataclass
 class HyperparameterRange(_Section):
-    low: float
-    high: float
-    default: float
-    scale: Literal["linear", "log"] = "linear"
+    # an override of one key of the algorithm's space; a field left out (None) keeps the
+    # algorithm's value, so population.hyperparameters.kl_threshold.low=0.001 changes the low bound only
+    low: float | None = None
+    high: float | None = None
+    default: float | None = None
+    scale: Literal["linear", "log"] | None = None
     mutate: bool | None = None  # None: as the algorithm declares (false: drawn once, inherited, never mutated)
+
+
+def check_hyperparameter_names(overrides, names) -> None:
+    """Refuses ``population.hyperparameters`` keys outside the algorithm's space ``names``, in one
+    line (the config's check and the algorithm's build say the same)."""
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise ConfigError(
+            f"population.hyperparameters: unknown key(s) {unknown}; this algorithm's space has {list(names)}"
+        )
 
 
 @dataclass
@@ -236,14 +248,18 @@ class PopulationConfig(_Section):
                     f"got {rows!r}"
                 )
         for key, r in self.hyperparameters.items():
+            # what an override gives is checked here; with the algorithm's values for the fields it
+            # leaves out, the whole range is checked again when the space is built (recipes/builders.py)
             _nested(f"hyperparameters.{key}", r.check)
-            if not r.low < r.high:
+            if r.low is not None and r.high is not None and not r.low < r.high:
                 raise ValueError(f"hyperparameters.{key}: low ({r.low}) must be < high ({r.high})")
-            if not r.low <= r.default <= r.high:
+            if r.default is not None and not (
+                (r.low is None or r.low <= r.default) and (r.high is None or r.default <= r.high)
+            ):
                 raise ValueError(
                     f"hyperparameters.{key}: default ({r.default}) must lie in [low, high] = [{r.low}, {r.high}]"
                 )
-            if r.scale == "log" and r.low <= 0:
+            if r.scale == "log" and r.low is not None and r.low <= 0:
                 raise ValueError(f"hyperparameters.{key}: log scale needs low > 0, got {r.low}")
 
     def resolved(self, total_env_steps: int) -> PopulationConfig:
@@ -510,6 +526,9 @@ class RunConfig:
             c.__post_init__()
         except ValueError as err:
             raise ConfigError(f"{self.algorithm}.{err}") from None
+        names = type(c).HYPERPARAMETERS
+        if names is not None:
+            check_hyperparameter_names(self.population.hyperparameters, names)
         if isinstance(c, PPOSettings):
             p = c
             frames = k * p.horizon

@@ -1,0 +1,79 @@
+"""What every population algorithm is built from, in one value.
+
+``PopulationPPO(spec)``, ``PopulationSAC(spec)``, ``PopulationDDPG(spec)`` and a plugin's algorithm
+take an :class:`AlgorithmSpec`: the population's size, the env's observation and action sizes, the
+algorithm's settings, its hyperparameter space and initial values, the replay's layout, the seed
+and the device. The recipes build it from a config (``recipes.builders.algorithm_spec``); a script
+builds it from its env with :meth:`AlgorithmSpec.from_env`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from pbrl_torchrl.population.hyperparameters import HyperparameterSpace
+
+__all__ = ["AlgorithmSpec"]
+
+
+@dataclass
+class AlgorithmSpec:
+    """A population algorithm's construction arguments.
+
+    Args:
+        num_members: population size ``n``.
+        obs_dim: flat observation size.
+        action_dim: flat action size (the policy acts in [-1, 1]).
+        settings: the algorithm's non-mutated settings (``PPOSettings``, ``SACSettings``, ...).
+        hyperparameters: ``TensorDict [n]`` with the keys of ``space``; None: the space's defaults.
+        space: the hyperparameter space; None: the algorithm's default space for ``settings``.
+        envs_per_member: ``k`` envs per member (the off-policy replay's layout; PPO reads the batch).
+        seed: member ``i``'s weights are initialised under ``torch.manual_seed(seed + i)``; the
+            algorithm's own generator (minibatches, replay draws) is seeded from it.
+        device: the training device (weights, optimizer state, fault flags).
+    """
+
+    num_members: int
+    obs_dim: int
+    action_dim: int
+    settings: Any
+    hyperparameters: TensorDict | None = None
+    space: HyperparameterSpace | None = None
+    envs_per_member: int = 1
+    seed: int = 0
+    device: str | torch.device = "cpu"
+
+    def __post_init__(self) -> None:
+        for name in ("num_members", "obs_dim", "action_dim", "envs_per_member"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"AlgorithmSpec.{name} must be a positive integer, got {value!r}")
+
+    @classmethod
+    def from_env(cls, env, num_members: int, settings: Any, **kwargs: Any) -> AlgorithmSpec:
+        """The spec of a population acting in ``env`` (a TorchRL env of ``num_members * k`` flat
+        envs with an ``observation`` vector and a continuous ``action``): sizes from its specs,
+        ``envs_per_member`` from its batch."""
+        obs_spec = env.observation_spec.get("observation", None)
+        if obs_spec is None:
+            raise ValueError(
+                f"env has no 'observation' entry; its observation keys are {list(env.observation_spec.keys())}"
+            )
+        envs = int(torch.Size(env.batch_size).numel()) if len(env.batch_size) else 1
+        if envs % num_members:
+            raise ValueError(f"env has {envs} envs, not a multiple of num_members={num_members}")
+        kwargs.setdefault("envs_per_member", envs // num_members)
+        return cls(
+            num_members, int(obs_spec.shape[-1]), int(env.full_action_spec["action"].shape[-1]), settings, **kwargs
+        )
+
+    def resolved(self, default_space: HyperparameterSpace) -> tuple[HyperparameterSpace, TensorDict]:
+        """The space (``default_space`` where none was given) and the initial hyperparameters
+        (the space's defaults where none were given)."""
+        space = self.space if self.space is not None else default_space
+        hp = self.hyperparameters if self.hyperparameters is not None else space.defaults(self.num_members)
+        return space, hp
