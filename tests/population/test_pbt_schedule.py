@@ -135,3 +135,19 @@ def test_state_dict_round_trip_continues_identically():
 
     a, b = run(split=-1), run(split=3)
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+
+
+def test_a_batch_without_episode_returns_is_refused_where_they_are_the_fitness():
+    """A TorchRL env without RewardSum gives batches with no ('next', 'episode_reward'): ranked
+    by training episodes, every fitness would stay NaN and no evolution would ever happen, so the
+    first such batch is refused with the fix; with an evaluator the batch is fine."""
+    import pytest
+
+    no_returns = batch(4, 2, 15).exclude(("next", "episode_reward"))
+    pbt = PopulationTrainer(ToyMembers(4), SPACE, PerturbMutation(), n_start=0, n_evo=30)
+    with pytest.raises(KeyError, match=r"RewardSum\(\)"):
+        pbt.step(no_returns)
+    evaluated = PopulationTrainer(
+        ToyMembers(4), SPACE, PerturbMutation(), n_start=0, n_evo=30, evaluator=lambda: torch.arange(4.0)
+    )
+    assert evaluated.step(no_returns) is not None  # ranked by the evaluator's returns

@@ -9,6 +9,7 @@ builds it from its env with :meth:`AlgorithmSpec.from_env`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,6 +68,7 @@ class AlgorithmSpec:
         if envs % num_members:
             raise ValueError(f"env has {envs} envs, not a multiple of num_members={num_members}")
         kwargs.setdefault("envs_per_member", envs // num_members)
+        _warn_unless_unit_actions(env.full_action_spec["action"])
         return cls(
             num_members, int(obs_spec.shape[-1]), int(env.full_action_spec["action"].shape[-1]), settings, **kwargs
         )
@@ -77,3 +79,19 @@ class AlgorithmSpec:
         space = self.space if self.space is not None else default_space
         hp = self.hyperparameters if self.hyperparameters is not None else space.defaults(self.num_members)
         return space, hp
+
+
+def _warn_unless_unit_actions(spec) -> None:
+    """The population's policies act in [-1, 1]; an env whose action bounds are others would
+    clip or under-use its range, so say so (the package's own envs rescale to [-1, 1])."""
+    low, high = getattr(spec, "low", None), getattr(spec, "high", None)
+    if low is None or high is None:
+        return
+    if not (torch.all(low == -1) and torch.all(high == 1)):
+        warnings.warn(
+            f"the env's action bounds are [{low.min().item():g}, {high.max().item():g}], not [-1, 1]: the "
+            "population's policies act in [-1, 1]; rescale the env's actions to [-1, 1] (the package's "
+            "make_env does) or the policies reach only part of the range",
+            UserWarning,
+            stacklevel=3,
+        )

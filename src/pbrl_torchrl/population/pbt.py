@@ -183,6 +183,13 @@ class PopulationTrainer(TrainerHookBase):
             self.mark_failed(failed)
         done = batch.get(self.done_key, None)
         returns = batch.get(self.episode_return_key, None)
+        if returns is None and done is not None and self.evaluator is None:
+            # without it every fitness would stay NaN, no plan would ever be made, and nothing would say why
+            raise KeyError(
+                f"PopulationTrainer ranks members by their training episodes' returns, {self.episode_return_key!r}, "
+                "which the batch lacks: add torchrl.envs.RewardSum() to the env (TransformedEnv(env, RewardSum())), "
+                "name another key with episode_return_key=, or pass an evaluator="
+            )
         if done is None or returns is None:
             return
         done = done.reshape(*batch.batch_size, -1).any(-1)
