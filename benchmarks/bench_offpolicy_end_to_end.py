@@ -14,7 +14,8 @@ of uniform actions (not timed), Adam, soft targets (tau 0.02):
 - ``sb3``: Stable-Baselines3 ``SAC`` (``TD3`` for ddpg) on ``make_vec_env(n_envs=4)``.
 
 Aggregate env frames/s and gradient updates/s (one member's step on one batch counts one update)
-are summed over the processes, each timed after its warm-up. One torch thread per process.
+are summed over the processes, each timed after its warm-up. One torch thread per process
+(``--threads`` for PBRL's one process: the baselines' processes share all cores).
 
     python benchmarks/bench_offpolicy_end_to_end.py --seconds 60                 # all sides, markdown table
     python benchmarks/bench_offpolicy_end_to_end.py --algo ddpg --seconds 60
@@ -38,10 +39,10 @@ warnings.filterwarnings("ignore")
 ENVS, BATCH, HIDDEN, BUFFER, WARMUP, TAU, GAMMA = 4, 256, [128, 128], 100_000, 1000, 0.02, 0.99
 
 
-def run_pbrl(algo: str, env_name: str, members: int, seconds: float, compile_mode) -> dict:
+def run_pbrl(algo: str, env_name: str, members: int, seconds: float, compile_mode, threads: int = 1) -> dict:
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     from torchrl.collectors import Collector
 
     from pbrl_torchrl.envs import make_env
@@ -229,6 +230,9 @@ def main() -> None:
     parser.add_argument("--gym-id", default="HalfCheetah-v5", help="the baselines' gymnasium id")
     parser.add_argument("--sides", nargs="+", choices=["pbrl", "torchrl", "sb3"], default=["pbrl", "torchrl", "sb3"])
     parser.add_argument("--compile", default=None, choices=["update", "all"], help="train.compile for PBRL")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads for PBRL (the baselines' processes use 1 each)"
+    )
     parser.add_argument("--single", choices=["torchrl", "sb3"], default=None, help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -240,10 +244,12 @@ def main() -> None:
     rows = {}
     if "pbrl" in args.sides:
         for env_name in args.env:
-            r = run_pbrl(args.algo, env_name, args.members, args.seconds, args.compile)
+            r = run_pbrl(args.algo, env_name, args.members, args.seconds, args.compile, args.threads)
             r.update(fps=r["frames"] / r["wall_s"], ups=r["updates"] / r["wall_s"])
             label = "batched engine" if not env_name.startswith("gym:") else "gymnasium"
-            extra = f", train.compile={args.compile}" if args.compile else ""
+            extra = (f", train.compile={args.compile}" if args.compile else "") + (
+                f", {args.threads} threads" if args.threads != 1 else ""
+            )
             rows[f"PBRL-{name} n={args.members} ({env_name}: {label}, one process{extra})"] = r
     baseline = {"sac": "SAC", "ddpg": "TD3 (policy_noise 0: DDPG with twin critics)"}[args.algo]
     if "torchrl" in args.sides:

@@ -52,6 +52,8 @@ class FusedPPOLoss:
         self.actor = stacked_layers(params, self.ACTOR)
         self.critic = stacked_layers(params, self.CRITIC)
         self.actor_keys, self.critic_keys = layer_keys(params, self.ACTOR), layer_keys(params, self.CRITIC)
+        # the untrained tensors step_loss reads (the update step passes only these)
+        self.buffer_keys = ("entropy_coeff",) + (() if learned_std else (tuple(scale_key),))
         self.activation = ACTIVATIONS[settings.activation]
         self.scale_key = scale_key
         self.learned_std = learned_std

@@ -75,6 +75,10 @@ class FusedSACLoss:
         self.actor_keys = layer_keys(params, self.ACTOR)
         self.critic_keys = layer_keys(params, self.CRITICS)
         self.target_critic_keys = layer_keys(params, self.TARGET_CRITICS)
+        # the untrained tensors step_loss reads (the update step passes only these)
+        self.buffer_keys = ("_target_entropy", ("_value_estimator", "gamma")) + tuple(
+            k for pair in self.target_critic_keys for k in pair
+        )
         self.activation = ACTIVATIONS[settings.activation]
         self.distance = DISTANCES[settings.loss_function]
         self.log_std_min, self.log_std_max = float(settings.log_std_min), float(settings.log_std_max)

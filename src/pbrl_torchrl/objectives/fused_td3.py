@@ -53,6 +53,10 @@ class FusedTD3Loss:
         self.target_actor_keys = layer_keys(params, self.TARGET_ACTOR)
         self.critic_keys = layer_keys(params, self.CRITICS)
         self.target_critic_keys = layer_keys(params, self.TARGET_CRITICS)
+        # the untrained tensors step_loss reads (the update step passes only these)
+        self.buffer_keys = (("_value_estimator", "gamma"),) + tuple(
+            k for pair in self.target_actor_keys + self.target_critic_keys for k in pair
+        )
         self.activation = ACTIVATIONS[settings.activation]
         self.distance = DISTANCES[settings.loss_function]
         self.smoothing = settings.target_policy_smoothing

@@ -111,7 +111,9 @@ class OffPolicyPopulation(StackedPopulation):
         if fused is not None:
             self.update_loss, loss_fn, why = fused, fused.step_loss, None
             self._step_inputs, self._draws = fused.inputs, fused.draws
+            reads = fused.buffer_keys
         else:
+            reads = ()  # TorchRL's loss reads the live parameters itself
             self.update_loss = self.loss
             loss_fn = lambda p, sample, draws: self.loss(sample)  # noqa: E731 - reads the live weights
             self._step_inputs, self._draws = (lambda sample: sample), (lambda sample: ())
@@ -126,6 +128,7 @@ class OffPolicyPopulation(StackedPopulation):
             targets=self._target_pairs,
             tau=settings.tau,
             check_params=True,
+            reads=reads,
             not_compilable=why,
         )
         # the collection policy's network: the vmapped actor, or (train.compile=all) a compiled fused forward

@@ -95,7 +95,7 @@ def adam_(
     *,
     betas: tuple[float, float] = (0.9, 0.999),
     eps: float = 1e-8,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> list[torch.Tensor]:
     """The per-member Adam step, in place: ``torch.optim.Adam``'s single-tensor arithmetic with a
     learning rate ``lr [n]`` and a step count ``step [n]`` per member, for every member with
     ``active[i]`` (default: all).
@@ -105,9 +105,10 @@ def adam_(
     branch on ``active`` (no host sync, one graph): an inactive member's moments are lerped by 0
     and scaled by 1, its step count does not move and its step size is 0, so everything it has
     stays bit-identical (its gradient must be zero, as :func:`member_update_` leaves it, and its
-    moments finite). Returns the per-member step sizes and bias corrections ``[n]``: a compiled
-    step that outputs them stores them once, where inductor would otherwise recompute them (two
-    float64 powers) inside every weight's elementwise loop."""
+    moments finite). Returns the per-member step sizes and bias corrections ``[n]`` in each weight
+    dtype, as the update reads them: a compiled step that outputs them stores them once, where
+    inductor would otherwise recompute them (two float64 powers) inside every weight's
+    elementwise loop."""
     beta1, beta2 = betas
     params, grads, exp_avgs, exp_avg_sqs = list(params), list(grads), list(exp_avgs), list(exp_avg_sqs)
     if active is None:
@@ -121,23 +122,40 @@ def adam_(
         step_size = torch.where(on, lr.double() / (1 - beta1**step), 0.0)
         lerp = _per_member(torch.where(on, 1 - beta1, 0.0), params)
         decay = _per_member(torch.where(on, beta2, 1.0), params)
+        # (the lerp weights and decays are selects of constants: recomputing them costs nothing)
         # a member that never stepped has bias 0: keep its denominator finite
         bias2_sqrt = torch.where(on, (1 - beta2**step).sqrt(), 1.0)
+    factors: list[torch.Tensor] = []  # every per-member factor as the kernels read it (returned: see above)
+    bias2, size = _per_member(bias2_sqrt, params, factors), _per_member(step_size, params, factors)
+    if torch.compiler.is_compiling():
+        # the same ops per tensor: inside a graph inductor fuses each tensor's whole update into
+        # one kernel, where the foreach form's lerp has no lowering and runs as a separate call
+        # (as torch.optim.Adam picks its per-tensor form under torch.compile)
+        lerps = lerp if isinstance(lerp, list) else [lerp] * len(params)
+        decays = decay if isinstance(decay, list) else [decay] * len(params)
+        for p, g, m, v, w, d, b, z in zip(params, grads, exp_avgs, exp_avg_sqs, lerps, decays, bias2, size):
+            m.lerp_(g, w)
+            v.mul_(d).addcmul_(g, g, value=1 - beta2)
+            p.addcdiv_(m, (v.sqrt() / b + eps) / z, value=-1.0)
+        return factors
     torch._foreach_lerp_(exp_avgs, grads, lerp)
     torch._foreach_mul_(exp_avg_sqs, decay)
     torch._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
     denom = torch._foreach_sqrt(exp_avg_sqs)
-    torch._foreach_div_(denom, _per_member(bias2_sqrt, params))
+    torch._foreach_div_(denom, bias2)
     torch._foreach_add_(denom, eps)
     # p -= step_size * m / denom, with the per-member step size folded into the denominator
     # (a step size of 0 makes it inf: the update is exactly 0)
-    torch._foreach_div_(denom, _per_member(step_size, params))
+    torch._foreach_div_(denom, size)
     torch._foreach_addcdiv_(params, exp_avgs, denom, value=-1.0)
-    return step_size, bias2_sqrt
+    return factors
 
 
-def _per_member(x: torch.Tensor, params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-    """``x [n]`` as a broadcastable view per parameter, converted once per (device, dtype)."""
+def _per_member(
+    x: torch.Tensor, params: Sequence[torch.Tensor], converted_out: list | None = None
+) -> list[torch.Tensor]:
+    """``x [n]`` as a broadcastable view per parameter, converted once per (device, dtype); the
+    converted tensors are appended to ``converted_out`` when given."""
     converted: dict = {}
     out = []
     for p in params:
@@ -145,6 +163,8 @@ def _per_member(x: torch.Tensor, params: Sequence[torch.Tensor]) -> list[torch.T
         if key not in converted:
             converted[key] = x.to(p.device, p.dtype)
         out.append(member_view(converted[key], p))
+    if converted_out is not None:
+        converted_out.extend(converted.values())
     return out
 
 

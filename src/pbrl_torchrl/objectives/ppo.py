@@ -132,7 +132,9 @@ class PopulationPPO(StackedPopulation):
         if settings.fused_update:
             fused = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std)
             self.minibatch_loss, self._step_inputs, loss_fn, why = fused, fused.inputs, fused.step_loss, None
+            reads = fused.buffer_keys
         else:
+            reads = ()  # TorchRL's loss reads the live parameters itself
             self.minibatch_loss, self._step_inputs = self.loss, (lambda minibatch: minibatch)
             loss_fn = lambda p, minibatch, draws: self.loss(minibatch)  # noqa: E731 - reads the live weights
             why = "TorchRL's loss modules under vmap do not trace in one graph (ppo.fused_update: true compiles)"
@@ -143,6 +145,7 @@ class PopulationPPO(StackedPopulation):
             self.failed,
             loss_terms=("loss_objective", "loss_critic", "loss_entropy"),
             max_grad_norm=settings.max_grad_norm,
+            reads=reads,
             not_compilable=why,
         )
         # the collection policy's network: the vmapped actor, or (train.compile=all) its batched matmuls compiled

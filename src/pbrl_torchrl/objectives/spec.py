@@ -90,8 +90,8 @@ def _warn_unless_unit_actions(spec) -> None:
     if not (torch.all(low == -1) and torch.all(high == 1)):
         warnings.warn(
             f"the env's action bounds are [{low.min().item():g}, {high.max().item():g}], not [-1, 1]: the "
-            "population's policies act in [-1, 1]; rescale the env's actions to [-1, 1] (the package's "
-            "make_env does) or the policies reach only part of the range",
+            "population's policies act in [-1, 1]; add torchrl.envs.ActionScaling() to the env (as the "
+            "package's make_env does) or the policies reach only part of the range",
             UserWarning,
             stacklevel=3,
         )

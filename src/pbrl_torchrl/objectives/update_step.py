@@ -179,6 +179,8 @@ class UpdateStep:
         max_grad_norm: per-member clipping of the groups with ``clip`` (0: none).
         targets: ``(target, online)`` tensor pairs of the soft target update, by ``tau``.
         check_params: flag members whose parameters went non-finite in the step.
+        reads: the keys of the other stacked tensors ``loss`` reads through ``p`` (its buffers,
+            target networks); None: every one. The fewer, the fewer inputs a compiled graph guards.
         not_compilable: why ``torch.compile`` cannot take this step (None: it can), in one line.
     """
 
@@ -194,6 +196,7 @@ class UpdateStep:
         targets: Sequence[tuple[torch.Tensor, torch.Tensor]] = (),
         tau: float = 0.0,
         check_params: bool = False,
+        reads: Sequence[Any] | None = None,
         not_compilable: str | None = None,
     ) -> None:
         self.loss = loss
@@ -209,9 +212,16 @@ class UpdateStep:
         self.trainable = [p for group in self.groups for p in group.optimizer.params]
         self.trainable_keys = [_key_of(p, params) for p in self.trainable]
         trainable_ids = {id(p) for p in self.trainable}
-        self.other_keys = [k for k, v in params.items(True, True) if id(v) not in trainable_ids]
+        others = [k for k, v in params.items(True, True) if id(v) not in trainable_ids]
+        if reads is not None:
+            unknown = [k for k in reads if k not in others]
+            if unknown:
+                raise KeyError(f"the loss reads {unknown}, which are not untrained stacked tensors")
+            others = list(reads)
+        self.other_keys = others
         self.sizes = [len(group.optimizer.params) for group in self.groups]
         self._compiled: Callable | None = None
+        self._states: dict[bool, tuple] = {}
         self.stats = None  # the CompileStats of train.compile, once compiled
 
     # -- the step, as one function of plain tensors -------------------------------------------------
@@ -266,10 +276,14 @@ class UpdateStep:
 
     def _state(self, functional: bool) -> tuple:
         """The live tensors the step reads and writes (detached aliases where it is compiled: the
-        graph's in-place writes are then the update)."""
+        graph's in-place writes are then the update). Gathered once and kept: everything that
+        changes them (an exploit, a checkpoint's load, a mutation) writes into them in place."""
+        cached = self._states.get(functional)
+        if cached is not None:
+            return cached
         as_input = (lambda t: t.detach()) if functional else (lambda t: t)
         states = [group.optimizer.state for group in self.groups]
-        return (
+        cached = self._states[functional] = (
             tuple(as_input(p) for p in self.trainable),
             tuple(as_input(self.params.get(k)) for k in self.other_keys),
             tuple(s.get(("exp_avg", str(i))) for s, n in zip(states, self.sizes) for i in range(n)),
@@ -279,6 +293,7 @@ class UpdateStep:
             self.failed,
             tuple(t for pair in self.targets for t in pair),
         )
+        return cached
 
     def __call__(self, inputs: Any, draws: tuple = ()) -> tuple[dict[str, torch.Tensor], torch.Tensor, dict]:
         """One step of every member: ``(losses and diagnostics [n], healthy [n], gradient norms)``."""
