@@ -84,6 +84,10 @@ class OffPolicyPopulation(StackedPopulation):
     STATE_MEMBER_AXES = {"generator": None, "gradient_steps": None, "replay.written": None, "replay.data": 1}
     critic_key: str = "qvalue_network_params"
     loss_terms: tuple[str, ...] = ("loss_actor", "loss_qvalue")
+    #: ``train.compile: auto``'s break-even (update steps): none measured for SAC and DDPG, whose
+    #: one-graph step takes 0.67-0.74x the eager one at the recipes' shapes (docs/benchmarks.md,
+    #: "The one step of every algorithm"), so auto keeps them eager; train.compile=update compiles
+    COMPILE_BREAK_EVEN: int | None = None
     metric_names: tuple[str, ...] = ()
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
