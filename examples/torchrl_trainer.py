@@ -38,8 +38,6 @@ trainer = Trainer(
     loss_module=ppo.loss,
     optimization_stepper=PopulationPPOStepper(ppo),
     progress_bar=False,
-    log_interval=10**12,
-    save_trainer_interval=10**12,
 )
 pbt = PopulationTrainer(ppo, space, DexPBTMutation(), n_start=10_000, n_evo=5_000, seed=1)
 pbt.register(trainer)

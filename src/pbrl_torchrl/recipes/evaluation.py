@@ -227,3 +227,38 @@ class DeterministicFitness:
             set_rng_state(saved)
         self.last_seconds = time.perf_counter() - start
         return returns.double()
+
+
+class EpisodeFitness:
+    """The package's default fitness for a loop of your own: ``() -> [n] float64``, every member's
+    mean return over ``episodes`` deterministic episodes (the policy's mean action), on new seeds
+    at each call, with torch's RNG state put back afterwards so training draws what it would have.
+
+    ``env`` holds ``n * episodes`` envs, built once: member ``i`` plays envs
+    ``[i * episodes, (i + 1) * episodes)``, as the collection layout (``make_env(name,
+    num_envs=n * episodes)``). Pass it as ``PopulationTrainer(..., evaluator=EpisodeFitness(algo,
+    env))``: ranked by training episodes instead, which are played with exploration noise, the
+    ranking favours the least noisy member (docs/results.md, "Which fitness ranks members").
+    """
+
+    def __init__(self, algo: Any, env: Any, episodes: int = 4, *, seed: int = FITNESS_EVALUATION_SEED) -> None:
+        envs = int(torch.Size(env.batch_size).numel()) if len(env.batch_size) else 1
+        if episodes < 1 or envs != algo.num_members * episodes:
+            raise ValueError(
+                f"EpisodeFitness needs num_members * episodes = {algo.num_members} x {episodes} envs, got {envs}"
+            )
+        self.algo, self.env, self.episodes, self.seed = algo, env, int(episodes), int(seed)
+        self.calls = 0
+        self.policy = algo.policy(deterministic=True)
+        self.max_steps = episode_step_limit(env, "")
+
+    def __call__(self) -> torch.Tensor:
+        saved = rng_state()
+        try:
+            self.env.set_seed(self.seed + self.calls)
+            self.calls += 1
+            with torch.no_grad():
+                _, returns = play_episodes(self.env, self.policy, None, self.max_steps)
+        finally:
+            set_rng_state(saved)
+        return returns.view(self.algo.num_members, self.episodes).mean(1).double()
