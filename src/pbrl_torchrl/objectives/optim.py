@@ -128,15 +128,21 @@ def adam_(
     factors: list[torch.Tensor] = []  # every per-member factor as the kernels read it (returned: see above)
     bias2, size = _per_member(bias2_sqrt, params, factors), _per_member(step_size, params, factors)
     if torch.compiler.is_compiling():
-        # the same ops per tensor: inside a graph inductor fuses each tensor's whole update into
-        # one kernel, where the foreach form's lerp has no lowering and runs as a separate call
-        # (as torch.optim.Adam picks its per-tensor form under torch.compile)
-        lerps = lerp if isinstance(lerp, list) else [lerp] * len(params)
-        decays = decay if isinstance(decay, list) else [decay] * len(params)
-        for p, g, m, v, w, d, b, z in zip(params, grads, exp_avgs, exp_avg_sqs, lerps, decays, bias2, size):
-            m.lerp_(g, w)
-            v.mul_(d).addcmul_(g, g, value=1 - beta2)
-            p.addcdiv_(m, (v.sqrt() / b + eps) / z, value=-1.0)
+        # the same step spelled for inductor, each tensor's update one fused loop: the lerp as
+        # m + w * (g - m) (how torch.lerp computes a weight below 0.5; the foreach lerp has no
+        # lowering) and the mask as a select of the new values (equal to the eager step to
+        # rounding; tests/objectives/test_compile.py)
+        keep = None if active is None else active.to(step.device, torch.bool)
+        for p, g, m, v, b, z in zip(params, grads, exp_avgs, exp_avg_sqs, bias2, size):
+            new_m = m + (1 - beta1) * (g - m)
+            new_v = v * beta2 + (1 - beta2) * g * g
+            new_p = p - new_m / ((new_v.sqrt() / b + eps) / z)
+            if keep is not None:  # an inactive member keeps its weights and moments
+                k = member_view(keep, p)
+                new_p, new_m, new_v = torch.where(k, new_p, p), torch.where(k, new_m, m), torch.where(k, new_v, v)
+            p.copy_(new_p)
+            m.copy_(new_m)
+            v.copy_(new_v)
         return factors
     torch._foreach_lerp_(exp_avgs, grads, lerp)
     torch._foreach_mul_(exp_avg_sqs, decay)
