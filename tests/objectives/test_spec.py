@@ -48,3 +48,22 @@ def test_bad_sizes_are_refused_by_name(field, value):
             PPOSettings(),
             envs_per_member=sizes["envs_per_member"],
         )
+
+
+def test_an_env_the_networks_cannot_take_is_refused_in_one_line():
+    with pytest.raises(ValueError, match=r"actions are .*discrete actions are not supported"):
+        AlgorithmSpec.from_env(GymEnv("CartPole-v1"), 1, PPOSettings())
+    with pytest.raises(ValueError, match=r"'observation' is shaped \(2, 3\) per env: .*FlattenObservation"):
+        AlgorithmSpec.from_env(_ImageEnv(), 1, PPOSettings())
+
+
+class _ImageEnv:
+    """The spec surface from_env reads, of an env with [2, 3] observations."""
+
+    batch_size = torch.Size([])
+
+    def __init__(self):
+        from torchrl.data import Bounded, Composite, Unbounded
+
+        self.observation_spec = Composite(observation=Unbounded(shape=(2, 3)))
+        self.full_action_spec = Composite(action=Bounded(-1.0, 1.0, shape=(2,)))

@@ -64,14 +64,24 @@ class AlgorithmSpec:
             raise ValueError(
                 f"env has no 'observation' entry; its observation keys are {list(env.observation_spec.keys())}"
             )
-        envs = int(torch.Size(env.batch_size).numel()) if len(env.batch_size) else 1
+        batch = len(env.batch_size)
+        if obs_spec.shape[batch:].numel() != obs_spec.shape[-1] or len(obs_spec.shape) == batch:
+            raise ValueError(
+                f"env's 'observation' is shaped {tuple(obs_spec.shape[batch:])} per env: the population's "
+                "networks take a flat vector (flatten it with torchrl.envs.FlattenObservation)"
+            )
+        action_spec = env.full_action_spec["action"]
+        if not action_spec.dtype.is_floating_point:
+            raise ValueError(
+                f"env's actions are {type(action_spec).__name__} ({action_spec.dtype}): the population's "
+                "policies act in a continuous [-1, 1]^d; discrete actions are not supported"
+            )
+        envs = int(torch.Size(env.batch_size).numel()) if batch else 1
         if envs % num_members:
             raise ValueError(f"env has {envs} envs, not a multiple of num_members={num_members}")
         kwargs.setdefault("envs_per_member", envs // num_members)
-        _warn_unless_unit_actions(env.full_action_spec["action"])
-        return cls(
-            num_members, int(obs_spec.shape[-1]), int(env.full_action_spec["action"].shape[-1]), settings, **kwargs
-        )
+        _warn_unless_unit_actions(action_spec)
+        return cls(num_members, int(obs_spec.shape[-1]), int(action_spec.shape[-1]), settings, **kwargs)
 
     def resolved(self, default_space: HyperparameterSpace) -> tuple[HyperparameterSpace, TensorDict]:
         """The space (``default_space`` where none was given) and the initial hyperparameters
