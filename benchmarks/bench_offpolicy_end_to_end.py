@@ -96,6 +96,7 @@ def run_torchrl_single(algo: str, gym_id: str, seconds: float, seed: int) -> dic
     """One TorchRL agent as TorchRL's docs build it: SACLoss/TD3Loss, SoftUpdate, Collector, ReplayBuffer."""
     import gymnasium as gym
     import torch
+    from bench_offpolicy_update import torchrl_agent_step  # the same agent step as the update benchmark's loop
     from tensordict.nn import NormalParamExtractor, TensorDictModule
     from torch import nn
     from torchrl.collectors import Collector
@@ -143,14 +144,7 @@ def run_torchrl_single(algo: str, gym_id: str, seconds: float, seed: int) -> dic
         buffer.extend(batch.reshape(-1))
         if len(buffer) < WARMUP:
             continue
-        sample = buffer.sample()
-        out = loss(sample)
-        for opt in optims:
-            opt.zero_grad()
-        sum(out[t] for t in terms).backward()
-        for opt in optims:
-            opt.step()
-        updater.step()
+        torchrl_agent_step(loss, optims, updater, terms, buffer.sample())
         if start is None and len(buffer) >= WARMUP + 20 * ENVS:
             start = time.perf_counter()
         elif start is not None:

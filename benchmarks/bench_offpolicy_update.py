@@ -259,15 +259,20 @@ def build_loop(algo: str, n: int, p: dict):
     return agents
 
 
+def torchrl_agent_step(loss, opts, updater, terms, batch) -> None:
+    """One gradient step of a single TorchRL agent: its loss, backward, every Adam, the soft update."""
+    out = loss(batch)
+    for opt in opts:
+        opt.zero_grad()
+    sum(out[t] for t in terms).backward()
+    for opt in opts:
+        opt.step()
+    updater.step()
+
+
 def loop_step(agents, batch) -> None:
     for i, (loss, opts, updater, terms) in enumerate(agents):
-        out = loss(batch[i])
-        for opt in opts:
-            opt.zero_grad()
-        sum(out[t] for t in terms).backward()
-        for opt in opts:
-            opt.step()
-        updater.step()
+        torchrl_agent_step(loss, opts, updater, terms, batch[i])
 
 
 def step_flops(algo: str, n: int, p: dict) -> float:

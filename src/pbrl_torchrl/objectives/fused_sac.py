@@ -83,12 +83,17 @@ class FusedSACLoss:
         self.distance = DISTANCES[settings.loss_function]
         self.log_std_min, self.log_std_max = float(settings.log_std_min), float(settings.log_std_max)
 
+    def loc_and_scale(self, actor, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every member's Gaussian ``loc`` and ``scale`` ``[n, B, act]`` (the MLP, then
+        ``BoundedLogStdHead``: log_std squashed into [log_std_min, log_std_max]); also the
+        collection policy's forward under ``train.compile=all``."""
+        loc, raw = stacked_mlp(actor, obs, self.activation).chunk(2, dim=-1)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
+        return loc, log_std.exp()
+
     def _draw(self, actor, obs: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterized TanhNormal action ``[n, B, act]`` and its log-probability ``[n, B]``."""
-        loc, raw = stacked_mlp(actor, obs, self.activation).chunk(2, dim=-1)
-        # BoundedLogStdHead: log_std squashed into [log_std_min, log_std_max]
-        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
-        scale = log_std.exp()
+        loc, scale = self.loc_and_scale(actor, obs)
         u = loc + eps * scale  # Normal.rsample
         normal_lp = -((u - loc) ** 2) / (2 * scale**2) - scale.log() - LOG_SQRT_2PI  # Normal.log_prob
         log_det = 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))  # TanhTransform.log_abs_det_jacobian

@@ -30,7 +30,6 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, ValueEstimators
 
 from pbrl_torchrl.modules.policy import TanhOfLoc, copy_member_params_, make_mlp
-from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
 from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
 from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
 from pbrl_torchrl.objectives.optim import PopulationAdam
@@ -127,11 +126,7 @@ class PopulationSAC(OffPolicyPopulation):
         return "sac"
 
     def _fused_actor_forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loss = self.update_loss
-        loc, raw = stacked_mlp(loss.actor, obs, ACTIVATIONS[self.settings.activation]).chunk(2, dim=-1)
-        # BoundedLogStdHead
-        log_std = loss.log_std_min + 0.5 * (loss.log_std_max - loss.log_std_min) * (torch.tanh(raw) + 1)
-        return loc, log_std.exp()
+        return self.update_loss.loc_and_scale(self.update_loss.actor, obs)
 
     def _make_member_loss(self, member: int) -> SACLoss:
         s = self.settings

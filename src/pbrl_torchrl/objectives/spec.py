@@ -76,7 +76,7 @@ class AlgorithmSpec:
                 f"env's actions are {type(action_spec).__name__} ({action_spec.dtype}): the population's "
                 "policies act in a continuous [-1, 1]^d; discrete actions are not supported"
             )
-        envs = int(torch.Size(env.batch_size).numel()) if batch else 1
+        envs = int(env.batch_size.numel())  # 1 for an unbatched env
         if envs % num_members:
             raise ValueError(f"env has {envs} envs, not a multiple of num_members={num_members}")
         kwargs.setdefault("envs_per_member", envs // num_members)

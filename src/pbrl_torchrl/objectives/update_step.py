@@ -34,6 +34,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from pbrl_torchrl.objectives.compile import call_retrying_state_changes, warn_fallback
 from pbrl_torchrl.objectives.optim import (
     PopulationAdam,
     adam_,
@@ -298,8 +299,6 @@ class UpdateStep:
     def __call__(self, inputs: Any, draws: tuple = ()) -> tuple[dict[str, torch.Tensor], torch.Tensor, dict]:
         """One step of every member: ``(losses and diagnostics [n], healthy [n], gradient norms)``."""
         if self._compiled is not None:
-            from pbrl_torchrl.objectives.compile import call_retrying_state_changes
-
             first = self.stats.first_step_s is None
             start = time.perf_counter()
             try:
@@ -307,8 +306,6 @@ class UpdateStep:
                     self._compiled, self.stats, *self._state(True), inputs, draws
                 )
             except Exception as err:  # noqa: BLE001 - a compile failure falls back; an eager error re-raises below
-                from pbrl_torchrl.objectives.compile import warn_fallback
-
                 self._compiled = None
                 warn_fallback(self.stats, err, "the update")
             else:

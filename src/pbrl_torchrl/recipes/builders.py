@@ -105,8 +105,11 @@ def algorithm_spec(cfg: RunConfig, env: EnvBase, settings, space: Hyperparameter
     """The :class:`AlgorithmSpec` of a run's population: the config's size, seed and device, the
     env's sizes, ``settings`` (the algorithm's config section), ``space`` with the config's
     per-key overrides and the run's initial hyperparameters (what a plugin's builder passes on)."""
+    return _spec(cfg, *env_dims(env), settings, space)
+
+
+def _spec(cfg: RunConfig, obs_dim: int, action_dim: int, settings, space: HyperparameterSpace) -> AlgorithmSpec:
     space = apply_space_overrides(space, cfg.population)
-    obs_dim, action_dim = env_dims(env)
     return AlgorithmSpec(
         cfg.population.size,
         obs_dim,
@@ -126,12 +129,6 @@ def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
 
 
 def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
-    space = apply_space_overrides(ppo_hyperparameter_space(action_std=cfg.ppo.action_std), cfg.population)
-    hp = initial_hyperparameters(space, cfg.population, cfg.seed)
     # the config section is a PPOSettings (plus the horizon the loop uses)
-    ppo = PopulationPPO(
-        AlgorithmSpec(
-            cfg.population.size, obs_dim, action_dim, cfg.ppo, hp, space=space, seed=cfg.seed, device=cfg.env.device
-        )
-    )
-    return ppo, space
+    spec = _spec(cfg, obs_dim, action_dim, cfg.ppo, ppo_hyperparameter_space(action_std=cfg.ppo.action_std))
+    return PopulationPPO(spec), spec.space

@@ -242,7 +242,7 @@ class EpisodeFitness:
     """
 
     def __init__(self, algo: Any, env: Any, episodes: int = 4, *, seed: int = FITNESS_EVALUATION_SEED) -> None:
-        envs = int(torch.Size(env.batch_size).numel()) if len(env.batch_size) else 1
+        envs = int(env.batch_size.numel())
         if episodes < 1 or envs != algo.num_members * episodes:
             raise ValueError(
                 f"EpisodeFitness needs num_members * episodes = {algo.num_members} x {episodes} envs, got {envs}"
