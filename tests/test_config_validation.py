@@ -303,9 +303,74 @@ def test_an_unknown_hyperparameter_is_refused_alike_by_config_and_train(command,
     assert code not in (0, None) and len(err) == 1, err
     assert err[0] == (
         f"pbrl {command}: error: population.hyperparameters: unknown key(s) ['lr']; this algorithm's space "
-        "has ['kl_threshold', 'entropy_coeff', 'actor_variance']"
+        "has ['kl_threshold', 'entropy_coeff', 'actor_variance'], and tunes the settings ['clip_epsilon', "
+        "'critic_coeff', 'gamma', 'gae_lambda', 'max_grad_norm'] given low and high"
     )
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+TUNED_SETTING_ERRORS = [
+    (
+        ["population.hyperparameters.clip_epsilon.low=0.1"],
+        "population.hyperparameters.clip_epsilon: a setting tuned per member needs low and high (its value now: 0.2)",
+    ),
+    (
+        ["population.hyperparameters.gamma.low=0.9", "population.hyperparameters.gamma.high=1.5"],
+        "population.hyperparameters.gamma: high 1.5: gamma must be in (0, 1], got 1.5",
+    ),
+    (
+        ["population.hyperparameters.clip_epsilon.low=0.3", "population.hyperparameters.clip_epsilon.high=0.4"],
+        "population.hyperparameters.clip_epsilon: default (0.2; the setting's value when left out) must lie in "
+        "[low, high] = [0.3, 0.4]",
+    ),
+]
+
+
+@pytest.mark.parametrize("command", ["config", "train"])
+@pytest.mark.parametrize(("overrides", "message"), TUNED_SETTING_ERRORS)
+def test_a_tuned_setting_without_a_valid_range_is_refused_alike_by_config_and_train(
+    command, overrides, message, tmp_path, capsys
+):
+    from pbrl_torchrl.cli import main
+
+    try:
+        code = main([command, "ppo/pendulum", *overrides, f"train.run_dir={tmp_path}"])
+    except SystemExit as exit_info:
+        code = exit_info.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code not in (0, None) and err == [f"pbrl {command}: error: {message}"], err
+    assert not any(tmp_path.iterdir())
+
+
+def test_off_policy_max_grad_norm_tuned_per_member_needs_a_positive_low():
+    overrides = ["population.hyperparameters.max_grad_norm.low=0", "population.hyperparameters.max_grad_norm.high=1"]
+    with pytest.raises(ConfigError, match=r"^population.hyperparameters.max_grad_norm: low must be > 0"):
+        load_config(ROOT / "configs/sac/pendulum.yaml", overrides).validate()
+
+
+def test_a_tuned_setting_joins_the_space_with_the_settings_value_as_default():
+    from pbrl_torchrl.objectives.ppo import ppo_hyperparameter_space
+    from pbrl_torchrl.recipes.builders import apply_space_overrides
+
+    overrides = ["population.hyperparameters.gamma.low=0.85", "population.hyperparameters.gamma.high=0.97"]
+    overrides += ["population.hyperparameters.gamma.scale=log", "population.hyperparameters.critic_coeff.low=0.5"]
+    overrides += [
+        "population.hyperparameters.critic_coeff.high=2",
+        "population.hyperparameters.critic_coeff.mutate=false",
+    ]
+    cfg = load_config(ROOT / "configs/ppo/pendulum.yaml", overrides).validate()
+    space = apply_space_overrides(ppo_hyperparameter_space(), cfg.population, cfg.ppo)
+    assert space.names == ["kl_threshold", "entropy_coeff", "actor_variance", "gamma", "critic_coeff"]
+    gamma, coeff = space["gamma"], space["critic_coeff"]
+    assert (gamma.low, gamma.high, gamma.default, gamma.scale, gamma.mutable) == (
+        0.85,
+        0.97,
+        cfg.ppo.gamma,
+        "log",
+        True,
+    )
+    assert (coeff.default, coeff.scale, coeff.mutable) == (cfg.ppo.critic_coeff, "linear", False)
+    assert "gamma" in space.mutable_names and "critic_coeff" not in space.mutable_names
 
 
 def test_a_partial_hyperparameter_override_keeps_the_algorithm_values_for_the_rest():

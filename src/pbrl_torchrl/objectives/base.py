@@ -48,6 +48,7 @@ class StackedPopulation(MemberFaults):
         self.settings = settings = spec.settings
         self.space = space
         self.space.check(hyperparameters)
+        self.tuned = _tuned_settings(space, default_space, type(settings))
         self.hyperparameters = hyperparameters.clone()
         self.device = torch.device(spec.device)
         seed = spec.seed
@@ -60,6 +61,12 @@ class StackedPopulation(MemberFaults):
         self.normalizer = PopulationObservationNorm(num_members, obs_dim, enabled=settings.normalize_observations)
         self.generator = torch.Generator().manual_seed(seed + 10_007)
         self._init_faults(num_members, self.device)  # objectives/faults.py
+
+    def tuned_values(self, name: str, shape: tuple[int, ...] = ()) -> torch.Tensor:
+        """Each member's value of the tuned setting ``name`` as the update reads it: float32 on the
+        training device, shaped ``[n, *shape]`` (ones to broadcast over a member's data)."""
+        values = self.hyperparameters[name].to(device=self.device, dtype=torch.float32)
+        return values.reshape(self.num_members, *shape)
 
     # -- what a subclass adds -----------------------------------------------------------------------
     def _make_member_loss(self, member: int) -> Any:
@@ -128,3 +135,17 @@ class StackedPopulation(MemberFaults):
 
     def apply_hyperparameters(self) -> None:
         raise NotImplementedError
+
+
+def _tuned_settings(space: HyperparameterSpace, default_space: HyperparameterSpace, settings_type) -> tuple[str, ...]:
+    """The settings ``space`` tunes per member; refuses a space without the algorithm's own keys
+    or with a key that is neither one of them nor one of its ``TUNABLE_SETTINGS``, in one line."""
+    tunable = getattr(settings_type, "TUNABLE_SETTINGS", ())
+    missing = [name for name in default_space.names if name not in space.names]
+    unknown = [name for name in space.names if name not in default_space.names and name not in tunable]
+    if missing or unknown:
+        raise ValueError(
+            f"hyperparameter space: missing {missing}, unknown {unknown}; the algorithm reads {default_space.names} "
+            f"and tunes any of the settings {list(tunable)} added to them"
+        )
+    return tuple(name for name in space.names if name in tunable)

@@ -102,7 +102,7 @@ class PopulationDDPG(OffPolicyPopulation):
         self.critic_key = "qvalue_network_params" if settings.double_q else "value_network_params"
         super().__init__(spec, default_space=ddpg_hyperparameter_space())
         num_members = self.num_members
-        if settings.max_grad_norm <= 0:
+        if settings.max_grad_norm <= 0 and "max_grad_norm" not in self.tuned:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self.noise = MixedGaussianNoise(self, num_members, generator=self.generator)
 

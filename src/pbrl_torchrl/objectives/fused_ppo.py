@@ -47,13 +47,22 @@ class FusedPPOLoss:
     ACTOR = ("actor_network_params", "module", "0", "module", "0")
     CRITIC = ("critic_network_params", "module")
 
-    def __init__(self, params: TensorDictBase, settings, scale_key: tuple[str, ...], learned_std: bool) -> None:
+    def __init__(
+        self,
+        params: TensorDictBase,
+        settings,
+        scale_key: tuple[str, ...],
+        learned_std: bool,
+        tuned: tuple[str, ...] = (),
+    ) -> None:
         self.params = params
         self.actor = stacked_layers(params, self.ACTOR)
         self.critic = stacked_layers(params, self.CRITIC)
         self.actor_keys, self.critic_keys = layer_keys(params, self.ACTOR), layer_keys(params, self.CRITIC)
         # the untrained tensors step_loss reads (the update step passes only these)
-        self.buffer_keys = ("entropy_coeff",) + (() if learned_std else (tuple(scale_key),))
+        # the loss coefficients tuned per member are read from the loss's own stacked buffers
+        self.tuned_keys = tuple(name for name in ("clip_epsilon", "critic_coeff") if name in tuned)
+        self.buffer_keys = ("entropy_coeff",) + (() if learned_std else (tuple(scale_key),)) + self.tuned_keys
         self.activation = ACTIVATIONS[settings.activation]
         self.scale_key = scale_key
         self.learned_std = learned_std
@@ -79,6 +88,7 @@ class FusedPPOLoss:
             p[self.scale_key],
             p["entropy_coeff"],
             *inputs,
+            **{name: p[name] for name in self.tuned_keys},
         )
         return dict(zip(LOSS_KEYS, losses))
 
@@ -94,6 +104,7 @@ class FusedPPOLoss:
             self.params.get(self.scale_key),
             self.params.get("entropy_coeff"),
             *(minibatch.get(key) for key in MINIBATCH_KEYS),
+            **{name: self.params.get(name) for name in self.tuned_keys},
         )
         return TensorDict(dict(zip(LOSS_KEYS, losses)), batch_size=[n])
 
@@ -108,10 +119,13 @@ class FusedPPOLoss:
         prev: torch.Tensor,
         advantage: torch.Tensor,
         value_target: torch.Tensor,
+        clip_epsilon: torch.Tensor | None = None,
+        critic_coeff: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         """The same losses as a function of plain tensors (the :data:`LOSS_KEYS`, each ``[n]``): the
         layers' ``(weight, bias)``, the log-std ``[n, act]`` or fixed variance ``[n]``, the entropy
-        coefficient ``[n]`` and the minibatch's :data:`MINIBATCH_KEYS`."""
+        coefficient ``[n]`` and the minibatch's :data:`MINIBATCH_KEYS`; ``clip_epsilon`` and
+        ``critic_coeff`` ``[n]`` where they are tuned per member (else the settings' numbers)."""
         loc = stacked_mlp(actor, obs, self.activation)
         act = loc.shape[-1]
         if self.learned_std:  # [n, act]
@@ -129,10 +143,15 @@ class FusedPPOLoss:
             mean = advantage.mean(dim=(1, 2), keepdim=True)
             std = advantage.std(dim=(1, 2), keepdim=True)
             advantage = (advantage - mean) / std.clamp_min(torch.finfo(torch.float).resolution)
-        clipped = log_weight.clamp(self.clip_low, self.clip_high)
+        if clip_epsilon is None:
+            clipped = log_weight.clamp(self.clip_low, self.clip_high)
+        else:  # ClipPPOLoss's bounds, from each member's buffer
+            eps = clip_epsilon.view(-1, 1, 1)
+            clipped = log_weight.clamp((-eps).log1p(), eps.log1p())
         gain = torch.minimum(log_weight.exp() * advantage, clipped.exp() * advantage)
         value = stacked_mlp(critic, obs, self.activation)
-        loss_critic = self.critic_coeff * self.distance(value_target, value, reduction="none")
+        coeff = self.critic_coeff if critic_coeff is None else critic_coeff.view(-1, 1, 1)
+        loss_critic = coeff * self.distance(value_target, value, reduction="none")
         n = obs.shape[0]
         return (
             -gain.reshape(n, -1).mean(1),

@@ -128,9 +128,12 @@ class OffPolicyPopulation(StackedPopulation):
             [OptimizerGroup(name, opt, clip=name in ("actor", "critic")) for name, opt in self.optimizers.items()],
             self.failed,
             loss_terms=self.loss_terms,
-            max_grad_norm=settings.max_grad_norm,
+            # a tuned setting is each member's [n], written in place by apply_hyperparameters
+            max_grad_norm=self.tuned_values("max_grad_norm")
+            if "max_grad_norm" in self.tuned
+            else settings.max_grad_norm,
             targets=self._target_pairs,
-            tau=settings.tau,
+            tau=self.tuned_values("tau") if "tau" in self.tuned else settings.tau,
             check_params=True,
             reads=reads,
             not_compilable=why,
@@ -212,6 +215,11 @@ class OffPolicyPopulation(StackedPopulation):
         hp = self.hyperparameters
         self.optimizers["actor"].lr.copy_(hp["actor_lr"])
         self.optimizers["critic"].lr.copy_(hp["critic_lr"])
+        for name in self.tuned:  # the tuned settings, where the update step reads them
+            if name == "alpha_lr":
+                self.optimizers["alpha"].lr.copy_(hp[name])
+            else:  # tau, max_grad_norm
+                getattr(self.update_step, name).copy_(self.tuned_values(name))
 
     @property
     def in_warmup(self) -> bool:

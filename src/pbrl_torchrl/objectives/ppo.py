@@ -124,13 +124,20 @@ class PopulationPPO(StackedPopulation):
         )
         self._actor_mean_module = self.loss.base.actor_network.module[0]
         self.gae = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=None, differentiable=False)
+        # a tuned discount or lambda: each member's, as a [n, 1, 1, 1] buffer broadcasting over its
+        # [k, T, 1] data (TorchRL's GAE then takes its tensor-gamma path)
+        for name, buffer in (("gamma", "gamma"), ("gae_lambda", "lmbda")):
+            if name in self.tuned:
+                setattr(self.gae, buffer, self.tuned_values(name, (1, 1, 1)))
+        # a tuned max_grad_norm: each member's [n], written in place by apply_hyperparameters
+        max_grad_norm = self.tuned_values("max_grad_norm") if "max_grad_norm" in self.tuned else settings.max_grad_norm
         self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         # the update's loss, chosen once: batched matmuls over the same stacked parameters, or
         # TorchRL's ClipPPOLoss under vmap (the reference, and the path of any other network)
         if settings.fused_update:
-            fused = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std)
+            fused = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std, self.tuned)
             self.minibatch_loss, self._step_inputs, loss_fn, why = fused, fused.inputs, fused.step_loss, None
             reads = fused.buffer_keys
         else:
@@ -144,7 +151,7 @@ class PopulationPPO(StackedPopulation):
             [OptimizerGroup("ppo", self.optimizer, clip=True)],
             self.failed,
             loss_terms=("loss_objective", "loss_critic", "loss_entropy"),
-            max_grad_norm=settings.max_grad_norm,
+            max_grad_norm=max_grad_norm,
             reads=reads,
             not_compilable=why,
         )
@@ -247,6 +254,14 @@ class PopulationPPO(StackedPopulation):
         if not self.learned_std:  # a learned log-std is trained, and copied by an exploit, never written
             variance = self.params.get(self._variance_key)
             variance.data.copy_(hp["actor_variance"].to(variance.dtype))
+        # the tuned settings, where the loss (its buffers), GAE and the update step read them
+        for name in self.tuned:
+            if name in ("clip_epsilon", "critic_coeff"):
+                self.params[name].data.copy_(self.tuned_values(name))
+            elif name in ("gamma", "gae_lambda"):
+                getattr(self.gae, "gamma" if name == "gamma" else "lmbda").copy_(self.tuned_values(name, (1, 1, 1)))
+            else:  # max_grad_norm
+                self.update_step.max_grad_norm.copy_(self.tuned_values(name))
 
     @property
     def learning_rate(self) -> torch.Tensor:

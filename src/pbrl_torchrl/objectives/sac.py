@@ -115,7 +115,7 @@ class PopulationSAC(OffPolicyPopulation):
     def __init__(self, spec: AlgorithmSpec) -> None:
         super().__init__(spec, default_space=sac_hyperparameter_space())
         settings = self.settings
-        if settings.max_grad_norm <= 0:
+        if settings.max_grad_norm <= 0 and "max_grad_norm" not in self.tuned:
             self.metric_names = tuple(m for m in self.metric_names if not m.startswith("grad_norm"))
         self._vmapped_diag = torch.vmap(self._member_diagnostics, (0, 0, 0, 0))
 

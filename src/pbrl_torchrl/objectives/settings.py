@@ -27,6 +27,7 @@ ActionStd = Literal["fixed", "learned"]
 
 __all__ = [
     "AlgorithmSettings",
+    "tunable_setting_error",
     "PPOSettings",
     "OffPolicySettings",
     "SACSettings",
@@ -51,6 +52,11 @@ class AlgorithmSettings:
     #: unknown key alike before any work (tests/test_config_validation.py checks each against the
     #: algorithm's space). None: not declared (a plugin's own), checked when the algorithm is built.
     HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = None
+    #: the settings a run may tune per member as well: ``population.hyperparameters.<name>:
+    #: {low, high}`` adds one to the space (its default is the setting's value), and each member's
+    #: value is then applied where the loss, the value estimator or the optimizer reads it
+    #: (``StackedPopulation.tuned``). Left out of the space, a setting is one number for all.
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ()
 
     horizon: int = 1  # env steps per member env per iteration (the training loop's rollout length)
     epochs: int = 4  # optimisation passes per iteration (PPO: over the batch; off-policy: gradient steps)
@@ -80,6 +86,13 @@ class PPOSettings(AlgorithmSettings):
     """Non-mutated PPO settings (the paper's Table I defaults where it gives them)."""
 
     HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("kl_threshold", "entropy_coeff", "actor_variance")
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = (
+        "clip_epsilon",
+        "critic_coeff",
+        "gamma",
+        "gae_lambda",
+        "max_grad_norm",
+    )
 
     horizon: int = 32
     hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
@@ -119,6 +132,8 @@ class PPOSettings(AlgorithmSettings):
 class OffPolicySettings(AlgorithmSettings):
     """Non-mutated settings shared by PBRL-SAC and PBRL-DDPG (the paper's Table II defaults)."""
 
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("tau", "max_grad_norm")
+
     hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
     batch_size: int = 4096  # per member, per gradient step
     buffer_size: int = 1_000_000  # transitions per member
@@ -142,6 +157,7 @@ class OffPolicySettings(AlgorithmSettings):
 @dataclass
 class SACSettings(OffPolicySettings):
     HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("actor_lr", "critic_lr", "target_entropy")
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("tau", "max_grad_norm", "alpha_lr")
 
     initial_alpha: float = 1.0
     alpha_lr: float = 0.005
@@ -173,3 +189,26 @@ class DDPGSettings(OffPolicySettings):
         _non_negative("noise_clip", self.noise_clip)
         if self.target_policy_smoothing and not self.double_q:
             raise ValueError("target_policy_smoothing needs double_q=true (TorchRL's DDPGLoss has no smoothing)")
+
+
+def tunable_setting_error(settings: AlgorithmSettings, name: str, low, high, default) -> str | None:
+    """Why ``population.hyperparameters.<name>`` cannot tune setting ``name`` of ``settings`` per
+    member over ``[low, high]`` (None: it can). Each bound and the default must be values the
+    setting itself accepts (its own ``__post_init__`` check); the default left out is the
+    setting's value. Torch-free: the config layer asks before any work."""
+    import dataclasses
+
+    current = getattr(settings, name)
+    if low is None or high is None:
+        return f"a setting tuned per member needs low and high (its value now: {current})"
+    if name == "max_grad_norm" and low <= 0:
+        return f"low must be > 0 when max_grad_norm is tuned per member (0 would stop a member's updates), got {low}"
+    default = current if default is None else default
+    for label, value in (("low", low), ("high", high), ("default", default)):
+        try:
+            dataclasses.replace(settings, **{name: value})
+        except (ValueError, TypeError) as err:
+            return f"{label} {value}: {err}"
+    if not low <= default <= high:
+        return f"default ({default}; the setting's value when left out) must lie in [low, high] = [{low}, {high}]"
+    return None

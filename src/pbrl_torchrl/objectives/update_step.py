@@ -63,10 +63,10 @@ class OptimizerGroup:
 
 @torch.no_grad()
 def soft_update_(
-    pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float, members: torch.Tensor | None = None
+    pairs: Sequence[tuple[torch.Tensor, torch.Tensor]], tau: float | torch.Tensor, members: torch.Tensor | None = None
 ) -> None:
     """``target <- (1 - tau) * target + tau * online`` on stacked tensors, in place (only for the
-    members with ``members[i]`` when given).
+    members with ``members[i]`` when given). ``tau`` is one number, or each member's ``[n]``.
 
     TorchRL's ``SoftUpdate`` walks a *single* loss module's ``target_*`` parameters; the
     population's parameters live in the stacked TensorDict of a ``StackedLoss`` (the base loss only
@@ -76,6 +76,12 @@ def soft_update_(
     if not pairs:
         return
     targets, online = zip(*pairs)
+    if isinstance(tau, torch.Tensor):  # each member's own rate
+        moved = [torch.lerp(t, o, member_view(tau.to(t.device), t).to(t.dtype)) for t, o in zip(targets, online)]
+        keep = members if members is not None else torch.ones_like(tau, dtype=torch.bool)
+        for target, new in zip(targets, moved):
+            target.copy_(torch.where(member_view(keep.to(target.device), target), new, target))
+        return
     if members is None:
         torch._foreach_lerp_(list(targets), list(online), tau)
         return
@@ -106,9 +112,9 @@ def member_update_(
     total: torch.Tensor,
     failed: torch.Tensor,
     *,
-    max_grad_norm: float,
+    max_grad_norm: float | torch.Tensor,
     targets: Sequence[tuple[torch.Tensor, torch.Tensor]] = (),
-    tau: float = 0.0,
+    tau: float | torch.Tensor = 0.0,
     check_params: bool = False,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], list[torch.Tensor]]:
     """After the gradients, for every algorithm: which members are healthy, per-member clipping,
@@ -120,13 +126,14 @@ def member_update_(
     clipping computes anyway answers for the clipped groups; a float64 sum for the others). An
     unhealthy member's gradients are zeroed, so its weights, moments, step counts and targets stay
     bit-identical, and it is flagged failed (``check_params``: so is a member whose parameters went
-    non-finite in the step). One tensor program: no ``.item()``, no branch on a tensor.
+    non-finite in the step). ``max_grad_norm`` and ``tau`` are one number for all, or each
+    member's ``[n]`` (a tuned setting). One tensor program: no ``.item()``, no branch on a tensor.
     """
     live = [
         [(p, g, m, v) for p, g, m, v in zip(gr.params, gs, gr.exp_avgs, gr.exp_avg_sqs) if g is not None]
         for gr, gs in zip(groups, grads)
     ]
-    clip = max_grad_norm > 0
+    clip = isinstance(max_grad_norm, torch.Tensor) or max_grad_norm > 0
     healthy = ~failed & torch.isfinite(total)
     norms: dict[str, torch.Tensor] = {}
     for group, entries in zip(groups, live):
@@ -177,8 +184,10 @@ class UpdateStep:
         groups: the optimizers; their parameters are what the step differentiates.
         failed: the fault flags ``[n]`` (written in place).
         loss_terms: the keys of ``loss``'s output whose sum is each member's total loss.
-        max_grad_norm: per-member clipping of the groups with ``clip`` (0: none).
-        targets: ``(target, online)`` tensor pairs of the soft target update, by ``tau``.
+        max_grad_norm: per-member clipping of the groups with ``clip`` (0: none), one number or
+            each member's ``[n]`` (written in place when the setting is tuned).
+        targets: ``(target, online)`` tensor pairs of the soft target update, by ``tau`` (one
+            number, or each member's ``[n]``).
         check_params: flag members whose parameters went non-finite in the step.
         reads: the keys of the other stacked tensors ``loss`` reads through ``p`` (its buffers,
             target networks); None: every one. The fewer, the fewer inputs a compiled graph guards.
@@ -193,9 +202,9 @@ class UpdateStep:
         failed: torch.Tensor,
         *,
         loss_terms: Sequence[str],
-        max_grad_norm: float = 0.0,
+        max_grad_norm: float | torch.Tensor = 0.0,
         targets: Sequence[tuple[torch.Tensor, torch.Tensor]] = (),
-        tau: float = 0.0,
+        tau: float | torch.Tensor = 0.0,
         check_params: bool = False,
         reads: Sequence[Any] | None = None,
         not_compilable: str | None = None,
@@ -205,9 +214,9 @@ class UpdateStep:
         self.groups = list(groups)
         self.failed = failed
         self.loss_terms = tuple(loss_terms)
-        self.max_grad_norm = float(max_grad_norm)
+        self.max_grad_norm = max_grad_norm if isinstance(max_grad_norm, torch.Tensor) else float(max_grad_norm)
         self.targets = list(targets)
-        self.tau = float(tau)
+        self.tau = tau if isinstance(tau, torch.Tensor) else float(tau)
         self.check_params = check_params
         self.not_compilable = not_compilable
         self.trainable = [p for group in self.groups for p in group.optimizer.params]

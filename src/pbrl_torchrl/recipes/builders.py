@@ -63,11 +63,14 @@ def env_dims(env: EnvBase) -> tuple[int, int]:
     return int(obs_spec.shape[-1]), int(env.full_action_spec["action"].shape[-1])
 
 
-def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig) -> HyperparameterSpace:
+def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig, settings=None) -> HyperparameterSpace:
     """The algorithm's space with the config's per-key (low, high, default, scale, mutate)
-    overrides; a field an override leaves out keeps the algorithm's value."""
+    overrides; a field an override leaves out keeps the algorithm's value. A key naming one of
+    ``settings``' ``TUNABLE_SETTINGS`` adds that setting to the space (default: its value; linear;
+    mutated unless ``mutate: false``)."""
     specs = []
-    check_hyperparameter_names(pop.hyperparameters, space.names)
+    tunable = type(settings).TUNABLE_SETTINGS if settings is not None else ()
+    check_hyperparameter_names(pop.hyperparameters, space.names, tunable, settings)
     for spec in space:
         r = pop.hyperparameters.get(spec.name)
         if r is None:
@@ -84,6 +87,16 @@ def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig) -> 
             specs.append(Hyperparameter(spec.name, low, high, default, scale=scale, mutable=mutable))
         except ValueError as err:
             raise ConfigError(f"population.hyperparameters.{spec.name}: {err}") from None
+    for name, r in pop.hyperparameters.items():
+        if name in space.names:
+            continue
+        default = getattr(settings, name) if r.default is None else r.default
+        try:
+            specs.append(
+                Hyperparameter(name, r.low, r.high, default, scale=r.scale or "linear", mutable=r.mutate is not False)
+            )
+        except ValueError as err:
+            raise ConfigError(f"population.hyperparameters.{name}: {err}") from None
     return HyperparameterSpace(specs)
 
 
@@ -109,7 +122,7 @@ def algorithm_spec(cfg: RunConfig, env: EnvBase, settings, space: Hyperparameter
 
 
 def _spec(cfg: RunConfig, obs_dim: int, action_dim: int, settings, space: HyperparameterSpace) -> AlgorithmSpec:
-    space = apply_space_overrides(space, cfg.population)
+    space = apply_space_overrides(space, cfg.population, settings)
     return AlgorithmSpec(
         cfg.population.size,
         obs_dim,

@@ -31,6 +31,7 @@ from pbrl_torchrl.objectives.settings import (
     OffPolicySettings,
     PPOSettings,
     SACSettings,
+    tunable_setting_error,
 )
 
 # the loader's public names stay importable from here, as before
@@ -119,14 +120,26 @@ class HyperparameterRange(_Section):
     mutate: bool | None = None  # None: as the algorithm declares (false: drawn once, inherited, never mutated)
 
 
-def check_hyperparameter_names(overrides, names) -> None:
-    """Refuses ``population.hyperparameters`` keys outside the algorithm's space ``names``, in one
-    line (the config's check and the algorithm's build say the same)."""
-    unknown = sorted(set(overrides) - set(names))
+def check_hyperparameter_names(overrides, names, tunable_settings=(), settings=None) -> None:
+    """Refuses ``population.hyperparameters`` keys outside the algorithm's space ``names`` and
+    the settings it can tune per member, in one line (the config's check and the algorithm's build
+    say the same); a tuned setting must give its range (:func:`~pbrl_torchrl.objectives.settings.
+    tunable_setting_error`)."""
+    unknown = sorted(set(overrides) - set(names) - set(tunable_settings))
     if unknown:
+        tunable = f", and tunes the settings {list(tunable_settings)} given low and high" if tunable_settings else ""
         raise ConfigError(
-            f"population.hyperparameters: unknown key(s) {unknown}; this algorithm's space has {list(names)}"
+            f"population.hyperparameters: unknown key(s) {unknown}; this algorithm's space has {list(names)}{tunable}"
         )
+    if settings is None:
+        return
+    for name in overrides:
+        if name in names:
+            continue
+        r = overrides[name]
+        problem = tunable_setting_error(settings, name, r.low, r.high, r.default)
+        if problem:
+            raise ConfigError(f"population.hyperparameters.{name}: {problem}")
 
 
 @dataclass
@@ -528,7 +541,7 @@ class RunConfig:
             raise ConfigError(f"{self.algorithm}.{err}") from None
         names = type(c).HYPERPARAMETERS
         if names is not None:
-            check_hyperparameter_names(self.population.hyperparameters, names)
+            check_hyperparameter_names(self.population.hyperparameters, names, type(c).TUNABLE_SETTINGS, c)
         if isinstance(c, PPOSettings):
             p = c
             frames = k * p.horizon
