@@ -62,6 +62,7 @@ nav:
   - User guide:
       - Architecture: architecture.md
       - PBT choices (PB2, ready window, replay): pbt.md
+      - Your own networks and hyperparameters: own_code.md
       - The batched MuJoCo engine: engine.md
       - Manipulation tasks: manipulation.md
       - Quadruped rough terrain: quadruped.md

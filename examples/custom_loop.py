@@ -29,6 +29,7 @@ pbt = PopulationTrainer(
     PerturbMutation(0.8, 1.2),
     n_start=20_000,
     n_evo=10_000,
+    total_env_steps=args.steps,  # no exploit whose children could not train before the end
     seed=0,
     on_event=lambda it, steps, text: print(f"[{steps}] {text}"),
 )

@@ -12,6 +12,7 @@ EXAMPLES = {
     "torchrl_trainer.py": ["--steps", "1024"],
     "baseline_vs_pbrl.py": ["--steps", "2048"],
     "distributed_loop.py": ["--steps", "3072"],
+    "own_networks.py": ["--steps", "3072"],
 }
 
 

@@ -7,9 +7,10 @@ Used by the training loop's rollout views and by ``pbrl export`` (which writes i
 from __future__ import annotations
 
 import torch
+from tensordict.nn import TensorDictModule
 from torch import nn
 
-__all__ = ["ExportedPolicy", "member_module"]
+__all__ = ["ExportedPolicy", "member_module", "member_policy"]
 
 
 class ExportedPolicy(nn.Module):
@@ -41,3 +42,9 @@ def member_module(algo, member: int) -> ExportedPolicy:
     else:
         mean, std, clip = torch.zeros(algo.obs_dim), torch.ones(algo.obs_dim), None
     return ExportedPolicy(algo.member_actor(member), mean, std, clip).eval()
+
+
+def member_policy(algo, member: int) -> TensorDictModule:
+    """Member ``member`` as a TensorDict module, ``observation -> action`` (deterministic, the
+    normalizer folded in, weights copied): a policy for ``env.rollout`` or a TorchRL collector."""
+    return TensorDictModule(member_module(algo, member), in_keys=["observation"], out_keys=["action"])

@@ -119,8 +119,14 @@ def make_gaussian_actor(
 ) -> ProbabilisticActor:
     """``observation -> (loc, scale) -> action`` with a diagonal Gaussian whose variance is fixed
     (the paper's, a PBT hyperparameter) or a learned log-std starting at ``variance``."""
+    return gaussian_actor(make_mlp(obs_dim, action_dim, hidden, activation), action_dim, variance, learned_std)
+
+
+def gaussian_actor(mean: nn.Module, action_dim: int, variance: float, learned_std: bool = False) -> ProbabilisticActor:
+    """``observation -> mean(observation), scale -> action``: any mean network under the
+    population's Gaussian head (the fixed variance PBT rewrites, or a learned log-std)."""
     head = LearnedLogStdHead(action_dim, variance) if learned_std else FixedVarianceHead(variance)
-    net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), head)
+    net = nn.Sequential(mean, head)
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],

@@ -91,6 +91,11 @@ class OffPolicyPopulation(StackedPopulation):
     metric_names: tuple[str, ...] = ()
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
+        if spec.user_networks:
+            raise ValueError(
+                f"{type(self).__name__} builds its own actor and Q networks: AlgorithmSpec's actor_network and "
+                "critic_network are taken by PopulationPPO only"
+            )
         self.envs_per_member = envs_per_member = spec.envs_per_member
         self._build_members(spec, default_space)
         settings, num_members, obs_dim, action_dim = self.settings, self.num_members, self.obs_dim, self.action_dim

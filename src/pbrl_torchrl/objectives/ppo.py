@@ -9,10 +9,12 @@ member's own data only.
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.modules import IndependentNormal
+from torchrl.modules import IndependentNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.trainers import OptimizationStepper
@@ -22,12 +24,14 @@ from pbrl_torchrl.modules.policy import (
     PopulationPolicy,
     copy_member_params_,
     finite_actions,
+    gaussian_actor,
     gaussian_entropy,
     log_std_entropy,
     make_gaussian_actor,
     make_mlp,
     make_value_critic,
 )
+from pbrl_torchrl.modules.user_networks import build_member_network, check_output_size, copy_member_state_
 from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.compile import CompilableCall
 from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
@@ -66,6 +70,13 @@ def ppo_hyperparameter_space(
             Hyperparameter("actor_variance", *actor_variance, scale="linear", mutable=not learned),
         ]
     )
+
+
+def update_path(settings: PPOSettings, spec: AlgorithmSpec) -> str:
+    """Which loss the update runs: ``"fused"`` (batched matmuls: the package's MLPs with
+    ``fused_update: true``) or ``"torchrl"`` (TorchRL's ``ClipPPOLoss`` under vmap: the user's
+    own networks, or ``fused_update: false``)."""
+    return "fused" if settings.fused_update and not spec.user_networks else "torchrl"
 
 
 def minibatch_split(frames_per_member: int, minibatch_size: int) -> tuple[int, int]:
@@ -136,7 +147,8 @@ class PopulationPPO(StackedPopulation):
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         # the update's loss, chosen once: batched matmuls over the same stacked parameters, or
         # TorchRL's ClipPPOLoss under vmap (the reference, and the path of any other network)
-        if settings.fused_update:
+        self.update_path = update_path(settings, spec)
+        if self.update_path == "fused":
             fused = FusedPPOLoss(self.params, settings, self._variance_key, self.learned_std, self.tuned)
             self.minibatch_loss, self._step_inputs, loss_fn, why = fused, fused.inputs, fused.step_loss, None
             reads = fused.buffer_keys
@@ -144,7 +156,11 @@ class PopulationPPO(StackedPopulation):
             reads = ()  # TorchRL's loss reads the live parameters itself
             self.minibatch_loss, self._step_inputs = self.loss, (lambda minibatch: minibatch)
             loss_fn = lambda p, minibatch, draws: self.loss(minibatch)  # noqa: E731 - reads the live weights
-            why = "TorchRL's loss modules under vmap do not trace in one graph (ppo.fused_update: true compiles)"
+            why = "TorchRL's loss modules under vmap do not trace in one graph " + (
+                "(the user's own networks take that path)"
+                if spec.user_networks
+                else "(ppo.fused_update: true compiles)"
+            )
         self.update_step = UpdateStep(
             loss_fn,
             self.params,
@@ -158,18 +174,35 @@ class PopulationPPO(StackedPopulation):
         # the collection policy's network: the vmapped actor, or (train.compile=all) its batched matmuls compiled
         self.policy_forward = CompilableCall(
             lambda obs: self._vmapped_mean(self.params[self._actor_params_key], obs),
-            self._fused_mean_and_scale if settings.fused_update else None,
+            self._fused_mean_and_scale if self.update_path == "fused" else None,
         )
         self.apply_hyperparameters()
 
     # -- construction ------------------------------------------------------------------------
     def _make_member_loss(self, member: int) -> ClipPPOLoss:
-        s = self.settings
+        s, spec = self.settings, self.spec
         variance = float(self.hyperparameters["actor_variance"][member])
-        actor = make_gaussian_actor(
-            self.obs_dim, self.action_dim, s.hidden, s.activation, variance, learned_std=self.learned_std
-        )
-        critic = make_value_critic(self.obs_dim, s.hidden, s.activation)
+        if spec.user_networks:  # the user's networks, the package's MLP for one not given
+            mean = (
+                build_member_network(spec.actor_network, "actor_network")
+                if spec.actor_network is not None
+                else make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
+            )
+            value = (
+                build_member_network(spec.critic_network, "critic_network")
+                if spec.critic_network is not None
+                else make_mlp(self.obs_dim, 1, s.hidden, s.activation)
+            )
+            if member == 0:
+                check_output_size(mean, "actor_network", self.obs_dim, self.action_dim, "the Gaussian's mean")
+                check_output_size(value, "critic_network", self.obs_dim, 1, "the state value")
+            actor = gaussian_actor(mean, self.action_dim, variance, learned_std=self.learned_std)
+            critic = ValueOperator(value, in_keys=["observation"])
+        else:
+            actor = make_gaussian_actor(
+                self.obs_dim, self.action_dim, s.hidden, s.activation, variance, learned_std=self.learned_std
+            )
+            critic = make_value_critic(self.obs_dim, s.hidden, s.activation)
         # entropy_bonus=False: TorchRL's entropy path has a data-dependent branch (isfinite check)
         # that vmap cannot trace; a state-independent Gaussian's entropy is analytic (and, with a
         # learned log-std, differentiable) and is added in _reduce_member_loss from the loss's own
@@ -229,10 +262,11 @@ class PopulationPPO(StackedPopulation):
         """Member ``member``'s deterministic actor (the Gaussian mean) as a plain single-member
         ``nn.Module`` on *normalized* observations, weights copied (for export and rollout views)."""
         s = self.settings
+        stacked = self.params["actor_network_params"]["module", "0", "module", "0"]
+        if self.spec.actor_network is not None:  # a copy of the user's network with the member's state
+            return copy_member_state_(copy.deepcopy(self._actor_mean_module.module[0]), stacked, member).eval()
         mlp = make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
-        return copy_member_params_(
-            mlp, self.params["actor_network_params"]["module", "0", "module", "0"], member
-        ).eval()
+        return copy_member_params_(mlp, stacked, member).eval()
 
     def policy(self, deterministic: bool = False) -> PopulationGaussianPolicy:
         """A TensorDict module for TorchRL collectors (``Collector(env, ppo.policy())``)."""

@@ -36,6 +36,10 @@ class AlgorithmSpec:
         seed: member ``i``'s weights are initialised under ``torch.manual_seed(seed + i)``; the
             algorithm's own generator (minibatches, replay draws) is seeded from it.
         device: the training device (weights, optimizer state, fault flags).
+        actor_network: the user's own network where the algorithm takes one (PPO: normalized
+            observation ``[B, obs]`` -> the Gaussian's mean ``[B, act]``): a module, re-initialised
+            per member, or a function building one, called per member. None: the package's MLP.
+        critic_network: likewise (PPO: observation -> state value ``[B, 1]``).
     """
 
     num_members: int
@@ -47,6 +51,8 @@ class AlgorithmSpec:
     envs_per_member: int = 1
     seed: int = 0
     device: str | torch.device = "cpu"
+    actor_network: Any = None
+    critic_network: Any = None
 
     def __post_init__(self) -> None:
         for name in ("num_members", "obs_dim", "action_dim", "envs_per_member"):
@@ -54,11 +60,16 @@ class AlgorithmSpec:
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"AlgorithmSpec.{name} must be a positive integer, got {value!r}")
 
+    @property
+    def user_networks(self) -> bool:
+        """Whether the spec brings the user's own actor or critic."""
+        return self.actor_network is not None or self.critic_network is not None
+
     @classmethod
     def from_env(cls, env, num_members: int, settings: Any, **kwargs: Any) -> AlgorithmSpec:
         """The spec of a population acting in ``env`` (a TorchRL env of ``num_members * k`` flat
         envs with an ``observation`` vector and a continuous ``action``): sizes from its specs,
-        ``envs_per_member`` from its batch."""
+        ``envs_per_member`` from its batch; ``kwargs`` are the other fields (``actor_network=``...)."""
         obs_spec = env.observation_spec.get("observation", None)
         if obs_spec is None:
             raise ValueError(
