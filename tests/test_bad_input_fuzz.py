@@ -71,7 +71,6 @@ BAD_STRINGS = {
     "env.name": [
         ("nosuchtask", said("error: env.name: unknown env 'nosuchtask'")),
         ("gym:NoSuchEnv-v9", said("error: env.name: unknown gymnasium env id 'NoSuchEnv-v9'")),
-        ("gym:CartPole-v1", said("error: env.name 'gym:CartPole-v1': ", "Discrete action space")),
         ("dmc:nosuch-task", said("error: env.name: unknown dm_control task 'nosuch-task'")),
     ],
     "env.device": [(v, value_said("env.device", v)) for v in ["banana", "cuda:x", "gpu", "CPU"]],

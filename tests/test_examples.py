@@ -13,6 +13,7 @@ EXAMPLES = {
     "baseline_vs_pbrl.py": ["--steps", "2048"],
     "distributed_loop.py": ["--steps", "3072"],
     "own_networks.py": ["--steps", "3072"],
+    "cartpole.py": ["--steps", "2048"],
 }
 
 

@@ -207,8 +207,9 @@ def test_warnings_for_configs_that_cannot_evolve(tmp_path, capsys):
 
 
 def test_a_build_failure_leaves_no_run_folder(tmp_path, capsys):
-    code, err = run_cli(["train", PENDULUM, "env.name=gym:CartPole-v1", f"train.run_dir={tmp_path}", "name=cp"], capsys)
-    assert code == 2 and "continuous" in err and "CartPole-v1" in err
+    sac = str(ROOT / "configs/sac/pendulum.yaml")  # SAC acts in [-1, 1]^d: CartPole's discrete actions fail its build
+    code, err = run_cli(["train", sac, "env.name=gym:CartPole-v1", f"train.run_dir={tmp_path}", "name=cp"], capsys)
+    assert code == 2 and "continuous" in err and "discrete actions are PPO's only" in err
     assert not (tmp_path / "cp").exists()
     code, _ = run_cli(
         ["train", PENDULUM, *SMALL, "train.total_env_steps=128", f"train.run_dir={tmp_path}", "name=cp"], capsys

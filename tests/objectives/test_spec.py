@@ -51,8 +51,9 @@ def test_bad_sizes_are_refused_by_name(field, value):
 
 
 def test_an_env_the_networks_cannot_take_is_refused_in_one_line():
-    with pytest.raises(ValueError, match=r"actions are .*discrete actions are not supported"):
-        AlgorithmSpec.from_env(GymEnv("CartPole-v1"), 1, PPOSettings())
+    with pytest.raises(ValueError, match=r"actions are Categorical .*one-hot OneHot spec's actions"):
+        AlgorithmSpec.from_env(GymEnv("CartPole-v1", categorical_action_encoding=True), 1, PPOSettings())
+    assert AlgorithmSpec.from_env(GymEnv("CartPole-v1"), 1, PPOSettings()).discrete_actions  # one-hot: PPO takes it
     with pytest.raises(ValueError, match=r"'observation' is shaped \(2, 3\) per env: .*FlattenObservation"):
         AlgorithmSpec.from_env(_ImageEnv(), 1, PPOSettings())
 

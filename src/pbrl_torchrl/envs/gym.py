@@ -25,9 +25,10 @@ from torchrl.envs import (
 
 
 def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int | None = None, **make_kwargs) -> EnvBase:
-    """A TorchRL env over ``num_envs`` gymnasium ``env_id`` copies, actions in [-1, 1], float32
-    observations, with ``episode_reward`` and ``step_count`` tracked for fitness and logging."""
-    _check_continuous_actions(env_id, gym.make(env_id, **make_kwargs))
+    """A TorchRL env over ``num_envs`` gymnasium ``env_id`` copies, float32 observations, with
+    ``episode_reward`` and ``step_count`` tracked for fitness and logging. Continuous actions are
+    scaled from [-1, 1]; a ``Discrete`` space's are one-hot (TorchRL's ``OneHot``, PPO only)."""
+    discrete = _check_actions(env_id, gym.make(env_id, **make_kwargs))
     vector = gym.vector.SyncVectorEnv(
         [lambda: gym.make(env_id, **make_kwargs) for _ in range(num_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
@@ -42,27 +43,32 @@ def make_gym_env(env_id: str, *, num_envs: int, device: str = "cpu", seed: int |
         torchrl_logger.setLevel(previous)
     with warnings.catch_warnings():  # torchrl notes that it unwraps nested TransformedEnvs; nothing is nested here
         warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
-        env = TransformedEnv(base, Compose(DoubleToFloat(), ActionScaling(), RewardSum(), StepCounter()))
+        scaling = [] if discrete else [ActionScaling()]
+        env = TransformedEnv(base, Compose(DoubleToFloat(), *scaling, RewardSum(), StepCounter()))
     if seed is not None:
         env.set_seed(seed)
     return env
 
 
-def _check_continuous_actions(env_id: str, probe) -> None:
-    """The population's policies act in [-1, 1]: only bounded continuous (``Box``) action spaces fit."""
+def _check_actions(env_id: str, probe) -> bool:
+    """Whether the action space is ``Discrete`` (one-hot actions); otherwise it must be a bounded
+    ``Box``, which the policies reach from [-1, 1]."""
     import numpy as np
 
     try:
         space = probe.action_space
     finally:
         probe.close()
+    if isinstance(space, gym.spaces.Discrete):
+        return True
     if not isinstance(space, gym.spaces.Box):
         raise ValueError(
-            f"gym:{env_id} has a {type(space).__name__} action space ({space}); only continuous "
-            "(Box) action spaces are supported (PPO, SAC and DDPG here act in [-1, 1])"
+            f"gym:{env_id} has a {type(space).__name__} action space ({space}); supported are continuous "
+            "(Box) action spaces, which PPO, SAC and DDPG reach from [-1, 1], and Discrete ones (PPO)"
         )
     if not (np.isfinite(space.low).all() and np.isfinite(space.high).all()):
         raise ValueError(
             f"gym:{env_id} has an unbounded action space ({space}); actions are scaled from [-1, 1], "
             "so every action dimension needs finite bounds"
         )
+    return False

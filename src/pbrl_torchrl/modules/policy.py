@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
+from torchrl.modules import MLP, IndependentNormal, OneHotCategorical, ProbabilisticActor, ValueOperator
 
 from pbrl_torchrl.population.layout import by_member
 
@@ -133,6 +133,25 @@ def gaussian_actor(mean: nn.Module, action_dim: int, variance: float, learned_st
         distribution_class=IndependentNormal,
         return_log_prob=True,
     )
+
+
+def categorical_actor(logits: nn.Module) -> ProbabilisticActor:
+    """``observation -> logits -> one-hot action``: TorchRL's ``OneHotCategorical`` policy over
+    any logits network (a discrete-action PPO member)."""
+    return ProbabilisticActor(
+        TensorDictModule(logits, in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"],
+        distribution_class=OneHotCategorical,
+        return_log_prob=True,
+    )
+
+
+class OneHotArgmax(nn.Module):
+    """``logits [..., A] -> one-hot [..., A]`` of the most likely action: a categorical member's
+    deterministic action, as its evaluation and export play it."""
+
+    def forward(self, logits: torch.Tensor) -> torch.Tensor:
+        return nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
 
 
 def make_value_critic(obs_dim: int, hidden: Sequence[int], activation: str) -> ValueOperator:

@@ -91,6 +91,8 @@ class OffPolicyPopulation(StackedPopulation):
     metric_names: tuple[str, ...] = ()
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
+        if spec.discrete_actions:
+            raise ValueError(f"{type(self).__name__} acts in a continuous [-1, 1]^d: discrete actions are PPO's only")
         if spec.user_networks:
             raise ValueError(
                 f"{type(self).__name__} builds its own actor and Q networks: AlgorithmSpec's actor_network and "

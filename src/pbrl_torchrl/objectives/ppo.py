@@ -21,7 +21,9 @@ from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.modules.policy import (
+    OneHotArgmax,
     PopulationPolicy,
+    categorical_actor,
     copy_member_params_,
     finite_actions,
     gaussian_actor,
@@ -38,6 +40,7 @@ from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
 from pbrl_torchrl.objectives.fused_ppo import FusedPPOLoss
 from pbrl_torchrl.objectives.lr_schedule import adapt_learning_rate
 from pbrl_torchrl.objectives.optim import PopulationAdam
+from pbrl_torchrl.objectives.ppo_categorical import PopulationCategoricalPolicy, categorical_entropy
 from pbrl_torchrl.objectives.settings import PPOSettings
 from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.objectives.stacked import find_key
@@ -51,6 +54,7 @@ def ppo_hyperparameter_space(
     entropy_coeff: tuple[float, float, float] = (1e-4, 1e-3, 1e-3),
     actor_variance: tuple[float, float, float] = (0.3, 1.0, 1.0),
     action_std: str = "fixed",
+    discrete: bool = False,
 ) -> HyperparameterSpace:
     """The paper's PBRL-PPO space (Table I): (low, high, baseline default) per key.
 
@@ -60,8 +64,16 @@ def ppo_hyperparameter_space(
     and inherited but not mutated (``tests/objectives/test_ppo_learned_std.py`` shows it changes no
     gradient). ``action_std="learned"``: the variance is a learned log-std that ``actor_variance``
     only initialises (not mutated: exploit copies the parent's log-std), and ``entropy_coeff`` acts
-    and is mutated.
+    and is mutated. ``discrete=True`` (a categorical policy, ``objectives/ppo_categorical.py``):
+    ``kl_threshold`` and ``entropy_coeff``, both mutated; no variance.
     """
+    if discrete:
+        return HyperparameterSpace(
+            [
+                Hyperparameter("kl_threshold", *kl_threshold, scale="linear"),
+                Hyperparameter("entropy_coeff", *entropy_coeff, scale="linear"),
+            ]
+        )
     learned = action_std == "learned"
     return HyperparameterSpace(
         [
@@ -76,7 +88,7 @@ def update_path(settings: PPOSettings, spec: AlgorithmSpec) -> str:
     """Which loss the update runs: ``"fused"`` (batched matmuls: the package's MLPs with
     ``fused_update: true``) or ``"torchrl"`` (TorchRL's ``ClipPPOLoss`` under vmap: the user's
     own networks, or ``fused_update: false``)."""
-    return "fused" if settings.fused_update and not spec.user_networks else "torchrl"
+    return "fused" if settings.fused_update and not spec.user_networks and not spec.discrete_actions else "torchrl"
 
 
 def minibatch_split(frames_per_member: int, minibatch_size: int) -> tuple[int, int]:
@@ -126,12 +138,15 @@ class PopulationPPO(StackedPopulation):
 
     def __init__(self, spec: AlgorithmSpec) -> None:
         settings: PPOSettings = spec.settings
-        self.learned_std = settings.action_std == "learned"
-        self._build_members(spec, ppo_hyperparameter_space(action_std=settings.action_std))
+        self.discrete = spec.discrete_actions
+        self.learned_std = settings.action_std == "learned" and not self.discrete
+        self._build_members(spec, ppo_hyperparameter_space(action_std=settings.action_std, discrete=self.discrete))
         self._actor_params_key = "actor_network_params"
-        # the fixed variance (a buffer PBT rewrites) or the learned log-std (a trained parameter)
-        self._variance_key = find_key(
-            self.params, "log_std" if self.learned_std else "variance", under="actor_network_params"
+        # the fixed variance (a buffer PBT rewrites) or the learned log-std (a trained parameter); none for logits
+        self._variance_key = (
+            None
+            if self.discrete
+            else find_key(self.params, "log_std" if self.learned_std else "variance", under="actor_network_params")
         )
         self._actor_mean_module = self.loss.base.actor_network.module[0]
         self.gae = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=None, differentiable=False)
@@ -159,6 +174,8 @@ class PopulationPPO(StackedPopulation):
             why = "TorchRL's loss modules under vmap do not trace in one graph " + (
                 "(the user's own networks take that path)"
                 if spec.user_networks
+                else "(discrete actions take that path)"
+                if self.discrete
                 else "(ppo.fused_update: true compiles)"
             )
         self.update_step = UpdateStep(
@@ -181,8 +198,8 @@ class PopulationPPO(StackedPopulation):
     # -- construction ------------------------------------------------------------------------
     def _make_member_loss(self, member: int) -> ClipPPOLoss:
         s, spec = self.settings, self.spec
-        variance = float(self.hyperparameters["actor_variance"][member])
-        if spec.user_networks:  # the user's networks, the package's MLP for one not given
+        variance = None if self.discrete else float(self.hyperparameters["actor_variance"][member])
+        if spec.user_networks or self.discrete:  # the user's networks, the package's MLP for one not given
             mean = (
                 build_member_network(spec.actor_network, "actor_network")
                 if spec.actor_network is not None
@@ -194,9 +211,14 @@ class PopulationPPO(StackedPopulation):
                 else make_mlp(self.obs_dim, 1, s.hidden, s.activation)
             )
             if member == 0:
-                check_output_size(mean, "actor_network", self.obs_dim, self.action_dim, "the Gaussian's mean")
+                what = "the logits of the actions" if self.discrete else "the Gaussian's mean"
+                check_output_size(mean, "actor_network", self.obs_dim, self.action_dim, what)
                 check_output_size(value, "critic_network", self.obs_dim, 1, "the state value")
-            actor = gaussian_actor(mean, self.action_dim, variance, learned_std=self.learned_std)
+            actor = (
+                categorical_actor(mean)
+                if self.discrete
+                else gaussian_actor(mean, self.action_dim, variance, learned_std=self.learned_std)
+            )
             critic = ValueOperator(value, in_keys=["observation"])
         else:
             actor = make_gaussian_actor(
@@ -219,8 +241,13 @@ class PopulationPPO(StackedPopulation):
         )
 
     def _reduce_member_loss(self, out: TensorDictBase, data: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-        scale = params.get(self._variance_key)
-        entropy = log_std_entropy(scale) if self.learned_std else gaussian_entropy(scale, self.action_dim)
+        if self.discrete:  # the mean entropy of the member's policy over the minibatch's observations
+            entropy = categorical_entropy(
+                self._member_logits(params[self._actor_params_key], data["observation"])
+            ).mean()
+        else:
+            scale = params.get(self._variance_key)
+            entropy = log_std_entropy(scale) if self.learned_std else gaussian_entropy(scale, self.action_dim)
         return TensorDict(
             {
                 "loss_objective": out["loss_objective"].mean(),
@@ -236,6 +263,14 @@ class PopulationPPO(StackedPopulation):
     def _member_mean_and_scale(self, params: TensorDictBase, obs: torch.Tensor):
         with params.to_module(self.loss.base.actor_network):
             return self._actor_mean_module.module(obs)
+
+    def _member_logits(self, actor_params: TensorDictBase, obs: torch.Tensor) -> torch.Tensor:
+        with actor_params.to_module(self.loss.base.actor_network):
+            return self._actor_mean_module.module(obs)
+
+    def actor_logits(self, member_obs: torch.Tensor) -> torch.Tensor:
+        """A discrete-action population's logits ``[n, B, A]`` for normalized ``[n, B, obs]``."""
+        return self.policy_forward(member_obs)
 
     def _member_value(self, params: TensorDictBase, obs: torch.Tensor) -> torch.Tensor:
         critic = self.loss.base.critic_network
@@ -262,14 +297,20 @@ class PopulationPPO(StackedPopulation):
         """Member ``member``'s deterministic actor (the Gaussian mean) as a plain single-member
         ``nn.Module`` on *normalized* observations, weights copied (for export and rollout views)."""
         s = self.settings
+        if self.discrete:  # logits -> the one-hot of the most likely action
+            network = copy.deepcopy(self._actor_mean_module.module)
+            stacked = self.params["actor_network_params"]["module", "0", "module"]
+            return nn.Sequential(copy_member_state_(network, stacked, member), OneHotArgmax()).eval()
         stacked = self.params["actor_network_params"]["module", "0", "module", "0"]
         if self.spec.actor_network is not None:  # a copy of the user's network with the member's state
             return copy_member_state_(copy.deepcopy(self._actor_mean_module.module[0]), stacked, member).eval()
         mlp = make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
         return copy_member_params_(mlp, stacked, member).eval()
 
-    def policy(self, deterministic: bool = False) -> PopulationGaussianPolicy:
+    def policy(self, deterministic: bool = False) -> PopulationPolicy:
         """A TensorDict module for TorchRL collectors (``Collector(env, ppo.policy())``)."""
+        if self.discrete:
+            return PopulationCategoricalPolicy(self, deterministic=deterministic)
         return PopulationGaussianPolicy(self, deterministic=deterministic)
 
     # -- PopulationMembers protocol -------------------------------------------------------------
@@ -285,7 +326,7 @@ class PopulationPPO(StackedPopulation):
     def apply_hyperparameters(self) -> None:
         hp = self.hyperparameters
         self.params["entropy_coeff"].data.copy_(hp["entropy_coeff"].to(self.params["entropy_coeff"].dtype))
-        if not self.learned_std:  # a learned log-std is trained, and copied by an exploit, never written
+        if self._variance_key is not None and not self.learned_std:  # a learned log-std is trained, never written
             variance = self.params.get(self._variance_key)
             variance.data.copy_(hp["actor_variance"].to(variance.dtype))
         # the tuned settings, where the loss (its buffers), GAE and the update step read them

@@ -40,6 +40,8 @@ class AlgorithmSpec:
             observation ``[B, obs]`` -> the Gaussian's mean ``[B, act]``): a module, re-initialised
             per member, or a function building one, called per member. None: the package's MLP.
         critic_network: likewise (PPO: observation -> state value ``[B, 1]``).
+        discrete_actions: the env's action is one of ``action_dim`` choices, one-hot (TorchRL's
+            ``OneHot`` spec): PPO then acts with a categorical policy over logits.
     """
 
     num_members: int
@@ -53,6 +55,7 @@ class AlgorithmSpec:
     device: str | torch.device = "cpu"
     actor_network: Any = None
     critic_network: Any = None
+    discrete_actions: bool = False
 
     def __post_init__(self) -> None:
         for name in ("num_members", "obs_dim", "action_dim", "envs_per_member"):
@@ -82,16 +85,20 @@ class AlgorithmSpec:
                 "networks take a flat vector (flatten it with torchrl.envs.FlattenObservation)"
             )
         action_spec = env.full_action_spec["action"]
-        if not action_spec.dtype.is_floating_point:
+        discrete = is_one_hot(action_spec)
+        if not discrete and not action_spec.dtype.is_floating_point:
             raise ValueError(
                 f"env's actions are {type(action_spec).__name__} ({action_spec.dtype}): the population's "
-                "policies act in a continuous [-1, 1]^d; discrete actions are not supported"
+                "policies act in a continuous [-1, 1]^d or choose one of a one-hot OneHot spec's actions "
+                "(GymEnv's default categorical_action_encoding=False)"
             )
+        kwargs.setdefault("discrete_actions", discrete)
         envs = int(env.batch_size.numel())  # 1 for an unbatched env
         if envs % num_members:
             raise ValueError(f"env has {envs} envs, not a multiple of num_members={num_members}")
         kwargs.setdefault("envs_per_member", envs // num_members)
-        _warn_unless_unit_actions(action_spec)
+        if not discrete:
+            _warn_unless_unit_actions(action_spec)
         return cls(num_members, int(obs_spec.shape[-1]), int(action_spec.shape[-1]), settings, **kwargs)
 
     def resolved(self, default_space: HyperparameterSpace) -> tuple[HyperparameterSpace, TensorDict]:
@@ -100,6 +107,13 @@ class AlgorithmSpec:
         space = self.space if self.space is not None else default_space
         hp = self.hyperparameters if self.hyperparameters is not None else space.defaults(self.num_members)
         return space, hp
+
+
+def is_one_hot(action_spec) -> bool:
+    """Whether ``action_spec`` is TorchRL's one-hot discrete spec (``OneHot``)."""
+    from torchrl.data import OneHot
+
+    return isinstance(action_spec, OneHot)
 
 
 def _warn_unless_unit_actions(spec) -> None:

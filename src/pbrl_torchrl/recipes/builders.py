@@ -8,7 +8,7 @@ from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEn
 from pbrl_torchrl.envs import is_engine_task, make_env
 from pbrl_torchrl.objectives.ppo import PopulationPPO, ppo_hyperparameter_space
 from pbrl_torchrl.objectives.settings import PPOSettings
-from pbrl_torchrl.objectives.spec import AlgorithmSpec
+from pbrl_torchrl.objectives.spec import AlgorithmSpec, is_one_hot
 from pbrl_torchrl.population import HyperparameterSpace, Mutation
 from pbrl_torchrl.population.hyperparameters import Hyperparameter
 from pbrl_torchrl.recipes.algorithms import register_algorithm
@@ -118,10 +118,12 @@ def algorithm_spec(cfg: RunConfig, env: EnvBase, settings, space: Hyperparameter
     """The :class:`AlgorithmSpec` of a run's population: the config's size, seed and device, the
     env's sizes, ``settings`` (the algorithm's config section), ``space`` with the config's
     per-key overrides and the run's initial hyperparameters (what a plugin's builder passes on)."""
-    return _spec(cfg, *env_dims(env), settings, space)
+    return _spec(cfg, *env_dims(env), settings, space, discrete_actions=is_one_hot(env.full_action_spec["action"]))
 
 
-def _spec(cfg: RunConfig, obs_dim: int, action_dim: int, settings, space: HyperparameterSpace) -> AlgorithmSpec:
+def _spec(
+    cfg: RunConfig, obs_dim: int, action_dim: int, settings, space: HyperparameterSpace, discrete_actions: bool = False
+) -> AlgorithmSpec:
     space = apply_space_overrides(space, cfg.population, settings)
     return AlgorithmSpec(
         cfg.population.size,
@@ -133,15 +135,19 @@ def _spec(cfg: RunConfig, obs_dim: int, action_dim: int, settings, space: Hyperp
         envs_per_member=cfg.env.envs_per_member,
         seed=cfg.seed,
         device=cfg.env.device,
+        discrete_actions=discrete_actions,
     )
 
 
 @register_algorithm("ppo", config=PPOSettings)
 def build_ppo_algorithm(cfg: RunConfig, env: EnvBase) -> PopulationPPO:
-    return build_ppo(cfg, *env_dims(env))[0]
+    return build_ppo(cfg, *env_dims(env), discrete_actions=is_one_hot(env.full_action_spec["action"]))[0]
 
 
-def build_ppo(cfg: RunConfig, obs_dim: int, action_dim: int) -> tuple[PopulationPPO, HyperparameterSpace]:
+def build_ppo(
+    cfg: RunConfig, obs_dim: int, action_dim: int, discrete_actions: bool = False
+) -> tuple[PopulationPPO, HyperparameterSpace]:
     # the config section is a PPOSettings (plus the horizon the loop uses)
-    spec = _spec(cfg, obs_dim, action_dim, cfg.ppo, ppo_hyperparameter_space(action_std=cfg.ppo.action_std))
+    space = ppo_hyperparameter_space(action_std=cfg.ppo.action_std, discrete=discrete_actions)
+    spec = _spec(cfg, obs_dim, action_dim, cfg.ppo, space, discrete_actions)
     return PopulationPPO(spec), spec.space
