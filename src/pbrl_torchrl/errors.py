@@ -12,3 +12,8 @@ class PbrlError(Exception):
 
 class ConfigError(PbrlError, ValueError):
     """A configuration key or value is invalid; the message names it and what is allowed."""
+
+
+class UnsupportedEnvError(PbrlError, ValueError):
+    """An algorithm cannot act in this env (its action or observation kind); the message says what
+    it takes."""

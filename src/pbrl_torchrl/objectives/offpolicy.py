@@ -21,6 +21,7 @@ from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
+from pbrl_torchrl.errors import UnsupportedEnvError
 from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.compile import CompilableCall
 from pbrl_torchrl.objectives.optim import PopulationAdam
@@ -92,7 +93,9 @@ class OffPolicyPopulation(StackedPopulation):
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
         if spec.discrete_actions:
-            raise ValueError(f"{type(self).__name__} acts in a continuous [-1, 1]^d: discrete actions are PPO's only")
+            raise UnsupportedEnvError(
+                f"{type(self).__name__} acts in a continuous [-1, 1]^d: discrete actions are PPO's only"
+            )
         if spec.user_networks:
             raise ValueError(
                 f"{type(self).__name__} builds its own actor and Q networks: AlgorithmSpec's actor_network and "
