@@ -19,9 +19,9 @@ from torchrl.modules import ValueOperator
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
 from pbrl_torchrl.data.replay import PopulationReplayBuffer
+from pbrl_torchrl.errors import UnsupportedEnvError
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
-from pbrl_torchrl.errors import UnsupportedEnvError
 from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.compile import CompilableCall
 from pbrl_torchrl.objectives.optim import PopulationAdam
