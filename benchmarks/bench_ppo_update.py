@@ -5,6 +5,9 @@ Every side does the same work per member: the clipped-surrogate + value + entrop
 backward on one minibatch, per-member gradient-norm clipping, one Adam step.
 - fused: PopulationPPO's default step (objectives/fused_ppo.py + PopulationAdam);
 - vmapped: TorchRL's ClipPPOLoss under vmap (StackedLoss, ``ppo.fused_update: false``);
+- user: the path of the user's own networks (``AlgorithmSpec(actor_network=..., critic_network=...)``,
+  docs/own_code.md): the same-shaped networks written as plain ``nn.Sequential``s, trained by
+  ``PopulationPPO.train_step`` (TorchRL's ClipPPOLoss under vmap inside the one update step);
 - loop: n ClipPPOLoss modules with n torch.optim.Adam;
 - floor: the same arithmetic hand-written here as batched matmuls over [n, out, in] weights with
   foreach clipping and Adam, nothing else: what the step cannot go below.
@@ -34,7 +37,7 @@ from arithmetic import PER_PARAMETER, matmul_peak_gflops, mlp_flops, mlp_paramet
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
-from pbrl_torchrl.modules.policy import make_gaussian_actor, make_value_critic
+from pbrl_torchrl.modules.policy import ACTIVATIONS, make_gaussian_actor, make_value_critic
 from pbrl_torchrl.objectives import compile as compile_module
 from pbrl_torchrl.objectives.compile import compile_population
 from pbrl_torchrl.objectives.optim import clip_grad_norm_per_member_
@@ -42,7 +45,7 @@ from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperpar
 from pbrl_torchrl.objectives.spec import AlgorithmSpec
 
 #: every side, in the order the table lists them
-SIDES = ("fused", "compiled", "compiled_default", "floor", "vmapped", "loop")
+SIDES = ("fused", "compiled", "compiled_default", "floor", "vmapped", "user", "loop")
 
 
 def minibatch(n, b, obs, act, seed=0):
@@ -126,7 +129,25 @@ def main() -> None:
     fused_step = lambda: fused.train_step(data)  # noqa: E731 - the step PopulationPPO.update runs
 
     floor_step = make_floor_step(n, args.obs, args.act, args.hidden, data, activation=args.activation)
-    steps = {"fused": fused_step, "vmapped": population_step, "loop": loop_step, "floor": floor_step}
+    user = PopulationPPO(
+        AlgorithmSpec(
+            n,
+            args.obs,
+            args.act,
+            settings,
+            space.defaults(n),
+            space=space,
+            actor_network=lambda: user_network(args.obs, args.hidden, args.act, args.activation),
+            critic_network=lambda: user_network(args.obs, args.hidden, 1, args.activation),
+        )
+    )
+    steps = {
+        "fused": fused_step,
+        "vmapped": population_step,
+        "user": lambda: user.train_step(data),
+        "loop": loop_step,
+        "floor": floor_step,
+    }
     steps = {k: v for k, v in steps.items() if k in sides}
     first_call_s, graphs = {}, {}
     for side in ("compiled", "compiled_default"):
@@ -189,6 +210,15 @@ def main() -> None:
             f"| {side} | {ms[side]:.3f} | {rate:.2f} | {100 * rate / peak:.1f}% | {ms[side] / limit_ms:.1f}x "
             f"| {ms[side] / ms['fused']:.2f}x |"
         )
+
+
+def user_network(inputs: int, hidden: list[int], outputs: int, activation: str) -> torch.nn.Module:
+    """The MLP a user would write by hand: ``nn.Sequential`` of ``Linear`` and the activation."""
+    layers, width = [], inputs
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), ACTIVATIONS[activation]()]
+        width = h
+    return torch.nn.Sequential(*layers, torch.nn.Linear(width, outputs))
 
 
 def population_step_of(algo, loss, data):
