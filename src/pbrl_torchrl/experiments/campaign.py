@@ -243,6 +243,11 @@ def halving_line(entry: dict) -> str:
 def read_index(out: str | Path) -> dict:
     path = Path(out) / INDEX
     if not path.is_file():
+        if (Path(out) / "config.yaml").is_file():  # one run's folder: its figures come from pbrl plot
+            raise ConfigError(
+                f"{out} is one run, not a campaign folder (no {INDEX}): `pbrl plot {out}` draws its curves, "
+                "hyperparameter schedules and lineage"
+            )
         raise ConfigError(
             f"{out} is not a campaign folder (no {INDEX}); run `pbrl campaign PROTOCOL --out {out}` first"
         )
