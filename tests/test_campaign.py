@@ -132,7 +132,9 @@ def test_report_of_an_empty_campaign_names_the_problem(tmp_path):
     with pytest.raises(PbrlError, match="not a campaign folder"):
         write_report(tmp_path)
     (tmp_path / "config.yaml").write_text("name: one_run\n")  # a run folder: pbrl plot is named
-    with pytest.raises(PbrlError, match=rf"^{tmp_path} is one run, not a campaign folder .*`pbrl plot {tmp_path}` draws"):
+    with pytest.raises(
+        PbrlError, match=rf"^{tmp_path} is one run, not a campaign folder .*`pbrl plot {tmp_path}` draws"
+    ):
         write_report(tmp_path)
 
 

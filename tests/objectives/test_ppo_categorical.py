@@ -89,11 +89,18 @@ def test_the_policy_draws_one_hot_actions_with_their_log_probabilities():
 
 
 def test_a_member_with_non_finite_logits_still_hands_its_envs_valid_actions():
-    logits = torch.tensor([[0.0, 2.0, -1.0], [float("nan"), 1.0, 0.0]])
+    logits = torch.tensor([[0.0, 2.0, -1.0], [float("nan"), 30.0, 0.0]]).repeat(2000, 1)
     torch.manual_seed(0)
     action, log_prob = sample_one_hot(logits, deterministic=False, dtype=torch.int64)
-    assert torch.equal(action.sum(-1), torch.ones(2, dtype=torch.int64))
-    assert torch.isfinite(log_prob[0]) and not torch.isfinite(log_prob[1])
+    assert torch.equal(action.sum(-1), torch.ones(4000, dtype=torch.int64))
+    assert torch.isfinite(log_prob[0::2]).all() and not torch.isfinite(log_prob[1::2]).any()
+    shares = action[1::2].float().mean(0)  # the broken rows draw uniformly, not by their finite logits
+    assert (shares - 1 / 3).abs().max() < 0.05, shares
+
+
+def test_a_learned_log_std_is_refused_for_discrete_actions():
+    with pytest.raises(ValueError, match=r"^ppo.action_std: 'learned' sets a Gaussian's log-std"):
+        population(action_std="learned")
 
 
 def test_categorical_entropy_is_torchs():

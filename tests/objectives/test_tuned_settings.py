@@ -190,6 +190,23 @@ def test_a_space_without_the_algorithms_keys_or_with_an_unknown_key_is_refused_i
         PopulationPPO(AlgorithmSpec(N, OBS, ACT, settings, space=short))
 
 
+def test_critic_coeff_tuned_from_a_zero_setting_still_has_its_buffer():
+    values = [0.0, 0.5, 1.0, 2.0]
+    tuned = train(build("ppo", True, {"critic_coeff": [1e-3, 0.5, 1.0, 2.0]}, critic_coeff=0.0), "ppo")
+    tuned.hyperparameters["critic_coeff"][0] = values[0]  # a member may hold 0 itself
+    tuned.apply_hyperparameters()
+    assert tuned.params["critic_coeff"].tolist() == values
+
+
+def test_an_algorithm_that_does_not_apply_a_tunable_setting_refuses_it():
+    class PluginPPO(PopulationPPO):
+        APPLIES_TUNED_SETTINGS = ()  # a plugin that never reads the tuned values
+
+    space = HyperparameterSpace([*ppo_hyperparameter_space(), Hyperparameter("clip_epsilon", 0.1, 0.3, 0.2)])
+    with pytest.raises(ValueError, match=r"unknown \['clip_epsilon'\]"):
+        PluginPPO(AlgorithmSpec(N, OBS, ACT, PPOSettings(hidden=[8]), space=space))
+
+
 def test_an_untuned_setting_stays_one_number():
     ppo = build("ppo", True)
     assert ppo.tuned == () and isinstance(ppo.update_step.max_grad_norm, float)

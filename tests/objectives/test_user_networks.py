@@ -167,10 +167,23 @@ def test_a_module_that_cannot_be_reinitialised_is_refused():
         def forward(self, x):
             return x @ self.w
 
-    with pytest.raises(
-        ValueError, match=r"no submodule of Frozen has reset_parameters\(\).*actor_network=lambda: Frozen"
-    ):
+    with pytest.raises(ValueError, match=r"parameter 'w' of Frozen is reset by no submodule's reset_parameters"):
         population(actor_network=Frozen())
+
+    class HalfReset(nn.Module):  # its Linear resets; its own gain would start equal in every member
+        def __init__(self) -> None:
+            super().__init__()
+            self.linear = nn.Linear(OBS, ACT)
+            self.gain = nn.Parameter(torch.randn(ACT))
+
+        def forward(self, x):
+            return self.linear(x) * self.gain
+
+    with pytest.raises(ValueError, match=r"^actor_network: parameter 'gain' of HalfReset .*lambda: HalfReset"):
+        population(actor_network=HalfReset())
+    ppo = population(actor_network=lambda: HalfReset())  # built per member: every parameter drawn anew
+    gain = ppo.params.get(("actor_network_params", "module", "0", "module", "0", "gain"))
+    assert not torch.equal(gain[0], gain[1])
 
 
 def test_off_policy_populations_refuse_user_networks():

@@ -26,15 +26,20 @@ def build_member_network(given: UserNetwork, role: str) -> nn.Module:
     """A fresh copy of ``given`` for one member, drawn from torch's RNG as the caller seeded it.
 
     A function is called; a module is deep-copied and every submodule's ``reset_parameters()``
-    called, so members start from independent weights. A module with no such submodule would
-    give every member the same start, so it is refused, naming ``role``."""
+    called, so members start from independent weights. A parameter no ``reset_parameters()``
+    owns would start equal in every member, so such a module is refused, naming ``role`` and
+    the parameter."""
     if isinstance(given, nn.Module):
         network = copy.deepcopy(given)
         resettable = [m for m in network.modules() if callable(getattr(m, "reset_parameters", None))]
-        if not resettable:
+        owned = {id(p) for m in resettable for p in m.parameters(recurse=False)}
+        unowned = [name for name, p in network.named_parameters() if id(p) not in owned]
+        if not resettable or unowned:
+            what = f"parameter {unowned[0]!r}" if unowned else "no parameter"
             raise ValueError(
-                f"{role}: no submodule of {type(given).__name__} has reset_parameters(), so every member would "
-                f"start from the same weights; pass a function that builds it ({role}=lambda: {type(given).__name__}(...))"
+                f"{role}: {what} of {type(given).__name__} is reset by no submodule's reset_parameters(), so every "
+                f"member would start with the same value; pass a function that builds it "
+                f"({role}=lambda: {type(given).__name__}(...))"
             )
         for module in resettable:
             module.reset_parameters()

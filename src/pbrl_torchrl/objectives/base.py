@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDictBase
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
+from pbrl_torchrl.errors import ConfigError
 from pbrl_torchrl.modules.normalizer import PopulationObservationNorm
 from pbrl_torchrl.objectives.faults import MemberFaults
 from pbrl_torchrl.objectives.spec import AlgorithmSpec
@@ -48,7 +49,7 @@ class StackedPopulation(MemberFaults):
         self.settings = settings = spec.settings
         self.space = space
         self.space.check(hyperparameters)
-        self.tuned = _tuned_settings(space, default_space, type(settings))
+        self.tuned = _tuned_settings(space, default_space, type(settings), type(self))
         self.hyperparameters = hyperparameters.clone()
         self.device = torch.device(spec.device)
         seed = spec.seed
@@ -137,14 +138,19 @@ class StackedPopulation(MemberFaults):
         raise NotImplementedError
 
 
-def _tuned_settings(space: HyperparameterSpace, default_space: HyperparameterSpace, settings_type) -> tuple[str, ...]:
+def _tuned_settings(
+    space: HyperparameterSpace, default_space: HyperparameterSpace, settings_type, algorithm_type
+) -> tuple[str, ...]:
     """The settings ``space`` tunes per member; refuses a space without the algorithm's own keys
-    or with a key that is neither one of them nor one of its ``TUNABLE_SETTINGS``, in one line."""
-    tunable = getattr(settings_type, "TUNABLE_SETTINGS", ())
+    or with a key that is neither one of them nor one of its ``TUNABLE_SETTINGS`` that the
+    algorithm applies (``APPLIES_TUNED_SETTINGS``: a plugin's algorithm that does not apply a
+    setting its settings class lists refuses it rather than ignore it), in one line."""
+    applied = getattr(algorithm_type, "APPLIES_TUNED_SETTINGS", ())
+    tunable = [name for name in getattr(settings_type, "TUNABLE_SETTINGS", ()) if name in applied]
     missing = [name for name in default_space.names if name not in space.names]
     unknown = [name for name in space.names if name not in default_space.names and name not in tunable]
     if missing or unknown:
-        raise ValueError(
+        raise ConfigError(
             f"hyperparameter space: missing {missing}, unknown {unknown}; the algorithm reads {default_space.names} "
             f"and tunes any of the settings {list(tunable)} added to them"
         )

@@ -89,6 +89,8 @@ class OffPolicyPopulation(StackedPopulation):
     #: one-graph step takes 0.67-0.74x the eager one at the recipes' shapes (docs/benchmarks.md,
     #: "The one step of every algorithm"), so auto keeps them eager; train.compile=update compiles
     COMPILE_BREAK_EVEN: int | None = None
+    #: the settings this algorithm applies per member when a space tunes them
+    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("tau", "max_grad_norm", "alpha_lr")
     metric_names: tuple[str, ...] = ()
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:

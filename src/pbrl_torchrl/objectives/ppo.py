@@ -20,6 +20,7 @@ from torchrl.objectives.value import GAE
 from torchrl.trainers import OptimizationStepper
 
 from pbrl_torchrl.checkpoint import load_plain_into_, to_plain
+from pbrl_torchrl.errors import UnsupportedEnvError
 from pbrl_torchrl.modules.policy import (
     OneHotArgmax,
     PopulationPolicy,
@@ -135,10 +136,17 @@ class PopulationPPO(StackedPopulation):
     #: pendulum's small steps; 1,701-5,542 on the others, a cold compile included), rounded up, so no
     #: recipe's step loses time by compiling (docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
     COMPILE_BREAK_EVEN: int | None = 9_000
+    #: the settings this algorithm applies per member when a space tunes them
+    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("clip_epsilon", "critic_coeff", "gamma", "gae_lambda", "max_grad_norm")
 
     def __init__(self, spec: AlgorithmSpec) -> None:
         settings: PPOSettings = spec.settings
         self.discrete = spec.discrete_actions
+        if self.discrete and settings.action_std == "learned":
+            raise UnsupportedEnvError(
+                "ppo.action_std: 'learned' sets a Gaussian's log-std; a discrete-action env's categorical policy has "
+                "none (leave it 'fixed')"
+            )
         self.learned_std = settings.action_std == "learned" and not self.discrete
         self._build_members(spec, ppo_hyperparameter_space(action_std=settings.action_std, discrete=self.discrete))
         self._actor_params_key = "actor_network_params"
@@ -234,7 +242,9 @@ class PopulationPPO(StackedPopulation):
             critic,
             clip_epsilon=s.clip_epsilon,
             entropy_bonus=False,
-            critic_coeff=s.critic_coeff,
+            # a tuned coefficient needs the buffer, which TorchRL registers only for a nonzero one
+            # (apply_hyperparameters writes each member's value into it)
+            critic_coeff=1.0 if "critic_coeff" in self.tuned else s.critic_coeff,
             loss_critic_type=s.loss_critic_type,
             normalize_advantage=s.normalize_advantage,
             reduction="none",

@@ -25,9 +25,11 @@ def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:
 
 def sample_one_hot(logits: torch.Tensor, deterministic: bool, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
     """One-hot actions ``[..., A]`` drawn from (or, deterministic, the argmax of) ``logits`` and
-    their log-probabilities ``[...]``. A failed member's non-finite logits draw uniformly, so its
-    envs keep stepping; its log-probabilities stay non-finite, which only its own update sees."""
-    finite = torch.where(torch.isfinite(logits), logits, torch.zeros((), dtype=logits.dtype))
+    their log-probabilities ``[...]``. A row with any non-finite logit (a failed member's) draws
+    uniformly, so its envs keep stepping; its log-probabilities stay non-finite, which only its
+    own update sees."""
+    broken = ~torch.isfinite(logits).all(-1, keepdim=True)
+    finite = torch.where(broken, torch.zeros((), dtype=logits.dtype), logits)
     if deterministic:
         index = finite.argmax(-1)
     else:
