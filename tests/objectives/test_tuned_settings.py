@@ -40,13 +40,18 @@ CASES = {
         PopulationSAC,
         SACSettings,
         sac_hyperparameter_space,
-        {"tau": [0.005, 0.05, 0.2, 1.0], "max_grad_norm": [0.01, 0.1, 1.0, 100.0], "alpha_lr": [1e-4, 1e-3, 1e-2, 0.1]},
+        {
+            "gamma": [0.5, 0.9, 0.99, 0.999],
+            "tau": [0.005, 0.05, 0.2, 1.0],
+            "max_grad_norm": [0.01, 0.1, 1.0, 100.0],
+            "alpha_lr": [1e-4, 1e-3, 1e-2, 0.1],
+        },
     ),
     "ddpg": (
         PopulationDDPG,
         DDPGSettings,
         ddpg_hyperparameter_space,
-        {"tau": [0.005, 0.05, 0.2, 1.0], "max_grad_norm": [0.01, 0.1, 1.0, 100.0]},
+        {"gamma": [0.5, 0.9, 0.99, 0.999], "tau": [0.005, 0.05, 0.2, 1.0], "max_grad_norm": [0.01, 0.1, 1.0, 100.0]},
     ),
 }
 SETTINGS = {
@@ -161,7 +166,7 @@ def test_an_exploit_copies_the_weights_and_the_child_applies_its_new_value(algor
     hp.update(child_values)
     exploit_(algo, torch.tensor([0]), torch.tensor([3]), hp)
     for key, value in algo.params.items(True, True):
-        if key in names:
+        if key in names or key == ("_value_estimator", "gamma"):  # where the child's new values live
             continue
         assert torch.equal(value[0], value[3]), key
     for name, v in names.items():
@@ -170,7 +175,7 @@ def test_an_exploit_copies_the_weights_and_the_child_applies_its_new_value(algor
     live = {
         "clip_epsilon": lambda: algo.params["clip_epsilon"],
         "critic_coeff": lambda: algo.params["critic_coeff"],
-        "gamma": lambda: algo.gae.gamma.flatten(),
+        "gamma": lambda: algo.gae.gamma.flatten() if algorithm == "ppo" else algo.params[("_value_estimator", "gamma")],
         "gae_lambda": lambda: algo.gae.lmbda.flatten(),
         "max_grad_norm": lambda: algo.update_step.max_grad_norm,
         "tau": lambda: algo.update_step.tau,
@@ -178,6 +183,8 @@ def test_an_exploit_copies_the_weights_and_the_child_applies_its_new_value(algor
     }
     for name, v in names.items():
         assert live[name]()[0].item() == pytest.approx(v[1], rel=1e-6), name
+    if algorithm != "ppo":  # the replay's n-step returns discount by the member's own gamma too
+        assert algo.replay.gamma[0].item() == pytest.approx(names["gamma"][1], rel=1e-6)
 
 
 def test_a_space_without_the_algorithms_keys_or_with_an_unknown_key_is_refused_in_one_line():

@@ -35,13 +35,15 @@ class NStepReturns(NamedTuple):
 
 
 def nstep_returns(
-    reward: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor, gamma: float
+    reward: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor, gamma: float | torch.Tensor
 ) -> NStepReturns:
     """n-step returns of windows ``[..., n]`` (oldest step first, one env's consecutive steps).
 
     ``terminated[..., l]`` / ``truncated[..., l]`` flag that step ``l`` ended the episode (the
     observation after it is a reset). Steps after the first episode end are excluded. When a step
     is both terminated and truncated, termination wins (no bootstrap), as in gymnasium.
+    ``gamma`` is one number, or a tensor that broadcasts against ``reward``'s leading dims with a
+    trailing 1 (each member's, ``[n, 1, 1]``).
     """
     if not (reward.shape == terminated.shape == truncated.shape):
         raise ValueError(

@@ -90,7 +90,7 @@ class OffPolicyPopulation(StackedPopulation):
     #: "The one step of every algorithm"), so auto keeps them eager; train.compile=update compiles
     COMPILE_BREAK_EVEN: int | None = None
     #: the settings this algorithm applies per member when a space tunes them
-    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("tau", "max_grad_norm", "alpha_lr")
+    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("gamma", "tau", "max_grad_norm", "alpha_lr")
     metric_names: tuple[str, ...] = ()
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
@@ -117,6 +117,8 @@ class OffPolicyPopulation(StackedPopulation):
             final_obs_fraction=settings.final_obs_fraction,
             device=self.device,
         )
+        if "gamma" in self.tuned:  # each member's discount of its own n-step windows [n, B, N]
+            self.replay.gamma = self.tuned_values("gamma", (1, 1))
         self.optimizers: dict[str, PopulationAdam] = self._make_optimizers()
         self._target_pairs = self._find_target_pairs()
         self.gradient_steps = 0
@@ -230,6 +232,11 @@ class OffPolicyPopulation(StackedPopulation):
         for name in self.tuned:  # the tuned settings, where the update step reads them
             if name == "alpha_lr":
                 self.optimizers["alpha"].lr.copy_(hp[name])
+            elif (
+                name == "gamma"
+            ):  # the loss's TD target (its value estimator's stacked buffer) and the replay's returns
+                self.params[("_value_estimator", "gamma")].data.copy_(self.tuned_values(name))
+                self.replay.gamma.copy_(self.tuned_values(name, (1, 1)))
             else:  # tau, max_grad_norm
                 getattr(self.update_step, name).copy_(self.tuned_values(name))
 

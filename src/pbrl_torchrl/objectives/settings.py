@@ -132,7 +132,7 @@ class PPOSettings(AlgorithmSettings):
 class OffPolicySettings(AlgorithmSettings):
     """Non-mutated settings shared by PBRL-SAC and PBRL-DDPG (the paper's Table II defaults)."""
 
-    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("tau", "max_grad_norm")
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("gamma", "tau", "max_grad_norm")
 
     hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
     batch_size: int = 4096  # per member, per gradient step
@@ -157,7 +157,7 @@ class OffPolicySettings(AlgorithmSettings):
 @dataclass
 class SACSettings(OffPolicySettings):
     HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("actor_lr", "critic_lr", "target_entropy")
-    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("tau", "max_grad_norm", "alpha_lr")
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("gamma", "tau", "max_grad_norm", "alpha_lr")
 
     initial_alpha: float = 1.0
     alpha_lr: float = 0.005
