@@ -25,3 +25,24 @@ def nstep_batch(seed: int, n: int, batch: int, obs: int, act: int) -> TensorDict
         },
         [n, batch],
     )
+
+
+def collected_batch(seed: int, n: int, k: int, obs: int, act: int) -> TensorDict:
+    """One collected step of ``n * k`` envs ``[n * k, 1]`` (member blocks), as an off-policy
+    population's ``update`` takes it: some episodes done, half of those terminated."""
+    g = torch.Generator().manual_seed(seed)
+    observation = torch.randn(n * k, 1, obs, generator=g) * 2 + 1
+    done = torch.rand(n * k, 1, 1, generator=g) < 0.3
+    return TensorDict(
+        {
+            "observation": observation,
+            "action": torch.rand(n * k, 1, act, generator=g) * 2 - 1,
+            "next": {
+                "observation": observation + 0.5,
+                "reward": torch.randn(n * k, 1, 1, generator=g),
+                "done": done,
+                "terminated": done & (torch.rand(n * k, 1, 1, generator=g) < 0.5),
+            },
+        },
+        [n * k, 1],
+    )

@@ -7,6 +7,7 @@ the member's own numbers."""
 
 import pytest
 import torch
+from offpolicy_batches import collected_batch
 from ppo_batches import loss_batch
 from ppo_batches import random_batch as ppo_batch
 from tensordict import TensorDict
@@ -62,22 +63,7 @@ SETTINGS = {
 
 
 def offpolicy_batch(seed):
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(N * K, 1, OBS, generator=g) * 2 + 1
-    done = torch.rand(N * K, 1, 1, generator=g) < 0.3
-    return TensorDict(
-        {
-            "observation": obs,
-            "action": torch.rand(N * K, 1, ACT, generator=g) * 2 - 1,
-            "next": {
-                "observation": obs + 0.5,
-                "reward": torch.randn(N * K, 1, 1, generator=g),
-                "done": done,
-                "terminated": done & (torch.rand(N * K, 1, 1, generator=g) < 0.5),
-            },
-        },
-        [N * K, 1],
-    )
+    return collected_batch(seed, N, K, OBS, ACT)
 
 
 def build(algorithm, fused, tuned=None, **setting):

@@ -6,6 +6,7 @@ refused in one line when it cannot work."""
 
 import pytest
 import torch
+from offpolicy_batches import collected_batch
 from ppo_batches import loss_batch, random_batch
 from tensordict import TensorDict
 from torch import nn
@@ -14,8 +15,9 @@ from torchrl.objectives import ClipPPOLoss
 from pbrl_torchrl.envs import make_env
 from pbrl_torchrl.modules.member_policy import member_module, member_policy
 from pbrl_torchrl.modules.policy import make_mlp
+from pbrl_torchrl.objectives.ddpg import DDPGSettings, PopulationDDPG, ddpg_hyperparameter_space
 from pbrl_torchrl.objectives.ppo import PopulationPPO, PPOSettings, ppo_hyperparameter_space
-from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings
+from pbrl_torchrl.objectives.sac import PopulationSAC, SACSettings, sac_hyperparameter_space
 from pbrl_torchrl.objectives.spec import AlgorithmSpec
 from pbrl_torchrl.population import exploit_
 from pbrl_torchrl.population.hyperparameters import Hyperparameter, HyperparameterSpace
@@ -186,6 +188,83 @@ def test_a_module_that_cannot_be_reinitialised_is_refused():
     assert not torch.equal(gain[0], gain[1])
 
 
-def test_off_policy_populations_refuse_user_networks():
-    with pytest.raises(ValueError, match="taken by PopulationPPO only"):
-        PopulationSAC(AlgorithmSpec(N, OBS, ACT, SACSettings(hidden=[8]), actor_network=lambda: nn.Linear(OBS, ACT)))
+OFF_POLICY = {
+    "sac": (PopulationSAC, SACSettings, sac_hyperparameter_space, 2 * ACT),
+    "ddpg": (PopulationDDPG, DDPGSettings, ddpg_hyperparameter_space, ACT),
+}
+K = 2
+
+
+class QNetwork(nn.Module):
+    """A user's Q network: (observation, action) -> value, a LayerNorm inside."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(OBS + ACT, 16), nn.LayerNorm(16), nn.Tanh(), nn.Linear(16, 1))
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([observation, action], -1))
+
+
+def off_policy(algorithm, fused=True, **networks):
+    cls, settings_cls, space_fn, _ = OFF_POLICY[algorithm]
+    settings = settings_cls(hidden=[8, 8], batch_size=16, buffer_size=60, warmup_steps=2, epochs=2, fused_update=fused)
+    space = space_fn()
+    hp = space.sample(N, torch.Generator().manual_seed(0))
+    return cls(AlgorithmSpec(N, OBS, ACT, settings, hp, space=space, envs_per_member=K, seed=0, **networks))
+
+
+def train_off_policy(algo):
+    for i in range(8):
+        algo.update(collected_batch(i, N, K, OBS, ACT))
+    return algo
+
+
+@pytest.mark.parametrize("algorithm", list(OFF_POLICY))
+def test_off_policy_user_networks_of_the_package_mlps_train_as_the_reference_path(algorithm):
+    out = OFF_POLICY[algorithm][3]
+    reference = train_off_policy(off_policy(algorithm, fused=False))  # built and trained before the other:
+    user = off_policy(  # the TorchRL losses draw from torch's global RNG
+        algorithm,
+        actor_network=lambda: make_mlp(OBS, out, [8, 8], "elu"),
+        critic_network=lambda: make_mlp(OBS + ACT, 1, [8, 8], "elu"),
+    )
+    train_off_policy(user)
+    assert (reference.update_path, user.update_path, off_policy(algorithm).update_path) == (
+        "torchrl",
+        "torchrl",
+        "fused",
+    )
+    for key, value in reference.params.items(True, True):
+        assert torch.equal(value, user.params.get(key)), key
+    obs = torch.randn(5, OBS)
+    assert torch.equal(user.member_actor(2)(obs), reference.member_actor(2)(obs))
+
+
+@pytest.mark.parametrize("algorithm", list(OFF_POLICY))
+def test_off_policy_user_networks_train_exploit_and_act_as_copied_out(algorithm):
+    out = OFF_POLICY[algorithm][3]
+    actor = lambda: nn.Sequential(nn.Linear(OBS, 16), nn.LayerNorm(16), nn.Tanh(), nn.Linear(16, out))  # noqa: E731
+    algo = train_off_policy(off_policy(algorithm, actor_network=actor, critic_network=QNetwork()))
+    assert algo.gradient_steps > 0 and not algo.failed.any()
+    before = algo.params.clone()
+    exploit_(algo, torch.tensor([1]), torch.tensor([3]), algo.hyperparameters[[3]].clone())
+    for key, value in algo.params.items(True, True):
+        assert torch.equal(value[1], before.get(key)[3]), key
+        assert torch.equal(value[0], before.get(key)[0]), key
+    obs = torch.randn(N, 5, OBS)
+    acted = algo.act(obs, deterministic=True)
+    for i in range(N):
+        torch.testing.assert_close(algo.member_actor(i)(obs[i]), acted[i], atol=1e-6, rtol=1e-6)
+
+
+def test_a_q_network_of_the_wrong_size_is_refused_in_one_line():
+    with pytest.raises(
+        ValueError,
+        match=r"^critic_network maps \(observation \[2, 3\], action \[2, 2\]\) to \(2, 2\); it must give \[2, 1\] \(the Q value\)$",
+    ):
+        off_policy("sac", critic_network=lambda: make_mlp(OBS + ACT, 2, [8], "elu"))
+    with pytest.raises(
+        ValueError, match=r"^actor_network maps a \[2, 3\] observation batch to \(2, 2\); it must give \[2, 4\]"
+    ):
+        off_policy("sac", actor_network=lambda: nn.Linear(OBS, ACT))

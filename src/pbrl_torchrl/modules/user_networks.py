@@ -52,19 +52,26 @@ def build_member_network(given: UserNetwork, role: str) -> nn.Module:
     raise TypeError(f"{role} must be a torch.nn.Module or a function returning one, got {type(given).__name__}")
 
 
-def check_output_size(network: nn.Module, role: str, in_features: int, out_features: int, what: str) -> None:
-    """Runs ``network`` once on a ``[2, in_features]`` zero batch and refuses an output that is
-    not ``[2, out_features]``, in one line naming ``role`` and what the algorithm reads from it."""
+def check_output_size(
+    network: nn.Module, role: str, in_features: int | tuple[int, int], out_features: int, what: str
+) -> None:
+    """Runs ``network`` once on zero inputs (a ``[2, in_features]`` observation batch, or for a
+    Q network an ``(observation, action)`` pair of batches) and refuses an output that is not
+    ``[2, out_features]``, in one line naming ``role`` and what the algorithm reads from it."""
+    sizes = in_features if isinstance(in_features, tuple) else (in_features,)
+    fed = (
+        f"a [2, {sizes[0]}] observation batch"
+        if len(sizes) == 1
+        else f"(observation [2, {sizes[0]}], action [2, {sizes[1]}])"
+    )
     try:
         with torch.no_grad():
-            out = network(torch.zeros(2, in_features))
+            out = network(*(torch.zeros(2, size) for size in sizes))
     except Exception as err:  # noqa: BLE001 - re-raised with what the algorithm fed it
-        raise ValueError(f"{role} fails on a [2, {in_features}] observation batch: {err}") from err
+        raise ValueError(f"{role} fails on {fed}: {err}") from err
     shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
     if shape != (2, out_features):
-        raise ValueError(
-            f"{role} maps a [2, {in_features}] observation batch to {shape}; it must give [2, {out_features}] ({what})"
-        )
+        raise ValueError(f"{role} maps {fed} to {shape}; it must give [2, {out_features}] ({what})")
 
 
 def copy_member_state_(network: nn.Module, stacked, member: int) -> nn.Module:

@@ -32,7 +32,7 @@ from pbrl_torchrl.modules.exploration import MixedGaussianNoise
 from pbrl_torchrl.modules.policy import copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.fused_mlp import ACTIVATIONS, stacked_mlp
 from pbrl_torchrl.objectives.fused_td3 import FusedTD3Loss
-from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
+from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import DDPGSettings
 from pbrl_torchrl.objectives.spec import AlgorithmSpec
@@ -58,7 +58,12 @@ def ddpg_hyperparameter_space(
 
 def make_deterministic_actor(obs_dim: int, action_dim: int, hidden: Sequence[int], activation: str) -> Actor:
     """``observation -> tanh(MLP) = action`` in ``[-1, 1]`` (TorchRL's ``Actor``)."""
-    net = nn.Sequential(make_mlp(obs_dim, action_dim, hidden, activation), nn.Tanh())
+    return deterministic_actor(make_mlp(obs_dim, action_dim, hidden, activation), action_dim)
+
+
+def deterministic_actor(body: nn.Module, action_dim: int) -> Actor:
+    """``observation -> tanh(body) = action`` in ``[-1, 1]`` for any body giving ``[..., act]``."""
+    net = nn.Sequential(body, nn.Tanh())
     return Actor(net, in_keys=["observation"], out_keys=["action"], spec=Bounded(-1.0, 1.0, shape=(action_dim,)))
 
 
@@ -117,10 +122,8 @@ class PopulationDDPG(OffPolicyPopulation):
         return torch.tanh(stacked_mlp(self.update_loss.actor, obs, ACTIVATIONS[self.settings.activation]))
 
     def _make_member_loss(self, member: int):
-        s = self.settings
-        actor = make_deterministic_actor(self.obs_dim, self.action_dim, s.hidden, s.activation)
-        critic = make_q_critic(self.obs_dim, self.action_dim, s.hidden, s.activation)
-        return make_ddpg_loss(actor, critic, s)
+        body, critic = self._member_networks(member, self.action_dim, "the action before its tanh")
+        return make_ddpg_loss(deterministic_actor(body, self.action_dim), critic, self.settings)
 
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
         return {
@@ -147,8 +150,11 @@ class PopulationDDPG(OffPolicyPopulation):
 
     def member_actor(self, member: int) -> nn.Module:
         s = self.settings
+        stacked = self.params["actor_network_params"]["module", "0"]
+        if self.spec.actor_network is not None:
+            return nn.Sequential(self._user_actor_copy(stacked, member), nn.Tanh()).eval()
         mlp = make_mlp(self.obs_dim, self.action_dim, s.hidden, s.activation)
-        copy_member_params_(mlp, self.params["actor_network_params"]["module", "0"], member)
+        copy_member_params_(mlp, stacked, member)
         return nn.Sequential(mlp, nn.Tanh()).eval()
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:

@@ -10,6 +10,7 @@ learning rates and step counts, observation statistics and its own replay slice.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
@@ -22,6 +23,7 @@ from pbrl_torchrl.data.replay import PopulationReplayBuffer
 from pbrl_torchrl.errors import UnsupportedEnvError
 from pbrl_torchrl.modules.exploration import uniform_actions
 from pbrl_torchrl.modules.policy import PopulationPolicy, finite_actions, make_mlp
+from pbrl_torchrl.modules.user_networks import build_member_network, check_output_size, copy_member_state_
 from pbrl_torchrl.objectives.base import StackedPopulation
 from pbrl_torchrl.objectives.compile import CompilableCall
 from pbrl_torchrl.objectives.optim import PopulationAdam
@@ -98,11 +100,6 @@ class OffPolicyPopulation(StackedPopulation):
             raise UnsupportedEnvError(
                 f"{type(self).__name__} acts in a continuous [-1, 1]^d: discrete actions are PPO's only"
             )
-        if spec.user_networks:
-            raise ValueError(
-                f"{type(self).__name__} builds its own actor and Q networks: AlgorithmSpec's actor_network and "
-                "critic_network are taken by PopulationPPO only"
-            )
         self.envs_per_member = envs_per_member = spec.envs_per_member
         self._build_members(spec, default_space)
         settings, num_members, obs_dim, action_dim = self.settings, self.num_members, self.obs_dim, self.action_dim
@@ -125,7 +122,9 @@ class OffPolicyPopulation(StackedPopulation):
         self._vmapped_actor = torch.vmap(self._member_actor, (0, 0))
         # the update's loss, chosen once: a subclass's batched-matmul loss, or TorchRL's own loss
         # module under vmap (the reference, and the path of any other network)
-        fused = self._fused_loss() if settings.fused_update else None
+        # the fused losses know the package's MLPs only; the user's networks take TorchRL's loss
+        fused = self._fused_loss() if settings.fused_update and not spec.user_networks else None
+        self.update_path = "fused" if fused is not None else "torchrl"
         if fused is not None:
             self.update_loss, loss_fn, why = fused, fused.step_loss, None
             self._step_inputs, self._draws = fused.inputs, fused.draws
@@ -135,7 +134,11 @@ class OffPolicyPopulation(StackedPopulation):
             self.update_loss = self.loss
             loss_fn = lambda p, sample, draws: self.loss(sample)  # noqa: E731 - reads the live weights
             self._step_inputs, self._draws = (lambda sample: sample), (lambda sample: ())
-            why = f"TorchRL's loss modules under vmap do not trace in one graph ({self._fused_section()}.fused_update: true compiles)"
+            why = "TorchRL's loss modules under vmap do not trace in one graph " + (
+                "(the user's own networks take that path)"
+                if spec.user_networks
+                else f"({self._fused_section()}.fused_update: true compiles)"
+            )
         self.update_step = UpdateStep(
             loss_fn,
             self.params,
@@ -191,6 +194,30 @@ class OffPolicyPopulation(StackedPopulation):
         return {}
 
     # -- construction helpers ------------------------------------------------------------------
+    def _member_networks(self, member: int, actor_outputs: int, actor_what: str) -> tuple[nn.Module, ValueOperator]:
+        """Member ``member``'s actor body (normalized observation -> ``actor_outputs``) and Q
+        network (``(observation, action) -> value``, as a ``ValueOperator``): the spec's own
+        networks (built per member, sizes checked once) or the package's MLPs, in that order."""
+        s, spec = self.settings, self.spec
+        body = (
+            build_member_network(spec.actor_network, "actor_network")
+            if spec.actor_network is not None
+            else make_mlp(self.obs_dim, actor_outputs, s.hidden, s.activation)
+        )
+        q = (
+            build_member_network(spec.critic_network, "critic_network")
+            if spec.critic_network is not None
+            else make_mlp(self.obs_dim + self.action_dim, 1, s.hidden, s.activation)
+        )
+        if member == 0 and spec.user_networks:
+            check_output_size(body, "actor_network", self.obs_dim, actor_outputs, actor_what)
+            check_output_size(q, "critic_network", (self.obs_dim, self.action_dim), 1, "the Q value")
+        return body, ValueOperator(q, in_keys=["observation", "action"])
+
+    def _user_actor_copy(self, stacked: TensorDictBase, member: int) -> nn.Module:
+        """A copy of the user's actor network holding member ``member``'s state."""
+        return copy_member_state_(copy.deepcopy(self._actor_net[0]), stacked, member)
+
     def _parameters_under(self, prefix: str) -> list[torch.Tensor]:
         """The stacked trainable tensors whose key starts with ``prefix`` (e.g. ``actor_network_params``)."""
         return trainable_of(self.params, prefix)

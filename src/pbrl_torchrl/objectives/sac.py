@@ -31,7 +31,7 @@ from torchrl.objectives import SACLoss, ValueEstimators
 
 from pbrl_torchrl.modules.policy import TanhOfLoc, copy_member_params_, make_mlp
 from pbrl_torchrl.objectives.fused_sac import FusedSACLoss
-from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation, make_q_critic
+from pbrl_torchrl.objectives.offpolicy import OffPolicyPopulation
 from pbrl_torchrl.objectives.optim import PopulationAdam
 from pbrl_torchrl.objectives.settings import SACSettings
 from pbrl_torchrl.objectives.spec import AlgorithmSpec
@@ -81,9 +81,13 @@ def make_tanh_normal_actor(
     log_std_max: float = 5.0,
 ) -> ProbabilisticActor:
     """``observation -> (loc, scale) -> TanhNormal`` on ``[-1, 1]`` (TorchRL's ProbabilisticActor)."""
-    net = nn.Sequential(
-        make_mlp(obs_dim, 2 * action_dim, hidden, activation), BoundedLogStdHead(log_std_min, log_std_max)
-    )
+    return tanh_normal_actor(make_mlp(obs_dim, 2 * action_dim, hidden, activation), log_std_min, log_std_max)
+
+
+def tanh_normal_actor(body: nn.Module, log_std_min: float = -5.0, log_std_max: float = 5.0) -> ProbabilisticActor:
+    """Any body giving ``[..., 2 * act]`` (the mean and the raw log-std) under SAC's bounded
+    log-std head and TanhNormal on ``[-1, 1]``."""
+    net = nn.Sequential(body, BoundedLogStdHead(log_std_min, log_std_max))
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
@@ -130,10 +134,8 @@ class PopulationSAC(OffPolicyPopulation):
 
     def _make_member_loss(self, member: int) -> SACLoss:
         s = self.settings
-        actor = make_tanh_normal_actor(
-            self.obs_dim, self.action_dim, s.hidden, s.activation, s.log_std_min, s.log_std_max
-        )
-        critic = make_q_critic(self.obs_dim, self.action_dim, s.hidden, s.activation)
+        body, critic = self._member_networks(member, 2 * self.action_dim, "the mean and the raw log-std, concatenated")
+        actor = tanh_normal_actor(body, s.log_std_min, s.log_std_max)
         return make_sac_loss(actor, critic, float(self.hyperparameters["target_entropy"][member]), s)
 
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
@@ -172,8 +174,11 @@ class PopulationSAC(OffPolicyPopulation):
 
     def member_actor(self, member: int) -> nn.Module:
         s = self.settings
+        stacked = self.params["actor_network_params"]["module", "0", "module", "0"]
+        if self.spec.actor_network is not None:
+            return nn.Sequential(self._user_actor_copy(stacked, member), TanhOfLoc()).eval()
         mlp = make_mlp(self.obs_dim, 2 * self.action_dim, s.hidden, s.activation)
-        copy_member_params_(mlp, self.params["actor_network_params"]["module", "0", "module", "0"], member)
+        copy_member_params_(mlp, stacked, member)
         return nn.Sequential(mlp, TanhOfLoc()).eval()  # tanh of the mean, as act(deterministic=True)
 
     def act(self, member_obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
