@@ -304,12 +304,21 @@ def test_an_unknown_hyperparameter_is_refused_alike_by_config_and_train(command,
     assert err[0] == (
         f"pbrl {command}: error: population.hyperparameters: unknown key(s) ['lr']; this algorithm's space "
         "has ['kl_threshold', 'entropy_coeff', 'actor_variance'], and tunes the settings ['clip_epsilon', "
-        "'critic_coeff', 'gamma', 'gae_lambda', 'max_grad_norm'] given low and high"
+        "'critic_coeff', 'gamma', 'gae_lambda', 'max_grad_norm', 'initial_lr'] given low and high"
     )
     assert not any(tmp_path.iterdir())  # refused before any work
 
 
 TUNED_SETTING_ERRORS = [
+    (
+        [
+            "population.hyperparameters.initial_lr.low=1e-4",
+            "population.hyperparameters.initial_lr.high=1e-3",
+            "population.hyperparameters.initial_lr.mutate=true",
+        ],
+        "population.hyperparameters.initial_lr: initial_lr only starts a trained value: it is drawn per member and "
+        "inherited, never mutated (leave out mutate)",
+    ),
     (
         ["population.hyperparameters.clip_epsilon.low=0.1"],
         "population.hyperparameters.clip_epsilon: a setting tuned per member needs low and high (its value now: 0.2)",

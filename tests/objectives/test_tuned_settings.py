@@ -35,6 +35,7 @@ CASES = {
             "gamma": [0.9, 0.95, 0.99, 0.999],
             "gae_lambda": [0.8, 0.9, 0.95, 1.0],
             "max_grad_norm": [0.01, 0.05, 0.5, 10.0],
+            "initial_lr": [1e-4, 5e-4, 1e-3, 5e-3],
         },
     ),
     "sac": (
@@ -46,6 +47,7 @@ CASES = {
             "tau": [0.005, 0.05, 0.2, 1.0],
             "max_grad_norm": [0.01, 0.1, 1.0, 100.0],
             "alpha_lr": [1e-4, 1e-3, 1e-2, 0.1],
+            "initial_alpha": [0.1, 0.5, 1.0, 2.0],
         },
     ),
     "ddpg": (
@@ -74,7 +76,8 @@ def build(algorithm, fused, tuned=None, **setting):
     space = default_space()
     specs = list(space)
     for name, values in (tuned or {}).items():
-        specs.append(Hyperparameter(name, min(values), max(values), values[0], scale="log"))
+        start = name in settings_cls.START_SETTINGS  # a start value is drawn, inherited, never mutated
+        specs.append(Hyperparameter(name, min(values), max(values), values[0], scale="log", mutable=not start))
     space = HyperparameterSpace(specs)
     hp = space.defaults(N)
     for name, values in (tuned or {}).items():
@@ -167,7 +170,11 @@ def test_an_exploit_copies_the_weights_and_the_child_applies_its_new_value(algor
         "tau": lambda: algo.update_step.tau,
         "alpha_lr": lambda: algo.optimizers["alpha"].lr,
     }
+    starts = {"initial_lr": lambda: algo.optimizer.lr, "initial_alpha": lambda: algo.params["log_alpha"]}
     for name, v in names.items():
+        if name in starts:  # a start value: the child continues the parent's trained lr / log-alpha
+            assert torch.equal(starts[name]()[0], starts[name]()[3]), name
+            continue
         assert live[name]()[0].item() == pytest.approx(v[1], rel=1e-6), name
     if algorithm != "ppo":  # the replay's n-step returns discount by the member's own gamma too
         assert algo.replay.gamma[0].item() == pytest.approx(names["gamma"][1], rel=1e-6)
@@ -181,6 +188,17 @@ def test_a_space_without_the_algorithms_keys_or_with_an_unknown_key_is_refused_i
     short = HyperparameterSpace(list(ppo_hyperparameter_space())[:2])
     with pytest.raises(ValueError, match=r"missing \['actor_variance'\]"):
         PopulationPPO(AlgorithmSpec(N, OBS, ACT, settings, space=short))
+
+
+def test_a_start_value_starts_each_member_and_is_never_mutated():
+    ppo = build("ppo", True, {"initial_lr": [1e-4, 5e-4, 1e-3, 5e-3]})
+    assert ppo.optimizer.lr.tolist() == pytest.approx([1e-4, 5e-4, 1e-3, 5e-3])
+    assert "initial_lr" not in ppo.space.mutable_names
+    sac = build("sac", True, {"initial_alpha": [0.1, 0.5, 1.0, 2.0]})
+    torch.testing.assert_close(sac.alpha.double(), torch.tensor([0.1, 0.5, 1.0, 2.0], dtype=torch.float64))
+    mutated = HyperparameterSpace([*ppo_hyperparameter_space(), Hyperparameter("initial_lr", 1e-4, 1e-3, 5e-4)])
+    with pytest.raises(ValueError, match=r"\['initial_lr'\] only start a trained value .*mutable=False"):
+        PopulationPPO(AlgorithmSpec(N, OBS, ACT, PPOSettings(hidden=[8]), space=mutated))
 
 
 def test_critic_coeff_tuned_from_a_zero_setting_still_has_its_buffer():

@@ -154,4 +154,10 @@ def _tuned_settings(
             f"hyperparameter space: missing {missing}, unknown {unknown}; the algorithm reads {default_space.names} "
             f"and tunes any of the settings {list(tunable)} added to them"
         )
+    mutated_starts = [n for n in space.mutable_names if n in getattr(settings_type, "START_SETTINGS", ())]
+    if mutated_starts:
+        raise ConfigError(
+            f"hyperparameter space: {mutated_starts} only start a trained value (drawn per member, inherited, "
+            "never mutated): declare them with mutable=False"
+        )
     return tuple(name for name in space.names if name in tunable)

@@ -92,7 +92,7 @@ class OffPolicyPopulation(StackedPopulation):
     #: "The one step of every algorithm"), so auto keeps them eager; train.compile=update compiles
     COMPILE_BREAK_EVEN: int | None = None
     #: the settings this algorithm applies per member when a space tunes them
-    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("gamma", "tau", "max_grad_norm", "alpha_lr")
+    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("gamma", "tau", "max_grad_norm", "alpha_lr", "initial_alpha")
     metric_names: tuple[str, ...] = ()
 
     def __init__(self, spec: AlgorithmSpec, *, default_space: HyperparameterSpace) -> None:
@@ -264,8 +264,9 @@ class OffPolicyPopulation(StackedPopulation):
             ):  # the loss's TD target (its value estimator's stacked buffer) and the replay's returns
                 self.params[("_value_estimator", "gamma")].data.copy_(self.tuned_values(name))
                 self.replay.gamma.copy_(self.tuned_values(name, (1, 1)))
-            else:  # tau, max_grad_norm
+            elif name in ("tau", "max_grad_norm"):
                 getattr(self.update_step, name).copy_(self.tuned_values(name))
+            # initial_alpha starts log_alpha at construction; afterwards log_alpha is trained state
 
     @property
     def in_warmup(self) -> bool:

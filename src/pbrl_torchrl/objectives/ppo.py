@@ -137,7 +137,14 @@ class PopulationPPO(StackedPopulation):
     #: recipe's step loses time by compiling (docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
     COMPILE_BREAK_EVEN: int | None = 9_000
     #: the settings this algorithm applies per member when a space tunes them
-    APPLIES_TUNED_SETTINGS: tuple[str, ...] = ("clip_epsilon", "critic_coeff", "gamma", "gae_lambda", "max_grad_norm")
+    APPLIES_TUNED_SETTINGS: tuple[str, ...] = (
+        "clip_epsilon",
+        "critic_coeff",
+        "gamma",
+        "gae_lambda",
+        "max_grad_norm",
+        "initial_lr",
+    )
 
     def __init__(self, spec: AlgorithmSpec) -> None:
         settings: PPOSettings = spec.settings
@@ -165,7 +172,9 @@ class PopulationPPO(StackedPopulation):
                 setattr(self.gae, buffer, self.tuned_values(name, (1, 1, 1)))
         # a tuned max_grad_norm: each member's [n], written in place by apply_hyperparameters
         max_grad_norm = self.tuned_values("max_grad_norm") if "max_grad_norm" in self.tuned else settings.max_grad_norm
-        self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=settings.initial_lr)
+        # a tuned initial_lr starts each member's learning rate (the KL schedule adapts it from there)
+        initial_lr = self.hyperparameters["initial_lr"] if "initial_lr" in self.tuned else settings.initial_lr
+        self.optimizer = PopulationAdam(self.loss.trainable_parameters(), lr=initial_lr)
         self._vmapped_mean = torch.vmap(self._member_mean_and_scale, (0, 0))
         self._vmapped_value = torch.vmap(self._member_value, (0, 0))
         # the update's loss, chosen once: batched matmuls over the same stacked parameters, or
@@ -345,8 +354,9 @@ class PopulationPPO(StackedPopulation):
                 self.params[name].data.copy_(self.tuned_values(name))
             elif name in ("gamma", "gae_lambda"):
                 getattr(self.gae, "gamma" if name == "gamma" else "lmbda").copy_(self.tuned_values(name, (1, 1, 1)))
-            else:  # max_grad_norm
+            elif name == "max_grad_norm":
                 self.update_step.max_grad_norm.copy_(self.tuned_values(name))
+            # initial_lr starts the optimizer's lr at construction; afterwards the lr is trained state
 
     @property
     def learning_rate(self) -> torch.Tensor:

@@ -136,7 +136,12 @@ class PopulationSAC(OffPolicyPopulation):
         s = self.settings
         body, critic = self._member_networks(member, 2 * self.action_dim, "the mean and the raw log-std, concatenated")
         actor = tanh_normal_actor(body, s.log_std_min, s.log_std_max)
-        return make_sac_loss(actor, critic, float(self.hyperparameters["target_entropy"][member]), s)
+        initial_alpha = (
+            float(self.hyperparameters["initial_alpha"][member]) if "initial_alpha" in self.tuned else s.initial_alpha
+        )
+        return make_sac_loss(
+            actor, critic, float(self.hyperparameters["target_entropy"][member]), s, initial_alpha=initial_alpha
+        )
 
     def _make_optimizers(self) -> dict[str, PopulationAdam]:
         return {
@@ -221,6 +226,7 @@ def make_sac_loss(
     target_entropy: float,
     settings: SACSettings,
     reduction: str = "none",
+    initial_alpha: float | None = None,
 ) -> SACLoss:
     """TorchRL's ``SACLoss`` as the population uses it (also the oracle tests' reference)."""
     kwargs = {"scalar_output_mode": "exclude"} if reduction == "none" else {}
@@ -229,7 +235,7 @@ def make_sac_loss(
         critic,
         num_qvalue_nets=2,
         loss_function=settings.loss_function,
-        alpha_init=settings.initial_alpha,
+        alpha_init=settings.initial_alpha if initial_alpha is None else initial_alpha,
         target_entropy=target_entropy,
         delay_qvalue=True,
         reduction=reduction,

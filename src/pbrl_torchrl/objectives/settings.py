@@ -57,6 +57,10 @@ class AlgorithmSettings:
     #: value is then applied where the loss, the value estimator or the optimizer reads it
     #: (``StackedPopulation.tuned``). Left out of the space, a setting is one number for all.
     TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ()
+    #: the tunable settings that only start a trained quantity (PPO's initial_lr, which the KL
+    #: schedule then adapts; SAC's initial_alpha, a trained log-alpha's start): drawn per member,
+    #: inherited by an exploit with the trained state, never mutated
+    START_SETTINGS: ClassVar[tuple[str, ...]] = ()
 
     horizon: int = 1  # env steps per member env per iteration (the training loop's rollout length)
     epochs: int = 4  # optimisation passes per iteration (PPO: over the batch; off-policy: gradient steps)
@@ -92,7 +96,9 @@ class PPOSettings(AlgorithmSettings):
         "gamma",
         "gae_lambda",
         "max_grad_norm",
+        "initial_lr",
     )
+    START_SETTINGS: ClassVar[tuple[str, ...]] = ("initial_lr",)
 
     horizon: int = 32
     hidden: list[int] = field(default_factory=lambda: [256, 128, 64])
@@ -157,7 +163,8 @@ class OffPolicySettings(AlgorithmSettings):
 @dataclass
 class SACSettings(OffPolicySettings):
     HYPERPARAMETERS: ClassVar[tuple[str, ...] | None] = ("actor_lr", "critic_lr", "target_entropy")
-    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("gamma", "tau", "max_grad_norm", "alpha_lr")
+    TUNABLE_SETTINGS: ClassVar[tuple[str, ...]] = ("gamma", "tau", "max_grad_norm", "alpha_lr", "initial_alpha")
+    START_SETTINGS: ClassVar[tuple[str, ...]] = ("initial_alpha",)
 
     initial_alpha: float = 1.0
     alpha_lr: float = 0.005
@@ -191,7 +198,7 @@ class DDPGSettings(OffPolicySettings):
             raise ValueError("target_policy_smoothing needs double_q=true (TorchRL's DDPGLoss has no smoothing)")
 
 
-def tunable_setting_error(settings: AlgorithmSettings, name: str, low, high, default) -> str | None:
+def tunable_setting_error(settings: AlgorithmSettings, name: str, low, high, default, mutate=None) -> str | None:
     """Why ``population.hyperparameters.<name>`` cannot tune setting ``name`` of ``settings`` per
     member over ``[low, high]`` (None: it can). Each bound and the default must be values the
     setting itself accepts (its own ``__post_init__`` check); the default left out is the
@@ -201,6 +208,11 @@ def tunable_setting_error(settings: AlgorithmSettings, name: str, low, high, def
     current = getattr(settings, name)
     if low is None or high is None:
         return f"a setting tuned per member needs low and high (its value now: {current})"
+    if name in type(settings).START_SETTINGS and mutate:
+        return (
+            f"{name} only starts a trained value: it is drawn per member and inherited, never mutated "
+            "(leave out mutate)"
+        )
     if name == "max_grad_norm" and low <= 0:
         return f"low must be > 0 when max_grad_norm is tuned per member (0 would stop a member's updates), got {low}"
     default = current if default is None else default

@@ -91,10 +91,9 @@ def apply_space_overrides(space: HyperparameterSpace, pop: PopulationConfig, set
         if name in space.names:
             continue
         default = getattr(settings, name) if r.default is None else r.default
+        mutable = r.mutate is not False and name not in type(settings).START_SETTINGS
         try:
-            specs.append(
-                Hyperparameter(name, r.low, r.high, default, scale=r.scale or "linear", mutable=r.mutate is not False)
-            )
+            specs.append(Hyperparameter(name, r.low, r.high, default, scale=r.scale or "linear", mutable=mutable))
         except ValueError as err:
             raise ConfigError(f"population.hyperparameters.{name}: {err}") from None
     return HyperparameterSpace(specs)

@@ -137,7 +137,7 @@ def check_hyperparameter_names(overrides, names, tunable_settings=(), settings=N
         if name in names:
             continue
         r = overrides[name]
-        problem = tunable_setting_error(settings, name, r.low, r.high, r.default)
+        problem = tunable_setting_error(settings, name, r.low, r.high, r.default, r.mutate)
         if problem:
             raise ConfigError(f"population.hyperparameters.{name}: {problem}")
 
