@@ -1,5 +1,5 @@
 """PBRL-PPO learns a discrete-action task: over three seeds, the shipped CartPole recipe on a
-small budget (10k env steps per member, about 20 s a seed on 2 cores) ends far above a random
+small budget (6k env steps per member, about 15 s a seed on one core) ends far above a random
 policy in every seed, in its end-of-run deterministic evaluation."""
 
 import pytest
@@ -29,7 +29,7 @@ def test_pbrl_ppo_beats_a_random_policy_on_cartpole_in_every_seed(tmp_path):
             "configs/ppo/cartpole.yaml",
             [
                 f"seed={seed}",
-                "train.total_env_steps=10240",
+                "train.total_env_steps=6144",
                 f"train.run_dir={tmp_path}",
                 f"name=cartpole_{seed}",
                 "train.progress=false",

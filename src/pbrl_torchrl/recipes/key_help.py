@@ -44,7 +44,7 @@ HELP: dict[str, str] = {
     "PopulationConfig.dexpbt_mu_min": "dexpbt: smallest factor a changed value is multiplied or divided by",
     "PopulationConfig.dexpbt_mu_max": "dexpbt: largest factor a changed value is multiplied or divided by",
     "PopulationConfig.init": "initial hyperparameters: auto (drawn when evolving), sample (always drawn), default, or from_run",
-    "PopulationConfig.hyperparameters": "overrides of the search space: {name: {low, high, default, scale, mutate}}; fields left out keep the algorithm's; a tunable setting (ppo: clip_epsilon, gamma, ...) given low and high joins it (docs/own_code.md)",
+    "PopulationConfig.hyperparameters": "search-space overrides {name: {low, high, default, scale, mutate}}; a tunable setting given low and high joins it",
     "FitnessConfig.window": "training fitness over the last K episodes, the last W env steps, or since the last evolution",
     "FitnessConfig.last": "K episodes or W env steps of the training fitness window",
     "FitnessConfig.source": "what ranks members: deterministic evaluation episodes, or training episodes",
