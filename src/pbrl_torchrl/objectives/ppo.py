@@ -136,15 +136,9 @@ class PopulationPPO(StackedPopulation):
     #: pendulum's small steps; 1,701-5,542 on the others, a cold compile included), rounded up, so no
     #: recipe's step loses time by compiling (docs/benchmarks.md, "Does compiling pay on a recipe's budget?")
     COMPILE_BREAK_EVEN: int | None = 9_000
-    #: the settings this algorithm applies per member when a space tunes them
-    APPLIES_TUNED_SETTINGS: tuple[str, ...] = (
-        "clip_epsilon",
-        "critic_coeff",
-        "gamma",
-        "gae_lambda",
-        "max_grad_norm",
-        "initial_lr",
-    )
+    #: the settings this algorithm applies per member when a space tunes them: every one PPOSettings
+    #: lists (a plugin's settings subclass that lists more is refused those, not ignored)
+    APPLIES_TUNED_SETTINGS: tuple[str, ...] = PPOSettings.TUNABLE_SETTINGS
 
     def __init__(self, spec: AlgorithmSpec) -> None:
         settings: PPOSettings = spec.settings
