@@ -145,3 +145,42 @@ def test_a_run_without_a_delivered_member_is_left_out_with_a_note(tmp_path):
     summary.write_text(json.dumps(data))
     _, variants, notes = load_campaign(out)
     assert variants[0].ranked_runs == [] and any("names no delivered member" in n for n in notes)
+
+
+def test_the_sign_test_matches_scipy_and_pairs_only_shared_seeds():
+    from scipy.stats import binomtest
+
+    from pbrl_torchrl.experiments.statistics import paired_comparison
+
+    pbt = {0: 5.0, 1000: 4.0, 2000: 3.0, 3000: 7.0, 4000: 2.0, 5000: 9.0}
+    rs = {0: 4.0, 1000: 1.0, 2000: 3.0, 3000: 6.0, 4000: 2.5}  # no seed 5000: that run has no pair
+    c = paired_comparison(pbt, rs)
+    assert (c.ahead, c.behind, c.ties, c.pairs) == (3, 1, 1, 5)
+    assert c.p_value == pytest.approx(binomtest(3, 4, 0.5, alternative="greater").pvalue)
+    assert c.mean_difference == pytest.approx(np.mean([1.0, 3.0, 0.0, 1.0, -0.5]))
+    five = paired_comparison({s: 1.0 for s in range(5)}, {s: 0.0 for s in range(5)})
+    assert five.p_value == pytest.approx(1 / 32) == pytest.approx(binomtest(5, 5, alternative="greater").pvalue)
+    assert paired_comparison({0: 1.0}, {0: 1.0}).p_value == 1.0  # one tie: nothing to test
+    empty = paired_comparison({0: 1.0}, {1000: 1.0})
+    assert empty.pairs == 0 and np.isnan(empty.mean_difference)
+
+
+def test_the_report_prints_the_seed_paired_count_and_the_selection_check(tmp_path):
+    # PBT ahead at seeds 0 and 2000, behind at 1000; at seed 1000 its fitness picked member 1 (2.0),
+    # not the final evaluation's best member 0 (6.0)
+    out = _campaign(
+        tmp_path,
+        {
+            "pbrl_p2": (True, "auto", [[9.0, 1.0], [6.0, 2.0], [8.0, 0.0]], [0, 1, 0]),
+            "ppo_random": (False, "sample", [[7.0, 0.0], [3.0, 1.0], [5.0, 0.0]], [0, 0, 0]),
+        },
+    )
+    assert main(["report", str(out), "--reps", "100"]) == 0
+    text = (out / "report.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| pbrl_p2 | PPO | 3 |"))
+    cells = [c.strip() for c in re.split(r"(?<!\\)\|", row)[1:-1]]
+    # differences +2, -1, +3: ahead at 2 of 3, p = P(>= 2 of 3 heads) = 0.5, mean +1.33
+    assert cells[9] == "2 of 3 (p 0.500, +1.3)", cells
+    assert cells[10] == "2 of 3 runs", cells
+    rs_row = next(line for line in text.splitlines() if line.startswith("| ppo_random | PPO | 3 |"))
+    assert [c.strip() for c in re.split(r"(?<!\\)\|", rs_row)[1:-1]][9:11] == ["-", "3 of 3 runs"]

@@ -5,7 +5,10 @@ From the campaign index (``campaign.json``), each run's ``.rrd`` segments, ``lin
 
 - ``learning_curves.png``: per task, each variant's mean episode return over its agents (all
   members of all its runs) with a 95% bootstrap band over agents, evolutions marked;
-- a final-performance table per task (mean, IQM, best agent, each with a 95% stratified-bootstrap
+- a run-level table per task (the comparison): each run's delivered policy, P(a run of the variant
+  > a run of each baseline) bootstrapped over runs, the seed-paired count with its sign test, and
+  how often the delivered member is the final evaluation's best;
+- a member-level final-performance table per task (mean, IQM, best agent, each with a 95% stratified-bootstrap
   interval, and the probability of improvement over the task's baseline: :mod:`.statistics`),
   and a mutation-scheme table per population size where a task's PBRL variants of that size
   differ in their scheme;
@@ -37,6 +40,7 @@ from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.experiments.statistics import (
     aggregate_estimates,
     improvement_probabilities,
+    paired_comparison,
     run_improvement_probability,
 )
 from pbrl_torchrl.logging.readback import evolution_steps, load_runs
@@ -107,6 +111,17 @@ class VariantData:
     def run_scores(self) -> np.ndarray:
         """One score per run: its delivered policy's final deterministic score."""
         return np.asarray([r.delivered_score for r in self.ranked_runs], dtype=np.float64)
+
+    @property
+    def seed_scores(self) -> dict[int, float]:
+        """``{seed: delivered score}`` over the ranked runs (the blocks of the seed-paired comparison)."""
+        return {int(r.info["seed"]): r.delivered_score for r in self.ranked_runs if r.info.get("seed") is not None}
+
+    @property
+    def delivered_best_count(self) -> int:
+        """In how many runs the delivered member is also the final evaluation's best (or tied with
+        it): a check on the selection signal, not a choice a user could make."""
+        return sum(r.delivered_score >= max(r.member_scores()) for r in self.ranked_runs)
 
     @property
     def run_means(self) -> np.ndarray:
@@ -375,26 +390,39 @@ def _p_cell(p: tuple[float, float, float]) -> str:
     return f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]"
 
 
+def _paired_cell(c, score_name: str) -> str:
+    if not c.pairs:
+        return "no seed in common"
+    ties = f", {c.ties} tied" if c.ties else ""
+    sign = "+" if c.mean_difference >= 0 else "-"
+    diff = _fmt(abs(c.mean_difference), score_name)
+    return f"{c.ahead} of {c.pairs}{ties} (p {c.p_value:.3f}, {sign}{diff})"
+
+
 def run_table(group: list[VariantData], bases: list[VariantData], score_name: str, reps: int, seed: int) -> list[str]:
     """The run-level table of one task: per variant, its runs' delivered policies (mean and 95%
     bootstrap interval over runs), the population mean per run, and P(a run of the variant > a
     run of each baseline)."""
     head = " | ".join(f"P(run > {b.name} run) [95% CI]" for b in bases)
+    paired_head = " | ".join(f"seed-paired vs {b.name}: ahead (sign test p, mean difference)" for b in bases)
     lines = [
         f"| variant | algorithm | runs | \\|P\\| | mutation | fitness | delivered policy: mean over runs [95% CI] | "
-        f"population mean per run: mean [95% CI] | {head} | ranked by |",
-        "|---|---|---|---|---|---|---|---|" + "---|" * len(bases) + "---|",
+        f"population mean per run: mean [95% CI] | {head} | {paired_head} | "
+        "delivered = the final evaluation's best member | ranked by |",
+        "|---|---|---|---|---|---|---|---|" + "---|" * (2 * len(bases)) + "---|---|",
     ]
     for v in group:
         if not v.ranked_runs:
             continue
         est = aggregate_estimates({"delivered": v.run_scores, "population": v.run_means}, reps=reps, seed=seed)
-        cells = []
+        cells, paired = [], []
         for b in bases:
             if v is b or b.algorithm != v.algorithm or not b.ranked_runs:
                 cells.append("-")
+                paired.append("-")
             else:
                 cells.append(_p_cell(run_improvement_probability(v.run_scores, b.run_scores, reps=reps, seed=seed)))
+                paired.append(_paired_cell(paired_comparison(v.seed_scores, b.seed_scores), score_name))
         scheme = v.mutation if v.evolve else f"replay of {v.replay_of}" if v.replay_of else "-"
         if v.halving:
             scheme = f"successive halving of {'/'.join(map(str, v.halving['sizes']))}"
@@ -410,7 +438,8 @@ def run_table(group: list[VariantData], bases: list[VariantData], score_name: st
         ranked = ", ".join(sorted({r.ranked_by for r in v.ranked_runs}))
         lines.append(
             f"| {v.name} | {v.algorithm.upper()} | {len(v.ranked_runs)} | {v.population} | {scheme} | "
-            f"{v.fitness if v.evolve else '-'} | {delivered} | {population} | {' | '.join(cells)} | {ranked} |"
+            f"{v.fitness if v.evolve else '-'} | {delivered} | {population} | {' | '.join(cells)} | "
+            f"{' | '.join(paired)} | {v.delivered_best_count} of {len(v.ranked_runs)} runs | {ranked} |"
         )
     return lines + [""]
 
@@ -446,6 +475,10 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
         f"compute (Mann-Whitney over runs, ties one half), with a 95% stratified bootstrap over runs (rliable, {reps} "
         f"resamples, seed {seed}); one run on either side supports no interval. The population mean per run is "
         "the second column.",
+        "- Seed-paired: runs of two variants at one seed share their prior draws and initial weights, so the "
+        "seed is a block. For each baseline, in how many seeds the variant's delivered policy is ahead, the "
+        "one-sided sign test's p (ties left out) and the mean difference. The last column checks the selection "
+        "signal: in how many runs the delivered member is also the final evaluation's best.",
         "- The member-level tables pool the members of each variant's runs. Members of one PBT run are not "
         "independent (they copy each other's weights), so those intervals leave out the run-to-run spread; they are "
         "labelled as such and are not the comparison.",

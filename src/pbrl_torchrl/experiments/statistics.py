@@ -19,14 +19,23 @@ members of one run.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
 # the one bootstrap of the package: learning-curve bands resample through it too
 from pbrl_torchrl.curves import interval_estimates as _interval_estimates
 
-__all__ = ["AGGREGATES", "aggregate_estimates", "improvement_probabilities", "run_improvement_probability"]
+__all__ = [
+    "AGGREGATES",
+    "PairedComparison",
+    "aggregate_estimates",
+    "improvement_probabilities",
+    "paired_comparison",
+    "run_improvement_probability",
+]
 
 #: the aggregate statistics, in table order
 AGGREGATES = ("mean", "iqm", "best")
@@ -81,3 +90,32 @@ def run_improvement_probability(
     if min(x.size, y.size) < 2:
         return p, float("nan"), float("nan")
     return p, lo, hi
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Runs of two variants compared seed by seed (runs of one seed share their prior draws and
+    initial weights, so the seed is a block): how many pairs X wins, loses and ties, the one-sided
+    sign test's p-value (ties left out) and the mean difference X - Y over the pairs."""
+
+    ahead: int
+    behind: int
+    ties: int
+    p_value: float  # P(at least `ahead` wins of ahead + behind fair coin flips); 1.0 with no untied pair
+    mean_difference: float  # NaN with no pair
+
+    @property
+    def pairs(self) -> int:
+        return self.ahead + self.behind + self.ties
+
+
+def paired_comparison(runs: Mapping[int, float], reference_runs: Mapping[int, float]) -> PairedComparison:
+    """X against Y over the seeds both ran (``{seed: delivered score}``). The sign test is the
+    exact binomial tail, two lines of arithmetic (checked against ``scipy.stats.binomtest``): it
+    needs no assumption about the size of the differences, which 2-5 pairs could not check."""
+    seeds = sorted(set(runs) & set(reference_runs))
+    diffs = np.asarray([float(runs[s]) - float(reference_runs[s]) for s in seeds], dtype=np.float64)
+    ahead, behind = int((diffs > 0).sum()), int((diffs < 0).sum())
+    n = ahead + behind
+    p = sum(math.comb(n, k) for k in range(ahead, n + 1)) / 2**n if n else 1.0
+    return PairedComparison(ahead, behind, len(seeds) - n, p, float(diffs.mean()) if seeds else float("nan"))
