@@ -184,3 +184,39 @@ def test_the_report_prints_the_seed_paired_count_and_the_selection_check(tmp_pat
     assert cells[10] == "2 of 3 runs", cells
     rs_row = next(line for line in text.splitlines() if line.startswith("| ppo_random | PPO | 3 |"))
     assert [c.strip() for c in re.split(r"(?<!\\)\|", rs_row)[1:-1]][9:11] == ["-", "3 of 3 runs"]
+
+
+def test_the_fate_of_random_searchs_best_draw_follows_the_lineage(tmp_path):
+    """Random search's seed-0 run delivers draw 2. In the PBT run of that seed, member 3 copies
+    member 2 at step 100, then members 2 and 3 are both overwritten by descendants of draw 0
+    (member 1 copied 0 at step 100): draw 2's line dies out at step 200, and PBT delivers member 3,
+    a descendant of draw 0. At seed 1000 draw 1's line survives in members 1 and 3."""
+    from pbrl_torchrl.experiments.draw_fate import draw_fate
+
+    out = _campaign(
+        tmp_path,
+        {
+            "pbrl_p4": (True, "auto", [[5.0, 4.0, 1.0, 6.0], [1.0, 7.0, 2.0, 6.5]], [3, 1]),
+            "ppo_random": (False, "sample", [[3.0, 1.0, 4.0, 2.0], [1.0, 5.0, 2.0, 3.0]], [2, 1]),
+        },
+    )
+    events = {
+        "pbrl_p4-s0": [(100, 3, 2), (100, 1, 0), (200, 2, 1), (200, 3, 0)],
+        "pbrl_p4-s1000": [(100, 3, 1), (200, 0, 3)],
+    }
+    for run, rows in events.items():
+        lines = [json.dumps({"env_steps": s, "child": c, "parent": p}) for s, c, p in rows]
+        (out / "runs" / run / "lineage.jsonl").write_text("\n".join(lines) + "\n")
+    _, variants, _ = load_campaign(out)
+    pbt = next(v for v in variants if v.name == "pbrl_p4")
+    rs = next(v for v in variants if v.name == "ppo_random")
+    first = draw_fate(pbt.runs[0], rs.runs[0])
+    assert (first.best_draw, first.best_draw_alone, first.died_out_at, first.descendants) == (2, 4.0, 200, ())
+    assert (first.delivered, first.delivered_origin, first.origin_alone) == (3, 0, 3.0)
+    second = draw_fate(pbt.runs[1], rs.runs[1])
+    assert (second.died_out_at, second.descendants, second.delivered_origin) == (None, (0, 1, 3), 1)
+    assert main(["report", str(out), "--reps", "100"]) == 0
+    text = (out / "report.md").read_text()
+    assert "| 0 | 2, 4.0 | died out at 200 env steps | 3, 6.0 | 0 | 3.0 |" in text
+    assert "| 1000 | 1, 5.0 | members 0, 1, 3 | 1, 7.0 | 1 | 5.0 |" in text
+    assert "descends from random search's best draw at 1 of 2 seeds" in text

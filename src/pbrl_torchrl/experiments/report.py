@@ -399,6 +399,22 @@ def _paired_cell(c, score_name: str) -> str:
     return f"{c.ahead} of {c.pairs}{ties} (p {c.p_value:.3f}, {sign}{diff})"
 
 
+def _draw_fates(group: list[VariantData], score_name: str) -> list[str]:
+    """Per PBT variant and random search (a baseline of prior draws) of one algorithm and size:
+    where random search's best draw went in the PBT run of the same seed (:mod:`.draw_fate`)."""
+    from pbrl_torchrl.experiments.draw_fate import draw_fate_table
+
+    lines = []
+    for rs in (b for b in group if b.is_baseline and b.init == "sample" and not b.halving):
+        for v in group:
+            if not v.evolve or v.init != "sample" or v.algorithm != rs.algorithm or v.population != rs.population:
+                continue
+            rows = draw_fate_table(v.ranked_runs, rs.ranked_runs, lambda x: _fmt(x, score_name))
+            if rows:
+                lines += [f"Random search's best draw in the {v.name} run of the same seed ({rs.name}):", "", *rows]
+    return lines
+
+
 def run_table(group: list[VariantData], bases: list[VariantData], score_name: str, reps: int, seed: int) -> list[str]:
     """The run-level table of one task: per variant, its runs' delivered policies (mean and 95%
     bootstrap interval over runs), the population mean per run, and P(a run of the variant > a
@@ -506,6 +522,7 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
             probs[b.name] = improvement_probabilities(same, b.name, reps=reps, seed=seed)
         lines += [f"## {task} (score: final {score_name})", ""]
         lines += run_table(group, bases, score_name, reps, seed)
+        lines += _draw_fates(group, score_name)
         head = " | ".join(f"P(> {b.name}) [95% CI]" for b in bases)
         lines += [
             "Members of one run, not independent (each variant's members pooled over its runs):",
