@@ -220,3 +220,13 @@ def test_the_fate_of_random_searchs_best_draw_follows_the_lineage(tmp_path):
     assert "| 0 | 2, 4.0 | died out at 200 env steps | 3, 6.0 | 0 | 3.0 |" in text
     assert "| 1000 | 1, 5.0 | members 0, 1, 3 | 1, 7.0 | 1 | 5.0 |" in text
     assert "descends from random search's best draw at 1 of 2 seeds" in text
+    # a PBT run over another search space does not start from random search's draws: no row for it
+    from pbrl_torchrl.experiments.draw_fate import draw_fate_table, same_draws
+
+    config = out / "runs" / "pbrl_p4-s1000" / "config.yaml"
+    data = yaml.safe_load(config.read_text())
+    data["population"]["hyperparameters"] = {"clip_epsilon": {"low": 0.1, "high": 0.3}}
+    config.write_text(yaml.safe_dump(data))
+    assert same_draws(pbt.runs[0], rs.runs[0]) and not same_draws(pbt.runs[1], rs.runs[1])
+    rows = draw_fate_table(pbt.runs, rs.runs, str)
+    assert [r.split(" | ")[0] for r in rows if r.startswith("| 0") or r.startswith("| 1000")] == ["| 0"]

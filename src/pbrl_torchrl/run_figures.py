@@ -102,7 +102,8 @@ def read_lineage(folder: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def _config(folder: Path) -> dict:
+def read_run_config(folder: Path) -> dict:
+    """The run's config.yaml as a dict (empty when it is missing or not a mapping)."""
     import yaml
 
     path = Path(folder) / "config.yaml"
@@ -115,7 +116,7 @@ def _population_size(folder: Path, summary: dict, members: pd.DataFrame | None, 
     and never fewer than the members its logs and lineage name (an unfinished run has no summary)."""
     size = len(summary.get("fitness") or [])
     if not size:
-        size = int((_config(folder).get("population") or {}).get("size") or 0)
+        size = int((read_run_config(folder).get("population") or {}).get("size") or 0)
     seen = [int(members["member"].max()) + 1] if members is not None and len(members) else []
     seen += [max(int(e["child"]), int(e["parent"])) + 1 for e in lineage]
     return max([size, *seen])
@@ -143,7 +144,7 @@ def subpopulation_of(run: RunRecord) -> list[int] | None:
     run's config.yaml; None for a run of one population."""
     from pbrl_torchrl.population.subpopulations import Subpopulations
 
-    population = _config(run.folder).get("population") or {}
+    population = read_run_config(run.folder).get("population") or {}
     frequencies = (population.get("subpopulations") or {}).get("frequencies") or []
     n = run.info["population"]
     if len(frequencies) < 2:

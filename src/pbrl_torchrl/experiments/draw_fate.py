@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pbrl_torchrl.run_figures import RunRecord
+from pbrl_torchrl.run_figures import RunRecord, read_run_config
 
-__all__ = ["DrawFate", "draw_fate", "draw_fate_table"]
+__all__ = ["DrawFate", "draw_fate", "draw_fate_table", "same_draws"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,23 @@ def _origins(run: RunRecord, n: int) -> tuple[list[int], dict[int, int]]:
     return origin, died_out
 
 
+def same_draws(a: RunRecord, b: RunRecord) -> bool:
+    """Whether two runs start from the same draws: the same seed, algorithm, population size and
+    search space (``population.hyperparameters``, the space's overrides), read from their config.yaml."""
+    ca, cb = read_run_config(a.folder), read_run_config(b.folder)
+
+    def key(c: dict, r: RunRecord):
+        pop = c.get("population") or {}
+        return (
+            c.get("seed", r.info.get("seed")),
+            c.get("algorithm"),
+            pop.get("size"),
+            pop.get("hyperparameters") or {},
+        )
+
+    return key(ca, a) == key(cb, b)
+
+
 def draw_fate(pbt: RunRecord, random_search: RunRecord) -> DrawFate:
     """The fate of ``random_search``'s delivered draw in ``pbt`` (runs of one seed and population size)."""
     n = len(pbt.member_scores())
@@ -63,12 +80,15 @@ def draw_fate(pbt: RunRecord, random_search: RunRecord) -> DrawFate:
 
 
 def draw_fate_table(pbt_runs: list[RunRecord], random_runs: list[RunRecord], fmt) -> list[str]:
-    """Markdown rows, one per seed both variants ran (``fmt(score)`` formats a score); empty if none."""
+    """Markdown rows, one per seed both variants ran from the same draws (``fmt(score)`` formats a
+    score); empty if none."""
     by_seed = {r.info.get("seed"): r for r in random_runs if r.delivered_member is not None}
     fates = [
         draw_fate(p, by_seed[p.info.get("seed")])
         for p in pbt_runs
-        if p.delivered_member is not None and p.info.get("seed") in by_seed
+        if p.delivered_member is not None
+        and p.info.get("seed") in by_seed
+        and same_draws(p, by_seed[p.info.get("seed")])
     ]
     if not fates:
         return []
