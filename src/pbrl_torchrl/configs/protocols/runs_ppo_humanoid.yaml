@@ -1,7 +1,8 @@
 # What a user gets at equal compute, counted in runs (docs/results.md, "PBT against what a user would
 # run instead"): comparison_ppo_humanoid's recipe, budget (512k env steps per member) and evaluation,
 # the package's defaults, 2 independent seeds. The variants as in runs_ppo_halfcheetah.yaml.
-# 29-34 min per 8-member run (or halving run) on this 2-core CPU, 9 in all: about 150 min with --workers 2.
+# Measured with --workers 2 on a 2-core x86_64 CPU: 20 min per random-search run, 43 min per PBT run
+# (its evaluation fitness), 9 runs in all: about 3 hours.
 #   pbrl campaign protocols/runs_ppo_humanoid --workers 2 && pbrl report campaigns/runs_ppo_humanoid
 base: ../ppo/humanoid.yaml
 overrides: [train.total_env_steps=512000, population.n_start=0.2, population.n_evo=0.1, train.rollout_view=false,
