@@ -38,6 +38,7 @@ import numpy as np
 from pbrl_torchrl.curves import aligned_member_curves, bootstrap_ci, member_series
 from pbrl_torchrl.errors import PbrlError
 from pbrl_torchrl.experiments.statistics import (
+    PairedComparison,
     aggregate_estimates,
     improvement_probabilities,
     paired_comparison,
@@ -54,6 +55,7 @@ from pbrl_torchrl.run_figures import (
     hyperparameter_figure,
     lineage_figure,
     read_lineage,
+    read_run_config,
     subpopulation_of,
 )
 
@@ -142,39 +144,26 @@ class VariantData:
         return f"{self.name} ({algo}, |P|={self.population} x {len(self.runs)}{kind}, {agents} agents)"
 
 
-def _fitness_source(folder: Path, info: dict) -> str:
+def _fitness_source(config: dict | None, info: dict) -> str:
     """What ranked the run's members: its config.yaml says (an index written before the field
     existed does not), else the index, else the default."""
-    import yaml
-
-    config = folder / "config.yaml"
-    if config.is_file():
-        data = yaml.safe_load(config.read_text()) or {}
-        return str(((data.get("population") or {}).get("fitness") or {}).get("source", "training"))
+    if config is not None:
+        return str(((config.get("population") or {}).get("fitness") or {}).get("source", "training"))
     return info.get("fitness", "training")
 
 
-def _init(folder: Path, evolve: bool) -> str:
+def _init(config: dict, evolve: bool) -> str:
     """``sample`` when the run's members start from prior draws (population.init), else ``default``."""
-    import yaml
-
-    config = folder / "config.yaml"
-    data = (yaml.safe_load(config.read_text()) or {}) if config.is_file() else {}
-    init = str((data.get("population") or {}).get("init", "auto"))
+    init = str((config.get("population") or {}).get("init", "auto"))
     return "sample" if init == "sample" or (init == "auto" and evolve) else "default"
 
 
-def _replay_source(folder: Path, info: dict, variant_of: dict[str, str]) -> str | None:
+def _replay_source(config: dict, info: dict, variant_of: dict[str, str]) -> str | None:
     """The variant a replay run follows: the index's ``after`` (the source run), else its
     config.yaml's ``replay.run``; mapped to the source run's variant where the index lists it."""
-    import yaml
-
     if info.get("rung") is not None:  # a halving rung's ``after`` is the rung before it, not a replay's source
         return None
-    source = info.get("after")
-    config = folder / "config.yaml"
-    if not source and config.is_file():
-        source = ((yaml.safe_load(config.read_text()) or {}).get("replay") or {}).get("run") or None
+    source = info.get("after") or (config.get("replay") or {}).get("run") or None
     if not source:
         return None
     source = Path(str(source)).name  # replay.run may be a path
@@ -199,6 +188,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
         if info.get("rung") is not None and not info.get("final_rung"):
             continue  # an earlier rung of a successive-halving run: its final rung is the run it delivers
         folder = out / "runs" / info["name"]
+        config = read_run_config(folder) if (folder / "config.yaml").is_file() else None  # read once per run
         key = (info["task"], info["variant"])
         schedule = halving.get(halving_run_of(info["name"])) if info.get("rung") is not None else None
         v = variants.setdefault(
@@ -210,7 +200,7 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
                 schedule["population"] if schedule else info["population"],
                 info["evolve"],
                 info["mutation"],
-                _fitness_source(folder, info),
+                _fitness_source(config, info),
                 halving=schedule,
             ),
         )
@@ -220,8 +210,8 @@ def load_campaign(out: Path) -> tuple[dict, list[VariantData], list[str]]:
         summary = json.loads((folder / "summary.json").read_text())
         if summary.get("best_member") is None:
             notes.append(f"{info['name']}: its summary names no delivered member, left out of the run-level tables")
-        v.init = _init(folder, info["evolve"])
-        v.replay_of = _replay_source(folder, info, variant_of)
+        v.init = _init(config or {}, info["evolve"])
+        v.replay_of = _replay_source(config or {}, info, variant_of)
         runs, skipped = load_runs(segment_paths(folder / "run.rrd"))
         notes += [f"{info['name']}: unreadable segment {p} ({why})" for p, why in skipped]
         lineage = read_lineage(folder)
@@ -390,7 +380,7 @@ def _p_cell(p: tuple[float, float, float]) -> str:
     return f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]"
 
 
-def _paired_cell(c, score_name: str) -> str:
+def _paired_cell(c: PairedComparison, score_name: str) -> str:
     if not c.pairs:
         return "no seed in common"
     ties = f", {c.ties} tied" if c.ties else ""
