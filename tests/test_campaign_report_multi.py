@@ -102,6 +102,9 @@ def test_report_over_two_campaigns_fills_the_paper_table(tmp_path):
         got_rand = re.search(r"P\(run > random search ppo_random run\) ([0-9.]+) \(one run each", cell)
         assert float(got_base.group(1)) == _p_improvement([max(scores)], [max(base)])
         assert float(got_rand.group(1)) == _p_improvement([max(scores)], [max(rand)])
+        # both campaigns ran seed 0: the seed-paired count beside each P, one pair, p 1/2 when ahead
+        ahead = int(max(scores) > max(rand))
+        assert f"ahead at {ahead} of 1 shared seed(s) (sign test p {0.5 if ahead else 1.0:.3f})" in cell
     assert "*paper: PBRL better*" in ppo_humanoid
     assert rows["Humanoid"][1].startswith(
         "not run<br>*paper: comparable (PBRL with 4 members below"

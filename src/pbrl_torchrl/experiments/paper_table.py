@@ -5,7 +5,8 @@ one of its runs delivers a better policy than one run of the no-PBT baseline (de
 hyperparameters) and of random search (prior draws, evolution off: ``population.init=sample``), at
 equal compute (Agarwal et al. 2021; :func:`.statistics.run_improvement_probability`: the unit is the
 run, each run's policy is the member its own end-of-run fitness ranks best), with its 95% interval
-over runs, and beside it the direction the paper reports for that cell (Shahid et al., CASE 2025,
+over runs and the seed-paired count (:func:`.statistics.paired_comparison`: at how many shared seeds
+the variant's delivered policy is ahead, with the sign test's p), and beside it the direction the paper reports for that cell (Shahid et al., CASE 2025,
 Sect. IV-B; the paper compares members, and has no random-search comparison). A replay variant
 (fresh agents on a PBT member's schedule, evolution off) is compared like a PBRL variant.
 """
@@ -15,11 +16,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from pbrl_torchrl.experiments.statistics import run_improvement_probability
+from pbrl_torchrl.experiments.statistics import paired_comparison, run_improvement_probability
 
 # report.py's VariantData (task, name, algorithm, population, evolve, init, compared, is_baseline, ranked_runs,
-# run_scores); not
-# imported: report.py imports this module
+# run_scores, seed_scores); not imported: report.py imports this module
 VariantData = Any
 
 __all__ = ["PAPER_TASKS", "PAPER_DIRECTIONS", "paper_table"]
@@ -55,6 +55,13 @@ def _p(value: tuple[float, float, float]) -> str:
     return f"{value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}]"
 
 
+def _paired(variant: VariantData, reference: VariantData) -> str:
+    c = paired_comparison(variant.seed_scores, reference.seed_scores)
+    if not c.pairs:
+        return ""
+    return f", ahead at {c.ahead} of {c.pairs} shared seed(s) (sign test p {c.p_value:.3f})"
+
+
 def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
     pbrl = [v for v in variants if v.compared and v.ranked_runs]
     baselines = [v for v in variants if v.is_baseline and v.init != "sample" and v.ranked_runs]
@@ -67,7 +74,7 @@ def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
         for label, refs in (("baseline", baselines), ("random search", randoms)):
             for ref in refs:
                 p = run_improvement_probability(v.run_scores, ref.run_scores, reps=reps, seed=seed)
-                bits.append(f"P(run > {label} {ref.name} run) {_p(p)}")
+                bits.append(f"P(run > {label} {ref.name} run) {_p(p)}{_paired(v, ref)}")
             if not refs:
                 bits.append(f"no {label} run")
         parts.append("; ".join(bits))
