@@ -481,8 +481,9 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
         f"compute (Mann-Whitney over runs, ties one half), with a 95% stratified bootstrap over runs (rliable, {reps} "
         f"resamples, seed {seed}); one run on either side supports no interval. The population mean per run is "
         "the second column.",
-        "- Seed-paired: runs of two variants at one seed share their prior draws and initial weights, so the "
-        "seed is a block. For each baseline, in how many seeds the variant's delivered policy is ahead, the "
+        "- Seed-paired: runs of two variants of one population size at one seed share their prior draws and "
+        "initial weights, so the seed is a block (a successive-halving run draws its own, larger sample: it shares "
+        "the seed, the first hyperparameter's first draws and the first members' initial weights). For each baseline, in how many seeds the variant's delivered policy is ahead, the "
         "one-sided sign test's p (ties left out) and the mean difference. The last column checks the selection "
         "signal: in how many runs the delivered member is also the final evaluation's best.",
         "- The member-level tables pool the members of each variant's runs. Members of one PBT run are not "
