@@ -98,8 +98,8 @@ def test_report_over_two_campaigns_fills_the_paper_table(tmp_path):
     for name, scores in (("pbrl_p8", pbrl), ("pbrl_p8@followup", follow)):
         cell = ppo_humanoid.split(name + " (")[1].split("<br>")[0]
         # one run against one run: the delivered policies' comparison, with no interval to print
-        got_base = re.search(r"P\(run > baseline ppo_baseline run\) ([0-9.]+) \(one run each: no interval\)", cell)
-        got_rand = re.search(r"P\(run > random search ppo_random run\) ([0-9.]+) \(one run each", cell)
+        got_base = re.search(r"P\(run > baseline ppo_baseline run\) ([0-9.]+) \(one run on a side: no interval\)", cell)
+        got_rand = re.search(r"P\(run > random search ppo_random run\) ([0-9.]+) \(one run on a side", cell)
         assert float(got_base.group(1)) == _p_improvement([max(scores)], [max(base)])
         assert float(got_rand.group(1)) == _p_improvement([max(scores)], [max(rand)])
         # both campaigns ran seed 0: the seed-paired count beside each P, one pair, p 1/2 when ahead

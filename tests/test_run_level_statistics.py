@@ -230,3 +230,43 @@ def test_the_fate_of_random_searchs_best_draw_follows_the_lineage(tmp_path):
     assert same_draws(pbt.runs[0], rs.runs[0]) and not same_draws(pbt.runs[1], rs.runs[1])
     rows = draw_fate_table(pbt.runs, rs.runs, str)
     assert [r.split(" | ")[0] for r in rows if r.startswith("| 0") or r.startswith("| 1000")] == ["| 0"]
+
+
+def test_the_paper_table_names_halving_as_halving_not_as_the_default_baseline():
+    """A halving run's final rung starts from the rung before it (``init: from_run``), which
+    reads as "default" like the paper's baseline: the cell must still call it successive halving."""
+    from pbrl_torchrl.experiments.paper_table import paper_table
+    from pbrl_torchrl.experiments.report import VariantData
+    from pbrl_torchrl.run_figures import RunRecord
+
+    def variant(name, evolve, init, delivered, halving=None):
+        v = VariantData("humanoid", name, "ppo", 2, evolve, "perturb" if evolve else "none", halving=halving)
+        v.init = init
+        for seed, score in delivered.items():
+            info = {"seed": seed, "population": 2}
+            v.runs.append(
+                RunRecord(
+                    f"{name}-s{seed}",
+                    Path("."),
+                    info,
+                    {"mean_return": [score, 0.0]},
+                    {"best_member": 0},
+                    [],
+                    None,
+                    None,
+                )
+            )
+        return v
+
+    pbt = variant("pbrl_p2", True, "sample", {0: 3.0, 1000: 5.0})
+    random = variant("random", False, "sample", {0: 4.0, 1000: 4.0})
+    halving = variant("halving", False, "default", {0: 1.0, 1000: 2.0}, halving={"sizes": [4, 2]})
+    cell = next(line for line in paper_table([pbt, random, halving], reps=50) if line.startswith("| Humanoid"))
+    assert "baseline halving" not in cell and "no baseline run" in cell
+    # P over runs (Mann-Whitney, two runs a side): 1/2 and 1; seed-paired: ahead at 1 of 2 and at 2 of 2
+    assert (
+        "P(run > random search random run) 0.50 [" in cell
+        and "ahead at 1 of 2 shared seed(s) (sign test p 0.750)" in cell
+    )
+    assert "P(run > successive halving halving run) 1.00 [" in cell
+    assert "ahead at 2 of 2 shared seed(s) (sign test p 0.250)" in cell

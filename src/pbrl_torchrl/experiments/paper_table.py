@@ -2,13 +2,15 @@
 
 Each cell holds, for every PBRL (evolving) variant of that task and algorithm, the probability that
 one of its runs delivers a better policy than one run of the no-PBT baseline (default
-hyperparameters) and of random search (prior draws, evolution off: ``population.init=sample``), at
-equal compute (Agarwal et al. 2021; :func:`.statistics.run_improvement_probability`: the unit is the
-run, each run's policy is the member its own end-of-run fitness ranks best), with its 95% interval
-over runs and the seed-paired count (:func:`.statistics.paired_comparison`: at how many shared seeds
-the variant's delivered policy is ahead, with the sign test's p), and beside it the direction the paper reports for that cell (Shahid et al., CASE 2025,
-Sect. IV-B; the paper compares members, and has no random-search comparison). A replay variant
-(fresh agents on a PBT member's schedule, evolution off) is compared like a PBRL variant.
+hyperparameters), of random search (prior draws, evolution off: ``population.init=sample``) and of
+successive halving where the campaign has it, at equal compute (Agarwal et al. 2021;
+:func:`.statistics.run_improvement_probability`: the unit is the run, each run's policy is the
+member its own end-of-run fitness ranks best), with its 95% interval over runs and the seed-paired
+count (:func:`.statistics.paired_comparison`: at how many shared seeds the variant's delivered
+policy is ahead, with the sign test's p), and beside it the direction the paper reports for that
+cell (Shahid et al., CASE 2025, Sect. IV-B; the paper compares members, and has no random-search
+comparison). A replay variant (fresh agents on a PBT member's schedule, evolution off) is compared
+like a PBRL variant.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ PAPER_DIRECTIONS = {
 
 def _p(value: tuple[float, float, float]) -> str:
     if value[1] != value[1]:  # NaN: one run on a side
-        return f"{value[0]:.2f} (one run each: no interval)"
+        return f"{value[0]:.2f} (one run on a side: no interval)"
     return f"{value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}]"
 
 
@@ -64,18 +66,21 @@ def _paired(variant: VariantData, reference: VariantData) -> str:
 
 def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
     pbrl = [v for v in variants if v.compared and v.ranked_runs]
-    baselines = [v for v in variants if v.is_baseline and v.init != "sample" and v.ranked_runs]
-    randoms = [v for v in variants if v.is_baseline and v.init == "sample" and v.ranked_runs]
+    refs = [v for v in variants if v.is_baseline and v.ranked_runs]
+    # a halving run's final rung starts from the rung before it (init from_run), not from the defaults
+    baselines = [v for v in refs if v.init != "sample" and not v.halving]
+    randoms = [v for v in refs if v.init == "sample" and not v.halving]
+    halvings = [v for v in refs if v.halving]
     if not pbrl:
         return "no PBRL run"
     parts = []
     for v in pbrl:
         bits = [f"{v.name} ({len(v.ranked_runs)} run(s) of \\|P\\|={v.population})"]
-        for label, refs in (("baseline", baselines), ("random search", randoms)):
-            for ref in refs:
+        for label, group in (("baseline", baselines), ("random search", randoms), ("successive halving", halvings)):
+            for ref in group:
                 p = run_improvement_probability(v.run_scores, ref.run_scores, reps=reps, seed=seed)
                 bits.append(f"P(run > {label} {ref.name} run) {_p(p)}{_paired(v, ref)}")
-            if not refs:
+            if not group and label != "successive halving":  # halving is an extra column a campaign may lack
                 bits.append(f"no {label} run")
         parts.append("; ".join(bits))
     return "<br>".join(parts)
