@@ -94,9 +94,10 @@ def paper_table(variants: Sequence[VariantData], reps: int = 2000, seed: int = 0
         "## The paper's table",
         "",
         "Each cell: for every PBRL variant, the probability that one of its runs delivers a better policy than one "
-        "run of the no-PBT baseline and of random search at equal compute (95% stratified bootstrap over runs; "
-        "> 0.5: PBRL's runs tend to deliver better policies), then what the paper reports for the cell. Scores and "
-        "budgets are this report's, not the paper's.",
+        "run of the no-PBT baseline, of random search and of successive halving where the campaign has them, at "
+        "equal compute (95% stratified bootstrap over runs; > 0.5: PBRL's runs tend to deliver better policies), "
+        "with the seed-paired count, then what the paper reports for the cell. Scores and budgets are this "
+        "report's, not the paper's.",
         "",
         "| task | " + " | ".join(a.upper() for a in ALGORITHMS) + " |",
         "|---|" + "---|" * len(ALGORITHMS),

@@ -482,9 +482,9 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
         f"resamples, seed {seed}); one run on either side supports no interval. The population mean per run is "
         "the second column.",
         "- Seed-paired: runs of two variants of one population size at one seed share their prior draws and "
-        "initial weights, so the seed is a block (a successive-halving run draws its own, larger sample: it shares "
-        "the seed, the first hyperparameter's first draws and the first members' initial weights). For each baseline, in how many seeds the variant's delivered policy is ahead, the "
-        "one-sided sign test's p (ties left out) and the mean difference. The last column checks the selection "
+        "initial weights, so the seed is a block (a successive-halving run draws its own, larger sample: it "
+        "shares the seed, the first hyperparameter's first draws and the first members' initial weights). For "
+        "each baseline, in how many seeds the variant's delivered policy is ahead, the one-sided sign test's p (ties left out) and the mean difference. The last column checks the selection "
         "signal: in how many runs the delivered member is also the final evaluation's best.",
         "- The member-level tables pool the members of each variant's runs. Members of one PBT run are not "
         "independent (they copy each other's weights), so those intervals leave out the run-to-run spread; they are "
