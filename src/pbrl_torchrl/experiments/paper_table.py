@@ -20,8 +20,8 @@ from typing import Any
 
 from pbrl_torchrl.experiments.statistics import paired_comparison, run_improvement_probability
 
-# report.py's VariantData (task, name, algorithm, population, evolve, init, compared, is_baseline, ranked_runs,
-# run_scores, seed_scores); not imported: report.py imports this module
+# report.py's VariantData (task, name, algorithm, population, compared, is_baseline, reference_kind,
+# ranked_runs, run_scores, seed_scores); not imported: report.py imports this module
 VariantData = Any
 
 __all__ = ["PAPER_TASKS", "PAPER_DIRECTIONS", "paper_table"]
@@ -67,16 +67,13 @@ def _paired(variant: VariantData, reference: VariantData) -> str:
 def _cell(variants: Sequence[VariantData], reps: int, seed: int) -> str:
     pbrl = [v for v in variants if v.compared and v.ranked_runs]
     refs = [v for v in variants if v.is_baseline and v.ranked_runs]
-    # a halving run's final rung starts from the rung before it (init from_run), not from the defaults
-    baselines = [v for v in refs if v.init != "sample" and not v.halving]
-    randoms = [v for v in refs if v.init == "sample" and not v.halving]
-    halvings = [v for v in refs if v.halving]
     if not pbrl:
         return "no PBRL run"
     parts = []
     for v in pbrl:
         bits = [f"{v.name} ({len(v.ranked_runs)} run(s) of \\|P\\|={v.population})"]
-        for label, group in (("baseline", baselines), ("random search", randoms), ("successive halving", halvings)):
+        for label in ("baseline", "random search", "successive halving"):
+            group = [ref for ref in refs if ref.reference_kind == label]
             for ref in group:
                 p = run_improvement_probability(v.run_scores, ref.run_scores, reps=reps, seed=seed)
                 bits.append(f"P(run > {label} {ref.name} run) {_p(p)}{_paired(v, ref)}")

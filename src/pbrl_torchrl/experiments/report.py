@@ -100,6 +100,17 @@ class VariantData:
         return not self.compared
 
     @property
+    def reference_kind(self) -> str | None:
+        """A baseline's kind: ``successive halving``, ``random search`` (prior draws, evolution off)
+        or ``baseline`` (the defaults); None for a compared variant. A halving run's final rung
+        starts from the rung before it (``init: from_run``), so ``init`` alone would call it a baseline."""
+        if not self.is_baseline:
+            return None
+        if self.halving:
+            return "successive halving"
+        return "random search" if self.init == "sample" else "baseline"
+
+    @property
     def scores(self) -> np.ndarray:
         """One score per agent (every member of every run; members of one run are not independent)."""
         return np.asarray([x for r in self.runs for x in r.member_scores()], dtype=np.float64)
@@ -395,7 +406,7 @@ def _draw_fates(group: list[VariantData], score_name: str) -> list[str]:
     from pbrl_torchrl.experiments.draw_fate import draw_fate_table
 
     lines = []
-    for rs in (b for b in group if b.is_baseline and b.init == "sample" and not b.halving):
+    for rs in (b for b in group if b.reference_kind == "random search"):
         for v in group:
             if not v.evolve or v.init != "sample" or v.algorithm != rs.algorithm or v.population != rs.population:
                 continue
@@ -484,8 +495,9 @@ def write_report(campaigns: Path | list[Path], reps: int = 2000, seed: int = 0, 
         "- Seed-paired: runs of two variants of one population size at one seed share their prior draws and "
         "initial weights, so the seed is a block (a successive-halving run draws its own, larger sample: it "
         "shares the seed, the first hyperparameter's first draws and the first members' initial weights). For "
-        "each baseline, in how many seeds the variant's delivered policy is ahead, the one-sided sign test's p (ties left out) and the mean difference. The last column checks the selection "
-        "signal: in how many runs the delivered member is also the final evaluation's best.",
+        "each baseline, in how many seeds the variant's delivered policy is ahead, the one-sided sign test's p "
+        "(ties left out) and the mean difference. The last column checks the selection signal: in how many runs "
+        "the delivered member is also the final evaluation's best.",
         "- The member-level tables pool the members of each variant's runs. Members of one PBT run are not "
         "independent (they copy each other's weights), so those intervals leave out the run-to-run spread; they are "
         "labelled as such and are not the comparison.",
